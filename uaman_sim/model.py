@@ -1,0 +1,306 @@
+"""Two-link underactuated arm models (spec section 1, eq. 1).
+
+M(q) q'' + C(q, q') q' + G(q) = tau, with tau = B u for the actuated arm
+(plus friction in the plant). Each model has two forms that agree to 1e-12:
+
+- a matrix form (``inertia``, ``bias``, ``accel_matrix``) in numpy, for
+  analysis and tests;
+- a fast per-step form (``accel``, ``inertia_terms``, ``bias_terms``) on
+  Python floats with hand-expanded 2x2 algebra, for the 1 kHz loop.
+
+Angles in rad, velocities in rad/s, torques in N m, lumped parameters in
+kg m^2 (inertial) and N m (gravity).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+__all__ = [
+    'ACROBOT_DEFAULT',
+    'ACROBOT_PRINTED',
+    'PLANAR_DEFAULT',
+    'Acrobot',
+    'Model',
+    'PhysicalParams',
+    'Planar',
+    'UnphysicalModelError',
+    'make_model',
+]
+
+
+class UnphysicalModelError(ValueError):
+    """The inertia matrix is not positive definite (Property 1 fails)."""
+
+
+@dataclass(frozen=True)
+class PhysicalParams:
+    """Masses (kg), lengths (m), centres of mass (m), inertias about the
+    centres of mass (kg m^2) and gravity (m/s^2) of a two-link arm."""
+
+    m1: float
+    m2: float
+    l1: float
+    lc1: float
+    lc2: float
+    i1: float
+    i2: float
+    g: float = 9.81
+    l2: float = 0.0  # only for drawing; 0 means 2 * lc2
+
+    def acrobot(self) -> tuple[float, float, float, float, float]:
+        """Lumped (a1, ..., a5) of eq. 31, q2 = pi meaning a straight arm."""
+        a1 = self.m1 * self.lc1 ** 2 + self.m2 * self.l1 ** 2 + self.i1
+        a2 = self.m2 * self.lc2 ** 2 + self.i2
+        a3 = self.m2 * self.l1 * self.lc2
+        a4 = (self.m1 * self.lc1 + self.m2 * self.l1) * self.g
+        a5 = self.m2 * self.lc2 * self.g
+        return (a1, a2, a3, a4, a5)
+
+    def planar(self) -> tuple[float, float, float]:
+        """Lumped (a1, a2, a3) of eq. 37 (horizontal plane, no gravity)."""
+        a3 = self.m2 * self.lc2 ** 2 + self.i2
+        a1 = self.m1 * self.lc1 ** 2 + self.m2 * self.l1 ** 2 + self.i1 + a3
+        a2 = self.m2 * self.l1 * self.lc2
+        return (a1, a2, a3)
+
+
+class Model:
+    """Common interface of the two-link models.
+
+    ``actuated`` is the index of the actuated joint (B = e_actuated), and
+    ``passive`` the other one.
+    """
+
+    name: ClassVar[str]
+    n_params: ClassVar[int]
+    actuated: ClassVar[int]
+    passive: ClassVar[int]
+    params: tuple[float, ...]
+    label: str
+
+    def __init__(self, params: tuple[float, ...] | list[float] | None = None,
+                 *, label: str = '', allow_unphysical: bool = False) -> None:
+        default = DEFAULTS[self.name]
+        p = tuple(float(a) for a in (default if params is None else params))
+        if len(p) != self.n_params:
+            raise ValueError(
+                f'{self.name} takes {self.n_params} parameters a1..a{self.n_params}, got {len(p)}')
+        if not all(math.isfinite(a) for a in p):
+            raise ValueError(f'{self.name} parameters must be finite, got {p}')
+        self.params = p
+        self.label = label or _label(self.name, p)
+        self._set_constants()
+        if not allow_unphysical:
+            self.check_property1()
+
+    def _set_constants(self) -> None:
+        raise NotImplementedError
+
+    # -- interface, fast form ------------------------------------------------
+    def inertia_terms(self, q2: float) -> tuple[float, float, float]:
+        """(M11, M12, M22) at the configuration (depends on q2 only)."""
+        raise NotImplementedError
+
+    def bias_terms(self, q1: float, q2: float, dq1: float,
+                   dq2: float) -> tuple[float, float]:
+        """h = C q' + G, as two floats."""
+        raise NotImplementedError
+
+    def accel(self, q1: float, q2: float, dq1: float, dq2: float,
+              tau1: float, tau2: float) -> tuple[float, float]:
+        """q'' = M^-1 (tau - h) for the generalised torque (tau1, tau2)."""
+        m11, m12, m22 = self.inertia_terms(q2)
+        h1, h2 = self.bias_terms(q1, q2, dq1, dq2)
+        r1 = tau1 - h1
+        r2 = tau2 - h2
+        det = m11 * m22 - m12 * m12
+        return ((m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det)
+
+    def potential(self, q1: float, q2: float) -> float:
+        """V(q) with G = dV/dq (N m)."""
+        raise NotImplementedError
+
+    # -- matrix form ---------------------------------------------------------
+    @property
+    def B(self) -> np.ndarray:
+        """Input matrix, shape (2,)."""
+        b = np.zeros(2)
+        b[self.actuated] = 1.0
+        return b
+
+    def inertia(self, q: np.ndarray) -> np.ndarray:
+        """M(q), shape (2, 2) (kg m^2)."""
+        raise NotImplementedError
+
+    def bias(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """h(q, q') = C(q, q') q' + G(q), shape (2,) (N m)."""
+        raise NotImplementedError
+
+    def accel_matrix(self, q: np.ndarray, dq: np.ndarray,
+                     tau: np.ndarray) -> np.ndarray:
+        """q'' from eq. 1 by a linear solve, shape (2,)."""
+        return np.linalg.solve(self.inertia(q), np.asarray(tau) - self.bias(q, dq))
+
+    def energy(self, q: np.ndarray, dq: np.ndarray) -> float:
+        """Kinetic plus potential energy (J)."""
+        dq = np.asarray(dq, dtype=float)
+        return float(0.5 * dq @ self.inertia(q) @ dq + self.potential(q[0], q[1]))
+
+    def det_inertia(self, q2: np.ndarray | float) -> np.ndarray | float:
+        """det M as a function of q2 (vectorised)."""
+        raise NotImplementedError
+
+    def check_property1(self, samples: int = 3601) -> None:
+        """Refuse a non-positive-definite inertia matrix (Property 1).
+
+        Raises UnphysicalModelError naming the parameter set, the fraction of
+        q2 where det M <= 0 and the minimum of det M.
+        """
+        q2 = np.linspace(-math.pi, math.pi, samples)
+        det = np.asarray(self.det_inertia(q2))
+        m11 = np.array([self.inertia_terms(float(x))[0] for x in q2])
+        bad = (det <= 0.0) | (m11 <= 0.0)
+        if bad.any():
+            k = int(np.argmin(det))
+            raise UnphysicalModelError(
+                f'{self.label}: the inertia matrix is not positive definite '
+                f'(Property 1 fails): det M <= 0 for {100.0 * bad.mean():.0f} % '
+                f'of q2 in [-pi, pi], minimum det M = {det[k]:.4e} at '
+                f'q2 = {q2[k]:.4f} rad. No masses and lengths produce these '
+                'parameters; pass allow_unphysical=True to use them anyway.')
+
+    def det_range(self, samples: int = 3601) -> tuple[float, float]:
+        """(min, max) of det M over q2 in [-pi, pi]."""
+        det = np.asarray(self.det_inertia(np.linspace(-math.pi, math.pi, samples)))
+        return float(det.min()), float(det.max())
+
+    def __repr__(self) -> str:
+        return f'{type(self).__name__}({self.params!r})'
+
+
+class Acrobot(Model):
+    """Acrobot, class I (eq. 31): q1 passive from upright, torque on q2.
+
+    q2 = pi is the straight arm (the printed form has -2 a3 cos q2).
+    """
+
+    name = 'acrobot'
+    n_params = 5
+    actuated = 1
+    passive = 0
+
+    def _set_constants(self) -> None:
+        self.a1, self.a2, self.a3, self.a4, self.a5 = self.params
+
+    def inertia_terms(self, q2: float) -> tuple[float, float, float]:
+        c2 = math.cos(q2)
+        a2 = self.a2
+        m12 = a2 - self.a3 * c2
+        return (self.a1 + a2 - 2.0 * self.a3 * c2, m12, a2)
+
+    def bias_terms(self, q1: float, q2: float, dq1: float,
+                   dq2: float) -> tuple[float, float]:
+        s2 = math.sin(q2)
+        g12 = self.a5 * math.sin(q1 + q2)
+        a3s2 = self.a3 * s2
+        return (a3s2 * dq2 * (2.0 * dq1 + dq2) - self.a4 * math.sin(q1) + g12,
+                -a3s2 * dq1 * dq1 + g12)
+
+    def potential(self, q1: float, q2: float) -> float:
+        return self.a4 * math.cos(q1) - self.a5 * math.cos(q1 + q2)
+
+    def inertia(self, q: np.ndarray) -> np.ndarray:
+        c2 = np.cos(q[1])
+        return np.array([[self.a1 + self.a2 - 2 * self.a3 * c2, self.a2 - self.a3 * c2],
+                         [self.a2 - self.a3 * c2, self.a2]])
+
+    def bias(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        s1, s2, s12 = np.sin(q[0]), np.sin(q[1]), np.sin(q[0] + q[1])
+        c = np.array([2 * self.a3 * dq[0] * dq[1] * s2 + self.a3 * dq[1] ** 2 * s2,
+                      -self.a3 * dq[0] ** 2 * s2])
+        g = np.array([-self.a4 * s1 + self.a5 * s12, self.a5 * s12])
+        return c + g
+
+    def det_inertia(self, q2):
+        return self.a1 * self.a2 - self.a3 ** 2 * np.cos(q2) ** 2
+
+
+class Planar(Model):
+    """Planar class-II arm (eq. 37): q = (q_a, q_u), torque on q_a, G = 0."""
+
+    name = 'planar'
+    n_params = 3
+    actuated = 0
+    passive = 1
+
+    def _set_constants(self) -> None:
+        self.a1, self.a2, self.a3 = self.params
+
+    def inertia_terms(self, q2: float) -> tuple[float, float, float]:
+        a2c = self.a2 * math.cos(q2)
+        return (self.a1 + 2.0 * a2c, self.a3 + a2c, self.a3)
+
+    def bias_terms(self, q1: float, q2: float, dq1: float,
+                   dq2: float) -> tuple[float, float]:
+        a2s = self.a2 * math.sin(q2)
+        return (-a2s * dq2 * (2.0 * dq1 + dq2), a2s * dq1 * dq1)
+
+    def potential(self, q1: float, q2: float) -> float:
+        return 0.0
+
+    def inertia(self, q: np.ndarray) -> np.ndarray:
+        c = np.cos(q[1])
+        return np.array([[self.a1 + 2 * self.a2 * c, self.a3 + self.a2 * c],
+                         [self.a3 + self.a2 * c, self.a3]])
+
+    def bias(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        s = np.sin(q[1])
+        return np.array([-self.a2 * s * (2 * dq[0] * dq[1] + dq[1] ** 2),
+                         self.a2 * s * dq[0] ** 2])
+
+    def det_inertia(self, q2):
+        c = np.cos(q2)
+        return (self.a1 + 2 * self.a2 * c) * self.a3 - (self.a3 + self.a2 * c) ** 2
+
+
+ACROBOT_DEFAULT = (0.0043, 0.00506, 0.00338, 0.0493, 0.0379)
+"""Eq. 32 with the corrected a3 = 0.00338 (spec section 1)."""
+
+ACROBOT_PRINTED = (0.0043, 0.00506, 0.0338, 0.0493, 0.0379)
+"""Eq. 32 as printed: unphysical, refused unless explicitly allowed."""
+
+PLANAR_DEFAULT = (0.05653, 0.01081, 0.01341)
+
+DEFAULTS = {'acrobot': ACROBOT_DEFAULT, 'planar': PLANAR_DEFAULT}
+MODELS: dict[str, type[Model]] = {'acrobot': Acrobot, 'planar': Planar}
+
+
+def _label(name: str, params: tuple[float, ...]) -> str:
+    if name == 'acrobot' and params == ACROBOT_PRINTED:
+        return 'acrobot (printed eq. 32, a3 = 0.0338)'
+    if params == DEFAULTS[name]:
+        return f'{name} (default)'
+    return f'{name} {params}'
+
+
+def make_model(name: str, params: tuple[float, ...] | list[float] | None = None,
+               *, allow_unphysical: bool = False,
+               physical: PhysicalParams | None = None) -> Model:
+    """Build a model by name from lumped or physical parameters.
+
+    An empty parameter list means the model's default set.
+    """
+    try:
+        cls = MODELS[name]
+    except KeyError:
+        raise ValueError(f'unknown model {name!r}; choose one of {sorted(MODELS)}') from None
+    if physical is not None:
+        params = physical.acrobot() if name == 'acrobot' else physical.planar()
+    if params is not None and len(params) == 0:
+        params = None
+    return cls(params, allow_unphysical=allow_unphysical)

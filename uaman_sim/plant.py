@@ -1,0 +1,80 @@
+"""The simulated plant: a model, friction, an integrator and a state.
+
+The same object steps the offline simulator and the plant node.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from uaman_sim.integrators import INTEGRATORS, State
+from uaman_sim.model import Model
+
+__all__ = ['Plant']
+
+
+class Plant:
+    """M q'' + h + F q' = B u (eq. 1 plus viscous friction F = diag(friction)).
+
+    Args:
+        model: the arm model.
+        integrator: 'euler' or 'rk4'.
+        dt: fixed step (s).
+        friction: viscous coefficients per joint (N m s/rad), plant only.
+        state: initial (q1, q2, q1', q2').
+    """
+
+    def __init__(self, model: Model, *, integrator: str = 'euler', dt: float = 1e-3,
+                 friction: Sequence[float] = (0.0, 0.0),
+                 state: Sequence[float] = (0.0, 0.0, 0.0, 0.0)) -> None:
+        if integrator not in INTEGRATORS:
+            raise ValueError(f'unknown integrator {integrator!r}; choose one of {sorted(INTEGRATORS)}')
+        if not (dt > 0.0 and math.isfinite(dt)):
+            raise ValueError(f'dt must be a positive finite step in s, got {dt}')
+        if len(friction) != 2 or not all(math.isfinite(b) and b >= 0.0 for b in friction):
+            raise ValueError(f'friction must be two non-negative coefficients, got {list(friction)}')
+        if len(state) != 4 or not all(math.isfinite(v) for v in state):
+            raise ValueError(f'state must be four finite numbers (q1, q2, dq1, dq2), got {list(state)}')
+        self.model = model
+        self.integrator = integrator
+        self.dt = float(dt)
+        self.friction = (float(friction[0]), float(friction[1]))
+        self._step = INTEGRATORS[integrator]
+        self.state: State = tuple(float(v) for v in state)  # type: ignore[assignment]
+        self.steps = 0
+
+    def derivative(self, q1: float, q2: float, dq1: float, dq2: float,
+                   u: float) -> State:
+        """x' = (q', q'') for the torque u on the actuated joint (N m)."""
+        tau1 = -self.friction[0] * dq1
+        tau2 = -self.friction[1] * dq2
+        if self.model.actuated == 0:
+            tau1 += u
+        else:
+            tau2 += u
+        dd1, dd2 = self.model.accel(q1, q2, dq1, dq2, tau1, tau2)
+        return (dq1, dq2, dd1, dd2)
+
+    def derivative_matrix(self, x: np.ndarray, u: float) -> np.ndarray:
+        """Matrix form of ``derivative``, shape (4,)."""
+        q, dq = x[:2], x[2:]
+        tau = self.model.B * u - np.asarray(self.friction) * dq
+        return np.concatenate([dq, self.model.accel_matrix(q, dq, tau)])
+
+    def step(self, u: float) -> State:
+        """Advance one step with u held constant; returns the new state."""
+        self.state = self._step(self.derivative, self.state, u, self.dt)
+        self.steps += 1
+        return self.state
+
+    def energy(self) -> float:
+        """Mechanical energy of the current state (J)."""
+        x = self.state
+        return self.model.energy(np.array(x[:2]), np.array(x[2:]))
+
+    @property
+    def finite(self) -> bool:
+        return all(math.isfinite(v) for v in self.state)
