@@ -1,0 +1,39 @@
+import math
+
+import numpy as np
+import pytest
+
+from uaman_sim import make_model
+
+
+@pytest.fixture(scope='session')
+def acrobot():
+    return make_model('acrobot')
+
+
+@pytest.fixture(scope='session')
+def planar():
+    return make_model('planar')
+
+
+def random_states(seed: int, n: int):
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(-math.pi, math.pi, (n, 2))
+    dq = rng.uniform(-3.0, 3.0, (n, 2))
+    return q, dq
+
+
+def assert_printed(actual, printed):
+    """Assert actual equals the spec's printed values to relative 1e-9, or to
+    the printed digits where those carry less precision (half a unit in the
+    last printed place)."""
+    from decimal import Decimal
+
+    actual = np.ravel(np.asarray(actual, dtype=float))
+    printed = list(np.ravel(np.asarray(printed, dtype=object)))
+    assert len(actual) == len(printed)
+    for a, p in zip(actual, printed):
+        d = Decimal(str(p))
+        half_ulp = 0.5 * 10.0 ** d.as_tuple().exponent
+        tol = max(1e-9 * abs(float(d)), half_ulp * (1 + 1e-9))
+        assert abs(a - float(d)) <= tol, f'{a!r} != printed {p} (tolerance {tol:.1e})'

@@ -1,0 +1,71 @@
+import math
+from pathlib import Path
+
+import pytest
+import yaml
+
+from uaman_tools.config import ConfigError, load_config, resolve
+
+CONFIG = Path(__file__).resolve().parents[1] / 'config'
+
+
+@pytest.mark.parametrize('path', sorted(CONFIG.glob('*.yaml')), ids=lambda p: p.name)
+def test_shipped_configs_load(path):
+    cfg = load_config(path)
+    assert cfg.plant['model'] == cfg.controller['model'] == cfg.trajectory['model']
+
+
+def test_paper_studies_as_the_paper_gives_them():
+    a = load_config(CONFIG / 'acrobot.yaml')
+    assert (a.controller['gamma'], a.controller['alpha'], a.controller['eta']) == (30.0, 15.0, 1.0)
+    ref0 = (0.3, math.pi - 0.6)
+    drift = [a.plant['initial_position'][i] - ref0[i] for i in range(2)]
+    assert drift == pytest.approx([0.2, 0.4])
+    p = load_config(CONFIG / 'planar.yaml')
+    assert (p.controller['gamma'], p.controller['alpha']) == (7.0, 25.0)
+    assert p.plant['friction'] == [0.005, 0.005]
+    assert p.run['duration'] == 10.0
+
+
+def _write(tmp_path, data):
+    f = tmp_path / 'c.yaml'
+    f.write_text(yaml.safe_dump(data))
+    return f
+
+
+@pytest.mark.parametrize('data,match', [
+    ({'controler': {'ros__parameters': {}}}, "unknown section 'controler'"),
+    ({'controller': {'ros__parameters': {'gama': 3.0}}}, "controller: unknown parameter 'gama'"),
+    ({'controller': {'ros__parameters': {'gamma': -3.0}}}, 'gamma = -3.0 is outside'),
+    ({'controller': {'ros__parameters': {'gamma': 'big'}}}, 'gamma must be a floating-point'),
+    ({'plant': {'ros__parameters': {'integrator': 'leapfrog'}}}, "integrator = 'leapfrog'"),
+    ({'plant': {'ros__parameters': {'friction': [0.1]}}}, 'friction must hold 2'),
+    ({'/**': {'ros__parameters': {'model_parameters': [0.0043, 0.00506, 0.0338, 0.0493, 0.0379]}}},
+     'Property 1'),
+    ({'plant': {'gamma': 1.0}}, 'ros__parameters'),
+])
+def test_invalid_config_refused_with_file_and_key(tmp_path, data, match):
+    f = _write(tmp_path, data)
+    with pytest.raises(ConfigError, match=match) as info:
+        load_config(f)
+    assert str(f) in str(info.value)
+
+
+def test_unphysical_allowed_when_asked(tmp_path):
+    f = _write(tmp_path, {'/**': {'ros__parameters': {
+        'model_parameters': [0.0043, 0.00506, 0.0338, 0.0493, 0.0379], 'allow_unphysical': True}}})
+    assert load_config(f).model().a3 == 0.0338
+
+
+def test_not_yaml(tmp_path):
+    f = tmp_path / 'bad.yaml'
+    f.write_text('plant: [unclosed\n')
+    with pytest.raises(ConfigError, match='not valid YAML'):
+        load_config(f)
+
+
+def test_overrides_are_validated():
+    cfg = resolve({})
+    assert cfg.with_overrides('controller', eta=2.0).controller['eta'] == 2.0
+    with pytest.raises(ValueError, match='eta'):
+        cfg.with_overrides('controller', eta=-1.0)

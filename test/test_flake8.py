@@ -1,0 +1,19 @@
+"""Style check, as ament_flake8 does in a ROS workspace (config in setup.cfg)."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.linter
+def test_flake8():
+    pytest.importorskip('flake8')
+    dirs = ['uaman_sim', 'uaman_traj', 'uaman_control', 'uaman_tools', 'test', 'bench', 'launch',
+            'setup.py']
+    res = subprocess.run([sys.executable, '-m', 'flake8', *[d for d in dirs if (ROOT / d).exists()]],
+                         cwd=ROOT, capture_output=True, text=True)
+    assert res.returncode == 0, res.stdout + res.stderr

@@ -1,0 +1,118 @@
+"""The ``uaman`` command: simulate, plan."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+__all__ = ['main']
+
+
+def _print_table(rows: list[dict]) -> None:
+    cols = [('label', 'run', '{}'), ('max_abs_error_after_0_5s', 'max|e| t>0.5 s (rad)', None),
+            ('settling_time_0_01', 'settle 0.01 (s)', '{:.3f}'),
+            ('diverged', 'diverged', '{}'), ('peak_torque', 'peak |u| (N m)', '{:.3f}'),
+            ('switches_per_second', 'switches/s', '{:.0f}')]
+
+    def cell(r, key, fmt):
+        v = r.get(key)
+        if v is None:
+            return '-'
+        if isinstance(v, list):
+            return ' / '.join('-' if x is None else f'{x:.4f}' for x in v)
+        if key == 'diverged' and v:
+            return f"yes, t = {r['divergence_time']:.3f} s"
+        return fmt.format(v)
+    table = [[c[1] for c in cols]] + [[cell(r, c[0], c[2]) for c in cols] for r in rows]
+    widths = [max(len(row[i]) for row in table) for i in range(len(cols))]
+    for n, row in enumerate(table):
+        print('  '.join(v.ljust(w) for v, w in zip(row, widths)))
+        if n == 0:
+            print('  '.join('-' * w for w in widths))
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from uaman_tools.config import load_config
+    from uaman_tools.figures import plot_traces
+    from uaman_tools.metrics import metrics
+    from uaman_tools.simulate import simulate
+
+    cfg = load_config(args.config)
+    if args.integrator:
+        cfg = cfg.with_overrides('plant', integrator=args.integrator)
+    duration = args.duration if args.duration is not None else cfg.run['duration']
+    tr = simulate(cfg, duration=duration, label=Path(args.config).stem)
+    m = metrics(tr)
+    m['config'] = str(args.config)
+    m['parameters'] = cfg.as_dict()
+    m['reference'] = cfg.make_reference().info
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / 'metrics.json').write_text(json.dumps(m, indent=2, default=float) + '\n')
+    files = plot_traces([tr], out, model=cfg.plant['model'])
+    _print_table([m])
+    if tr.diverged:
+        print(f'diverged at t = {tr.divergence_time:.3f} s ({tr.divergence_reason}); '
+              'the run ended there')
+    print(f'wrote {out / "metrics.json"} and {", ".join(f.name for f in files)}')
+    return 0
+
+
+def cmd_plan(args: argparse.Namespace) -> int:
+    from uaman_sim.model import make_model
+    from uaman_traj.transfer import plan_transfer
+
+    model = make_model('planar', args.parameters or None)
+    plan = plan_transfer(model, start=tuple(args.start), goal=tuple(args.goal), t0=args.t0,
+                         tf=args.tf, tm=args.tm)
+    tr = plan.transfer
+    out = {'start': list(tr.start), 'goal': list(tr.goal), 't0': tr.t0, 'tf': tr.tf,
+           'tm': tr.t_m, 'alpha1': tr.alpha[0], 'alpha2': tr.alpha[1],
+           'end_residual': {'q_u(tf) - q_uf': plan.residual[0], "q_u'(tf)": plan.residual[1]},
+           'actuated_end_error': {'q_a(t0) - q_a0': plan.actuated_end_error[0],
+                                  'q_a(tf) - q_af': plan.actuated_end_error[1]}}
+    if args.json:
+        print(json.dumps(out, indent=2))
+    else:
+        print(f"alpha1 = {tr.alpha[0]:.6f}, alpha2 = {tr.alpha[1]:.6f}; end residual "
+              f"q_u {plan.residual[0]:.2e} rad, q_u' {plan.residual[1]:.2e} rad/s")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog='uaman', description=__doc__)
+    sub = ap.add_subparsers(dest='command', required=True)
+
+    p = sub.add_parser('simulate', help='offline closed-loop run of a config file')
+    p.add_argument('config', help='config YAML (a ROS 2 parameter file), e.g. config/acrobot.yaml')
+    p.add_argument('--out', required=True, help='directory for metrics.json and figures')
+    p.add_argument('--duration', type=float, help='override the run duration (s)')
+    p.add_argument('--integrator', choices=('euler', 'rk4'), help="override the plant's integrator")
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser('plan', help='solve alpha1, alpha2 of a class-II transfer (eqs. 38-41)')
+    p.add_argument('--start', type=float, nargs=2, required=True, metavar=('QA0', 'QU0'))
+    p.add_argument('--goal', type=float, nargs=2, required=True, metavar=('QAF', 'QUF'))
+    p.add_argument('--t0', type=float, required=True)
+    p.add_argument('--tf', type=float, required=True)
+    p.add_argument('--tm', type=float, default=None, help='step centre (s); default the midpoint')
+    p.add_argument('--parameters', type=float, nargs=3, metavar=('A1', 'A2', 'A3'),
+                   help='planar model parameters; default eq. 37')
+    p.add_argument('--json', action='store_true', help='print JSON')
+    p.set_defaults(func=cmd_plan)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ValueError, RuntimeError) as exc:
+        print(f'uaman {args.command}: error: {exc}', file=sys.stderr)
+        return 2
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,148 @@
+"""Config files: ROS 2 parameter files shared by offline runs and the nodes.
+
+A config holds one ``ros__parameters`` section per node (plant, trajectory,
+controller), an optional ``/**`` section for the keys every node shares
+(model, model_parameters, allow_unphysical, dt) and a ``run`` section
+(duration). The same file is passed to the nodes with
+``--ros-args --params-file``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from uaman_control import make_law
+from uaman_control.law import Law
+from uaman_sim.model import Model, make_model
+from uaman_sim.plant import Plant
+from uaman_tools.params import NODES, SHARED, ParamError, check_value
+from uaman_traj.build import make_reference
+from uaman_traj.reference import Reference
+
+__all__ = ['Config', 'ConfigError', 'load_config']
+
+SECTIONS = ('/**', 'plant', 'trajectory', 'controller', 'run')
+
+
+class ConfigError(ValueError):
+    """A config file is refused; the message names the file and the key."""
+
+
+@dataclass
+class Config:
+    """Resolved parameters of every node, defaults filled in."""
+
+    plant: dict[str, Any]
+    trajectory: dict[str, Any]
+    controller: dict[str, Any]
+    run: dict[str, Any]
+    source: str = '<defaults>'
+    _cache: dict = field(default_factory=dict, repr=False)
+
+    def model(self, node: str = 'plant') -> Model:
+        p = getattr(self, node)
+        return make_model(p['model'], p['model_parameters'] or None,
+                          allow_unphysical=p['allow_unphysical'])
+
+    def make_plant(self) -> Plant:
+        p = self.plant
+        return Plant(self.model('plant'), integrator=p['integrator'], dt=p['dt'],
+                     friction=p['friction'],
+                     state=list(p['initial_position']) + list(p['initial_velocity']))
+
+    def make_reference(self) -> Reference:
+        if 'reference' not in self._cache:
+            p = self.trajectory
+            self._cache['reference'] = make_reference(
+                self.model('trajectory'), kind=p['kind'], dt=p['dt'],
+                duration=self.run['duration'] + 1.0, q1_0=p['q1_0'], phi=p['phi'],
+                waypoints=p['waypoints'], times=p['times'])
+        return self._cache['reference']
+
+    def make_law(self, reference: Reference | None = None) -> Law:
+        p = dict(self.controller)
+        law = p.pop('law')
+        for k in [s.name for s in SHARED]:
+            p.pop(k)
+        keys = {'paper': ('gamma', 'alpha', 'eta', 'torque_limit', 'boundary_layer')}[law]
+        return make_law(self.model('controller'), reference or self.make_reference(), law=law,
+                        **{k: p[k] for k in keys})
+
+    def as_dict(self) -> dict[str, dict[str, Any]]:
+        return {'plant': self.plant, 'trajectory': self.trajectory,
+                'controller': self.controller, 'run': self.run}
+
+    def with_overrides(self, node: str, **values: Any) -> 'Config':
+        """A copy with some parameters of one node changed (validated)."""
+        sections = {k: dict(v) for k, v in self.as_dict().items()}
+        table = {p.name: p for p in NODES[node]}
+        for key, value in values.items():
+            if key not in table:
+                raise ConfigError(f'{node} has no parameter {key!r}')
+            sections[node][key] = check_value(table[key], value)
+        return Config(**sections, source=self.source)
+
+
+def resolve(raw: dict[str, Any], source: str = '<dict>') -> Config:
+    """Validate a parsed parameter file and fill in defaults."""
+    if not isinstance(raw, dict):
+        raise ConfigError(f'{source}: a config file is a mapping of node names to '
+                          '{ros__parameters: ...}')
+    for key in raw:
+        if key not in SECTIONS:
+            raise ConfigError(f'{source}: unknown section {key!r}; expected {list(SECTIONS)}')
+    sections: dict[str, dict[str, Any]] = {}
+    for name, body in raw.items():
+        if not isinstance(body, dict) or set(body) != {'ros__parameters'} or not isinstance(
+                body['ros__parameters'], dict):
+            raise ConfigError(f'{source}: section {name!r} must hold exactly one mapping '
+                              '"ros__parameters"')
+        sections[name] = body['ros__parameters']
+    shared_table = {p.name: p for p in SHARED}
+    shared = sections.get('/**', {})
+    for key in shared:
+        if key not in shared_table:
+            raise ConfigError(f'{source}: /**: unknown parameter {key!r}; the shared keys are '
+                              f'{sorted(shared_table)}')
+    out: dict[str, dict[str, Any]] = {}
+    for node, table in NODES.items():
+        given = dict(shared) if node != 'run' else {}
+        given.update(sections.get(node, {}))
+        params = {p.name: p for p in table}
+        values: dict[str, Any] = {}
+        for key, value in given.items():
+            if key not in params:
+                raise ConfigError(f'{source}: {node}: unknown parameter {key!r}; known: '
+                                  f'{sorted(params)}')
+            try:
+                values[key] = check_value(params[key], value)
+            except ParamError as exc:
+                raise ConfigError(f'{source}: {node}: {exc}') from None
+        for p in table:
+            values.setdefault(p.name, p.default)
+        out[node] = values
+    cfg = Config(**out, source=source)
+    for node in ('plant', 'trajectory', 'controller'):
+        try:
+            cfg.model(node)
+        except ValueError as exc:
+            raise ConfigError(f'{source}: {node}: {exc}') from None
+    return cfg
+
+
+def load_config(path: str | Path) -> Config:
+    """Read and validate a config file; errors name the file and the key."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f'{path}: cannot read the config: {exc.strerror}') from None
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f'{path}: not valid YAML: {exc}') from None
+    return resolve(raw or {}, str(path))

@@ -1,0 +1,141 @@
+"""The parameters of every node: one table for config files and ROS.
+
+Each node declares its ROS parameters from this table (with descriptors), and
+``uaman simulate`` validates config files against it, so configuration keys
+and ROS parameter names are the same words.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+__all__ = ['NODES', 'SHARED', 'Param', 'ParamError', 'check_value']
+
+
+class ParamError(ValueError):
+    """A parameter value is refused; the message says which and why."""
+
+
+@dataclass(frozen=True)
+class Param:
+    name: str
+    default: Any
+    description: str
+    range: tuple[float, float] | None = None
+    choices: tuple[str, ...] | None = None
+    read_only: bool = False
+    length: int | None = None  # fixed length of an array parameter
+
+    @property
+    def kind(self) -> type:
+        d = self.default
+        if isinstance(d, bool):
+            return bool
+        if isinstance(d, float):
+            return float
+        if isinstance(d, int):
+            return int
+        if isinstance(d, str):
+            return str
+        return list
+
+
+def check_value(p: Param, value: Any) -> Any:
+    """Return value converted to the parameter's type, or raise ParamError."""
+    kind = p.kind
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ParamError(f'{p.name} must be a floating-point number, got {value!r}')
+        value = float(value)
+        if not math.isfinite(value):
+            raise ParamError(f'{p.name} must be finite, got {value!r}')
+        if p.range and not p.range[0] <= value <= p.range[1]:
+            raise ParamError(f'{p.name} = {value} is outside its range [{p.range[0]}, {p.range[1]}]')
+        return value
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise ParamError(f'{p.name} must be true or false, got {value!r}')
+        return value
+    if kind is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ParamError(f'{p.name} must be an integer, got {value!r}')
+        if p.range and not p.range[0] <= value <= p.range[1]:
+            raise ParamError(f'{p.name} = {value} is outside its range [{p.range[0]}, {p.range[1]}]')
+        return value
+    if kind is str:
+        if not isinstance(value, str):
+            raise ParamError(f'{p.name} must be a string, got {value!r}')
+        if p.choices and value not in p.choices:
+            raise ParamError(f'{p.name} = {value!r} is not one of {list(p.choices)}')
+        return value
+    # arrays of floats
+    if not isinstance(value, (list, tuple)) or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+        raise ParamError(f'{p.name} must be a list of numbers, got {value!r}')
+    out = [float(v) for v in value]
+    if not all(math.isfinite(v) for v in out):
+        raise ParamError(f'{p.name} must hold finite numbers, got {value!r}')
+    if p.length is not None and len(out) != p.length:
+        raise ParamError(f'{p.name} must hold {p.length} numbers, got {len(out)}')
+    if p.range and not all(p.range[0] <= v <= p.range[1] for v in out):
+        raise ParamError(f'{p.name} = {out} has entries outside [{p.range[0]}, {p.range[1]}]')
+    return out
+
+
+_BIG = 1.0e4
+
+SHARED = (
+    Param('model', 'acrobot', 'arm model: acrobot (class I, eq. 31) or planar (class II, eq. 37)',
+          choices=('acrobot', 'planar'), read_only=True),
+    Param('model_parameters', [], 'lumped parameters a1.. of the model (kg m^2, N m); empty: the '
+          'default set (Acrobot with the corrected a3 = 0.00338)', read_only=True),
+    Param('allow_unphysical', False, 'accept parameters whose inertia matrix is not positive '
+          'definite (Property 1), such as the printed Acrobot a3 = 0.0338', read_only=True),
+    Param('dt', 0.001, 'control and integration period (s)', range=(1e-5, 0.1), read_only=True),
+)
+
+PLANT = (
+    Param('integrator', 'euler', 'fixed-step integrator: euler or rk4', choices=('euler', 'rk4'),
+          read_only=True),
+    Param('friction', [0.0, 0.0], 'viscous friction per joint, plant only (N m s/rad)',
+          range=(0.0, 10.0), length=2, read_only=True),
+    Param('initial_position', [0.5, math.pi - 0.2], 'initial joint angles q(0) (rad)',
+          length=2, read_only=True),
+    Param('initial_velocity', [0.0, 0.0], "initial joint velocities q'(0) (rad/s)",
+          length=2, read_only=True),
+)
+
+TRAJECTORY = (
+    Param('kind', 'acrobot_orbit', 'reference: acrobot_orbit (eqs. 33-36) or transfers '
+          '(eqs. 38-41)', choices=('acrobot_orbit', 'transfers'), read_only=True),
+    Param('q1_0', 0.3, 'acrobot_orbit: q_r1(0), at rest (rad)', range=(-3.0, 3.0), read_only=True),
+    Param('phi', math.pi, 'acrobot_orbit: virtual constraint y = 2 q1 + q2 - phi (rad)',
+          range=(-10.0, 10.0), read_only=True),
+    Param('waypoints', [-math.pi / 6, math.pi / 6, 0.0, 0.0, 0.0, math.pi / 2],
+          'transfers: static configurations as flat (q_a, q_u) pairs (rad)', read_only=True),
+    Param('times', [0.0, 5.0, 10.0], 'transfers: time of each waypoint (s)', read_only=True),
+)
+
+CONTROLLER = (
+    Param('law', 'paper', 'control law', choices=('paper',)),
+    Param('gamma', 30.0, 'paper law: error gain gamma in s = e\' + gamma e (1/s)', range=(0.0, _BIG)),
+    Param('alpha', 15.0, 'paper law: surface gain alpha (1/s)', range=(0.0, _BIG)),
+    Param('eta', 1.0, 'paper law: switching gain eta (rad/s^2)', range=(0.0, _BIG)),
+    Param('torque_limit', 0.0, 'saturate the torque to +-limit (N m); 0: no limit',
+          range=(0.0, _BIG)),
+    Param('boundary_layer', 0.0, 'paper law: epsilon of sat(z / epsilon) instead of z / |z|; '
+          '0: the paper\'s discontinuous law', range=(0.0, _BIG)),
+)
+
+RUN = (
+    Param('duration', 10.0, 'length of the run (s)', range=(0.0, 3600.0)),
+)
+
+NODES: dict[str, tuple[Param, ...]] = {
+    'plant': SHARED + PLANT,
+    'trajectory': SHARED + TRAJECTORY,
+    'controller': SHARED + CONTROLLER,
+    'run': RUN,
+}

@@ -1,0 +1,74 @@
+"""The offline closed loop: plant, reference and law stepped exactly as the nodes do.
+
+Per control step k: read the plant's state x_k, look up reference sample k,
+compute u_k = law(k, x_k, r_k), step the plant with u_k held for dt.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from uaman_control.law import Law
+from uaman_sim.plant import Plant
+from uaman_tools.config import Config
+from uaman_tools.trace import Trace
+from uaman_traj.reference import Reference
+
+__all__ = ['DIVERGENCE_ERROR', 'closed_loop', 'simulate']
+
+DIVERGENCE_ERROR = 1.0
+"""A run has diverged once any joint's |error| exceeds this (rad)."""
+
+
+def closed_loop(plant: Plant, reference: Reference, law: Law, *, steps: int,
+                label: str = 'run', bound: float = DIVERGENCE_ERROR) -> Trace:
+    """Run ``steps`` control steps; stops early and says so when the run diverges."""
+    xs: list = []
+    rs: list = []
+    us: list = []
+    sw: list = []
+    isfinite = math.isfinite
+    diverged_at = None
+    reason = ''
+    k = 0
+    for k in range(steps + 1):
+        x = plant.state
+        r = reference.sample(k)
+        if not (isfinite(x[0]) and isfinite(x[1]) and isfinite(x[2]) and isfinite(x[3])):
+            diverged_at, reason = k, 'non-finite state'
+        elif abs(x[0] - r[0]) > bound or abs(x[1] - r[1]) > bound:
+            diverged_at, reason = k, f'|error| > {bound} rad'
+        xs.append(x)
+        rs.append(r[:6])
+        if diverged_at is not None or k == steps:
+            us.append(math.nan)
+            sw.append(math.nan)
+            break
+        u = law.torque(k, x, r)
+        if not isfinite(u):
+            diverged_at, reason = k, 'non-finite torque'
+            us.append(math.nan)
+            sw.append(math.nan)
+            break
+        us.append(u)
+        sw.append(law.switch_torque)
+        plant.step(u)
+    n = len(xs)
+    t = np.arange(n) * plant.dt
+    return Trace(t=t, x=np.array(xs), r=np.array(rs), u=np.array(us), switch=np.array(sw),
+                 diverged=diverged_at is not None,
+                 divergence_time=None if diverged_at is None else float(t[diverged_at]),
+                 divergence_reason=reason, label=label)
+
+
+def simulate(cfg: Config, *, duration: float | None = None, label: str | None = None) -> Trace:
+    """Offline run of a config: the same plant, reference and law as the nodes."""
+    duration = cfg.run['duration'] if duration is None else duration
+    plant = cfg.make_plant()
+    reference = cfg.make_reference()
+    law = cfg.make_law(reference)
+    steps = int(round(duration / plant.dt))
+    return closed_loop(plant, reference, law, steps=steps,
+                       label=label or f"{cfg.controller['law']} ({cfg.plant['integrator']})")
