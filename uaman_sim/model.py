@@ -141,6 +141,14 @@ class Model:
         """h(q, q') = C(q, q') q' + G(q), shape (2,) (N m)."""
         raise NotImplementedError
 
+    def inertia_derivative(self, q: np.ndarray) -> np.ndarray:
+        """dM/dq2, shape (2, 2) (kg m^2 / rad); M depends on q2 only, so dM/dq1 = 0."""
+        raise NotImplementedError
+
+    def bias_jacobians(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(dh/dq, dh/dq') of h(q, q') = C q' + G, each shape (2, 2), entry [i, j] = dh_i/d(.)_j."""
+        raise NotImplementedError
+
     def accel_matrix(self, q: np.ndarray, dq: np.ndarray,
                      tau: np.ndarray) -> np.ndarray:
         """q'' from eq. 1 by a linear solve, shape (2,)."""
@@ -226,6 +234,21 @@ class Acrobot(Model):
         g = np.array([-self.a4 * s1 + self.a5 * s12, self.a5 * s12])
         return c + g
 
+    def inertia_derivative(self, q: np.ndarray) -> np.ndarray:
+        s2 = self.a3 * np.sin(q[1])
+        return np.array([[2.0 * s2, s2], [s2, 0.0]])
+
+    def bias_jacobians(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        a3, a4, a5 = self.a3, self.a4, self.a5
+        s2, c2 = np.sin(q[1]), np.cos(q[1])
+        c12 = a5 * np.cos(q[0] + q[1])
+        w = dq[1] * (2.0 * dq[0] + dq[1])
+        dh_dq = np.array([[-a4 * np.cos(q[0]) + c12, a3 * c2 * w + c12],
+                          [c12, -a3 * c2 * dq[0] ** 2 + c12]])
+        dh_ddq = np.array([[2.0 * a3 * s2 * dq[1], 2.0 * a3 * s2 * (dq[0] + dq[1])],
+                           [-2.0 * a3 * s2 * dq[0], 0.0]])
+        return dh_dq, dh_ddq
+
     def det_inertia(self, q2):
         return self.a1 * self.a2 - self.a3 ** 2 * np.cos(q2) ** 2
 
@@ -262,6 +285,19 @@ class Planar(Model):
         s = np.sin(q[1])
         return np.array([-self.a2 * s * (2 * dq[0] * dq[1] + dq[1] ** 2),
                          self.a2 * s * dq[0] ** 2])
+
+    def inertia_derivative(self, q: np.ndarray) -> np.ndarray:
+        s = self.a2 * np.sin(q[1])
+        return np.array([[-2.0 * s, -s], [-s, 0.0]])
+
+    def bias_jacobians(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        a2 = self.a2
+        s, c = np.sin(q[1]), np.cos(q[1])
+        dh_dq = np.array([[0.0, -a2 * c * dq[1] * (2.0 * dq[0] + dq[1])],
+                          [0.0, a2 * c * dq[0] ** 2]])
+        dh_ddq = np.array([[-2.0 * a2 * s * dq[1], -2.0 * a2 * s * (dq[0] + dq[1])],
+                           [2.0 * a2 * s * dq[0], 0.0]])
+        return dh_dq, dh_ddq
 
     def det_inertia(self, q2):
         c = np.cos(q2)
