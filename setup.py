@@ -28,6 +28,9 @@ setup(
     entry_points={
         'console_scripts': [
             'uaman = uaman_tools.cli:main',
+            'plant = uaman_sim.plant_node:main',
+            'trajectory = uaman_traj.trajectory_node:main',
+            'controller = uaman_control.controller_node:main',
         ],
     },
 )

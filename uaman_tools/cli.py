@@ -81,6 +81,34 @@ def cmd_plan(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_run(args: argparse.Namespace) -> int:
+    import time
+
+    from uaman_tools.config import load_config
+    from uaman_tools.runner import run
+
+    cfg = load_config(args.config)
+    out = Path(args.out) if args.out else Path('runs') / f"{Path(args.config).stem}-{time.strftime('%Y%m%d-%H%M%S')}"
+    rep = run(cfg, out=out, mode=args.mode, duration=args.duration, composed=args.composed,
+              domain=args.domain, discovery=args.discovery)
+    s = rep.stats
+    if s:
+        print(f"plant: {s['steps']} steps, {s['sim_time_s']:.3f} s simulated in {s['wall_time_s']:.3f} s "
+              f"wall (real-time factor {s['real_time_factor'] or 0:.3f}), late steps {s['late_steps']}")
+        lat = s.get('state_to_torque_latency_ms')
+        if lat:
+            print(f"state-to-torque latency p50 {lat['p50']:.3f} ms, p99 {lat['p99']:.3f} ms")
+    cpu = dict(rep.cpu_percent)
+    if s.get('cpu_percent') is not None and not args.composed:
+        cpu['plant'] = s['cpu_percent']
+    if cpu:
+        print('CPU: ' + ', '.join(f'{n} {c:.0f} %' for n, c in cpu.items()))
+    for m in rep.messages:
+        print(m)
+    print(('run ok' if rep.ok else f"run FAILED: {', '.join(rep.failed)}") + f'; logs and run.json in {out}')
+    return 0 if rep.ok else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog='uaman', description=__doc__)
     sub = ap.add_subparsers(dest='command', required=True)
@@ -91,6 +119,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--duration', type=float, help='override the run duration (s)')
     p.add_argument('--integrator', choices=('euler', 'rk4'), help="override the plant's integrator")
     p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser('run', help='run the plant, trajectory and controller nodes on a config')
+    p.add_argument('config', help='config YAML, e.g. config/acrobot.yaml')
+    p.add_argument('--mode', choices=('realtime', 'lockstep'), default='lockstep')
+    p.add_argument('--duration', type=float, help='override the run duration (s)')
+    p.add_argument('--composed', action='store_true',
+                   help='all three nodes in one process on one executor (still over topics)')
+    p.add_argument('--out', help='directory for logs and run.json; default runs/<config>-<time>')
+    p.add_argument('--domain', type=int, help='ROS_DOMAIN_ID; default a random one in 1..100')
+    p.add_argument('--discovery', default='LOCALHOST', choices=('LOCALHOST', 'SUBNET', 'OFF'),
+                   help='ROS_AUTOMATIC_DISCOVERY_RANGE (default LOCALHOST: this machine only)')
+    p.set_defaults(func=cmd_run)
 
     p = sub.add_parser('plan', help='solve alpha1, alpha2 of a class-II transfer (eqs. 38-41)')
     p.add_argument('--start', type=float, nargs=2, required=True, metavar=('QA0', 'QU0'))

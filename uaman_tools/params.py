@@ -107,6 +107,32 @@ PLANT = (
           length=2, read_only=True),
 )
 
+IMPERFECTIONS = (
+    # measurement and actuator imperfections (uaman_sim.imperfections), all off by default
+    Param('position_noise_std', 0.0, 'standard deviation of white Gaussian noise added to the '
+          'measured joint angles (rad); 0: exact positions', range=(0.0, 1.0), read_only=True),
+    Param('noise_seed', 0, 'seed of the position noise generator', range=(0, 2 ** 31 - 1),
+          read_only=True),
+    Param('velocity_filter', 0.0, 'measure velocities by differences of the measured angles '
+          'through a first-order low-pass with this cut-off (Hz); 0: exact velocities',
+          range=(0.0, 1.0e5), read_only=True),
+    Param('delay_steps', 0, 'the plant applies each torque this many control steps after it was '
+          'computed (zero torque until the first one arrives); 0: no delay', range=(0, 1000),
+          read_only=True),
+    Param('actuator_torque_limit', 0.0, 'the actuator saturates the applied torque to +-limit '
+          '(N m), whatever the controller asks; 0: no limit', range=(0.0, _BIG), read_only=True),
+)
+
+PLANT_NODE = (
+    Param('mode', 'realtime', 'clock mode: realtime (1 kHz on the wall clock, late steps still '
+          'integrated) or lockstep (publishes /clock, one step per received torque)',
+          choices=('realtime', 'lockstep'), read_only=True),
+    Param('duration', 0.0, 'stop integrating after this simulated time (s); 0: run until stopped',
+          range=(0.0, 1.0e6), read_only=True),
+    Param('stats_file', '', 'write loop statistics (JSON) here at shutdown; empty: none',
+          read_only=True),
+)
+
 TRAJECTORY = (
     Param('kind', 'acrobot_orbit', 'reference: acrobot_orbit (eqs. 33-36) or transfers '
           '(eqs. 38-41)', choices=('acrobot_orbit', 'transfers'), read_only=True),
@@ -119,7 +145,9 @@ TRAJECTORY = (
 )
 
 CONTROLLER = (
-    Param('law', 'paper', 'control law', choices=('paper',)),
+    Param('law', 'paper', 'control law: paper (eqs. 4-15), tvlqr (time-varying LQR about the '
+          'reference) or tvlqr_smc (TVLQR plus switching on s = K e)',
+          choices=('paper', 'tvlqr', 'tvlqr_smc')),
     Param('gamma', 30.0, 'paper law: error gain gamma in s = e\' + gamma e (1/s)', range=(0.0, _BIG)),
     Param('alpha', 15.0, 'paper law: surface gain alpha (1/s)', range=(0.0, _BIG)),
     Param('eta', 1.0, 'paper law: switching gain eta (rad/s^2)', range=(0.0, _BIG)),
@@ -127,15 +155,42 @@ CONTROLLER = (
           range=(0.0, _BIG)),
     Param('boundary_layer', 0.0, 'paper law: epsilon of sat(z / epsilon) instead of z / |z|; '
           '0: the paper\'s discontinuous law', range=(0.0, _BIG)),
+    Param('q_weights', [1.0, 1.0, 0.01, 0.01], 'tvlqr: state weights (q1, q2, dq1, dq2) of '
+          'Q = diag(q_weights) dt', range=(0.0, _BIG), length=4),
+    Param('r_weight', 100.0, 'tvlqr: torque weight of R = r_weight dt (> 0)', range=(1e-9, _BIG)),
+    Param('beta', 0.0, 'tvlqr: prescribed decay rate (1/s), the model scaled by exp(beta dt); '
+          'needs a stabilisable linearisation (0 for class II, which loses controllability at rest)',
+          range=(0.0, 100.0)),
+    Param('horizon_extension', 5.0, 'tvlqr: the Riccati horizon runs this long past the '
+          "reference's last sample, held (s)", range=(0.0, 600.0)),
+    Param('discretisation', 'auto', "tvlqr: discrete model, euler (I + dt A) or zoh (exact hold, "
+          "for rk4); auto: match the plant's integrator", choices=('auto', 'euler', 'zoh')),
+    Param('integral_weight', 0.0, "tvlqr: weight of the integral of the actuated joint's error "
+          '(integral action); 0: off', range=(0.0, _BIG)),
+    Param('smc_eta', 0.1, 'tvlqr_smc: switching gain eta of -eta sign(K e) (N m)', range=(0.0, _BIG)),
+    Param('smc_boundary_layer', 0.0, 'tvlqr_smc: phi of sat(K e / phi) instead of sign (N m); '
+          '0: discontinuous', range=(0.0, _BIG)),
+    Param('model_error', [], "relative errors of the controller's model parameters, "
+          'a_i (1 + model_error_i), one per parameter (the plant keeps its own); empty: none',
+          range=(-0.9, 10.0), read_only=True),
+)
+
+TRAJECTORY_NODE = (
+    Param('duration', 11.0, 'length of the sampled reference (s); after it the last sample is held',
+          range=(0.001, 1.0e6), read_only=True),
+    Param('lookahead', 500, 'samples published ahead of the plant (at most 1000, the QoS depth)',
+          range=(1, 1000), read_only=True),
 )
 
 RUN = (
     Param('duration', 10.0, 'length of the run (s)', range=(0.0, 3600.0)),
+    Param('divergence_bound', 1.0, 'a run stops as diverged once a joint\'s |error| exceeds this '
+          '(rad)', range=(0.01, 1.0e6)),
 )
 
 NODES: dict[str, tuple[Param, ...]] = {
-    'plant': SHARED + PLANT,
-    'trajectory': SHARED + TRAJECTORY,
+    'plant': SHARED + PLANT + IMPERFECTIONS + PLANT_NODE,
+    'trajectory': SHARED + TRAJECTORY + TRAJECTORY_NODE,
     'controller': SHARED + CONTROLLER,
     'run': RUN,
 }

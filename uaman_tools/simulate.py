@@ -2,6 +2,8 @@
 
 Per control step k: read the plant's state x_k, look up reference sample k,
 compute u_k = law(k, x_k, r_k), step the plant with u_k held for dt.
+Optionally (off by default) a Sensor measures x_k for the law and an
+Actuator delays and saturates u_k (uaman_sim.imperfections).
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import math
 import numpy as np
 
 from uaman_control.law import Law
+from uaman_sim.imperfections import Actuator, Sensor
 from uaman_sim.plant import Plant
 from uaman_tools.config import Config
 from uaman_tools.trace import Trace
@@ -23,8 +26,19 @@ DIVERGENCE_ERROR = 1.0
 
 
 def closed_loop(plant: Plant, reference: Reference, law: Law, *, steps: int,
-                label: str = 'run', bound: float = DIVERGENCE_ERROR) -> Trace:
-    """Run ``steps`` control steps; stops early and says so when the run diverges."""
+                label: str = 'run', bound: float = DIVERGENCE_ERROR,
+                sensor: Sensor | None = None, actuator: Actuator | None = None) -> Trace:
+    """Run ``steps`` control steps; stops early and says so when the run diverges.
+
+    With a ``sensor`` the law sees sensor.measure(x_k) instead of x_k; with an
+    ``actuator`` the plant receives actuator.apply(u_k). The trace records
+    the exact state, the applied torque and the divergence rule (|error| >
+    ``bound`` rad) on the exact state.
+    """
+    if sensor is not None:
+        sensor.reset()
+    if actuator is not None:
+        actuator.reset()
     xs: list = []
     rs: list = []
     us: list = []
@@ -46,12 +60,14 @@ def closed_loop(plant: Plant, reference: Reference, law: Law, *, steps: int,
             us.append(math.nan)
             sw.append(math.nan)
             break
-        u = law.torque(k, x, r)
+        u = law.torque(k, x if sensor is None else sensor.measure(x), r)
         if not isfinite(u):
             diverged_at, reason = k, 'non-finite torque'
             us.append(math.nan)
             sw.append(math.nan)
             break
+        if actuator is not None:
+            u = actuator.apply(u)
         us.append(u)
         sw.append(law.switch_torque)
         plant.step(u)
@@ -71,4 +87,6 @@ def simulate(cfg: Config, *, duration: float | None = None, label: str | None = 
     law = cfg.make_law(reference)
     steps = int(round(duration / plant.dt))
     return closed_loop(plant, reference, law, steps=steps,
-                       label=label or f"{cfg.controller['law']} ({cfg.plant['integrator']})")
+                       label=label or f"{cfg.controller['law']} ({cfg.plant['integrator']})",
+                       bound=cfg.run['divergence_bound'], sensor=cfg.make_sensor(),
+                       actuator=cfg.make_actuator())

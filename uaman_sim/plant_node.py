@@ -1,0 +1,230 @@
+"""The plant node: integrates the arm at 1 kHz and applies the torque it receives.
+
+Publishes ``state`` (sensor_msgs/JointState: position q, velocity q', effort =
+torque applied at each joint, stamp = simulated time t_k = k dt) and, in
+lockstep, ``/clock``. Subscribes ``torque`` (std_msgs/Float64, N m).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from collections import deque
+
+import numpy as np
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+
+from uaman_sim.model import make_model
+from uaman_sim.plant import Plant
+from uaman_tools.params import NODES
+from uaman_tools.ros_common import JOINT_NAMES, QOS_CLOCK, QOS_STREAM, joint_state, run_nodes
+from uaman_tools.ros_params import ParameterSet
+
+__all__ = ['PlantNode', 'main']
+
+
+def _percentiles(values, scale: float = 1.0) -> dict | None:
+    if not values:
+        return None
+    a = np.asarray(values) * scale
+    return {'p50': float(np.percentile(a, 50)), 'p99': float(np.percentile(a, 99)),
+            'max': float(a.max()), 'mean': float(a.mean())}
+
+
+class PlantNode(Node):
+    """Stands in for the robot; see the module docstring for topics."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('plant', **kwargs)
+        self.params = ParameterSet(self, NODES['plant'])
+        p = self.params.values
+        model = make_model(p['model'], p['model_parameters'] or None,
+                           allow_unphysical=p['allow_unphysical'])
+        self.plant = Plant(model, integrator=p['integrator'], dt=p['dt'], friction=p['friction'],
+                           state=list(p['initial_position']) + list(p['initial_velocity']))
+        self.names = JOINT_NAMES[model.name]
+        self.actuated = model.actuated
+        self.dt = p['dt']
+        self.dt_ns = int(round(p['dt'] * 1e9))
+        self.lockstep = p['mode'] == 'lockstep'
+        self.max_steps = int(round(p['duration'] / p['dt'])) if p['duration'] > 0 else None
+        self.k = 0
+        self.u = 0.0
+        self.started = False
+        self.finished = False
+        self.done = False
+        self.rejected_torques = 0
+        self.unexpected_torques = 0
+        # statistics
+        self.t_start = 0.0
+        self.torque_count = 0
+        self.last_torque_wall = None
+        self.late_steps = 0
+        self.ticks: list[float] = []
+        self.torque_ages: list[float] = []
+        self.latencies: list[float] = []
+        self._sent: deque[float] = deque()
+
+        self.state_pub = self.create_publisher(JointState, 'state', QOS_STREAM)
+        self.clock_pub = self.create_publisher(Clock, '/clock', QOS_CLOCK) if self.lockstep else None
+        self.create_subscription(Float64, 'torque', self.on_torque, QOS_STREAM)
+        self._wait_timer = self.create_timer(0.02, self._wait_for_controller)
+        self._tick_timer = None
+        self._resend_timer = None
+        self.get_logger().info(
+            f"{model.label}, {p['integrator']} at dt = {p['dt']} s, mode {p['mode']}; waiting for a "
+            'controller on the torque topic')
+
+    # -- start-up ---------------------------------------------------------------
+    def _controller_ready(self) -> bool:
+        """A node publishes torque and subscribes to state (graph, not just counts)."""
+        torque = self.resolve_topic_name('torque')
+        state = self.resolve_topic_name('state')
+        pubs = {(i.node_namespace, i.node_name) for i in self.get_publishers_info_by_topic(torque)}
+        subs = {(i.node_namespace, i.node_name) for i in self.get_subscriptions_info_by_topic(state)}
+        return bool(pubs & subs)
+
+    def _wait_for_controller(self) -> None:
+        if self.started or not self._controller_ready():
+            return
+        self._wait_timer.cancel()
+        # let the endpoints match after discovery before the first sample
+        self._wait_timer = self.create_timer(0.3, self._start)
+
+    def _start(self) -> None:
+        self._wait_timer.cancel()
+        if self.started:
+            return
+        self.started = True
+        self.t_start = time.monotonic()
+        self.cpu_start = time.process_time()
+        self.get_logger().info('controller found; starting')
+        self.publish_state()
+        if self.lockstep:
+            # state 0 may be lost if the endpoints matched late: resend it once
+            # until the first torque arrives (the controller ignores repeats)
+            self._resend_timer = self.create_timer(1.0, self._resend_first)
+        else:
+            self._tick_timer = self.create_timer(self.dt, self.on_tick)
+
+    def _resend_first(self) -> None:
+        if self.torque_count == 0 and self.k == 0:
+            self.get_logger().warn('no torque for the first state yet; sending it again')
+            self._sent.clear()
+            self.publish_state()
+        else:
+            self._resend_timer.cancel()
+
+    # -- the loop ---------------------------------------------------------------
+    def publish_state(self) -> None:
+        x = self.plant.state
+        t_ns = self.k * self.dt_ns
+        effort = [0.0, 0.0]
+        effort[self.actuated] = self.u
+        if self.clock_pub is not None:
+            c = Clock()
+            c.clock.sec, c.clock.nanosec = divmod(t_ns, 1_000_000_000)
+            self.clock_pub.publish(c)
+        self._sent.append(time.monotonic())
+        self.state_pub.publish(joint_state(self.names, t_ns, x[:2], x[2:], effort))
+
+    def _advance(self, now: float) -> None:
+        if self.last_torque_wall is not None:
+            self.torque_ages.append(now - self.last_torque_wall)
+        self.plant.step(self.u)
+        self.k += 1
+        if not self.plant.finite:
+            self.get_logger().error(f'the plant state is not finite at t = {self.k * self.dt:.3f} s; '
+                                    'stopping')
+            self.finish()
+        elif self.max_steps is not None and self.k >= self.max_steps:
+            self.finish()
+
+    def finish(self) -> None:
+        if not self.finished:
+            self.finished = True
+            if self._tick_timer is not None:
+                self._tick_timer.cancel()
+            self.get_logger().info(f'run complete: {self.k} steps, t = {self.k * self.dt:.3f} s')
+            self.done = True
+
+    def on_torque(self, msg: Float64) -> None:
+        now = time.monotonic()
+        u = msg.data
+        if not math.isfinite(u):
+            self.rejected_torques += 1
+            self.get_logger().warn(f'rejected a non-finite torque ({u}); keeping {self.u}',
+                                   throttle_duration_sec=1.0)
+            return
+        if self._sent:
+            self.latencies.append(now - self._sent.popleft())
+        self.torque_count += 1
+        self.last_torque_wall = now
+        if not self.started or self.finished:
+            self.unexpected_torques += 1
+            return
+        self.u = u
+        if self.lockstep:
+            self._advance(now)
+            self.publish_state()
+
+    def on_tick(self) -> None:
+        """Real time: integrate every 1 ms slot due, publish the latest state."""
+        now = time.monotonic()
+        self.ticks.append(now)
+        due = int((now - self.t_start) / self.dt)
+        if self.max_steps is not None:
+            due = min(due, self.max_steps)
+        n = due - self.k
+        if n <= 0:
+            return
+        self.late_steps += n - 1
+        for _ in range(n):
+            self._advance(now)
+            if self.finished:
+                break
+        self.publish_state()
+
+    # -- report -----------------------------------------------------------------
+    def stats(self) -> dict:
+        wall = (time.monotonic() - self.t_start) if self.started else 0.0
+        ticks = np.diff(self.ticks) if len(self.ticks) > 1 else []
+        sim = self.k * self.dt
+        return {
+            'mode': 'lockstep' if self.lockstep else 'realtime',
+            'steps': self.k, 'sim_time_s': sim, 'wall_time_s': wall,
+            'step_rate_hz': self.k / wall if wall > 0 else None,
+            'real_time_factor': sim / wall if wall > 0 else None,
+            'late_steps': self.late_steps,
+            'cpu_percent': (100.0 * (time.process_time() - self.cpu_start) / wall) if wall > 0 else None,
+            'tick_period_ms': _percentiles(list(ticks), 1e3),
+            'torque_age_ms': _percentiles(self.torque_ages, 1e3),
+            'state_to_torque_latency_ms': _percentiles(self.latencies, 1e3),
+            'torques_received': self.torque_count,
+            'rejected_torques': self.rejected_torques,
+            'unexpected_torques': self.unexpected_torques,
+            'final_state': list(self.plant.state),
+        }
+
+    def close(self) -> None:
+        s = self.stats()
+        path = self.params.values['stats_file']
+        if path:
+            with open(path, 'w') as f:
+                json.dump(s, f, indent=2)
+        self.get_logger().info(
+            f"{s['steps']} steps in {s['wall_time_s']:.2f} s wall, "
+            f"real-time factor {s['real_time_factor'] or 0:.3f}, late steps {s['late_steps']}")
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_nodes([PlantNode], args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,18 @@
+"""The three nodes in one process on one executor, still talking over topics."""
+
+from __future__ import annotations
+
+import sys
+
+from uaman_control.controller_node import ControllerNode
+from uaman_sim.plant_node import PlantNode
+from uaman_tools.ros_common import run_nodes
+from uaman_traj.trajectory_node import TrajectoryNode
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_nodes([TrajectoryNode, ControllerNode, PlantNode], args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

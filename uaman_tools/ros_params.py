@@ -1,0 +1,87 @@
+"""Declare a node's ROS parameters from the table in uaman_tools.params.
+
+Every parameter gets a descriptor (description, floating-point range,
+read-only flag); every change, from a params file, ``-p`` or the parameter
+services, is validated with the same check as config files and refused with
+a reason, keeping the old value.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from uaman_tools.params import Param, ParamError, check_value
+
+__all__ = ['ParameterSet']
+
+_TYPES = {float: Parameter.Type.DOUBLE, bool: Parameter.Type.BOOL, int: Parameter.Type.INTEGER,
+          str: Parameter.Type.STRING, list: Parameter.Type.DOUBLE_ARRAY}
+
+
+class ParameterSet:
+    """The validated parameters of one node, as a plain dict in ``values``.
+
+    ``on_change(name, value)`` is called after an accepted run-time change.
+    """
+
+    def __init__(self, node: Node, table: tuple[Param, ...], *,
+                 on_change: Callable[[str, Any], None] | None = None,
+                 check: Callable[[dict[str, Any]], None] | None = None) -> None:
+        self._node = node
+        self._table = {p.name: p for p in table}
+        self._on_change = on_change
+        self._check = check
+        self.values: dict[str, Any] = {}
+        self._declaring = True
+        node.add_on_set_parameters_callback(self._validate)
+        for p in table:
+            desc = ParameterDescriptor(description=p.description, read_only=p.read_only)
+            if p.kind is float and p.range:
+                desc.floating_point_range = [FloatingPointRange(
+                    from_value=float(p.range[0]), to_value=float(p.range[1]))]
+            if p.kind is int and p.range:
+                desc.integer_range = [IntegerRange(from_value=int(p.range[0]),
+                                                   to_value=int(p.range[1]), step=1)]
+            if p.choices:
+                desc.additional_constraints = 'one of: ' + ', '.join(p.choices)
+            default = p.default
+            if p.kind is list and not default:
+                param = node.declare_parameter(p.name, Parameter.Type.DOUBLE_ARRAY, desc)
+            else:
+                param = node.declare_parameter(p.name, default, desc)
+            value = param.value
+            self.values[p.name] = list(value) if p.kind is list and value is not None else (
+                [] if p.kind is list else value)
+        self._declaring = False
+        if check is not None:
+            check(dict(self.values))
+
+    def _validate(self, params: list[Parameter]) -> SetParametersResult:
+        new = dict(self.values)
+        try:
+            for prm in params:
+                p = self._table.get(prm.name)
+                if p is None:
+                    continue  # use_sim_time and other ROS parameters
+                value = prm.value
+                if p.kind is list and value is not None:
+                    value = list(value)
+                if p.kind is float and prm.type_ == Parameter.Type.INTEGER:
+                    raise ParamError(f'{p.name} must be a floating-point number (write '
+                                     f'{value}.0), got the integer {value}')
+                new[p.name] = check_value(p, value if value is not None else p.default)
+            if self._check is not None and not self._declaring:
+                self._check(new)
+        except ValueError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        changed = [k for k in new if new[k] != self.values.get(k)]
+        self.values = new
+        if not self._declaring and self._on_change is not None:
+            for k in changed:
+                self._on_change(k, new[k])
+        return SetParametersResult(successful=True)

@@ -1,0 +1,175 @@
+"""``uaman run``: the three nodes as separate processes (or composed in one).
+
+Writes one resolved parameter file for the nodes, starts them on an isolated
+ROS domain with discovery limited to this machine, waits for the plant to
+finish the run, stops the others in order and reports which node failed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from uaman_tools.config import Config
+
+__all__ = ['NODE_MODULES', 'RunReport', 'node_env', 'run', 'write_params']
+
+NODE_MODULES = {
+    'trajectory': 'uaman_traj.trajectory_node',
+    'controller': 'uaman_control.controller_node',
+    'plant': 'uaman_sim.plant_node',
+}
+START_ORDER = ('trajectory', 'controller', 'plant')
+STOP_ORDER = ('plant', 'controller', 'trajectory')
+
+
+@dataclass
+class RunReport:
+    ok: bool
+    out: Path
+    mode: str
+    failed: list[str] = field(default_factory=list)
+    messages: list[str] = field(default_factory=list)
+    exit_codes: dict[str, int | None] = field(default_factory=dict)
+    cpu_percent: dict[str, float] = field(default_factory=dict)
+    stats: dict = field(default_factory=dict)
+
+
+def node_env(domain: int, discovery: str = 'LOCALHOST') -> dict[str, str]:
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(domain)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = discovery
+    prefix = sys.prefix
+    if prefix not in env.get('AMENT_PREFIX_PATH', '').split(':'):
+        env['AMENT_PREFIX_PATH'] = ':'.join(p for p in (prefix, env.get('AMENT_PREFIX_PATH')) if p)
+    env.setdefault('PYTHONUNBUFFERED', '1')
+    return env
+
+
+def write_params(cfg: Config, path: Path, *, mode: str, duration: float,
+                 stats_file: Path | None = None) -> Path:
+    """One ROS 2 parameter file with a section per node, defaults resolved."""
+    def clean(values: dict) -> dict:
+        # the rcl parser cannot read empty arrays: leave them to the defaults
+        return {k: v for k, v in values.items() if not (isinstance(v, list) and not v)}
+
+    sim = mode == 'lockstep'
+    plant = clean(cfg.plant) | {'mode': mode, 'duration': float(duration),
+                                'stats_file': str(stats_file or ''), 'use_sim_time': False}
+    trajectory = clean(cfg.trajectory) | {'duration': float(duration) + 1.0, 'use_sim_time': sim}
+    controller = clean(cfg.controller) | {'use_sim_time': sim}
+    doc = {name: {'ros__parameters': values} for name, values in
+           (('plant', plant), ('trajectory', trajectory), ('controller', controller))}
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
+def _cpu_seconds(pid: int) -> float | None:
+    try:
+        fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> int | None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.terminate()
+            try:
+                proc.wait(3.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+    return proc.returncode
+
+
+def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | None = None,
+        composed: bool = False, domain: int | None = None, discovery: str = 'LOCALHOST',
+        startup_timeout: float = 60.0, log=print) -> RunReport:
+    """Run the three nodes on a config and return what happened."""
+    duration = cfg.run['duration'] if duration is None else duration
+    out.mkdir(parents=True, exist_ok=True)
+    domain = random.randint(1, 100) if domain is None else domain
+    stats_file = out / 'plant_stats.json'
+    stats_file.unlink(missing_ok=True)
+    params = write_params(cfg, out / 'params.yaml', mode=mode, duration=duration,
+                          stats_file=stats_file)
+    env = node_env(domain, discovery)
+    report = RunReport(ok=False, out=out, mode=mode)
+    names = ('composed',) if composed else START_ORDER
+    procs: dict[str, subprocess.Popen] = {}
+    logs = {}
+    log(f'uaman run: {cfg.source}, {mode}, {duration} s, ROS_DOMAIN_ID={domain}, '
+        f'discovery {discovery}, {"one process" if composed else "three processes"}; logs in {out}')
+    for name in names:
+        module = 'uaman_tools.composed' if composed else NODE_MODULES[name]
+        logs[name] = open(out / f'{name}.log', 'w')
+        procs[name] = subprocess.Popen(
+            [sys.executable, '-m', module, '--ros-args', '--params-file', str(params)],
+            env=env, stdout=logs[name], stderr=subprocess.STDOUT)
+    main = 'composed' if composed else 'plant'
+    limit = startup_timeout + duration * (30.0 if mode == 'lockstep' else 3.0)
+    t0 = time.monotonic()
+    cpu0 = {n: _cpu_seconds(p.pid) for n, p in procs.items()}
+    try:
+        while True:
+            time.sleep(0.05)
+            dead = [n for n, p in procs.items() if p.poll() is not None]
+            if main in dead:
+                if procs[main].returncode != 0:
+                    report.failed.append(main)
+                    report.messages.append(f'{main} exited with code {procs[main].returncode}')
+                break
+            if dead:
+                for n in dead:
+                    report.failed.append(n)
+                    report.messages.append(f'{n} died during the run (exit code {procs[n].returncode})')
+                break
+            if time.monotonic() - t0 > limit:
+                report.failed.append(main)
+                report.messages.append(f'the run did not finish within {limit:.0f} s')
+                break
+    except KeyboardInterrupt:
+        report.messages.append('interrupted')
+    wall = time.monotonic() - t0
+    for n, p in procs.items():
+        c1 = _cpu_seconds(p.pid)
+        if c1 is not None and cpu0.get(n) is not None and wall > 0:
+            report.cpu_percent[n] = 100.0 * (c1 - cpu0[n]) / wall
+    for n in (STOP_ORDER if not composed else names):
+        if n in procs:
+            report.exit_codes[n] = _stop(procs[n])
+            logs[n].close()
+    for n, code in report.exit_codes.items():
+        if code not in (0, None, -signal.SIGINT) and n not in report.failed:
+            report.failed.append(n)
+            report.messages.append(f'{n} exited with code {code} when stopped')
+    if stats_file.exists():
+        report.stats = json.loads(stats_file.read_text())
+        steps = report.stats.get('steps', 0)
+        expected = int(round(duration / cfg.plant['dt']))
+        if steps != expected and not report.failed:
+            report.failed.append('plant')
+            report.messages.append(f'the plant took {steps} steps, expected {expected}')
+    elif 'plant' not in report.failed and main not in report.failed:
+        report.failed.append(main)
+        report.messages.append('the plant wrote no statistics')
+    report.ok = not report.failed
+    (out / 'run.json').write_text(json.dumps({
+        'ok': report.ok, 'mode': mode, 'duration': duration, 'domain': domain,
+        'failed': report.failed, 'messages': report.messages, 'exit_codes': report.exit_codes,
+        'cpu_percent': report.cpu_percent, 'plant': report.stats}, indent=2))
+    return report

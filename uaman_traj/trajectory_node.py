@@ -1,0 +1,61 @@
+"""The trajectory node: streams a feasible reference ahead of the plant.
+
+Publishes ``reference`` (sensor_msgs/JointState: position q_r, velocity q_r',
+effort q_r'' in rad/s^2, stamp = the sample's time k dt), one message per
+sample, ``lookahead`` samples ahead of the latest ``state`` it has seen.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from uaman_sim.model import make_model
+from uaman_tools.params import NODES
+from uaman_tools.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, joint_state, run_nodes, stamp_ns
+from uaman_tools.ros_params import ParameterSet
+from uaman_traj.build import make_reference
+
+__all__ = ['TrajectoryNode', 'main']
+
+
+class TrajectoryNode(Node):
+    def __init__(self, **kwargs) -> None:
+        super().__init__('trajectory', **kwargs)
+        self.params = ParameterSet(self, NODES['trajectory'])
+        p = self.params.values
+        model = make_model(p['model'], p['model_parameters'] or None,
+                           allow_unphysical=p['allow_unphysical'])
+        self.reference = make_reference(model, kind=p['kind'], dt=p['dt'], duration=p['duration'],
+                                        q1_0=p['q1_0'], phi=p['phi'], waypoints=p['waypoints'],
+                                        times=p['times'])
+        self.names = JOINT_NAMES[model.name]
+        self.dt_ns = int(round(p['dt'] * 1e9))
+        self.lookahead = p['lookahead']
+        self.next_k = 0
+        self.pub = self.create_publisher(JointState, 'reference', QOS_REFERENCE)
+        self.create_subscription(JointState, 'state', self.on_state, QOS_STREAM)
+        self.get_logger().info(f'{self.reference.description}, {len(self.reference)} samples; '
+                               f'max feasibility residual {abs(self.reference.residual()).max():.1e} N m')
+        self.publish_until(self.lookahead)
+
+    def publish_until(self, k_end: int) -> None:
+        """Publish samples next_k..k_end - 1 (held after the reference's end)."""
+        while self.next_k < k_end:
+            r = self.reference.sample(self.next_k)
+            self.pub.publish(joint_state(self.names, self.next_k * self.dt_ns, r[0:2], r[2:4], r[4:6]))
+            self.next_k += 1
+
+    def on_state(self, msg: JointState) -> None:
+        k = stamp_ns(msg) // self.dt_ns
+        self.publish_until(k + 1 + self.lookahead)
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_nodes([TrajectoryNode], args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
