@@ -88,7 +88,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     from uaman_tools.runner import run
 
     cfg = load_config(args.config)
-    out = Path(args.out) if args.out else Path('runs') / f"{Path(args.config).stem}-{time.strftime('%Y%m%d-%H%M%S')}"
+    stamp = time.strftime('%Y%m%d-%H%M%S')
+    out = Path(args.out) if args.out else Path('runs') / f'{Path(args.config).stem}-{stamp}'
     rep = run(cfg, out=out, mode=args.mode, duration=args.duration, composed=args.composed,
               domain=args.domain, discovery=args.discovery)
     s = rep.stats
