@@ -15,9 +15,10 @@ from typing import Any
 
 import yaml
 
-from uaman_control import make_law
+from uaman_control import LAW_KEYS, make_law
 from uaman_control.law import Law
-from uaman_sim.model import Model, make_model
+from uaman_sim.imperfections import Actuator, Sensor
+from uaman_sim.model import DEFAULTS, Model, make_model
 from uaman_sim.plant import Plant
 from uaman_tools.params import NODES, SHARED, ParamError, check_value
 from uaman_traj.build import make_reference
@@ -44,9 +45,30 @@ class Config:
     _cache: dict = field(default_factory=dict, repr=False)
 
     def model(self, node: str = 'plant') -> Model:
+        """The node's model; the controller's with its ``model_error`` applied."""
         p = getattr(self, node)
-        return make_model(p['model'], p['model_parameters'] or None,
-                          allow_unphysical=p['allow_unphysical'])
+        params = p['model_parameters'] or None
+        err = p.get('model_error') or []
+        if err:
+            base = list(params or DEFAULTS.get(p['model'], ()))
+            if len(err) != len(base):
+                raise ValueError(f'model_error must hold one relative error per parameter of '
+                                 f'{p["model"]} ({len(base)}), got {len(err)}')
+            params = [a * (1.0 + d) for a, d in zip(base, err)]
+        return make_model(p['model'], params, allow_unphysical=p['allow_unphysical'])
+
+    def make_sensor(self) -> Sensor | None:
+        """The plant's measurement imperfections, or None when all are off."""
+        p = self.plant
+        s = Sensor(p['dt'], position_noise_std=p['position_noise_std'],
+                   velocity_filter=p['velocity_filter'], seed=p['noise_seed'])
+        return s if s.active else None
+
+    def make_actuator(self) -> Actuator | None:
+        """The plant's actuator delay and saturation, or None when both are off."""
+        p = self.plant
+        a = Actuator(delay_steps=p['delay_steps'], torque_limit=p['actuator_torque_limit'])
+        return a if a.active else None
 
     def make_plant(self) -> Plant:
         p = self.plant
@@ -57,9 +79,13 @@ class Config:
     def make_reference(self) -> Reference:
         if 'reference' not in self._cache:
             p = self.trajectory
+            extra = 1.0
+            if self.controller['law'] in ('tvlqr', 'tvlqr_smc') and p['kind'] == 'acrobot_orbit':
+                # the Riccati horizon past the run follows the periodic orbit itself
+                extra += self.controller['horizon_extension']
             self._cache['reference'] = make_reference(
                 self.model('trajectory'), kind=p['kind'], dt=p['dt'],
-                duration=self.run['duration'] + 1.0, q1_0=p['q1_0'], phi=p['phi'],
+                duration=self.run['duration'] + extra, q1_0=p['q1_0'], phi=p['phi'],
                 waypoints=p['waypoints'], times=p['times'])
         return self._cache['reference']
 
@@ -68,9 +94,9 @@ class Config:
         law = p.pop('law')
         for k in [s.name for s in SHARED]:
             p.pop(k)
-        keys = {'paper': ('gamma', 'alpha', 'eta', 'torque_limit', 'boundary_layer')}[law]
         return make_law(self.model('controller'), reference or self.make_reference(), law=law,
-                        **{k: p[k] for k in keys})
+                        plant_integrator=self.plant['integrator'],
+                        **{k: p[k] for k in LAW_KEYS[law]})
 
     def as_dict(self) -> dict[str, dict[str, Any]]:
         return {'plant': self.plant, 'trajectory': self.trajectory,

@@ -1,0 +1,32 @@
+# Beyond the paper (spec section 4): the class-II study with the paper's
+# viscous friction 0.005 on both joints, in the plant only (unknown to the
+# controller). The friction on the unactuated joint is an unmatched
+# disturbance: no law tracks both joints to small errors. This robust TVLQR
+# tuning, Q = diag(11.1, 100, 100, 100) dt, R = dt, keeps the errors bounded
+# (tenths of a radian), it does NOT track.
+/**:
+  ros__parameters:
+    model: planar
+    dt: 0.001
+plant:
+  ros__parameters:
+    integrator: euler
+    friction: [0.005, 0.005]  # N m s/rad, unknown to the controller
+    initial_position: [-0.42359877559829884, 0.6235987755982988]
+    initial_velocity: [0.0, 0.0]
+trajectory:
+  ros__parameters:
+    kind: transfers
+    waypoints: [-0.5235987755982988, 0.5235987755982988, 0.0, 0.0, 0.0, 1.5707963267948966]
+    times: [0.0, 5.0, 10.0]
+controller:
+  ros__parameters:
+    law: tvlqr
+    q_weights: [11.1, 100.0, 100.0, 100.0]
+    r_weight: 1.0
+    beta: 0.0
+    horizon_extension: 1.0
+    discretisation: auto
+run:
+  ros__parameters:
+    duration: 10.0
