@@ -1,4 +1,5 @@
 import math
+import os
 
 import numpy as np
 import pytest
@@ -37,3 +38,14 @@ def assert_printed(actual, printed):
         half_ulp = 0.5 * 10.0 ** d.as_tuple().exponent
         tol = max(1e-9 * abs(float(d)), half_ulp * (1 + 1e-9))
         assert abs(a - float(d)) <= tol, f'{a!r} != printed {p} (tolerance {tol:.1e})'
+
+
+# every test that speaks ROS 2: localhost-only discovery and a domain of its own
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+_DOMAINS = iter(range(1 + (os.getpid() * 7) % 40, 102))
+
+
+@pytest.fixture
+def domain():
+    """A ROS_DOMAIN_ID used by this test only."""
+    return next(_DOMAINS)

@@ -41,7 +41,9 @@ class ControllerNode(Node):
                        'rejected_references': 0, 'waited_for_reference': 0}
         self.pub = self.create_publisher(Float64, 'torque', QOS_STREAM)
         self.create_subscription(JointState, 'reference', self.on_reference, QOS_REFERENCE)
-        self.create_subscription(JointState, 'state', self.on_state, QOS_STREAM)
+        # subscribed once the first reference sample is in: the plant starts the
+        # run when it sees a node that publishes torque and subscribes to state
+        self._state_sub = None
         self.get_logger().info(f"law {p['law']}: " + ', '.join(
             f'{k} = {p[k]}' for k in LAW_KEYS[p['law']]))
 
@@ -77,6 +79,8 @@ class ControllerNode(Node):
             return
         row.append(0.0)  # u_ff: laws that need it precompute their own
         self.refs[k] = row
+        if self._state_sub is None:
+            self._state_sub = self.create_subscription(JointState, 'state', self.on_state, QOS_STREAM)
         if self.pending is not None and self.pending[0] == k:
             self._control(*self.pending)
 

@@ -108,7 +108,7 @@ class PlantNode(Node):
         if self.lockstep:
             # state 0 may be lost if the endpoints matched late: resend it once
             # until the first torque arrives (the controller ignores repeats)
-            self._resend_timer = self.create_timer(1.0, self._resend_first)
+            self._resend_timer = self.create_timer(2.0, self._resend_first)
         else:
             self._tick_timer = self.create_timer(self.dt, self.on_tick)
 

@@ -1,0 +1,199 @@
+"""The nodes: in-process message handling and parameters, and runs of the three processes."""
+
+import math
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+
+from rclpy.parameter import Parameter  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import Float64  # noqa: E402
+
+from uaman_control.controller_node import ControllerNode  # noqa: E402
+from uaman_tools.config import load_config  # noqa: E402
+from uaman_tools.ros_common import QOS_REFERENCE, QOS_STREAM, joint_state  # noqa: E402
+from uaman_tools.runner import run  # noqa: E402
+from uaman_tools.simulate import simulate  # noqa: E402
+
+pytestmark = pytest.mark.nodes
+CONFIG = Path(__file__).resolve().parents[1] / 'config'
+
+
+@pytest.fixture
+def ros(domain):
+    """rclpy on this test's own domain; yields (context, executor)."""
+    ctx = rclpy.Context()
+
+    def start(args=None):
+        rclpy.init(args=args, context=ctx, domain_id=domain)
+        return ctx, rclpy.executors.SingleThreadedExecutor(context=ctx)
+    yield start
+    if ctx.ok():
+        rclpy.shutdown(context=ctx)
+
+
+def _spin_until(ex, cond, timeout=10.0):
+    t0 = time.monotonic()
+    while not cond() and time.monotonic() - t0 < timeout:
+        ex.spin_once(timeout_sec=0.01)
+    return cond()
+
+
+def test_controller_answers_a_state_with_the_laws_torque(ros):
+    ctx, ex = ros(['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml')])
+    ctl = ControllerNode(context=ctx)
+    probe = rclpy.create_node('probe', context=ctx)
+    got = []
+    probe.create_subscription(Float64, 'torque', lambda m: got.append(m.data), QOS_STREAM)
+    ref_pub = probe.create_publisher(JointState, 'reference', QOS_REFERENCE)
+    state_pub = probe.create_publisher(JointState, 'state', QOS_STREAM)
+    ex.add_node(ctl)
+    ex.add_node(probe)
+    assert _spin_until(ex, lambda: ref_pub.get_subscription_count() and probe.count_publishers('torque'))
+    q, dq, e = np.array([0.3, math.pi - 0.6]), np.array([0.5, -0.7]), np.array([0.2, 0.4])
+    ddq_r = [-4.4328, 8.8656]
+    names = ('q1', 'q2')
+    # the controller subscribes to the state once it holds a reference
+    assert state_pub.get_subscription_count() == 0
+    ref_pub.publish(joint_state(names, 6_000_000, q - e, dq, ddq_r))
+    assert _spin_until(ex, lambda: state_pub.get_subscription_count())
+    # state before its reference sample: the controller waits for the sample with the same stamp
+    state_pub.publish(joint_state(names, 7_000_000, q, dq, [0.0, 0.0]))
+    _spin_until(ex, lambda: ctl.pending is not None, 2.0)
+    assert not got
+    ref_pub.publish(joint_state(names, 7_000_000, q - e, dq, ddq_r))
+    assert _spin_until(ex, lambda: got)
+    assert got[0] == pytest.approx(-1.6058191085, abs=1e-10)  # spec section 3 reference value
+    # a repeated stamp is not answered twice
+    state_pub.publish(joint_state(names, 7_000_000, q, dq, [0.0, 0.0]))
+    _spin_until(ex, lambda: ctl.counts['repeated_states'], 2.0)
+    assert ctl.counts['repeated_states'] == 1 and len(got) == 1
+    ctl.destroy_node()
+    probe.destroy_node()
+
+
+def test_parameters_from_yaml_override_and_run_time(ros, tmp_path):
+    ctx, ex = ros(['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml'),
+                   '-p', 'controller:alpha:=12.5'])
+    ctl = ControllerNode(context=ctx)
+    ex.add_node(ctl)
+    assert ctl.get_parameter('gamma').value == 30.0  # from the YAML file
+    assert ctl.get_parameter('alpha').value == 12.5  # -p node:name:=value wins over the file's node section
+    from rclpy.parameter_client import AsyncParameterClient
+    client_node = rclpy.create_node('client', context=ctx)
+    ex.add_node(client_node)
+    client = AsyncParameterClient(client_node, 'controller')
+    assert _spin_until(ex, lambda: client.services_are_ready())
+
+    def call(params):
+        fut = client.set_parameters(params)
+        assert _spin_until(ex, fut.done)
+        return fut.result().results
+
+    res = call([Parameter('eta', value=2.5)])
+    assert res[0].successful and ctl.law.eta == 2.5  # the law in use changed
+    res = call([Parameter('eta', value=-1.0)])
+    assert not res[0].successful and 'eta' in res[0].reason
+    res = call([Parameter('gamma', value='fast')])
+    assert not res[0].successful
+    res = call([Parameter('alpha', value=7)])
+    assert not res[0].successful and 'DOUBLE' in res[0].reason  # rclpy's own type check
+    res = call([Parameter('model', value='planar')])
+    assert not res[0].successful  # read-only
+    assert ctl.get_parameter('eta').value == 2.5 and ctl.law.eta == 2.5
+    assert ctl.get_parameter('gamma').value == 30.0 and ctl.law.gamma == 30.0
+    client_node.destroy_node()
+    ctl.destroy_node()
+
+
+def test_invalid_parameter_file_is_refused_at_start(ros, tmp_path):
+    f = tmp_path / 'bad.yaml'
+    f.write_text('controller:\n  ros__parameters:\n    gamma: -4.0\n')
+    ctx, ex = ros(['--ros-args', '--params-file', str(f)])
+    with pytest.raises(Exception, match='gamma'):
+        ControllerNode(context=ctx)
+
+
+class Collector:
+    """Records every state and torque message of a run, in this process."""
+
+    def __init__(self, domain):
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=domain)
+        self.node = rclpy.create_node('collector', context=self.ctx)
+        self.states, self.torques = [], []
+        self.node.create_subscription(JointState, 'state', self._state, QOS_STREAM)
+        self.node.create_subscription(Float64, 'torque', lambda m: self.torques.append(m.data), QOS_STREAM)
+        self.ex = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+
+    def _state(self, m):
+        self.states.append((m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec,
+                            [*m.position, *m.velocity]))
+
+    def spin_while(self, thread):
+        while thread.is_alive():
+            self.ex.spin_once(timeout_sec=0.01)
+        for _ in range(50):
+            self.ex.spin_once(timeout_sec=0.01)
+
+    def close(self):
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.ctx)
+
+
+def _run_in_thread(**kw):
+    box = {}
+    th = threading.Thread(target=lambda: box.setdefault('report', run(**kw)))
+    th.start()
+    return th, box
+
+
+@pytest.mark.parametrize('composed', [False, True], ids=['processes', 'composed'])
+def test_lockstep_run_matches_the_offline_simulation(domain, tmp_path, composed):
+    cfg = load_config(CONFIG / 'planar.yaml')
+    duration = 1.5
+    col = Collector(domain)
+    try:
+        th, box = _run_in_thread(cfg=cfg, out=tmp_path, mode='lockstep', duration=duration,
+                                 composed=composed, domain=domain, log=lambda *a: None)
+        col.spin_while(th)
+    finally:
+        col.close()
+    rep = box['report']
+    assert rep.ok, rep.messages
+    offline = simulate(cfg, duration=duration)
+    n = int(round(duration / 1e-3))
+    assert len(col.states) == n + 1
+    stamps = np.array([s[0] for s in col.states])
+    np.testing.assert_array_equal(stamps, np.arange(n + 1) * 1_000_000)
+    x = np.array([s[1] for s in col.states])
+    assert np.abs(x - offline.x).max() <= 1e-12
+    assert np.abs(np.array(col.torques[:n]) - offline.u[:n]).max() <= 1e-12
+
+
+def test_realtime_run_keeps_pace_with_wall_time(domain, tmp_path):
+    cfg = load_config(CONFIG / 'acrobot.yaml')
+    rep = run(cfg, out=tmp_path, mode='realtime', duration=3.0, domain=domain, log=lambda *a: None)
+    assert rep.ok, rep.messages
+    s = rep.stats
+    assert s['steps'] == 3000
+    # simulated time is locked to wall time; stalls are absorbed by late steps
+    assert s['real_time_factor'] == pytest.approx(1.0, abs=0.05)
+    assert s['torques_received'] > 0.5 * s['steps']
+
+
+def test_run_reports_the_node_that_failed(domain, tmp_path):
+    cfg = load_config(CONFIG / 'acrobot.yaml').with_overrides('trajectory', q1_0=0.3)
+    # a controller that cannot start: the runner says which node failed
+    bad = cfg.with_overrides('controller', law='paper')
+    bad.controller['gamma'] = -1.0  # bypass validation, as a broken file would
+    rep = run(bad, out=tmp_path, mode='lockstep', duration=1.0, domain=domain, startup_timeout=20,
+              log=lambda *a: None)
+    assert not rep.ok and 'controller' in rep.failed
+    assert 'gamma' in (tmp_path / 'controller.log').read_text()
