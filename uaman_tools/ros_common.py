@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import signal
 import sys
 from collections.abc import Callable, Sequence
 
@@ -70,7 +69,6 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
     """
     rclpy.init(args=args)
     nodes: list[Node] = []
-    code = 0
     try:
         try:
             nodes = [f() for f in factories]
@@ -95,11 +93,4 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
             n.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
-    return code
-
-
-def install_sigterm() -> None:
-    """Make SIGTERM behave as Ctrl-C (a clean stop)."""
-    def handler(signum, frame):
-        raise KeyboardInterrupt
-    signal.signal(signal.SIGTERM, handler)
+    return 0
