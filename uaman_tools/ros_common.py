@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 import sys
 from collections.abc import Callable, Sequence
 
@@ -56,7 +57,11 @@ def finite(values: Sequence[float]) -> bool:
 
 
 def make_executor():
-    """The EventsExecutor (5x less loop latency here than the default one)."""
+    """The EventsExecutor (lower latency and CPU here than the default one);
+    UAMAN_EXECUTOR=single selects the SingleThreadedExecutor (benchmarks)."""
+    if os.environ.get('UAMAN_EXECUTOR', 'events') == 'single':
+        from rclpy.executors import SingleThreadedExecutor
+        return SingleThreadedExecutor()
     from rclpy.experimental import EventsExecutor
     return EventsExecutor()
 
