@@ -77,6 +77,59 @@ def test_controller_answers_a_state_with_the_laws_torque(ros):
     probe.destroy_node()
 
 
+def test_plant_steps_once_per_torque_in_lockstep(ros):
+    ctx, ex = ros(['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml'),
+                   '-p', 'plant:mode:=lockstep'])
+    from uaman_sim.plant_node import PlantNode
+    plant = PlantNode(context=ctx)
+    probe = rclpy.create_node('controller', context=ctx)  # stands in for the controller
+    states = []
+    probe.create_subscription(JointState, 'state', states.append, QOS_STREAM)
+    pub = probe.create_publisher(Float64, 'torque', QOS_STREAM)
+    ex.add_node(plant)
+    ex.add_node(probe)
+    assert _spin_until(ex, lambda: states)
+    x0 = [*states[0].position, *states[0].velocity]
+    assert x0 == [0.5, math.pi - 0.2, 0.0, 0.0]
+    pub.publish(Float64(data=0.25))
+    assert _spin_until(ex, lambda: len(states) == 2)
+    # one explicit Euler step of eq. 1 with u = 0.25
+    m = plant.plant.model
+    x0 = np.array(x0)
+    expect = x0 + 1e-3 * np.concatenate([x0[2:], m.accel_matrix(x0[:2], x0[2:], m.B * 0.25)])
+    np.testing.assert_allclose([*states[1].position, *states[1].velocity], expect, rtol=1e-13)
+    assert states[1].header.stamp.nanosec == 1_000_000 and list(states[1].effort) == [0.0, 0.25]
+    pub.publish(Float64(data=math.nan))
+    _spin_until(ex, lambda: plant.rejected_torques, 2.0)
+    assert plant.rejected_torques == 1 and plant.k == 1 and len(states) == 2
+    plant.destroy_node()
+    probe.destroy_node()
+
+
+def test_trajectory_streams_samples_ahead_of_the_state(ros):
+    ctx, ex = ros(['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml'),
+                   '-p', 'trajectory:duration:=2.0', '-p', 'trajectory:lookahead:=50'])
+    from uaman_traj.trajectory_node import TrajectoryNode
+    traj = TrajectoryNode(context=ctx)
+    probe = rclpy.create_node('probe', context=ctx)
+    refs = []
+    probe.create_subscription(JointState, 'reference', refs.append, QOS_REFERENCE)
+    pub = probe.create_publisher(JointState, 'state', QOS_STREAM)
+    ex.add_node(traj)
+    ex.add_node(probe)
+    assert _spin_until(ex, lambda: len(refs) == 50)  # transient local: the first window
+    assert _spin_until(ex, lambda: pub.get_subscription_count())
+    pub.publish(joint_state(('q1', 'q2'), 10_000_000, [0, 0], [0, 0], [0, 0]))
+    assert _spin_until(ex, lambda: len(refs) == 61)
+    stamps = [r.header.stamp.nanosec for r in refs]
+    assert stamps == [k * 1_000_000 for k in range(61)]
+    for r, k in ((refs[0], 0), (refs[60], 60)):
+        row = traj.reference.sample(k)
+        assert [*r.position, *r.velocity, *r.effort] == row[:6]  # effort carries q_r''
+    traj.destroy_node()
+    probe.destroy_node()
+
+
 def test_parameters_from_yaml_override_and_run_time(ros, tmp_path):
     ctx, ex = ros(['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml'),
                    '-p', 'controller:alpha:=12.5'])
