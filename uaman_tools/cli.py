@@ -81,6 +81,17 @@ def cmd_plan(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_study(args: argparse.Namespace) -> int:
+    from uaman_tools.study import load_study, run_study
+
+    study = load_study(args.config)
+    report = run_study(study, args.out, workers=args.workers)
+    print((Path(args.out) / 'study.md').read_text(), end='')
+    print(f"wrote {Path(args.out) / 'study.md'}, study.json and study.png "
+          f"({len(report['cases'])} cases)")
+    return 0
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     import time
 
@@ -143,6 +154,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help='planar model parameters; default eq. 37')
     p.add_argument('--json', action='store_true', help='print JSON')
     p.set_defaults(func=cmd_plan)
+
+    p = sub.add_parser('study', help='offline robustness study of laws x scenarios (a study YAML)')
+    p.add_argument('config', help='study YAML, e.g. config/study_acrobot.yaml')
+    p.add_argument('--out', required=True, help='directory for study.md, study.json, study.png')
+    p.add_argument('--workers', type=int, default=None, help='worker processes; default: all cores')
+    p.set_defaults(func=cmd_study)
     return ap
 
 

@@ -1,0 +1,387 @@
+"""``uaman study``: an offline robustness study of laws x scenarios (beyond the paper).
+
+A study file (YAML, not a ROS parameter file) names a base config, the laws
+(controller overrides), the scenarios (drift, plant and controller overrides
+such as noise, delay, torque limit, friction and model error, and generated
+model-error vertices) and a basin search. Every case is a pure function
+``run_case(case) -> metrics dict`` of plain data, run in a
+``concurrent.futures.ProcessPoolExecutor``; the basin of each law is the
+largest drift c along a direction d (initial error c d) from which the run
+still converges, found by bisection (which assumes the converging drifts
+form an interval [0, c*]).
+
+A run *converges* when it does not diverge (|error| > run.divergence_bound)
+and max |e| over its last ``window`` seconds stays below ``threshold``.
+
+Writes DIR/study.json, DIR/study.md and DIR/study.png.
+"""
+
+from __future__ import annotations
+
+import copy
+import itertools
+import json
+import math
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+__all__ = ['Study', 'StudyError', 'basin_search', 'load_study', 'run_case', 'run_study']
+
+
+class StudyError(ValueError):
+    """A study file is refused; the message names the file and the key."""
+
+
+_STUDY_KEYS = {'base', 'duration', 'after', 'convergence', 'laws', 'scenarios',
+               'model_error_vertices', 'basin', 'workers'}
+_SCENARIO_KEYS = {'drift', 'plant', 'controller', 'run'}
+
+
+class Study:
+    """A parsed study file: plain data, picklable.
+
+    Attributes:
+        source: the study file.
+        base: the base config as parsed YAML (a ROS parameter file), and base_path.
+        duration: length of every run (s); after: start of the late-error window (s).
+        threshold, window: the convergence rule (rad, s).
+        laws: name -> controller overrides; scenarios: name -> scenario dict.
+        basin: None or {'direction': [d1, d2], 'max': c_max, 'tolerance': tol, 'duration': s}.
+    """
+
+    def __init__(self, data: dict[str, Any], source: str) -> None:
+        self.source = source
+        if not isinstance(data, dict):
+            raise StudyError(f'{source}: a study file is a mapping')
+        unknown = set(data) - _STUDY_KEYS
+        if unknown:
+            raise StudyError(f'{source}: unknown keys {sorted(unknown)}; known: {sorted(_STUDY_KEYS)}')
+        if 'base' not in data:
+            raise StudyError(f'{source}: "base" (the config file the cases start from) is required')
+        self.base_path = str((Path(source).parent / data['base']).resolve())
+        try:
+            self.base = yaml.safe_load(Path(self.base_path).read_text()) or {}
+        except (OSError, yaml.YAMLError) as exc:
+            raise StudyError(f'{source}: cannot read the base config {self.base_path}: {exc}') from None
+        self.duration = float(data.get('duration', 10.0))
+        self.after = float(data.get('after', 2.0))
+        conv = data.get('convergence', {}) or {}
+        self.threshold = float(conv.get('threshold', 0.01))
+        self.window = float(conv.get('window', 1.0))
+        self.workers = data.get('workers')
+        laws = data.get('laws') or {}
+        if not isinstance(laws, dict) or not laws:
+            raise StudyError(f'{source}: "laws" must map law names to controller parameters')
+        self.laws = {str(k): dict(v or {}) for k, v in laws.items()}
+        scen = data.get('scenarios') or {'nominal': {}}
+        if not isinstance(scen, dict):
+            raise StudyError(f'{source}: "scenarios" must map names to scenario settings')
+        self.scenarios: dict[str, dict] = {}
+        for name, s in scen.items():
+            s = dict(s or {})
+            bad = set(s) - _SCENARIO_KEYS
+            if bad:
+                raise StudyError(f'{source}: scenario {name!r}: unknown keys {sorted(bad)}; '
+                                 f'known: {sorted(_SCENARIO_KEYS)}')
+            self.scenarios[str(name)] = s
+        for spec in data.get('model_error_vertices') or []:
+            self.scenarios.update(_vertices(spec, source))
+        basin = data.get('basin')
+        self.basin = None
+        if basin:
+            self.basin = {'direction': [float(v) for v in basin.get('direction', [1.0, 2.0])],
+                          'max': float(basin.get('max', 0.5)),
+                          'tolerance': float(basin.get('tolerance', 0.01)),
+                          'duration': float(basin.get('duration', self.duration))}
+        # validate every case's parameters now, not in a worker
+        from uaman_tools.config import ConfigError
+        for law, scenario in itertools.product(self.laws, self.scenarios):
+            try:
+                _config(self.case(law, scenario))
+            except (ConfigError, ValueError) as exc:
+                raise StudyError(f'{source}: law {law!r}, scenario {scenario!r}: {exc}') from None
+
+    def case(self, law: str, scenario: str, drift: list[float] | None = None,
+             duration: float | None = None) -> dict[str, Any]:
+        """The plain-data description of one run."""
+        s = copy.deepcopy(self.scenarios[scenario]) if scenario in self.scenarios else {}
+        if drift is not None:
+            s['drift'] = drift
+        return {'law': law, 'scenario': scenario, 'base': self.base, 'base_path': self.base_path,
+                'law_params': dict(self.laws[law]), 'settings': s,
+                'duration': self.duration if duration is None else duration, 'after': self.after,
+                'threshold': self.threshold, 'window': self.window}
+
+
+def _vertices(spec: dict, source: str) -> dict[str, dict]:
+    """Scenarios at the vertices of a box of relative model errors.
+
+    spec: {'parameters': [indices of a_i, from 1], 'size': relative half-width,
+    'n_params': number of model parameters}.
+    """
+    try:
+        idx = [int(i) for i in spec['parameters']]
+        size = float(spec['size'])
+        n = int(spec.get('n_params', 5))
+    except (KeyError, TypeError, ValueError):
+        raise StudyError(f'{source}: model_error_vertices entries need parameters (1-based '
+                         'indices) and size (relative error)') from None
+    out = {}
+    for signs in itertools.product((1, -1), repeat=len(idx)):
+        err = [0.0] * n
+        for i, sg in zip(idx, signs):
+            err[i - 1] = sg * size
+        name = 'model ' + ' '.join(f'a{i}{"+" if sg > 0 else "-"}{100 * size:g}%'
+                                   for i, sg in zip(idx, signs))
+        out[name] = {'controller': {'model_error': err}}
+    return out
+
+
+def load_study(path: str | Path) -> Study:
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except OSError as exc:
+        raise StudyError(f'{path}: cannot read the study: {exc.strerror}') from None
+    except yaml.YAMLError as exc:
+        raise StudyError(f'{path}: not valid YAML: {exc}') from None
+    return Study(data or {}, str(path))
+
+
+# -- one case -------------------------------------------------------------------------------------
+def _config(case: dict):
+    from uaman_tools.config import resolve
+
+    cfg = resolve(copy.deepcopy(case['base']), case['base_path'])
+    cfg = cfg.with_overrides('controller', **case['law_params'])
+    s = case['settings']
+    for node in ('plant', 'controller', 'run'):
+        if s.get(node):
+            cfg = cfg.with_overrides(node, **s[node])
+    if s.get('drift') is not None:
+        q0 = _reference_start(cfg.trajectory)
+        d = [float(v) for v in s['drift']]
+        cfg = cfg.with_overrides('plant', initial_position=[q0[0] + d[0], q0[1] + d[1]])
+    cfg.model('controller')  # model errors must keep Property 1
+    return cfg
+
+
+def _reference_start(traj: dict) -> tuple[float, float]:
+    """q_r(0) of a reference from its parameters (rad)."""
+    if traj['kind'] == 'acrobot_orbit':
+        return traj['q1_0'], traj['phi'] - 2.0 * traj['q1_0']
+    return traj['waypoints'][0], traj['waypoints'][1]
+
+
+def run_case(case: dict) -> dict[str, Any]:
+    """Run one (law, scenario) case; a pure function of its plain-data description.
+
+    Returns the law and scenario names, the metrics of ``uaman_tools.metrics``,
+    max_abs_error_late (over [after, end], rad), final_max_error (over the
+    last ``window`` s, rad), converged, and the wall time (s); or an 'error'.
+    """
+    from uaman_tools.metrics import metrics
+    from uaman_tools.simulate import simulate
+
+    t0 = time.perf_counter()
+    out: dict[str, Any] = {'law': case['law'], 'scenario': case['scenario'],
+                           'drift': case['settings'].get('drift')}
+    try:
+        cfg = _config(case)
+        tr = simulate(cfg, duration=case['duration'], label=f"{case['law']} / {case['scenario']}")
+    except (ValueError, RuntimeError) as exc:
+        out.update(error=str(exc), converged=False, wall_s=time.perf_counter() - t0)
+        return out
+    m = metrics(tr)
+    e = np.abs(tr.error)
+    late = tr.t >= case['after'] - 1e-9
+    final = tr.t >= tr.t[-1] - case['window'] - 1e-9
+    ran_to_end = not tr.diverged and tr.t[-1] >= case['duration'] - 1e-9
+    final_max = e[final].max(axis=0).tolist() if ran_to_end else None
+    m.update({
+        'law': case['law'], 'scenario': case['scenario'], 'drift': case['settings'].get('drift'),
+        'max_abs_error_late': e[late].max(axis=0).tolist() if late.any() and ran_to_end else None,
+        'final_max_error': final_max,
+        'converged': bool(ran_to_end and max(final_max) < case['threshold']),
+        'wall_s': time.perf_counter() - t0,
+    })
+    return m
+
+
+def basin_search(study: Study, law: str) -> dict[str, Any]:
+    """Largest drift c (initial error c d, d the study's direction) from which ``law``
+    still converges, by bisection on [0, max] to the tolerance."""
+    b = study.basin
+    d = b['direction']
+
+    def ok(c: float) -> bool:
+        return run_case(study.case(law, 'nominal', drift=[c * d[0], c * d[1]],
+                                   duration=b['duration']))['converged']
+
+    runs = 1
+    if ok(b['max']):
+        return {'law': law, 'direction': d, 'c': b['max'], 'at_least': True, 'runs': runs}
+    lo, hi = 0.0, b['max']
+    while hi - lo > b['tolerance']:
+        mid = 0.5 * (lo + hi)
+        runs += 1
+        if ok(mid):
+            lo = mid
+        else:
+            hi = mid
+    return {'law': law, 'direction': d, 'c': lo, 'c_fails': hi, 'at_least': False, 'runs': runs}
+
+
+# -- the study ------------------------------------------------------------------------------------
+def run_study(study: Study, out: str | Path, *, workers: int | None = None,
+              progress: Any = True) -> dict[str, Any]:
+    """Run every case and basin search in a process pool; write the tables and the figure.
+
+    progress: True writes a progress line on stderr, a file object writes it there,
+    False or None writes none.
+    """
+    if progress is True:
+        progress = sys.stderr
+    elif not progress:
+        progress = None
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    os.environ.setdefault('UAMAN_GAIN_CACHE', str(out / 'gain_cache'))
+    cases = [study.case(law, s) for law in study.laws for s in study.scenarios]
+    n_basin = len(study.laws) if study.basin else 0
+    total = len(cases) + n_basin
+    results: list[dict] = []
+    basins: list[dict] = []
+    t0 = time.perf_counter()
+    workers = workers or study.workers or os.cpu_count() or 1
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        futures = {}
+        if study.basin:  # the longest jobs first
+            for law in study.laws:
+                futures[pool.submit(basin_search, study, law)] = 'basin'
+        for c in cases:
+            futures[pool.submit(run_case, c)] = 'case'
+        done = 0
+        for fut in as_completed(futures):
+            (basins if futures[fut] == 'basin' else results).append(fut.result())
+            done += 1
+            if progress is not None:
+                progress.write(f'\ruaman study: {done}/{total} done, {time.perf_counter() - t0:.0f} s')
+                progress.flush()
+    if progress is not None:
+        progress.write('\n')
+    order = {(c['law'], c['scenario']): i for i, c in enumerate(cases)}
+    results.sort(key=lambda r: order[(r['law'], r['scenario'])])
+    basins.sort(key=lambda b: list(study.laws).index(b['law']))
+    report = {'study': study.source, 'base': study.base_path, 'duration_s': study.duration,
+              'after_s': study.after, 'convergence': {'threshold_rad': study.threshold,
+                                                      'window_s': study.window},
+              'laws': study.laws, 'scenarios': study.scenarios, 'cases': results, 'basin': basins,
+              'wall_s': time.perf_counter() - t0, 'workers': workers}
+    (out / 'study.json').write_text(json.dumps(_clean(report), indent=2) + '\n')
+    (out / 'study.md').write_text(markdown(report))
+    figure(report, out / 'study.png')
+    return report
+
+
+def _clean(v):
+    if isinstance(v, dict):
+        return {str(k): _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, (np.floating, np.integer)):
+        return _clean(v.item())
+    return v
+
+
+def _pair(v) -> str:
+    if v is None:
+        return '-'
+    return ' / '.join('-' if x is None else f'{x:.4f}' for x in v)
+
+
+def _status(r: dict) -> str:
+    if r.get('error'):
+        return 'error'
+    if r['diverged']:
+        return f"diverged at {r['divergence_time']:.3f} s"
+    return 'converged' if r['converged'] else 'bounded'
+
+
+def markdown(report: dict) -> str:
+    """The study's tables (one row per case, then the basins) in Markdown."""
+    lines = [f"# uaman study: {report['study']}", '',
+             f"Base config `{report['base']}`; runs of {report['duration_s']:g} s; late window "
+             f"t >= {report['after_s']:g} s; converged: not diverged and max |e| < "
+             f"{report['convergence']['threshold_rad']:g} rad over the last "
+             f"{report['convergence']['window_s']:g} s.", '',
+             '| law | scenario | result | max abs e late (rad) | max abs e last window (rad) | '
+             'settle 0.01 (s) | peak abs u (N m) | switches/s |',
+             '|---|---|---|---|---|---|---|---|']
+    for r in report['cases']:
+        if r.get('error'):
+            lines.append(f"| {r['law']} | {r['scenario']} | error: {r['error']} | | | | | |")
+            continue
+        st = r.get('settling_time_0_01')
+        sw = r.get('switches_per_second')
+        pk = r.get('peak_torque')
+        lines.append(f"| {r['law']} | {r['scenario']} | {_status(r)} | {_pair(r['max_abs_error_late'])} | "
+                     f"{_pair(r['final_max_error'])} | {'-' if st is None else f'{st:.3f}'} | "
+                     f"{'-' if pk is None else f'{pk:.3f}'} | {'-' if not sw else f'{sw:.0f}'} |")
+    if report['basin']:
+        lines += ['', '## Basin along the drift direction', '',
+                  '| law | direction | largest converging c (rad) | first failing c | runs |',
+                  '|---|---|---|---|---|']
+        for b in report['basin']:
+            c = f">= {b['c']:.4f}" if b['at_least'] else f"{b['c']:.4f}"
+            lines.append(f"| {b['law']} | {tuple(b['direction'])} | {c} | "
+                         f"{'-' if b['at_least'] else format(b['c_fails'], '.4f')} | {b['runs']} |")
+    lines += ['', f"{len(report['cases'])} cases on {report['workers']} workers in "
+              f"{report['wall_s']:.1f} s.", '']
+    return '\n'.join(lines)
+
+
+def figure(report: dict, path: Path) -> Path:
+    """Grouped bars: the worst late error of each case, per scenario and law (log scale);
+    diverged cases are drawn at the divergence bound and hatched."""
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    laws = list(report['laws'])
+    scen = list(report['scenarios'])
+    by = {(r['law'], r['scenario']): r for r in report['cases']}
+    fig, ax = plt.subplots(figsize=(max(8, 0.9 * len(scen) + 2), 4.5))
+    width = 0.8 / len(laws)
+    top = 1.0
+    for i, law in enumerate(laws):
+        for j, s in enumerate(scen):
+            r = by.get((law, s), {})
+            late = r.get('max_abs_error_late')
+            bad = late is None
+            v = top if bad else max(late)
+            ax.bar(j + (i - (len(laws) - 1) / 2) * width, v, width, color=f'C{i}',
+                   hatch='//' if bad else None, edgecolor='k' if bad else None,
+                   label=law if j == 0 else None, alpha=0.5 if bad else 1.0)
+    ax.axhline(report['convergence']['threshold_rad'], color='k', ls=':', lw=0.8)
+    ax.set_yscale('log')
+    ax.set_xticks(range(len(scen)))
+    ax.set_xticklabels(scen, rotation=30, ha='right', fontsize=8)
+    ax.set_ylabel(f"max |e| for t >= {report['after_s']:g} s (rad)")
+    ax.set_title('Robustness study (hatched: diverged or error)')
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3, axis='y')
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
