@@ -253,7 +253,17 @@ def run_study(study: Study, out: str | Path, *, workers: int | None = None,
         progress = None
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    os.environ.setdefault('UAMAN_GAIN_CACHE', str(out / 'gain_cache'))
+    env_before = os.environ.get('UAMAN_GAIN_CACHE')
+    if env_before is None:  # share TVLQR gains between the worker processes
+        os.environ['UAMAN_GAIN_CACHE'] = str(out / 'gain_cache')
+    try:
+        return _run(study, out, workers, progress)
+    finally:
+        if env_before is None:
+            os.environ.pop('UAMAN_GAIN_CACHE', None)
+
+
+def _run(study: Study, out: Path, workers: int | None, progress) -> dict[str, Any]:
     cases = [study.case(law, s) for law in study.laws for s in study.scenarios]
     n_basin = len(study.laws) if study.basin else 0
     total = len(cases) + n_basin
@@ -314,7 +324,7 @@ def _status(r: dict) -> str:
         return 'error'
     if r['diverged']:
         return f"diverged at {r['divergence_time']:.3f} s"
-    return 'converged' if r['converged'] else 'bounded'
+    return 'converged' if r['converged'] else 'not converged'
 
 
 def markdown(report: dict) -> str:
@@ -363,7 +373,8 @@ def figure(report: dict, path: Path) -> Path:
     by = {(r['law'], r['scenario']): r for r in report['cases']}
     fig, ax = plt.subplots(figsize=(max(8, 0.9 * len(scen) + 2), 4.5))
     width = 0.8 / len(laws)
-    top = 1.0
+    lates = [max(r['max_abs_error_late']) for r in report['cases'] if r.get('max_abs_error_late')]
+    top = 1.5 * max([1.0] + lates)  # diverged cases reach the top
     for i, law in enumerate(laws):
         for j, s in enumerate(scen):
             r = by.get((law, s), {})
