@@ -8,6 +8,7 @@ finish the run, stops the others in order and reports which node failed.
 from __future__ import annotations
 
 import json
+import math
 import os
 import random
 import signal
@@ -163,7 +164,11 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
         expected = int(round(duration / cfg.plant['dt']))
         if steps != expected and not report.failed:
             report.failed.append('plant')
-            report.messages.append(f'the plant took {steps} steps, expected {expected}')
+            if not all(math.isfinite(v) for v in report.stats.get('final_state', [])):
+                report.messages.append(f'the plant state stopped being finite at t = '
+                                       f"{report.stats['sim_time_s']:.3f} s: the run diverged")
+            else:
+                report.messages.append(f'the plant took {steps} steps, expected {expected}')
     elif 'plant' not in report.failed and main not in report.failed:
         report.failed.append(main)
         report.messages.append('the plant wrote no statistics')
