@@ -9,7 +9,9 @@ from uaman_tools.config import ConfigError, load_config, resolve
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 
 
-@pytest.mark.parametrize('path', sorted(CONFIG.glob('*.yaml')), ids=lambda p: p.name)
+@pytest.mark.parametrize('path', sorted(p for p in CONFIG.glob('*.yaml')
+                                        if not p.name.startswith('study_')),  # study files: test_study
+                         ids=lambda p: p.name)
 def test_shipped_configs_load(path):
     cfg = load_config(path)
     assert cfg.plant['model'] == cfg.controller['model'] == cfg.trajectory['model']

@@ -68,3 +68,9 @@ def test_model_error_vertices_become_scenarios(tmp_path):
 def test_invalid_study_refused(tmp_path, extra, match):
     with pytest.raises(StudyError, match=match):
         load_study(_study(tmp_path, **extra))
+
+
+@pytest.mark.parametrize('path', sorted(CONFIG.glob('study_*.yaml')), ids=lambda p: p.name)
+def test_shipped_studies_load(path):
+    study = load_study(path)
+    assert study.laws and study.scenarios and study.basin
