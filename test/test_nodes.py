@@ -156,6 +156,8 @@ def test_parameters_from_yaml_override_and_run_time(ros, tmp_path):
     assert not res[0].successful
     res = call([Parameter('alpha', value=7)])
     assert not res[0].successful and 'DOUBLE' in res[0].reason  # rclpy's own type check
+    res = call([Parameter('law', value='tvlqr')])
+    assert not res[0].successful and 'not available in the controller node' in res[0].reason
     res = call([Parameter('model', value='planar')])
     assert not res[0].successful  # read-only
     assert ctl.get_parameter('eta').value == 2.5 and ctl.law.eta == 2.5

@@ -49,6 +49,10 @@ class ControllerNode(Node):
 
     # -- parameters ---------------------------------------------------------------
     def _make_law(self, p: dict):
+        if p['law'] not in LAW_KEYS:
+            raise ValueError(f"law {p['law']!r} is not available in the controller node yet (its gains "
+                             'are precomputed along the whole reference); run it offline with '
+                             f'`uaman simulate`; the node offers {sorted(LAW_KEYS)}')
         model = make_model(p['model'], p['model_parameters'] or None,
                            allow_unphysical=p['allow_unphysical'])
         return make_law(model, law=p['law'], **{k: p[k] for k in LAW_KEYS[p['law']]})
