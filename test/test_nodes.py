@@ -15,7 +15,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
 from uaman_control.controller_node import ControllerNode  # noqa: E402
-from uaman_tools.config import load_config  # noqa: E402
+from uaman_tools.config import load_config, sensor_from  # noqa: E402
 from uaman_tools.ros_common import QOS_REFERENCE, QOS_STREAM, joint_state  # noqa: E402
 from uaman_tools.runner import run  # noqa: E402
 from uaman_tools.simulate import simulate  # noqa: E402
@@ -184,12 +184,13 @@ class Collector:
         self.states, self.torques = [], []
         self.node.create_subscription(JointState, 'state', self._state, QOS_STREAM)
         self.node.create_subscription(Float64, 'torque', lambda m: self.torques.append(m.data), QOS_STREAM)
-        self.ex = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
+        from rclpy.experimental import EventsExecutor
+        self.ex = EventsExecutor(context=self.ctx)  # keeps up with a 4 kHz composed lockstep run
         self.ex.add_node(self.node)
 
     def _state(self, m):
         self.states.append((m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec,
-                            [*m.position, *m.velocity]))
+                            [*m.position, *m.velocity], list(m.effort)))
 
     def spin_while(self, thread):
         while thread.is_alive():
@@ -209,9 +210,14 @@ def _run_in_thread(**kw):
     return th, box
 
 
-@pytest.mark.parametrize('composed', [False, True], ids=['processes', 'composed'])
-def test_lockstep_run_matches_the_offline_simulation(domain, tmp_path, composed):
-    cfg = load_config(CONFIG / 'planar.yaml')
+IMPERFECT = {'position_noise_std': 1e-3, 'noise_seed': 7, 'velocity_filter': 50.0, 'delay_steps': 2,
+             'actuator_torque_limit': 0.5}
+
+
+@pytest.mark.parametrize('composed,plant', [(False, {}), (True, {}), (False, IMPERFECT)],
+                         ids=['processes', 'composed', 'imperfect-plant'])
+def test_lockstep_run_matches_the_offline_simulation(domain, tmp_path, composed, plant):
+    cfg = load_config(CONFIG / 'planar.yaml').with_overrides('plant', **plant)
     duration = 1.5
     col = Collector(domain)
     try:
@@ -227,9 +233,17 @@ def test_lockstep_run_matches_the_offline_simulation(domain, tmp_path, composed)
     assert len(col.states) == n + 1
     stamps = np.array([s[0] for s in col.states])
     np.testing.assert_array_equal(stamps, np.arange(n + 1) * 1_000_000)
+    # the state topic carries what the sensor reads; replay the same sensor offline
+    sensor = sensor_from(cfg.plant)
+    measured = offline.x if sensor is None else np.array([sensor.measure(x) for x in offline.x])
     x = np.array([s[1] for s in col.states])
-    assert np.abs(x - offline.x).max() <= 1e-12
-    assert np.abs(np.array(col.torques[:n]) - offline.u[:n]).max() <= 1e-12
+    assert np.abs(x - measured).max() <= 1e-12
+    # effort of state k + 1 is the torque applied over step k (after the actuator)
+    j = cfg.model().actuated
+    applied = np.array([s[2][j] for s in col.states[1:]])
+    assert np.abs(applied - offline.u[:n]).max() <= 1e-12
+    if not plant:
+        assert np.abs(np.array(col.torques[:n]) - offline.u[:n]).max() <= 1e-12
 
 
 def test_realtime_run_keeps_pace_with_wall_time(domain, tmp_path):
@@ -244,9 +258,8 @@ def test_realtime_run_keeps_pace_with_wall_time(domain, tmp_path):
 
 
 def test_run_reports_the_node_that_failed(domain, tmp_path):
-    cfg = load_config(CONFIG / 'acrobot.yaml').with_overrides('trajectory', q1_0=0.3)
     # a controller that cannot start: the runner says which node failed
-    bad = cfg.with_overrides('controller', law='paper')
+    bad = load_config(CONFIG / 'acrobot.yaml')
     bad.controller['gamma'] = -1.0  # bypass validation, as a broken file would
     rep = run(bad, out=tmp_path, mode='lockstep', duration=1.0, domain=domain, startup_timeout=20,
               log=lambda *a: None)

@@ -36,7 +36,7 @@ def test_orbit_is_the_stable_oscillation(acrobot, orbit):
     assert k == pytest.approx(-15.0, abs=1e-3)
     q1 = orbit.q[:, 0]
     assert q1.max() == pytest.approx(0.3, abs=1e-9) and q1.min() == pytest.approx(-0.3, abs=1e-6)
-    energy = 0.5 * orbit.dq[:, 0] ** 2 - 15.0 * np.cos(q1) * (-k / 15.0)
+    energy = 0.5 * orbit.dq[:, 0] ** 2 + k * np.cos(q1)  # first integral of q1'' = k sin q1
     assert np.ptp(energy) < 1e-9
 
 

@@ -40,7 +40,7 @@ def make_law(model: Model, reference: Reference | None = None, *, law: str,
             params['discretisation'] = 'zoh' if plant_integrator == 'rk4' else 'euler'
         return (TVLQR if law == 'tvlqr' else TVLQRSMC)(model, reference, **params)
     if law == 'paper':
-        keys = {'gamma', 'alpha', 'eta', 'torque_limit', 'boundary_layer'}
+        keys = set(LAW_KEYS[law])
         unknown = set(params) - keys
         if unknown:
             raise ValueError(f'law paper has no parameters {sorted(unknown)}; it takes {sorted(keys)}')

@@ -14,15 +14,16 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
-from uaman_control import make_law
-from uaman_sim.model import make_model
+from uaman_control import LAW_KEYS
+from uaman_tools.config import law_from
 from uaman_tools.params import NODES
 from uaman_tools.ros_common import QOS_REFERENCE, QOS_STREAM, run_nodes, stamp_ns
 from uaman_tools.ros_params import ParameterSet
 
 __all__ = ['ControllerNode', 'main']
 
-LAW_KEYS = {'paper': ('gamma', 'alpha', 'eta', 'torque_limit', 'boundary_layer')}
+NODE_LAWS = ('paper',)
+"""Laws the node runs; the others precompute gains along the whole reference."""
 
 
 class ControllerNode(Node):
@@ -49,13 +50,11 @@ class ControllerNode(Node):
 
     # -- parameters ---------------------------------------------------------------
     def _make_law(self, p: dict):
-        if p['law'] not in LAW_KEYS:
+        if p['law'] not in NODE_LAWS:
             raise ValueError(f"law {p['law']!r} is not available in the controller node yet (its gains "
                              'are precomputed along the whole reference); run it offline with '
-                             f'`uaman simulate`; the node offers {sorted(LAW_KEYS)}')
-        model = make_model(p['model'], p['model_parameters'] or None,
-                           allow_unphysical=p['allow_unphysical'])
-        return make_law(model, law=p['law'], **{k: p[k] for k in LAW_KEYS[p['law']]})
+                             f'`uaman simulate`; the node offers {list(NODE_LAWS)}')
+        return law_from(p)
 
     def _check(self, values: dict) -> None:
         self._make_law(values)  # raises ValueError with the reason

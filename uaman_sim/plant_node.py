@@ -1,8 +1,10 @@
 """The plant node: integrates the arm at 1 kHz and applies the torque it receives.
 
-Publishes ``state`` (sensor_msgs/JointState: position q, velocity q', effort =
-torque applied at each joint, stamp = simulated time t_k = k dt) and, in
-lockstep, ``/clock``. Subscribes ``torque`` (std_msgs/Float64, N m).
+Publishes ``state`` (sensor_msgs/JointState: position q, velocity q' as the
+sensor measures them, exact unless the plant's noise or velocity filter is
+on; effort = torque applied at each joint after the actuator's delay and
+saturation; stamp = simulated time t_k = k dt) and, in lockstep, ``/clock``.
+Subscribes ``torque`` (std_msgs/Float64, N m).
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import json
 import math
 import sys
 import time
+from array import array
 from collections import deque
 
 import numpy as np
@@ -19,8 +22,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
-from uaman_sim.model import make_model
-from uaman_sim.plant import Plant
+from uaman_tools.config import actuator_from, plant_from, sensor_from
 from uaman_tools.params import NODES
 from uaman_tools.ros_common import JOINT_NAMES, QOS_CLOCK, QOS_STREAM, joint_state, run_nodes
 from uaman_tools.ros_params import ParameterSet
@@ -29,9 +31,9 @@ __all__ = ['PlantNode', 'main']
 
 
 def _percentiles(values, scale: float = 1.0) -> dict | None:
-    if not values:
+    a = np.asarray(values, dtype=float) * scale
+    if a.size == 0:
         return None
-    a = np.asarray(values) * scale
     return {'p50': float(np.percentile(a, 50)), 'p99': float(np.percentile(a, 99)),
             'max': float(a.max()), 'mean': float(a.mean())}
 
@@ -43,10 +45,10 @@ class PlantNode(Node):
         super().__init__('plant', **kwargs)
         self.params = ParameterSet(self, NODES['plant'])
         p = self.params.values
-        model = make_model(p['model'], p['model_parameters'] or None,
-                           allow_unphysical=p['allow_unphysical'])
-        self.plant = Plant(model, integrator=p['integrator'], dt=p['dt'], friction=p['friction'],
-                           state=list(p['initial_position']) + list(p['initial_velocity']))
+        self.plant = plant_from(p)
+        self.sensor = sensor_from(p)
+        self.actuator = actuator_from(p)
+        model = self.plant.model
         self.names = JOINT_NAMES[model.name]
         self.actuated = model.actuated
         self.dt = p['dt']
@@ -54,7 +56,10 @@ class PlantNode(Node):
         self.lockstep = p['mode'] == 'lockstep'
         self.max_steps = int(round(p['duration'] / p['dt'])) if p['duration'] > 0 else None
         self.k = 0
-        self.u = 0.0
+        self.u = 0.0  # latest commanded torque
+        self.applied = 0.0  # torque applied over the last step (after the actuator)
+        self._measure()
+        self._last_state: JointState | None = None
         self.started = False
         self.finished = False
         self.done = False
@@ -65,9 +70,10 @@ class PlantNode(Node):
         self.torque_count = 0
         self.last_torque_wall = None
         self.late_steps = 0
-        self.ticks: list[float] = []
-        self.torque_ages: list[float] = []
-        self.latencies: list[float] = []
+        # compact float arrays: one append per step, no Python float list growth
+        self.ticks = array('d')
+        self.torque_ages = array('d')
+        self.latencies = array('d')
         self._sent: deque[float] = deque()
 
         self.state_pub = self.create_publisher(JointState, 'state', QOS_STREAM)
@@ -85,8 +91,12 @@ class PlantNode(Node):
         """A node publishes torque and subscribes to state (graph, not just counts)."""
         torque = self.resolve_topic_name('torque')
         state = self.resolve_topic_name('state')
-        pubs = {(i.node_namespace, i.node_name) for i in self.get_publishers_info_by_topic(torque)}
-        subs = {(i.node_namespace, i.node_name) for i in self.get_subscriptions_info_by_topic(state)}
+
+        def known(infos):
+            # endpoints whose node is not discovered yet come as _NODE_NAME_UNKNOWN_
+            return {(i.node_namespace, i.node_name) for i in infos if 'UNKNOWN' not in i.node_name}
+        pubs = known(self.get_publishers_info_by_topic(torque))
+        subs = known(self.get_subscriptions_info_by_topic(state))
         return bool(pubs & subs)
 
     def _wait_for_controller(self) -> None:
@@ -116,28 +126,37 @@ class PlantNode(Node):
         if self.torque_count == 0 and self.k == 0:
             self.get_logger().warn('no torque for the first state yet; sending it again')
             self._sent.clear()
-            self.publish_state()
+            self._sent.append(time.monotonic())
+            self.state_pub.publish(self._last_state)
         else:
             self._resend_timer.cancel()
 
     # -- the loop ---------------------------------------------------------------
-    def publish_state(self) -> None:
+    def _measure(self) -> None:
+        """What the sensor reads of the state at step k (the exact state without one)."""
         x = self.plant.state
+        self.measured = x if self.sensor is None else self.sensor.measure(x)
+
+    def publish_state(self) -> None:
+        x = self.measured
         t_ns = self.k * self.dt_ns
         effort = [0.0, 0.0]
-        effort[self.actuated] = self.u
+        effort[self.actuated] = self.applied
         if self.clock_pub is not None:
             c = Clock()
             c.clock.sec, c.clock.nanosec = divmod(t_ns, 1_000_000_000)
             self.clock_pub.publish(c)
         self._sent.append(time.monotonic())
-        self.state_pub.publish(joint_state(self.names, t_ns, x[:2], x[2:], effort))
+        self._last_state = joint_state(self.names, t_ns, x[:2], x[2:], effort)
+        self.state_pub.publish(self._last_state)
 
     def _advance(self, now: float) -> None:
         if self.last_torque_wall is not None:
             self.torque_ages.append(now - self.last_torque_wall)
-        self.plant.step(self.u)
+        self.applied = self.u if self.actuator is None else self.actuator.apply(self.u)
+        self.plant.step(self.applied)
         self.k += 1
+        self._measure()
         if not self.plant.finite:
             self.get_logger().error(f'the plant state is not finite at t = {self.k * self.dt:.3f} s; '
                                     'stopping')
@@ -193,7 +212,7 @@ class PlantNode(Node):
     # -- report -----------------------------------------------------------------
     def stats(self) -> dict:
         wall = (time.monotonic() - self.t_start) if self.started else 0.0
-        ticks = np.diff(self.ticks) if len(self.ticks) > 1 else []
+        ticks = np.diff(np.asarray(self.ticks)) if len(self.ticks) > 1 else []
         sim = self.k * self.dt
         return {
             'mode': 'lockstep' if self.lockstep else 'realtime',
@@ -202,7 +221,7 @@ class PlantNode(Node):
             'real_time_factor': sim / wall if wall > 0 else None,
             'late_steps': self.late_steps,
             'cpu_percent': (100.0 * (time.process_time() - self.cpu_start) / wall) if wall > 0 else None,
-            'tick_period_ms': _percentiles(list(ticks), 1e3),
+            'tick_period_ms': _percentiles(ticks, 1e3),
             'torque_age_ms': _percentiles(self.torque_ages, 1e3),
             'state_to_torque_latency_ms': _percentiles(self.latencies, 1e3),
             'torques_received': self.torque_count,

@@ -24,13 +24,61 @@ from uaman_tools.params import NODES, SHARED, ParamError, check_value
 from uaman_traj.build import make_reference
 from uaman_traj.reference import Reference
 
-__all__ = ['Config', 'ConfigError', 'load_config']
+__all__ = ['Config', 'ConfigError', 'actuator_from', 'law_from', 'load_config', 'model_from',
+           'plant_from', 'reference_from', 'sensor_from']
 
 SECTIONS = ('/**', 'plant', 'trajectory', 'controller', 'run')
 
 
 class ConfigError(ValueError):
     """A config file is refused; the message names the file and the key."""
+
+
+# -- the parts, from one node's resolved parameter values (a config section or
+#    a node's ROS parameters): the offline runs and the nodes build them alike
+
+def model_from(p: dict[str, Any]) -> Model:
+    """The model of the shared keys, with ``model_error`` applied where given."""
+    params = p['model_parameters'] or None
+    err = p.get('model_error') or []
+    if err:
+        base = list(params or DEFAULTS.get(p['model'], ()))
+        if len(err) != len(base):
+            raise ValueError(f'model_error must hold one relative error per parameter of '
+                             f'{p["model"]} ({len(base)}), got {len(err)}')
+        params = [a * (1.0 + d) for a, d in zip(base, err)]
+    return make_model(p['model'], params, allow_unphysical=p['allow_unphysical'])
+
+
+def plant_from(p: dict[str, Any]) -> Plant:
+    return Plant(model_from(p), integrator=p['integrator'], dt=p['dt'], friction=p['friction'],
+                 state=list(p['initial_position']) + list(p['initial_velocity']))
+
+
+def sensor_from(p: dict[str, Any]) -> Sensor | None:
+    """The plant's measurement imperfections, or None when all are off."""
+    s = Sensor(p['dt'], position_noise_std=p['position_noise_std'],
+               velocity_filter=p['velocity_filter'], seed=p['noise_seed'])
+    return s if s.active else None
+
+
+def actuator_from(p: dict[str, Any]) -> Actuator | None:
+    """The plant's actuator delay and saturation, or None when both are off."""
+    a = Actuator(delay_steps=p['delay_steps'], torque_limit=p['actuator_torque_limit'])
+    return a if a.active else None
+
+
+def reference_from(p: dict[str, Any], *, duration: float) -> Reference:
+    """The trajectory section's reference, sampled on [0, duration]."""
+    return make_reference(model_from(p), kind=p['kind'], dt=p['dt'], duration=duration,
+                          q1_0=p['q1_0'], phi=p['phi'], waypoints=p['waypoints'], times=p['times'])
+
+
+def law_from(p: dict[str, Any], reference: Reference | None = None, *,
+             plant_integrator: str = 'euler') -> Law:
+    """The controller section's law with its own keys (LAW_KEYS)."""
+    return make_law(model_from(p), reference, law=p['law'], plant_integrator=plant_integrator,
+                    **{k: p[k] for k in LAW_KEYS[p['law']]})
 
 
 @dataclass
@@ -46,35 +94,16 @@ class Config:
 
     def model(self, node: str = 'plant') -> Model:
         """The node's model; the controller's with its ``model_error`` applied."""
-        p = getattr(self, node)
-        params = p['model_parameters'] or None
-        err = p.get('model_error') or []
-        if err:
-            base = list(params or DEFAULTS.get(p['model'], ()))
-            if len(err) != len(base):
-                raise ValueError(f'model_error must hold one relative error per parameter of '
-                                 f'{p["model"]} ({len(base)}), got {len(err)}')
-            params = [a * (1.0 + d) for a, d in zip(base, err)]
-        return make_model(p['model'], params, allow_unphysical=p['allow_unphysical'])
+        return model_from(getattr(self, node))
 
     def make_sensor(self) -> Sensor | None:
-        """The plant's measurement imperfections, or None when all are off."""
-        p = self.plant
-        s = Sensor(p['dt'], position_noise_std=p['position_noise_std'],
-                   velocity_filter=p['velocity_filter'], seed=p['noise_seed'])
-        return s if s.active else None
+        return sensor_from(self.plant)
 
     def make_actuator(self) -> Actuator | None:
-        """The plant's actuator delay and saturation, or None when both are off."""
-        p = self.plant
-        a = Actuator(delay_steps=p['delay_steps'], torque_limit=p['actuator_torque_limit'])
-        return a if a.active else None
+        return actuator_from(self.plant)
 
     def make_plant(self) -> Plant:
-        p = self.plant
-        return Plant(self.model('plant'), integrator=p['integrator'], dt=p['dt'],
-                     friction=p['friction'],
-                     state=list(p['initial_position']) + list(p['initial_velocity']))
+        return plant_from(self.plant)
 
     def make_reference(self) -> Reference:
         if 'reference' not in self._cache:
@@ -83,20 +112,12 @@ class Config:
             if self.controller['law'] in ('tvlqr', 'tvlqr_smc') and p['kind'] == 'acrobot_orbit':
                 # the Riccati horizon past the run follows the periodic orbit itself
                 extra += self.controller['horizon_extension']
-            self._cache['reference'] = make_reference(
-                self.model('trajectory'), kind=p['kind'], dt=p['dt'],
-                duration=self.run['duration'] + extra, q1_0=p['q1_0'], phi=p['phi'],
-                waypoints=p['waypoints'], times=p['times'])
+            self._cache['reference'] = reference_from(p, duration=self.run['duration'] + extra)
         return self._cache['reference']
 
     def make_law(self, reference: Reference | None = None) -> Law:
-        p = dict(self.controller)
-        law = p.pop('law')
-        for k in [s.name for s in SHARED]:
-            p.pop(k)
-        return make_law(self.model('controller'), reference or self.make_reference(), law=law,
-                        plant_integrator=self.plant['integrator'],
-                        **{k: p[k] for k in LAW_KEYS[law]})
+        return law_from(self.controller, reference or self.make_reference(),
+                        plant_integrator=self.plant['integrator'])
 
     def as_dict(self) -> dict[str, dict[str, Any]]:
         return {'plant': self.plant, 'trajectory': self.trajectory,

@@ -24,6 +24,27 @@ def _marks(ax, traces: list[Trace]) -> None:
             ax.axvline(tr.divergence_time, color='red', lw=0.8, ls='--')
 
 
+def _per_joint(traces: list[Trace], path: Path, title: str, series, ylabels: list[str], *,
+               reference=None) -> Path:
+    """One panel per joint: series(trace, j) of every trace against t."""
+    fig, axes = plt.subplots(2, 1, sharex=True, figsize=(8, 5.5))
+    for j, ax in enumerate(axes):
+        if reference is not None:
+            reference(ax, j)
+        for tr in traces:
+            ax.plot(tr.t, series(tr, j), lw=1.0, label=tr.label)
+        ax.set_ylabel(ylabels[j])
+        _marks(ax, traces)
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc='best', fontsize=8)
+    axes[-1].set_xlabel('t (s)')
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def plot_traces(traces: list[Trace], out: str | Path, *, model: str = 'acrobot') -> list[Path]:
     """Write positions.png, errors.png and torque.png for the traces into out.
 
@@ -35,37 +56,14 @@ def plot_traces(traces: list[Trace], out: str | Path, *, model: str = 'acrobot')
     names = _JOINTS.get(model, ('q1', 'q2'))
     files = []
 
-    fig, axes = plt.subplots(2, 1, sharex=True, figsize=(8, 5.5))
-    for j, ax in enumerate(axes):
-        ref = traces[0]
-        ax.plot(ref.t, ref.q_r[:, j], 'k--', lw=1.2, label='reference')
-        for tr in traces:
-            ax.plot(tr.t, tr.q[:, j], lw=1.0, label=tr.label)
-        ax.set_ylabel(f'{names[j]} (rad)')
-        _marks(ax, traces)
-        ax.grid(alpha=0.3)
-    axes[0].legend(loc='best', fontsize=8)
-    axes[-1].set_xlabel('t (s)')
-    fig.suptitle('Positions and references')
-    fig.tight_layout()
-    files.append(out / 'positions.png')
-    fig.savefig(files[-1], dpi=110)
-    plt.close(fig)
-
-    fig, axes = plt.subplots(2, 1, sharex=True, figsize=(8, 5.5))
-    for j, ax in enumerate(axes):
-        for tr in traces:
-            ax.plot(tr.t, tr.error[:, j], lw=1.0, label=tr.label)
-        ax.set_ylabel(f'e{j + 1} (rad)')
-        _marks(ax, traces)
-        ax.grid(alpha=0.3)
-    axes[0].legend(loc='best', fontsize=8)
-    axes[-1].set_xlabel('t (s)')
-    fig.suptitle('Tracking errors e = q - q_r')
-    fig.tight_layout()
-    files.append(out / 'errors.png')
-    fig.savefig(files[-1], dpi=110)
-    plt.close(fig)
+    ref = traces[0]
+    files.append(_per_joint(
+        traces, out / 'positions.png', 'Positions and references',
+        lambda tr, j: tr.q[:, j], [f'{n} (rad)' for n in names],
+        reference=lambda ax, j: ax.plot(ref.t, ref.q_r[:, j], 'k--', lw=1.2, label='reference')))
+    files.append(_per_joint(
+        traces, out / 'errors.png', 'Tracking errors e = q - q_r',
+        lambda tr, j: tr.error[:, j], [f'e{j + 1} (rad)' for j in range(2)]))
 
     fig, ax = plt.subplots(figsize=(8, 3.2))
     for tr in traces:

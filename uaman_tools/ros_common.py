@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import os
 import sys
 from collections.abc import Callable, Sequence
@@ -14,7 +13,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import JointState
 
 __all__ = ['JOINT_NAMES', 'QOS_CLOCK', 'QOS_REFERENCE', 'QOS_STREAM', 'joint_state', 'make_executor',
-           'ns_of', 'run_nodes', 'stamp_ns']
+           'run_nodes', 'stamp_ns']
 
 JOINT_NAMES = {'acrobot': ('q1', 'q2'), 'planar': ('q_a', 'q_u')}
 
@@ -29,10 +28,6 @@ QOS_REFERENCE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
 
 QOS_CLOCK = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                        reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-
-
-def ns_of(k: int, dt_ns: int) -> int:
-    return k * dt_ns
 
 
 def stamp_ns(msg) -> int:
@@ -50,10 +45,6 @@ def joint_state(names: Sequence[str], t_ns: int, position: Sequence[float],
     msg.velocity = [float(v) for v in velocity]
     msg.effort = [float(v) for v in effort]
     return msg
-
-
-def finite(values: Sequence[float]) -> bool:
-    return all(math.isfinite(v) for v in values)
 
 
 def make_executor():

@@ -12,11 +12,10 @@ import sys
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from uaman_sim.model import make_model
+from uaman_tools.config import reference_from
 from uaman_tools.params import NODES
 from uaman_tools.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, joint_state, run_nodes, stamp_ns
 from uaman_tools.ros_params import ParameterSet
-from uaman_traj.build import make_reference
 
 __all__ = ['TrajectoryNode', 'main']
 
@@ -26,12 +25,8 @@ class TrajectoryNode(Node):
         super().__init__('trajectory', **kwargs)
         self.params = ParameterSet(self, NODES['trajectory'])
         p = self.params.values
-        model = make_model(p['model'], p['model_parameters'] or None,
-                           allow_unphysical=p['allow_unphysical'])
-        self.reference = make_reference(model, kind=p['kind'], dt=p['dt'], duration=p['duration'],
-                                        q1_0=p['q1_0'], phi=p['phi'], waypoints=p['waypoints'],
-                                        times=p['times'])
-        self.names = JOINT_NAMES[model.name]
+        self.reference = reference_from(p, duration=p['duration'])
+        self.names = JOINT_NAMES[self.reference.model.name]
         self.dt_ns = int(round(p['dt'] * 1e9))
         self.lookahead = p['lookahead']
         self.next_k = 0

@@ -169,8 +169,7 @@ def _scan(model: Planar, base: Transfer, *, span: float = 2.0, n: int = 17,
     a2, a3 = model.a2, model.a3
 
     def f(t, qu, dqu):
-        tr = base
-        _, dqa0, ddqa0 = tr.actuated(t)
+        _, dqa0, ddqa0 = base.actuated(t)  # base has alpha = 0: the step alone
         x1, x2 = w * (t - c1), w * (t - c2)
         s1, s2 = 1.0 / math.cosh(x1), 1.0 / math.cosh(x2)
         dqa = dqa0 - A1 * w * s1 * math.tanh(x1) - A2 * w * s2 * math.tanh(x2)
