@@ -67,7 +67,9 @@ def write_params(cfg: Config, path: Path, *, mode: str, duration: float,
     plant = clean(cfg.plant) | {'mode': mode, 'duration': float(duration),
                                 'stats_file': str(stats_file or ''), 'use_sim_time': False}
     trajectory = clean(cfg.trajectory) | {'duration': float(duration) + 1.0, 'use_sim_time': sim}
-    controller = clean(cfg.controller) | {'use_sim_time': sim}
+    # laws with precomputed gains build the reference the trajectory node streams
+    controller = clean(cfg.controller) | {'reference_duration': float(duration) + 1.0,
+                                          'use_sim_time': sim}
     doc = {name: {'ros__parameters': values} for name, values in
            (('plant', plant), ('trajectory', trajectory), ('controller', controller))}
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
