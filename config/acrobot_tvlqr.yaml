@@ -9,17 +9,17 @@
   ros__parameters:
     model: acrobot
     dt: 0.001
+    # shared: the trajectory node streams this reference, the controller's tvlqr
+    # computes its gains along its own copy of it for the plant's integrator
+    integrator: euler
+    kind: acrobot_orbit
+    q1_0: 0.3
 plant:
   ros__parameters:
-    integrator: euler
     friction: [0.0, 0.0]
     # q_r(0) = (0.3, pi - 0.6) plus the paper's drift (0.2, 0.4) rad
     initial_position: [0.5, 2.941592653589793]
     initial_velocity: [0.0, 0.0]
-trajectory:
-  ros__parameters:
-    kind: acrobot_orbit
-    q1_0: 0.3
 controller:
   ros__parameters:
     law: tvlqr

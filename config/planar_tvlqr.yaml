@@ -11,17 +11,17 @@
   ros__parameters:
     model: planar
     dt: 0.001
-plant:
-  ros__parameters:
+    # shared: the trajectory node streams this reference, the controller's tvlqr
+    # computes its gains along its own copy of it for the plant's integrator
     integrator: euler
-    friction: [0.0, 0.0]
-    initial_position: [-0.42359877559829884, 0.6235987755982988]
-    initial_velocity: [0.0, 0.0]
-trajectory:
-  ros__parameters:
     kind: transfers
     waypoints: [-0.5235987755982988, 0.5235987755982988, 0.0, 0.0, 0.0, 1.5707963267948966]
     times: [0.0, 5.0, 10.0]
+plant:
+  ros__parameters:
+    friction: [0.0, 0.0]
+    initial_position: [-0.42359877559829884, 0.6235987755982988]
+    initial_velocity: [0.0, 0.0]
 controller:
   ros__parameters:
     law: tvlqr

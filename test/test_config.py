@@ -45,6 +45,12 @@ def _write(tmp_path, data):
     ({'/**': {'ros__parameters': {'model_parameters': [0.0043, 0.00506, 0.0338, 0.0493, 0.0379]}}},
      'Property 1'),
     ({'plant': {'gamma': 1.0}}, 'ros__parameters'),
+    ({'/**': {'ros__parameters': {'gama': 3.0}}}, "/\\*\\*: unknown parameter 'gama'"),
+    # a gain law's own copy of the reference must be the streamed one
+    ({'trajectory': {'ros__parameters': {'q1_0': 0.25}}, 'controller': {'ros__parameters': {
+        'law': 'tvlqr'}}}, "its q1_0 = 0.3 differs from the trajectory's 0.25: give q1_0 under /"),
+    ({'plant': {'ros__parameters': {'integrator': 'rk4'}}, 'controller': {'ros__parameters': {
+        'law': 'tvlqr_smc'}}}, "integrator = 'euler' differs from the plant's 'rk4'"),
 ])
 def test_invalid_config_refused_with_file_and_key(tmp_path, data, match):
     f = _write(tmp_path, data)
@@ -57,6 +63,15 @@ def test_unphysical_allowed_when_asked(tmp_path):
     f = _write(tmp_path, {'/**': {'ros__parameters': {
         'model_parameters': [0.0043, 0.00506, 0.0338, 0.0493, 0.0379], 'allow_unphysical': True}}})
     assert load_config(f).model().a3 == 0.0338
+
+
+def test_shared_keys_reach_the_nodes_that_declare_them(tmp_path):
+    f = _write(tmp_path, {'/**': {'ros__parameters': {'integrator': 'rk4', 'q1_0': 0.25}},
+                          'controller': {'ros__parameters': {'law': 'tvlqr'}}})
+    cfg = load_config(f)
+    assert cfg.plant['integrator'] == cfg.controller['integrator'] == 'rk4'
+    assert cfg.trajectory['q1_0'] == cfg.controller['q1_0'] == 0.25
+    assert 'q1_0' not in cfg.plant and 'integrator' not in cfg.trajectory
 
 
 def test_not_yaml(tmp_path):

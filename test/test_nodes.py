@@ -156,12 +156,18 @@ def test_parameters_from_yaml_override_and_run_time(ros, tmp_path):
     assert not res[0].successful
     res = call([Parameter('alpha', value=7)])
     assert not res[0].successful and 'DOUBLE' in res[0].reason  # rclpy's own type check
-    res = call([Parameter('law', value='tvlqr')])
-    assert not res[0].successful and 'not available in the controller node' in res[0].reason
     res = call([Parameter('model', value='planar')])
     assert not res[0].successful  # read-only
     assert ctl.get_parameter('eta').value == 2.5 and ctl.law.eta == 2.5
     assert ctl.get_parameter('gamma').value == 30.0 and ctl.law.gamma == 30.0
+    # a law with precomputed gains: built along the node's own copy of the reference
+    res = call([Parameter('law', value='tvlqr')])
+    assert res[0].successful and ctl.law.name == 'tvlqr'
+    assert ctl.law.reference.info['kind'] == 'acrobot_orbit' and ctl.law.gains.shape[1] == 4
+    res = call([Parameter('q_weights', value=[0.0, 0.0, 0.0, 0.0])])
+    assert not res[0].successful and 'positive entry' in res[0].reason
+    res = call([Parameter('law', value='paper')])
+    assert res[0].successful and ctl.law.eta == 2.5
     client_node.destroy_node()
     ctl.destroy_node()
 
@@ -214,10 +220,15 @@ IMPERFECT = {'position_noise_std': 1e-3, 'noise_seed': 7, 'velocity_filter': 50.
              'actuator_torque_limit': 0.5}
 
 
-@pytest.mark.parametrize('composed,plant', [(False, {}), (True, {}), (False, IMPERFECT)],
-                         ids=['processes', 'composed', 'imperfect-plant'])
-def test_lockstep_run_matches_the_offline_simulation(domain, tmp_path, composed, plant):
-    cfg = load_config(CONFIG / 'planar.yaml').with_overrides('plant', **plant)
+@pytest.mark.parametrize('config,composed,plant,controller', [
+    ('planar', False, {}, {}), ('planar', True, {}, {}), ('planar', False, IMPERFECT, {}),
+    ('acrobot_tvlqr', False, {}, {}),
+    ('acrobot_tvlqr', True, {'delay_steps': 1}, {'law': 'tvlqr_smc', 'smc_boundary_layer': 0.01}),
+], ids=['processes', 'composed', 'imperfect-plant', 'tvlqr', 'tvlqr_smc-composed-delay'])
+def test_lockstep_run_matches_the_offline_simulation(domain, tmp_path, config, composed, plant,
+                                                     controller):
+    cfg = load_config(CONFIG / f'{config}.yaml').with_overrides('plant', wait_for='collector', **plant)
+    cfg = cfg.with_overrides('controller', **controller)
     duration = 1.5
     col = Collector(domain)
     try:
@@ -244,6 +255,8 @@ def test_lockstep_run_matches_the_offline_simulation(domain, tmp_path, composed,
     assert np.abs(applied - offline.u[:n]).max() <= 1e-12
     if not plant:
         assert np.abs(np.array(col.torques[:n]) - offline.u[:n]).max() <= 1e-12
+    log = (tmp_path / f"{'composed' if composed else 'controller'}.log").read_text()
+    assert 'reference_mismatches 0' in log  # a gain law's own reference equals the streamed one
 
 
 def test_realtime_run_keeps_pace_with_wall_time(domain, tmp_path):

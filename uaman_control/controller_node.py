@@ -2,45 +2,60 @@
 
 Subscribes ``state`` and ``reference`` (sensor_msgs/JointState), looks the
 reference up by the state's stamp and publishes ``torque`` (std_msgs/Float64,
-N m), one per state. Gains are ROS parameters, changeable at run time.
+N m), one per state, then ``switch_torque`` (std_msgs/Float64, N m), the
+law's switching term in that torque (0 for laws without one). Gains are ROS
+parameters, changeable at run time.
+
+Laws with precomputed gains (tvlqr, tvlqr_smc) build their own copy of the
+streamed reference from the reference keys (kind, q1_0, ..., integrator,
+reference_duration) before the run and compute the gains along it, never in
+the loop; every streamed sample is checked against that copy.
 """
 
 from __future__ import annotations
 
 import math
 import sys
+import time
 
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
 from uaman_control import LAW_KEYS
-from uaman_tools.config import law_from
+from uaman_tools.config import gain_reference_from, law_from
+from uaman_tools.params import GAIN_REFERENCE
 from uaman_tools.params import NODES
 from uaman_tools.ros_common import QOS_REFERENCE, QOS_STREAM, run_nodes, stamp_ns
 from uaman_tools.ros_params import ParameterSet
 
 __all__ = ['ControllerNode', 'main']
 
-NODE_LAWS = ('paper',)
-"""Laws the node runs; the others precompute gains along the whole reference."""
+REFERENCE_TOLERANCE = 1e-6
+"""Largest difference (rad, rad/s) between a streamed sample and the gains' reference."""
+_REFERENCE_KEYS = tuple(p.name for p in GAIN_REFERENCE if p.name != 'integrator') + (
+    'model', 'model_parameters', 'allow_unphysical', 'dt', 'law', 'horizon_extension')
 
 
 class ControllerNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__('controller', **kwargs)
+        self._references: dict[tuple, object] = {}
+        self._candidate = None
         self.params = ParameterSet(self, NODES['controller'], on_change=self._on_change,
                                    check=self._check)
         p = self.params.values
         self.dt_ns = int(round(p['dt'] * 1e9))
-        self.law = self._make_law(p)
+        self.law = self._candidate
         self.refs: dict[int, list[float]] = {}
         self.pending: tuple[int, list[float]] | None = None
         self.last_k = -1
         self._low = 0
         self.counts = {'torques': 0, 'repeated_states': 0, 'rejected_states': 0,
-                       'rejected_references': 0, 'waited_for_reference': 0}
+                       'rejected_references': 0, 'waited_for_reference': 0,
+                       'reference_mismatches': 0}
         self.pub = self.create_publisher(Float64, 'torque', QOS_STREAM)
+        self.pub_switch = self.create_publisher(Float64, 'switch_torque', QOS_STREAM)
         self.create_subscription(JointState, 'reference', self.on_reference, QOS_REFERENCE)
         # subscribed once the first reference sample is in: the plant starts the
         # run when it sees a node that publishes torque and subscribes to state
@@ -50,17 +65,25 @@ class ControllerNode(Node):
 
     # -- parameters ---------------------------------------------------------------
     def _make_law(self, p: dict):
-        if p['law'] not in NODE_LAWS:
-            raise ValueError(f"law {p['law']!r} is not available in the controller node yet (its gains "
-                             'are precomputed along the whole reference); run it offline with '
-                             f'`uaman simulate`; the node offers {list(NODE_LAWS)}')
-        return law_from(p)
+        """The law of the parameters; for gain laws, gains along the reference (seconds)."""
+        t0 = time.monotonic()
+        reference = None
+        if p['law'] in ('tvlqr', 'tvlqr_smc'):
+            key = tuple(repr(p[k]) for k in _REFERENCE_KEYS)
+            if key not in self._references:
+                self._references = {key: gain_reference_from(p)}
+            reference = self._references[key]
+        law = law_from(p, reference, plant_integrator=p['integrator'])
+        if reference is not None:
+            self.get_logger().info(f"{p['law']}: gains along {reference.description} "
+                                   f'({len(reference)} samples) in {time.monotonic() - t0:.2f} s')
+        return law
 
     def _check(self, values: dict) -> None:
-        self._make_law(values)  # raises ValueError with the reason
+        self._candidate = self._make_law(values)  # raises ValueError with the reason
 
     def _on_change(self, name: str, value) -> None:
-        self.law = self._make_law(self.params.values)
+        self.law = self._candidate
         self.get_logger().info(f'{name} = {value}: applies from the next control step')
 
     # -- messages -------------------------------------------------------------------
@@ -81,6 +104,15 @@ class ControllerNode(Node):
         if k <= self.last_k:
             return
         row.append(0.0)  # u_ff: laws that need it precompute their own
+        own = getattr(self.law, 'reference', None)
+        if own is not None and k < len(own):
+            mine = own.sample(k)
+            if max(abs(a - b) for a, b in zip(row[:4], mine[:4])) > REFERENCE_TOLERANCE:
+                self.counts['reference_mismatches'] += 1
+                self.get_logger().warn(
+                    f'the streamed reference differs from the one the gains were computed along '
+                    f'(sample {k}): check that trajectory and controller share the reference keys',
+                    throttle_duration_sec=1.0)
         self.refs[k] = row
         if self._state_sub is None:
             self._state_sub = self.create_subscription(JointState, 'state', self.on_state, QOS_STREAM)
@@ -114,6 +146,9 @@ class ControllerNode(Node):
         msg = Float64()
         msg.data = u
         self.pub.publish(msg)
+        msg = Float64()
+        msg.data = float(self.law.switch_torque)
+        self.pub_switch.publish(msg)
         self.counts['torques'] += 1
 
     def close(self) -> None:

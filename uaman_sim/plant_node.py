@@ -65,6 +65,8 @@ class PlantNode(Node):
         self.done = False
         self.rejected_torques = 0
         self.unexpected_torques = 0
+        self.resent_states = 0
+        self.states_published = 0  # by publish_state; the resent ones are counted apart
         # statistics
         self.t_start = 0.0
         self.torque_count = 0
@@ -97,7 +99,8 @@ class PlantNode(Node):
             return {(i.node_namespace, i.node_name) for i in infos if 'UNKNOWN' not in i.node_name}
         pubs = known(self.get_publishers_info_by_topic(torque))
         subs = known(self.get_subscriptions_info_by_topic(state))
-        return bool(pubs & subs)
+        waiting = {n.strip() for n in self.params.values['wait_for'].split(',') if n.strip()}
+        return bool(pubs & subs) and waiting <= {name for _, name in subs}
 
     def _wait_for_controller(self) -> None:
         if self.started or not self._controller_ready():
@@ -116,20 +119,23 @@ class PlantNode(Node):
         self.get_logger().info('controller found; starting')
         self.publish_state()
         if self.lockstep:
-            # state 0 may be lost if the endpoints matched late: resend it once
-            # until the first torque arrives (the controller ignores repeats)
-            self._resend_timer = self.create_timer(2.0, self._resend_first)
+            # a state may be lost by a node whose endpoints matched late (the
+            # trajectory node then stops streaming ahead): after 2 s without a
+            # torque, send the latest state again (the controller ignores repeats)
+            self._progress_wall = time.monotonic()
+            self._resend_timer = self.create_timer(2.0, self._resend_stalled)
         else:
             self._tick_timer = self.create_timer(self.dt, self.on_tick)
 
-    def _resend_first(self) -> None:
-        if self.torque_count == 0 and self.k == 0:
-            self.get_logger().warn('no torque for the first state yet; sending it again')
+    def _resend_stalled(self) -> None:
+        if self.finished:
+            self._resend_timer.cancel()
+        elif time.monotonic() - self._progress_wall >= 2.0:
+            self.resent_states += 1
+            self.get_logger().warn(f'no torque for the state at step {self.k} for 2 s; sending it again')
             self._sent.clear()
             self._sent.append(time.monotonic())
             self.state_pub.publish(self._last_state)
-        else:
-            self._resend_timer.cancel()
 
     # -- the loop ---------------------------------------------------------------
     def _measure(self) -> None:
@@ -149,6 +155,7 @@ class PlantNode(Node):
         self._sent.append(time.monotonic())
         self._last_state = joint_state(self.names, t_ns, x[:2], x[2:], effort)
         self.state_pub.publish(self._last_state)
+        self.states_published += 1
 
     def _advance(self, now: float) -> None:
         if self.last_torque_wall is not None:
@@ -189,6 +196,7 @@ class PlantNode(Node):
             return
         self.u = u
         if self.lockstep:
+            self._progress_wall = now
             self._advance(now)
             self.publish_state()
 
@@ -226,7 +234,8 @@ class PlantNode(Node):
             'state_to_torque_latency_ms': _percentiles(self.latencies, 1e3),
             'torques_received': self.torque_count,
             'rejected_torques': self.rejected_torques,
-            'unexpected_torques': self.unexpected_torques,
+            'unexpected_torques': self.unexpected_torques, 'resent_states': self.resent_states,
+            'states_published': self.states_published + self.resent_states,
             'final_state': list(self.plant.state),
         }
 

@@ -20,14 +20,18 @@ from uaman_control.law import Law
 from uaman_sim.imperfections import Actuator, Sensor
 from uaman_sim.model import DEFAULTS, Model, make_model
 from uaman_sim.plant import Plant
-from uaman_tools.params import NODES, SHARED, ParamError, check_value
+from uaman_tools.params import NODES, ParamError, check_value
 from uaman_traj.build import make_reference
 from uaman_traj.reference import Reference
 
-__all__ = ['Config', 'ConfigError', 'actuator_from', 'law_from', 'load_config', 'model_from',
-           'plant_from', 'reference_from', 'sensor_from']
+__all__ = ['GAIN_LAWS', 'Config', 'ConfigError', 'actuator_from', 'gain_reference_from',
+           'law_from', 'load_config', 'model_from', 'plant_from', 'reference_from', 'sensor_from']
 
 SECTIONS = ('/**', 'plant', 'trajectory', 'controller', 'run')
+GAIN_LAWS = ('tvlqr', 'tvlqr_smc')
+"""Laws whose gains are computed along the whole reference before the run."""
+_SHARED_REFERENCE = ('model', 'model_parameters', 'allow_unphysical', 'dt', 'kind', 'q1_0', 'phi',
+                     'waypoints', 'times')
 
 
 class ConfigError(ValueError):
@@ -74,6 +78,23 @@ def reference_from(p: dict[str, Any], *, duration: float) -> Reference:
                           q1_0=p['q1_0'], phi=p['phi'], waypoints=p['waypoints'], times=p['times'])
 
 
+def _gain_extension(law: str, kind: str, horizon_extension: float) -> float:
+    # along the periodic orbit the Riccati horizon past the run follows the orbit itself
+    return horizon_extension if law in GAIN_LAWS and kind == 'acrobot_orbit' else 0.0
+
+
+def gain_reference_from(p: dict[str, Any]) -> Reference | None:
+    """The controller's own copy of the streamed reference, for laws with gains (else None).
+
+    Built from the controller's reference keys (GAIN_REFERENCE in params) on
+    the nominal model (``model_error`` is the law's, not the reference's).
+    """
+    if p['law'] not in GAIN_LAWS:
+        return None
+    duration = p['reference_duration'] + _gain_extension(p['law'], p['kind'], p['horizon_extension'])
+    return reference_from(p | {'model_error': []}, duration=duration)
+
+
 def law_from(p: dict[str, Any], reference: Reference | None = None, *,
              plant_integrator: str = 'euler') -> Law:
     """The controller section's law with its own keys (LAW_KEYS)."""
@@ -107,11 +128,8 @@ class Config:
 
     def make_reference(self) -> Reference:
         if 'reference' not in self._cache:
-            p = self.trajectory
-            extra = 1.0
-            if self.controller['law'] in ('tvlqr', 'tvlqr_smc') and p['kind'] == 'acrobot_orbit':
-                # the Riccati horizon past the run follows the periodic orbit itself
-                extra += self.controller['horizon_extension']
+            p, c = self.trajectory, self.controller
+            extra = 1.0 + _gain_extension(c['law'], p['kind'], c['horizon_extension'])
             self._cache['reference'] = reference_from(p, duration=self.run['duration'] + extra)
         return self._cache['reference']
 
@@ -149,17 +167,17 @@ def resolve(raw: dict[str, Any], source: str = '<dict>') -> Config:
             raise ConfigError(f'{source}: section {name!r} must hold exactly one mapping '
                               '"ros__parameters"')
         sections[name] = body['ros__parameters']
-    shared_table = {p.name: p for p in SHARED}
+    # /** reaches every node that declares the key, as in ROS
     shared = sections.get('/**', {})
+    declared = {p.name for node in ('plant', 'trajectory', 'controller') for p in NODES[node]}
     for key in shared:
-        if key not in shared_table:
-            raise ConfigError(f'{source}: /**: unknown parameter {key!r}; the shared keys are '
-                              f'{sorted(shared_table)}')
+        if key not in declared:
+            raise ConfigError(f'{source}: /**: unknown parameter {key!r}; no node declares it')
     out: dict[str, dict[str, Any]] = {}
     for node, table in NODES.items():
-        given = dict(shared) if node != 'run' else {}
-        given.update(sections.get(node, {}))
         params = {p.name: p for p in table}
+        given = {k: v for k, v in shared.items() if k in params} if node != 'run' else {}
+        given.update(sections.get(node, {}))
         values: dict[str, Any] = {}
         for key, value in given.items():
             if key not in params:
@@ -170,7 +188,7 @@ def resolve(raw: dict[str, Any], source: str = '<dict>') -> Config:
             except ParamError as exc:
                 raise ConfigError(f'{source}: {node}: {exc}') from None
         for p in table:
-            values.setdefault(p.name, p.default)
+            values.setdefault(p.name, list(p.default) if isinstance(p.default, list) else p.default)
         out[node] = values
     cfg = Config(**out, source=source)
     for node in ('plant', 'trajectory', 'controller'):
@@ -178,6 +196,15 @@ def resolve(raw: dict[str, Any], source: str = '<dict>') -> Config:
             cfg.model(node)
         except ValueError as exc:
             raise ConfigError(f'{source}: {node}: {exc}') from None
+    c = cfg.controller
+    if c['law'] in GAIN_LAWS:
+        pairs = [('trajectory', k) for k in _SHARED_REFERENCE] + [('plant', 'integrator')]
+        for node, key in pairs:
+            if c[key] != getattr(cfg, node)[key]:
+                raise ConfigError(
+                    f"{source}: controller: law {c['law']} computes its gains along its own copy of "
+                    f"the reference, but its {key} = {c[key]!r} differs from the {node}'s "
+                    f'{getattr(cfg, node)[key]!r}: give {key} under /** so that both nodes share it')
     return cfg
 
 

@@ -8,10 +8,10 @@ and ROS parameter names are the same words.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
-__all__ = ['NODES', 'SHARED', 'Param', 'ParamError', 'check_value']
+__all__ = ['GAIN_REFERENCE', 'NODES', 'SHARED', 'Param', 'ParamError', 'check_value']
 
 
 class ParamError(ValueError):
@@ -131,6 +131,8 @@ PLANT_NODE = (
           range=(0.0, 1.0e6), read_only=True),
     Param('stats_file', '', 'write loop statistics (JSON) here at shutdown; empty: none',
           read_only=True),
+    Param('wait_for', '', 'comma-separated names of nodes (such as a recorder) that must subscribe '
+          'to the state before the run starts, besides the controller', read_only=True),
 )
 
 TRAJECTORY = (
@@ -182,6 +184,16 @@ TRAJECTORY_NODE = (
           range=(1, 1000), read_only=True),
 )
 
+GAIN_REFERENCE = tuple(
+    replace(p, description='laws with precomputed gains (tvlqr, tvlqr_smc) build the reference the '
+            'trajectory node streams, so these must equal its values (give them under /**): '
+            + p.description)
+    for p in TRAJECTORY + PLANT[:1]) + (
+    Param('reference_duration', 11.0, 'tvlqr laws: length of the reference their gains are computed '
+          "along (s), the trajectory node's duration", range=(0.001, 1.0e6), read_only=True),
+)
+"""The controller's copy of the reference (and the plant's integrator) for gains."""
+
 RUN = (
     Param('duration', 10.0, 'length of the run (s)', range=(0.0, 3600.0)),
     Param('divergence_bound', 1.0, 'a run stops as diverged once a joint\'s |error| exceeds this '
@@ -191,6 +203,6 @@ RUN = (
 NODES: dict[str, tuple[Param, ...]] = {
     'plant': SHARED + PLANT + IMPERFECTIONS + PLANT_NODE,
     'trajectory': SHARED + TRAJECTORY + TRAJECTORY_NODE,
-    'controller': SHARED + CONTROLLER,
+    'controller': SHARED + CONTROLLER + GAIN_REFERENCE,
     'run': RUN,
 }

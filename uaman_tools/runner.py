@@ -1,8 +1,10 @@
-"""``uaman run``: the three nodes as separate processes (or composed in one).
+"""``uaman run``: the three nodes as separate processes (or composed in one), recorded.
 
-Writes one resolved parameter file for the nodes, starts them on an isolated
-ROS domain with discovery limited to this machine, waits for the plant to
-finish the run, stops the others in order and reports which node failed.
+Writes one resolved parameter file for the nodes, starts the recorder (unless
+told not to) and the nodes on an isolated ROS domain with discovery limited to
+this machine, waits for the plant to finish the run, stops the others in order
+(the recorder last, so it drains), reports which node failed and checks that
+the bag holds every state the plant published.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from uaman_tools.config import Config
 __all__ = ['NODE_MODULES', 'RunReport', 'node_env', 'run', 'write_params']
 
 NODE_MODULES = {
+    'recorder': 'uaman_tools.recorder_node',
     'trajectory': 'uaman_traj.trajectory_node',
     'controller': 'uaman_control.controller_node',
     'plant': 'uaman_sim.plant_node',
@@ -43,6 +46,8 @@ class RunReport:
     exit_codes: dict[str, int | None] = field(default_factory=dict)
     cpu_percent: dict[str, float] = field(default_factory=dict)
     stats: dict = field(default_factory=dict)
+    bag: Path | None = None
+    recorder: dict = field(default_factory=dict)
 
 
 def node_env(domain: int, discovery: str = 'LOCALHOST') -> dict[str, str]:
@@ -57,8 +62,12 @@ def node_env(domain: int, discovery: str = 'LOCALHOST') -> dict[str, str]:
 
 
 def write_params(cfg: Config, path: Path, *, mode: str, duration: float,
-                 stats_file: Path | None = None) -> Path:
-    """One ROS 2 parameter file with a section per node, defaults resolved."""
+                 stats_file: Path | None = None, recorder: dict | None = None) -> Path:
+    """One ROS 2 parameter file with a section per node, defaults resolved.
+
+    With ``recorder`` (its parameters) the file has a recorder section and the
+    plant waits for the recorder before it starts.
+    """
     def clean(values: dict) -> dict:
         # the rcl parser cannot read empty arrays: leave them to the defaults
         return {k: v for k, v in values.items() if not (isinstance(v, list) and not v)}
@@ -66,12 +75,17 @@ def write_params(cfg: Config, path: Path, *, mode: str, duration: float,
     sim = mode == 'lockstep'
     plant = clean(cfg.plant) | {'mode': mode, 'duration': float(duration),
                                 'stats_file': str(stats_file or ''), 'use_sim_time': False}
-    trajectory = clean(cfg.trajectory) | {'duration': float(duration) + 1.0, 'use_sim_time': sim}
+    # the reference covers the config's run and 1 s more, as offline (Config.make_reference)
+    length = max(float(duration), cfg.run['duration']) + 1.0
+    trajectory = clean(cfg.trajectory) | {'duration': length, 'use_sim_time': sim}
     # laws with precomputed gains build the reference the trajectory node streams
-    controller = clean(cfg.controller) | {'reference_duration': float(duration) + 1.0,
+    controller = clean(cfg.controller) | {'reference_duration': length,
                                           'use_sim_time': sim}
-    doc = {name: {'ros__parameters': values} for name, values in
-           (('plant', plant), ('trajectory', trajectory), ('controller', controller))}
+    sections = [('plant', plant), ('trajectory', trajectory), ('controller', controller)]
+    if recorder is not None:
+        plant['wait_for'] = 'recorder'
+        sections.append(('recorder', dict(recorder)))
+    doc = {name: {'ros__parameters': values} for name, values in sections}
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
     return path
 
@@ -85,6 +99,7 @@ def _cpu_seconds(pid: int) -> float | None:
 
 
 def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> int | None:
+    """SIGINT, then SIGTERM after ``timeout`` s, then SIGKILL."""
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)
         try:
@@ -101,22 +116,41 @@ def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> int | None:
 
 def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | None = None,
         composed: bool = False, domain: int | None = None, discovery: str = 'LOCALHOST',
-        startup_timeout: float = 60.0, log=print) -> RunReport:
-    """Run the three nodes on a config and return what happened."""
+        startup_timeout: float = 60.0, record: bool = True, bag: Path | None = None,
+        storage: str = 'mcap', log=print) -> RunReport:
+    """Run the three nodes on a config and return what happened.
+
+    With ``record`` (the default) a recorder process writes every message to
+    the rosbag2 bag ``bag`` (default ``out/bag``; it must not exist) in
+    ``storage`` (mcap or sqlite3).
+    """
     duration = cfg.run['duration'] if duration is None else duration
+    bag = (Path(bag) if bag is not None else out / 'bag') if record else None
+    if bag is not None and bag.exists():
+        raise ValueError(f'{bag} exists already: a bag is never overwritten; choose another --bag')
+    if storage not in ('mcap', 'sqlite3'):
+        raise ValueError(f'storage must be mcap or sqlite3, got {storage!r}')
     out.mkdir(parents=True, exist_ok=True)
     domain = random.randint(1, 100) if domain is None else domain
     stats_file = out / 'plant_stats.json'
     stats_file.unlink(missing_ok=True)
+    recorder_file = out / 'recorder_stats.json'
+    recorder_file.unlink(missing_ok=True)
+    recorder = None if bag is None else {
+        'bag': str(bag), 'storage': storage, 'stats_file': str(recorder_file), 'source': str(cfg.source),
+        'run': json.dumps({'duration': float(duration), 'divergence_bound': cfg.run['divergence_bound']})}
     params = write_params(cfg, out / 'params.yaml', mode=mode, duration=duration,
-                          stats_file=stats_file)
+                          stats_file=stats_file, recorder=recorder)
     env = node_env(domain, discovery)
-    report = RunReport(ok=False, out=out, mode=mode)
+    report = RunReport(ok=False, out=out, mode=mode, bag=bag)
     names = ('composed',) if composed else START_ORDER
+    if bag is not None:
+        names = ('recorder',) + names  # first: the plant waits for it
     procs: dict[str, subprocess.Popen] = {}
     logs = {}
     log(f'uaman run: {cfg.source}, {mode}, {duration} s, ROS_DOMAIN_ID={domain}, '
-        f'discovery {discovery}, {"one process" if composed else "three processes"}; logs in {out}')
+        f'discovery {discovery}, {"one process" if composed else "three processes"}'
+        f'{f", recorded to {bag} ({storage})" if bag else ""}; logs in {out}')
     for name in names:
         module = 'uaman_tools.composed' if composed else NODE_MODULES[name]
         logs[name] = open(out / f'{name}.log', 'w')
@@ -152,9 +186,10 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
         c1 = _cpu_seconds(p.pid)
         if c1 is not None and cpu0.get(n) is not None and wall > 0:
             report.cpu_percent[n] = 100.0 * (c1 - cpu0[n]) / wall
-    for n in (STOP_ORDER if not composed else names):
+    for n in (STOP_ORDER if not composed else ('composed',)) + ('recorder',):
         if n in procs:
-            report.exit_codes[n] = _stop(procs[n])
+            # the recorder last: it takes what is still in flight, then closes the bag
+            report.exit_codes[n] = _stop(procs[n], timeout=30.0 if n == 'recorder' else 10.0)
             logs[n].close()
     for n, code in report.exit_codes.items():
         if code not in (0, None, -signal.SIGINT) and n not in report.failed:
@@ -174,9 +209,35 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
     elif 'plant' not in report.failed and main not in report.failed:
         report.failed.append(main)
         report.messages.append('the plant wrote no statistics')
+    if bag is not None:
+        _check_recording(report, recorder_file, lockstep=mode == 'lockstep')
     report.ok = not report.failed
     (out / 'run.json').write_text(json.dumps({
         'ok': report.ok, 'mode': mode, 'duration': duration, 'domain': domain,
         'failed': report.failed, 'messages': report.messages, 'exit_codes': report.exit_codes,
-        'cpu_percent': report.cpu_percent, 'plant': report.stats}, indent=2))
+        'cpu_percent': report.cpu_percent, 'plant': report.stats,
+        'bag': str(bag) if bag else None, 'recorder': report.recorder}, indent=2))
     return report
+
+
+def _check_recording(report: RunReport, stats_file: Path, *, lockstep: bool) -> None:
+    """The bag holds every state (and, in lockstep, every /clock) the plant published."""
+    if not stats_file.exists():
+        if 'recorder' not in report.failed:
+            report.failed.append('recorder')
+            report.messages.append('the recorder wrote no statistics (was the bag closed?)')
+        return
+    report.recorder = json.loads(stats_file.read_text())
+    s = report.stats
+    if not s or 'states_published' not in s:
+        return
+    counts = report.recorder.get('counts', {})
+    expect = {'/state': s['states_published']}
+    if lockstep:
+        expect['/clock'] = s['states_published'] - s.get('resent_states', 0)
+    lost = {t: n - counts.get(t, 0) for t, n in expect.items() if counts.get(t, 0) != n}
+    report.recorder['expected'] = expect
+    if lost and 'recorder' not in report.failed:
+        report.failed.append('recorder')
+        report.messages.append('the bag misses ' + ', '.join(
+            f'{n} of {expect[t]} {t} messages' for t, n in lost.items()))

@@ -82,6 +82,9 @@ def closed_loop(plant: Plant, reference: Reference, law: Law, *, steps: int,
 def simulate(cfg: Config, *, duration: float | None = None, label: str | None = None) -> Trace:
     """Offline run of a config: the same plant, reference and law as the nodes."""
     duration = cfg.run['duration'] if duration is None else duration
+    if duration > cfg.run['duration']:
+        # the reference (and a gain law's horizon) covers the run, as in ``uaman run``
+        cfg = cfg.with_overrides('run', duration=duration)
     plant = cfg.make_plant()
     reference = cfg.make_reference()
     law = cfg.make_law(reference)
