@@ -327,13 +327,42 @@ def _status(r: dict) -> str:
     return 'converged' if r['converged'] else 'not converged'
 
 
+def _cell(r: dict) -> str:
+    if r.get('error'):
+        return 'error'
+    if r['diverged']:
+        return f"diverges ({r['divergence_time']:.2f} s)"
+    if r['converged']:
+        st = r.get('settling_time_0_01')
+        return 'tracks' + ('' if st is None else f', < 0.01 rad from {st:.2f} s')
+    return f"does not converge (last 1 s: {_pair(r['final_max_error'])} rad)"
+
+
+def by_scenario(report: dict) -> list[str]:
+    """Markdown table: one row per scenario, one column per law (the README's "which law")."""
+    laws = list(dict.fromkeys(r['law'] for r in report['cases']))
+    scenarios = list(dict.fromkeys(r['scenario'] for r in report['cases']))
+    cells = {(r['law'], r['scenario']): _cell(r) for r in report['cases']}
+    lines = ['| scenario | ' + ' | '.join(laws) + ' |', '|---' * (len(laws) + 1) + '|']
+    for sc in scenarios:
+        lines.append(f'| {sc} | ' + ' | '.join(cells.get((law, sc), '-') for law in laws) + ' |')
+    for b in report['basin']:
+        if b is report['basin'][0]:
+            lines.append('| basin: largest drift c (1, 2) that converges | '
+                         + ' | '.join(next((f"{'>= ' if x['at_least'] else ''}{x['c']:.3f} rad"
+                                            for x in report['basin'] if x['law'] == law), '-')
+                                      for law in laws) + ' |')
+    return lines
+
+
 def markdown(report: dict) -> str:
-    """The study's tables (one row per case, then the basins) in Markdown."""
+    """The study's tables (laws by scenario, one row per case, the basins) in Markdown."""
     lines = [f"# uaman study: {report['study']}", '',
              f"Base config `{report['base']}`; runs of {report['duration_s']:g} s; late window "
              f"t >= {report['after_s']:g} s; converged: not diverged and max |e| < "
              f"{report['convergence']['threshold_rad']:g} rad over the last "
-             f"{report['convergence']['window_s']:g} s.", '',
+             f"{report['convergence']['window_s']:g} s.", '', '## Laws by scenario', '',
+             *by_scenario(report), '', '## Every case', '',
              '| law | scenario | result | max abs e late (rad) | max abs e last window (rad) | '
              'settle 0.01 (s) | peak abs u (N m) | switches/s |',
              '|---|---|---|---|---|---|---|---|']
