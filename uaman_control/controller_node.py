@@ -24,9 +24,10 @@ from std_msgs.msg import Float64
 
 from uaman_control import LAW_KEYS
 from uaman_tools.config import gain_reference_from, law_from
-from uaman_tools.params import GAIN_REFERENCE
+from uaman_tools.messages import Diagnostics, Rejections, joint_state_row
+from uaman_tools.params import GAIN_REFERENCE, check_combinations
 from uaman_tools.params import NODES
-from uaman_tools.ros_common import QOS_REFERENCE, QOS_STREAM, run_nodes, stamp_ns
+from uaman_tools.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, run_nodes, stamp_ns
 from uaman_tools.ros_params import ParameterSet
 
 __all__ = ['ControllerNode', 'main']
@@ -49,11 +50,16 @@ class ControllerNode(Node):
         self.law = self._candidate
         self.refs: dict[int, list[float]] = {}
         self.pending: tuple[int, list[float]] | None = None
+        self.names = JOINT_NAMES[p['model']]
         self.last_k = -1
+        self.last_ref_k = -1
         self._low = 0
-        self.counts = {'torques': 0, 'repeated_states': 0, 'rejected_states': 0,
-                       'rejected_references': 0, 'waited_for_reference': 0,
-                       'reference_mismatches': 0}
+        self.counts = {'torques': 0, 'repeated_states': 0, 'repeated_references': 0,
+                       'waited_for_reference': 0, 'reference_mismatches': 0, 'non_finite_torques': 0}
+        self.rejected = Rejections(self)
+        self.diagnostics = Diagnostics(self, values=lambda: {'law': self.params.values['law'],
+                                                             **self.counts},
+                                       rejections=self.rejected)
         self.pub = self.create_publisher(Float64, 'torque', QOS_STREAM)
         self.pub_switch = self.create_publisher(Float64, 'switch_torque', QOS_STREAM)
         self.create_subscription(JointState, 'reference', self.on_reference, QOS_REFERENCE)
@@ -80,29 +86,27 @@ class ControllerNode(Node):
         return law
 
     def _check(self, values: dict) -> None:
-        self._candidate = self._make_law(values)  # raises ValueError with the reason
+        check_combinations('controller', values)  # these raise ValueError with the reason
+        self._candidate = self._make_law(values)
 
     def _on_change(self, name: str, value) -> None:
         self.law = self._candidate
         self.get_logger().info(f'{name} = {value}: applies from the next control step')
 
     # -- messages -------------------------------------------------------------------
-    @staticmethod
-    def _row(msg: JointState, n_eff: int) -> list[float] | None:
-        if len(msg.position) != 2 or len(msg.velocity) != 2 or len(msg.effort) != n_eff:
-            return None
-        row = [*msg.position, *msg.velocity, *msg.effort]
-        return row if all(math.isfinite(v) for v in row) else None
-
     def on_reference(self, msg: JointState) -> None:
-        row = self._row(msg, 2)
+        row, reason = joint_state_row(msg, self.names, 2)
         if row is None:
-            self.counts['rejected_references'] += 1
-            self.get_logger().warn('rejected a malformed reference', throttle_duration_sec=1.0)
+            self.rejected('reference', reason)
             return
         k = stamp_ns(msg) // self.dt_ns
-        if k <= self.last_k:
+        if k < self.last_ref_k:
+            self.rejected('reference', 'stamp_backwards', f'sample {k} after {self.last_ref_k}')
             return
+        if k == self.last_ref_k or k <= self.last_k:
+            self.counts['repeated_references'] += 1
+            return
+        self.last_ref_k = k
         row.append(0.0)  # u_ff: laws that need it precompute their own
         own = getattr(self.law, 'reference', None)
         if own is not None and k < len(own):
@@ -120,14 +124,16 @@ class ControllerNode(Node):
             self._control(*self.pending)
 
     def on_state(self, msg: JointState) -> None:
-        k = stamp_ns(msg) // self.dt_ns
-        if k <= self.last_k:
-            self.counts['repeated_states'] += 1
-            return
-        row = self._row(msg, 2)
+        row, reason = joint_state_row(msg, self.names, 2)
         if row is None:
-            self.counts['rejected_states'] += 1
-            self.get_logger().warn('rejected a malformed state', throttle_duration_sec=1.0)
+            self.rejected('state', reason)
+            return
+        k = stamp_ns(msg) // self.dt_ns
+        if k < self.last_k:
+            self.rejected('state', 'stamp_backwards', f'step {k} after {self.last_k}')
+            return
+        if k == self.last_k:
+            self.counts['repeated_states'] += 1  # the plant resends a state left unanswered
             return
         x = row[:4]
         if k in self.refs:
@@ -143,6 +149,12 @@ class ControllerNode(Node):
         while self._low < k:
             self.refs.pop(self._low, None)
             self._low += 1
+        if not math.isfinite(u):
+            # a finite but absurd state can overflow the law: never send that to the arm
+            self.counts['non_finite_torques'] += 1
+            self.get_logger().error(f'the law gave a non-finite torque at step {k}; not sent',
+                                    throttle_duration_sec=1.0)
+            return
         msg = Float64()
         msg.data = u
         self.pub.publish(msg)
@@ -152,7 +164,9 @@ class ControllerNode(Node):
         self.counts['torques'] += 1
 
     def close(self) -> None:
-        self.get_logger().info(', '.join(f'{k} {v}' for k, v in self.counts.items()))
+        self.diagnostics.publish()
+        counts = {**self.counts, 'rejected': self.rejected.total(), **self.rejected.counts}
+        self.get_logger().info(', '.join(f'{k} {v}' for k, v in counts.items()))
 
 
 def main(args: list[str] | None = None) -> int:

@@ -20,7 +20,7 @@ from uaman_control.law import Law
 from uaman_sim.imperfections import Actuator, Sensor
 from uaman_sim.model import DEFAULTS, Model, make_model
 from uaman_sim.plant import Plant
-from uaman_tools.params import NODES, ParamError, check_value
+from uaman_tools.params import NODES, ParamError, check_combinations, check_value
 from uaman_traj.build import make_reference
 from uaman_traj.reference import Reference
 
@@ -149,6 +149,7 @@ class Config:
             if key not in table:
                 raise ConfigError(f'{node} has no parameter {key!r}')
             sections[node][key] = check_value(table[key], value)
+        check_combinations(node, sections[node])
         return Config(**sections, source=self.source)
 
 
@@ -189,6 +190,10 @@ def resolve(raw: dict[str, Any], source: str = '<dict>') -> Config:
                 raise ConfigError(f'{source}: {node}: {exc}') from None
         for p in table:
             values.setdefault(p.name, list(p.default) if isinstance(p.default, list) else p.default)
+        try:
+            check_combinations(node, values)
+        except ParamError as exc:
+            raise ConfigError(f'{source}: {node}: {exc}') from None
         out[node] = values
     cfg = Config(**out, source=source)
     for node in ('plant', 'trajectory', 'controller'):

@@ -11,7 +11,8 @@ import math
 from dataclasses import dataclass, replace
 from typing import Any
 
-__all__ = ['GAIN_REFERENCE', 'NODES', 'SHARED', 'Param', 'ParamError', 'check_value']
+__all__ = ['GAIN_REFERENCE', 'NODES', 'SHARED', 'Param', 'ParamError', 'check_combinations',
+           'check_value']
 
 
 class ParamError(ValueError):
@@ -206,3 +207,21 @@ NODES: dict[str, tuple[Param, ...]] = {
     'controller': SHARED + CONTROLLER + GAIN_REFERENCE,
     'run': RUN,
 }
+
+
+_ONLY_WITH = (
+    ('boundary_layer', ('paper',), "the paper's discontinuous law"),
+    ('smc_boundary_layer', ('tvlqr_smc',), 'tvlqr_smc'),
+    ('integral_weight', ('tvlqr', 'tvlqr_smc'), 'the tvlqr laws'),
+)
+
+
+def check_combinations(node: str, values: dict[str, Any]) -> None:
+    """Refuse combinations of valid values that make no sense together (ParamError)."""
+    if node != 'controller':
+        return
+    law = values['law']
+    for key, laws, what in _ONLY_WITH:
+        if values[key] > 0.0 and law not in laws:
+            raise ParamError(f'{key} = {values[key]} applies only to {what}, not to law {law!r}: '
+                             f'set it to 0.0 or choose law {laws[0]!r}')

@@ -3,6 +3,7 @@
 Publishes ``reference`` (sensor_msgs/JointState: position q_r, velocity q_r',
 effort q_r'' in rad/s^2, stamp = the sample's time k dt), one message per
 sample, ``lookahead`` samples ahead of the latest ``state`` it has seen.
+A malformed state is rejected and counted (uaman_tools.messages).
 """
 
 from __future__ import annotations
@@ -13,11 +14,15 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from uaman_tools.config import reference_from
+from uaman_tools.messages import Diagnostics, Rejections, joint_state_row
 from uaman_tools.params import NODES
 from uaman_tools.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, joint_state, run_nodes, stamp_ns
 from uaman_tools.ros_params import ParameterSet
 
-__all__ = ['TrajectoryNode', 'main']
+__all__ = ['MAX_JUMP', 'TrajectoryNode', 'main']
+
+MAX_JUMP = 1000
+"""A state more than this many steps ahead of the last one is rejected (a stray stamp)."""
 
 
 class TrajectoryNode(Node):
@@ -30,6 +35,11 @@ class TrajectoryNode(Node):
         self.dt_ns = int(round(p['dt'] * 1e9))
         self.lookahead = p['lookahead']
         self.next_k = 0
+        self.last_state_k = -1
+        self.rejected = Rejections(self)
+        self.diagnostics = Diagnostics(self, values=lambda: {'published': self.next_k,
+                                                             'latest_state': self.last_state_k},
+                                       rejections=self.rejected)
         self.pub = self.create_publisher(JointState, 'reference', QOS_REFERENCE)
         self.create_subscription(JointState, 'state', self.on_state, QOS_STREAM)
         self.get_logger().info(f'{self.reference.description}, {len(self.reference)} samples; '
@@ -44,8 +54,26 @@ class TrajectoryNode(Node):
             self.next_k += 1
 
     def on_state(self, msg: JointState) -> None:
+        row, reason = joint_state_row(msg, self.names, 2)
+        if row is None:
+            self.rejected('state', reason)
+            return
         k = stamp_ns(msg) // self.dt_ns
+        if k < self.last_state_k:
+            self.rejected('state', 'stamp_backwards', f'step {k} after {self.last_state_k}')
+            return
+        if self.last_state_k >= 0 and k - self.last_state_k > MAX_JUMP:
+            self.rejected('state', 'stamp_jump', f'step {k} after {self.last_state_k}')
+            return
+        self.last_state_k = k
+        # a first state far ahead (a restarted trajectory node): stream from there
+        self.next_k = max(self.next_k, k - self.lookahead)
         self.publish_until(k + 1 + self.lookahead)
+
+    def close(self) -> None:
+        self.diagnostics.publish()
+        if self.rejected.total():
+            self.get_logger().info(', '.join(f'{k} {v}' for k, v in self.rejected.counts.items()))
 
 
 def main(args: list[str] | None = None) -> int:

@@ -1,0 +1,219 @@
+"""Faults and bad input: messages are refused with a reason, counted, and the loop keeps going."""
+
+import math
+import time
+from pathlib import Path
+
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+
+from uaman_control.controller_node import ControllerNode  # noqa: E402
+from uaman_tools.config import ConfigError, resolve  # noqa: E402
+from uaman_tools.messages import joint_state_row  # noqa: E402
+from uaman_tools.ros_common import joint_state  # noqa: E402
+from uaman_traj.trajectory_node import MAX_JUMP, TrajectoryNode  # noqa: E402
+
+pytestmark = pytest.mark.nodes
+CONFIG = Path(__file__).resolve().parents[1] / 'config'
+NAMES = ('q1', 'q2')
+
+
+@pytest.fixture
+def ros(domain):
+    ctx = rclpy.Context()
+
+    def start(args=None):
+        rclpy.init(args=args, context=ctx, domain_id=domain)
+        return ctx, rclpy.executors.SingleThreadedExecutor(context=ctx)
+    yield start
+    if ctx.ok():
+        rclpy.shutdown(context=ctx)
+
+
+def _msg(*, names=NAMES, k=0, position=(0.3, 2.5), velocity=(0.0, 0.0), effort=(0.0, 0.0)):
+    return joint_state(names, k * 1_000_000, position, velocity, effort)
+
+
+BAD = {
+    'wrong_size': _msg(position=(0.3,)),
+    'unknown_names': _msg(names=('a', 'b')),
+    'non_finite': _msg(velocity=(math.nan, 0.0)),
+}
+
+
+@pytest.mark.parametrize('reason', sorted(BAD))
+def test_joint_state_row_names_the_reason(reason):
+    row, why = joint_state_row(BAD[reason], NAMES, 2)
+    assert row is None and why == reason
+    row, why = joint_state_row(_msg(), NAMES, 2)
+    assert row == [0.3, 2.5, 0.0, 0.0, 0.0, 0.0] and why == ''
+
+
+class _Sink:
+    """Stands in for a publisher: keeps what would have been sent."""
+
+    def __init__(self):
+        self.sent = []
+
+    def publish(self, msg):
+        self.sent.append(msg)
+
+
+@pytest.fixture
+def controller(ros):
+    ctx, _ = ros(['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml')])
+    ctl = ControllerNode(context=ctx)
+    ctl.pub = _Sink()
+    ctl.pub_switch = _Sink()
+    yield ctl
+    ctl.destroy_node()
+
+
+@pytest.mark.parametrize('reason', sorted(BAD) + ['stamp_backwards'])
+def test_controller_rejects_counts_and_keeps_running(controller, reason):
+    ctl = controller
+    for k in range(4):
+        ctl.on_reference(_msg(k=k, position=(0.3, math.pi - 0.6)))
+    ctl.on_state(_msg(k=2))
+    assert len(ctl.pub.sent) == 1
+    bad = _msg(k=1) if reason == 'stamp_backwards' else BAD[reason]
+    bad.header.stamp.nanosec = (1 if reason == 'stamp_backwards' else 3) * 1_000_000
+    ctl.on_state(bad)
+    assert len(ctl.pub.sent) == 1  # nothing sent for it
+    assert ctl.rejected.counts[f'rejected_state_{reason}'] == 1
+    ctl.on_state(_msg(k=3))  # the next good state is answered
+    assert len(ctl.pub.sent) == 2 and math.isfinite(ctl.pub.sent[-1].data)
+    status = ctl.diagnostics.status()
+    assert status.level == DiagnosticStatus.WARN and status.name == 'uaman/controller'
+    values = {v.key: v.value for v in status.values}
+    assert values[f'rejected_state_{reason}'] == '1' and values['torques'] == '2'
+
+
+def test_controller_rejects_a_malformed_reference(controller):
+    ctl = controller
+    ctl.on_reference(_msg(k=0, names=('q_a', 'q_u')))  # the planar arm's names on the Acrobot
+    ctl.on_reference(_msg(k=1, effort=(math.inf, 0.0)))
+    ctl.on_reference(_msg(k=5))
+    ctl.on_reference(_msg(k=4))
+    assert ctl.rejected.counts == {'rejected_reference_unknown_names': 1,
+                                   'rejected_reference_non_finite': 1,
+                                   'rejected_reference_stamp_backwards': 1}
+    assert sorted(ctl.refs) == [5]
+
+
+def test_controller_never_sends_a_non_finite_torque(controller):
+    ctl = controller
+    ctl.on_reference(_msg(k=0))
+    ctl.on_state(_msg(k=0, velocity=(1e200, -1e200)))  # finite, but the law overflows
+    assert ctl.pub.sent == [] and ctl.counts['non_finite_torques'] == 1
+
+
+def test_diagnostics_are_published(ros):
+    ctx, ex = ros(['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml')])
+    ctl = ControllerNode(context=ctx)
+    probe = rclpy.create_node('probe', context=ctx)
+    got = []
+    probe.create_subscription(DiagnosticArray, '/diagnostics', got.append, 10)
+    ex.add_node(ctl)
+    ex.add_node(probe)
+    ctl.on_state(BAD['non_finite'])
+    t0 = time.monotonic()
+    while not got and time.monotonic() - t0 < 5.0:
+        ex.spin_once(timeout_sec=0.05)
+    assert got, 'no DiagnosticArray within 5 s'
+    status = got[-1].status[0]
+    assert status.name == 'uaman/controller' and status.level == DiagnosticStatus.WARN
+    assert {v.key: v.value for v in status.values}['rejected_state_non_finite'] == '1'
+    ctl.destroy_node()
+    probe.destroy_node()
+
+
+@pytest.mark.parametrize('section,values,match', [
+    ('controller', {'law': 'tvlqr', 'boundary_layer': 0.1}, "boundary_layer = 0.1 applies only to the paper"),
+    ('controller', {'law': 'paper', 'smc_boundary_layer': 0.1}, 'applies only to tvlqr_smc'),
+    ('controller', {'law': 'paper', 'integral_weight': 1.0}, 'applies only to the tvlqr laws'),
+])
+def test_parameter_combinations_are_refused(section, values, match):
+    with pytest.raises(ConfigError, match=match):
+        resolve({section: {'ros__parameters': values}}, 'c.yaml')
+
+
+def test_parameter_combination_refused_at_run_time(ros):
+    ctx, ex = ros(['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml')])
+    ctl = ControllerNode(context=ctx)
+    res = ctl.set_parameters_atomically([Parameter('law', value='tvlqr'),
+                                         Parameter('boundary_layer', value=0.2)])
+    assert not res.successful and 'applies only to the paper' in res.reason
+    assert ctl.get_parameter('law').value == 'paper' and ctl.law.boundary_layer == 0.0
+    res = ctl.set_parameters_atomically([Parameter('boundary_layer', value=0.2)])
+    assert res.successful and ctl.law.boundary_layer == 0.2  # valid with the paper's law
+    ctl.destroy_node()
+
+
+def test_trajectory_rejects_bad_states_and_stray_stamps(ros):
+    ctx, _ = ros(['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml'),
+                  '-p', 'trajectory:duration:=2.0', '-p', 'trajectory:lookahead:=10'])
+    traj = TrajectoryNode(context=ctx)
+    traj.pub = _Sink()
+    traj.on_state(_msg(k=5))
+    assert traj.next_k == 16
+    for bad in BAD.values():
+        traj.on_state(bad)
+    traj.on_state(_msg(k=5 + MAX_JUMP + 1))  # a stray stamp far ahead: would flood the stream
+    traj.on_state(_msg(k=3))
+    assert traj.next_k == 16 and traj.rejected.total() == 5
+    assert traj.rejected.counts['rejected_state_stamp_jump'] == 1
+    traj.destroy_node()
+
+
+# -- property: nothing raises, nothing non-finite leaves a handler --------------------
+
+_floats = st.floats(allow_nan=True, allow_infinity=True, width=64)
+_vectors = st.lists(_floats, min_size=0, max_size=3)
+_names = st.sampled_from([NAMES, ('q_a', 'q_u'), ('q1',), (), ('q1', 'q2', 'q3'), ('q2', 'q1')])
+
+
+@st.composite
+def joint_states(draw):
+    msg = JointState()
+    msg.name = list(draw(_names))
+    msg.position = draw(_vectors)
+    msg.velocity = draw(_vectors)
+    msg.effort = draw(_vectors)
+    msg.header.stamp.sec = draw(st.integers(0, 3))
+    msg.header.stamp.nanosec = draw(st.one_of(st.integers(0, 999).map(lambda k: k * 1_000_000),
+                                              st.integers(0, 999_999_999)))
+    return msg
+
+
+def test_handlers_survive_random_messages(ros):
+    ctx, _ = ros(['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml'),
+                  '-p', 'trajectory:duration:=5.0', '-p', 'trajectory:lookahead:=20'])
+    ctl = ControllerNode(context=ctx)
+    traj = TrajectoryNode(context=ctx)
+    ctl.pub, ctl.pub_switch, traj.pub = _Sink(), _Sink(), _Sink()
+
+    @settings(max_examples=200, deadline=None, suppress_health_check=list(HealthCheck))
+    @given(st.lists(st.tuples(st.sampled_from(['state', 'reference']), joint_states()), max_size=30))
+    def feed(stream):
+        for kind, msg in stream:
+            if kind == 'state':
+                ctl.on_state(msg)
+                traj.on_state(msg)
+            else:
+                ctl.on_reference(msg)
+        torques = [m.data for m in ctl.pub.sent] + [m.data for m in ctl.pub_switch.sent]
+        assert all(math.isfinite(u) for u in torques)
+        assert all(math.isfinite(v) for m in traj.pub.sent for v in (*m.position, *m.velocity, *m.effort))
+        assert len(traj.pub.sent) <= traj.next_k  # one message per sample, never a flood
+    feed()
+    assert ctl.rejected.total() > 0 and traj.rejected.total() > 0
+    ctl.destroy_node()
+    traj.destroy_node()

@@ -1,0 +1,101 @@
+"""Checks of incoming messages and the diagnostics that report them (every node).
+
+A message is taken only if it is well formed: a JointState with exactly the
+model's two joint names, two positions, two velocities and the expected
+efforts, all finite, and a stamp that does not go backwards; a torque that is
+finite. Anything else is rejected with a reason, counted and logged
+(throttled), and the node keeps running on the last good data. The counts go
+out as diagnostic_msgs/DiagnosticArray on /diagnostics once a second.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Callable, Sequence
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+__all__ = ['DIAGNOSTICS_TOPIC', 'REASONS', 'Diagnostics', 'Rejections', 'joint_state_row']
+
+REASONS = ('wrong_size', 'unknown_names', 'non_finite', 'stamp_backwards', 'stamp_jump')
+"""Why a message is rejected (keys of the counts)."""
+
+DIAGNOSTICS_TOPIC = '/diagnostics'
+
+
+def joint_state_row(msg: JointState, names: Sequence[str], n_effort: int
+                    ) -> tuple[list[float] | None, str]:
+    """(position + velocity + effort, '') of a well-formed message, else (None, reason).
+
+    ``names``: the two joint names the model expects; ``n_effort``: the
+    number of effort entries (2 for state and reference).
+    """
+    if len(msg.position) != 2 or len(msg.velocity) != 2 or len(msg.effort) != n_effort:
+        return None, 'wrong_size'
+    if tuple(msg.name) != tuple(names):
+        return None, 'unknown_names'
+    row = [*msg.position, *msg.velocity, *msg.effort]
+    if not all(math.isfinite(v) for v in row):
+        return None, 'non_finite'
+    return row, ''
+
+
+class Rejections:
+    """Counts of rejected messages per (stream, reason), logged at most once a second."""
+
+    def __init__(self, node: Node) -> None:
+        self._node = node
+        self.counts: Counter[str] = Counter()
+
+    def __call__(self, stream: str, reason: str, detail: str = '') -> None:
+        key = f'rejected_{stream}_{reason}'
+        self.counts[key] += 1
+        self._node.get_logger().warn(
+            f'rejected a {stream} message ({reason.replace("_", " ")}{": " + detail if detail else ""}); '
+            f'{self.counts[key]} so far, keeping the last good data', throttle_duration_sec=1.0)
+
+    def total(self) -> int:
+        return sum(self.counts.values())
+
+
+class Diagnostics:
+    """Publishes one DiagnosticStatus ``uaman/<node>`` with the node's counts, once a second.
+
+    ``values`` returns the key/value pairs to report; the level is WARN while
+    any rejection has been counted (or ``warn`` says so), ERROR when ``error``
+    returns a message, else OK.
+    """
+
+    def __init__(self, node: Node, *, values: Callable[[], dict], rejections: Rejections,
+                 error: Callable[[], str] | None = None, period: float = 1.0) -> None:
+        self._node = node
+        self._values = values
+        self._rejections = rejections
+        self._error = error
+        self.pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
+        self.timer = node.create_timer(period, self.publish)
+
+    def status(self) -> DiagnosticStatus:
+        st = DiagnosticStatus()
+        st.name = f'uaman/{self._node.get_name()}'
+        st.hardware_id = 'uaman'
+        err = self._error() if self._error is not None else ''
+        values = {**self._values(), **self._rejections.counts}
+        if err:
+            st.level, st.message = DiagnosticStatus.ERROR, err
+        elif self._rejections.total():
+            st.level = DiagnosticStatus.WARN
+            st.message = f'{self._rejections.total()} messages rejected'
+        else:
+            st.level, st.message = DiagnosticStatus.OK, 'ok'
+        st.values = [KeyValue(key=str(k), value=str(v)) for k, v in values.items()]
+        return st
+
+    def publish(self) -> None:
+        msg = DiagnosticArray()
+        msg.header.stamp = self._node.get_clock().now().to_msg()
+        msg.status = [self.status()]
+        self.pub.publish(msg)
