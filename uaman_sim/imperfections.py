@@ -112,8 +112,9 @@ class Actuator:
         return self.delay_steps > 0 or self.torque_limit > 0.0
 
     def reset(self) -> None:
-        """Empty the delay line (zero torques)."""
+        """Empty the delay line (zero torques); zero the count of saturated steps."""
         self._line: deque[float] = deque([0.0] * self.delay_steps)
+        self.saturated_steps = 0
 
     def apply(self, u: float) -> float:
         """Push the commanded torque u, return the torque applied this step (N m)."""
@@ -121,6 +122,7 @@ class Actuator:
             self._line.append(u)
             u = self._line.popleft()
         lim = self.torque_limit
-        if lim > 0.0:
-            return lim if u > lim else (-lim if u < -lim else u)
+        if lim > 0.0 and not -lim <= u <= lim:
+            self.saturated_steps += 1
+            return lim if u > lim else -lim
         return u
