@@ -5,6 +5,15 @@ sensor measures them, exact unless the plant's noise or velocity filter is
 on; effort = torque applied at each joint after the actuator's delay and
 saturation; stamp = simulated time t_k = k dt) and, in lockstep, ``/clock``.
 Subscribes ``torque`` (std_msgs/Float64, N m).
+
+Safety, as on a lab rig: a non-finite torque is rejected; in real time a
+torque watchdog applies ``safe_torque`` while the last torque is older than
+``torque_timeout``; the actuator saturates at ``actuator_torque_limit``
+(counted); a state out of ``position_bound``/``velocity_bound`` or not finite
+stops the run as diverged. Only the torque of one node is applied (the
+``torque_source``): rclpy does not say which publisher sent a message, so while
+any other node publishes torque every torque is refused and the stray is named.
+Counts go out on /diagnostics.
 """
 
 from __future__ import annotations
@@ -22,7 +31,9 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
+from uaman_sim.safety import StateBounds, Watchdog
 from uaman_tools.config import actuator_from, plant_from, sensor_from
+from uaman_tools.messages import Diagnostics, Rejections
 from uaman_tools.params import NODES
 from uaman_tools.ros_common import JOINT_NAMES, QOS_CLOCK, QOS_STREAM, joint_state, run_nodes
 from uaman_tools.ros_params import ParameterSet
@@ -77,11 +88,23 @@ class PlantNode(Node):
         self.torque_ages = array('d')
         self.latencies = array('d')
         self._sent: deque[float] = deque()
+        # safety
+        self.watchdog = Watchdog(timeout=0.0 if self.lockstep else p['torque_timeout'],
+                                 safe_torque=p['safe_torque'])
+        self.bounds = StateBounds(position=p['position_bound'], velocity=p['velocity_bound'])
+        self.diverged: dict | None = None
+        self.source = p['torque_source']  # pinned once the run starts
+        self.strays: set[str] = set()
+        self.source_ok = False
+        self.rejected = Rejections(self)
+        self.diagnostics = Diagnostics(self, values=self._diagnostic_values, rejections=self.rejected,
+                                       error=lambda: self.diverged['reason'] if self.diverged else '')
 
         self.state_pub = self.create_publisher(JointState, 'state', QOS_STREAM)
         self.clock_pub = self.create_publisher(Clock, '/clock', QOS_CLOCK) if self.lockstep else None
-        self.create_subscription(Float64, 'torque', self.on_torque, QOS_STREAM)
+        self.torque_sub = self.create_subscription(Float64, 'torque', self.on_torque, QOS_STREAM)
         self._wait_timer = self.create_timer(0.02, self._wait_for_controller)
+        self._graph_timer = self.create_timer(0.2, self._check_sources)
         self._tick_timer = None
         self._resend_timer = None
         self.get_logger().info(
@@ -100,7 +123,28 @@ class PlantNode(Node):
         pubs = known(self.get_publishers_info_by_topic(torque))
         subs = known(self.get_subscriptions_info_by_topic(state))
         waiting = {n.strip() for n in self.params.values['wait_for'].split(',') if n.strip()}
-        return bool(pubs & subs) and waiting <= {name for _, name in subs}
+        controllers = sorted(name for _, name in pubs & subs)
+        if self.source:
+            controllers = [c for c in controllers if c == self.source]
+        if not controllers or not waiting <= {name for _, name in subs}:
+            return False
+        self.source = controllers[0]
+        return True
+
+    def _check_sources(self) -> None:
+        """Torque is taken only while the pinned node is its one publisher (graph check)."""
+        if not self.source:
+            return
+        infos = self.get_publishers_info_by_topic(self.resolve_topic_name('torque'))
+        names = {i.node_name for i in infos}
+        strays = names - {self.source}
+        for n in strays - self.strays:
+            self.get_logger().error(f'node {n!r} publishes torque too: refusing every torque while it '
+                                    f'does (only {self.source!r} may drive the arm)')
+        for n in self.strays - strays:
+            self.get_logger().info(f'node {n!r} no longer publishes torque')
+        self.strays = strays
+        self.source_ok = names == {self.source}
 
     def _wait_for_controller(self) -> None:
         if self.started or not self._controller_ready():
@@ -116,7 +160,7 @@ class PlantNode(Node):
         self.started = True
         self.t_start = time.monotonic()
         self.cpu_start = time.process_time()
-        self.get_logger().info('controller found; starting')
+        self.get_logger().info(f'controller {self.source!r} found; starting (its torque only)')
         self.publish_state()
         if self.lockstep:
             # a state may be lost by a node whose endpoints matched late (the
@@ -158,15 +202,25 @@ class PlantNode(Node):
         self.states_published += 1
 
     def _advance(self, now: float) -> None:
+        age = None
         if self.last_torque_wall is not None:
-            self.torque_ages.append(now - self.last_torque_wall)
-        self.applied = self.u if self.actuator is None else self.actuator.apply(self.u)
+            age = now - self.last_torque_wall
+            self.torque_ages.append(age)
+        u, event = self.watchdog.torque(self.u, age)
+        if event == 'tripped':
+            self.get_logger().warn(f'no torque for {self.watchdog.timeout * 1e3:.0f} ms at t = '
+                                   f'{self.k * self.dt:.3f} s: applying the safe torque '
+                                   f'{self.watchdog.safe_torque} N m')
+        elif event == 'recovered':
+            self.get_logger().info(f'torque resumed at t = {self.k * self.dt:.3f} s')
+        self.applied = u if self.actuator is None else self.actuator.apply(u)
         self.plant.step(self.applied)
         self.k += 1
         self._measure()
-        if not self.plant.finite:
-            self.get_logger().error(f'the plant state is not finite at t = {self.k * self.dt:.3f} s; '
-                                    'stopping')
+        why = self.bounds.violation(self.plant.state)
+        if why:
+            self.diverged = {'t': self.k * self.dt, 'step': self.k, 'reason': why}
+            self.get_logger().error(f'diverged at t = {self.k * self.dt:.3f} s: {why}; stopping')
             self.finish()
         elif self.max_steps is not None and self.k >= self.max_steps:
             self.finish()
@@ -176,7 +230,9 @@ class PlantNode(Node):
             self.finished = True
             if self._tick_timer is not None:
                 self._tick_timer.cancel()
-            self.get_logger().info(f'run complete: {self.k} steps, t = {self.k * self.dt:.3f} s')
+            if not self.diverged:
+                self.get_logger().info(f'run complete: {self.k} steps, t = {self.k * self.dt:.3f} s')
+            self.diagnostics.publish()  # the final word, also on divergence
             self.done = True
 
     def on_torque(self, msg: Float64) -> None:
@@ -184,9 +240,15 @@ class PlantNode(Node):
         u = msg.data
         if not math.isfinite(u):
             self.rejected_torques += 1
-            self.get_logger().warn(f'rejected a non-finite torque ({u}); keeping {self.u}',
-                                   throttle_duration_sec=1.0)
+            self.rejected('torque', 'non_finite', f'{u}; keeping {self.u}')
             return
+        if self.started and not (self.source_ok and self.torque_sub.get_publisher_count() == 1):
+            # a message cannot be traced to its publisher: refuse all while a stray exists
+            self._check_sources()
+            if not (self.source_ok and self.torque_sub.get_publisher_count() == 1):
+                self.rejected_torques += 1
+                self.rejected('torque', 'unpinned', f'publishers {sorted(self.strays | {self.source})}')
+                return
         if self._sent:
             self.latencies.append(now - self._sent.popleft())
         self.torque_count += 1
@@ -218,6 +280,12 @@ class PlantNode(Node):
         self.publish_state()
 
     # -- report -----------------------------------------------------------------
+    def _diagnostic_values(self) -> dict:
+        return {'steps': self.k, 'late_steps': self.late_steps, 'torques': self.torque_count,
+                'torque_source': self.source, 'stray_torque_publishers': ','.join(sorted(self.strays)),
+                'watchdog_tripped': self.watchdog.tripped, 'watchdog_trips': self.watchdog.trips,
+                'saturated_steps': self.actuator.saturated_steps if self.actuator else 0}
+
     def stats(self) -> dict:
         wall = (time.monotonic() - self.t_start) if self.started else 0.0
         ticks = np.diff(np.asarray(self.ticks)) if len(self.ticks) > 1 else []
@@ -237,6 +305,11 @@ class PlantNode(Node):
             'unexpected_torques': self.unexpected_torques, 'resent_states': self.resent_states,
             'states_published': self.states_published + self.resent_states,
             'final_state': list(self.plant.state),
+            'diverged': self.diverged,
+            'watchdog': {'timeout_s': self.watchdog.timeout, 'trips': self.watchdog.trips,
+                         'steps': self.watchdog.tripped_steps},
+            'saturated_steps': self.actuator.saturated_steps if self.actuator else 0,
+            'torque_source': self.source, 'rejected': dict(self.rejected.counts),
         }
 
     def close(self) -> None:

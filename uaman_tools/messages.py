@@ -95,6 +95,9 @@ class Diagnostics:
         return st
 
     def publish(self) -> None:
+        """Send the status now (quietly nothing once the context is shut down, as on Ctrl-C)."""
+        if not self._node.context.ok():
+            return
         msg = DiagnosticArray()
         msg.header.stamp = self._node.get_clock().now().to_msg()
         msg.status = [self.status()]

@@ -134,6 +134,17 @@ PLANT_NODE = (
           read_only=True),
     Param('wait_for', '', 'comma-separated names of nodes (such as a recorder) that must subscribe '
           'to the state before the run starts, besides the controller', read_only=True),
+    Param('torque_timeout', 0.1, 'real time: apply safe_torque while the last torque is older than '
+          'this (s); 0: never', range=(0.0, 60.0), read_only=True),
+    Param('safe_torque', 0.0, 'torque applied while the torque watchdog has tripped (N m)',
+          range=(-_BIG, _BIG), read_only=True),
+    Param('position_bound', 50.0, 'the run stops as diverged when a joint angle leaves +-bound (rad); '
+          '0: no bound (a non-finite state always stops it)', range=(0.0, 1.0e6), read_only=True),
+    Param('velocity_bound', 500.0, 'the run stops as diverged when a joint velocity leaves +-bound '
+          '(rad/s); 0: no bound', range=(0.0, 1.0e7), read_only=True),
+    Param('torque_source', '', 'the only node whose torque is applied; empty: the controller the '
+          'plant started with. While any other node publishes torque, every torque is refused',
+          read_only=True),
 )
 
 TRAJECTORY = (
