@@ -217,3 +217,109 @@ def test_handlers_survive_random_messages(ros):
     assert ctl.rejected.total() > 0 and traj.rejected.total() > 0
     ctl.destroy_node()
     traj.destroy_node()
+
+
+# -- the plant: watchdog, bounds, pinning ---------------------------------------------
+
+def _plant(ros, *overrides):
+    from uaman_sim.plant_node import PlantNode
+    args = ['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml')]
+    for o in overrides:
+        args += ['-p', f'plant:{o}']
+    ctx, ex = ros(args)
+    plant = PlantNode(context=ctx)
+    ex.add_node(plant)
+    return ctx, ex, plant
+
+
+def _spin(ex, cond, timeout=10.0):
+    t0 = time.monotonic()
+    while not cond() and time.monotonic() - t0 < timeout:
+        ex.spin_once(timeout_sec=0.005)
+    return cond()
+
+
+def test_watchdog_applies_the_safe_torque_and_recovers(ros):
+    from std_msgs.msg import Float64
+    from uaman_tools.ros_common import QOS_STREAM
+    ctx, ex, plant = _plant(ros, 'mode:=realtime', 'torque_timeout:=0.05', 'safe_torque:=0.125')
+    probe = rclpy.create_node('controller', context=ctx)
+    pub = probe.create_publisher(Float64, 'torque', QOS_STREAM)
+    applied = []
+    probe.create_subscription(JointState, 'state', lambda m: applied.append(m.effort[1]), QOS_STREAM)
+    ex.add_node(probe)
+    assert _spin(ex, lambda: plant.started)
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 0.3:  # the controller answers ...
+        pub.publish(Float64(data=-0.5))
+        ex.spin_once(timeout_sec=0.002)
+    assert not plant.watchdog.tripped and applied[-1] == -0.5
+    assert _spin(ex, lambda: plant.watchdog.tripped, 2.0)  # ... then falls silent
+    assert _spin(ex, lambda: applied[-1] == 0.125, 2.0)
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 0.2:  # and comes back
+        pub.publish(Float64(data=-0.25))
+        ex.spin_once(timeout_sec=0.002)
+    assert not plant.watchdog.tripped and plant.watchdog.trips == 1 and applied[-1] == -0.25
+    values = {v.key: v.value for v in plant.diagnostics.status().values}
+    assert values['watchdog_trips'] == '1'
+    probe.destroy_node()
+    plant.destroy_node()
+
+
+def test_state_out_of_bounds_stops_the_run_as_diverged(ros):
+    from std_msgs.msg import Float64
+    from uaman_tools.ros_common import QOS_STREAM
+    ctx, ex, plant = _plant(ros, 'mode:=lockstep', 'velocity_bound:=0.2')
+    probe = rclpy.create_node('controller', context=ctx)
+    pub = probe.create_publisher(Float64, 'torque', QOS_STREAM)
+    states, diags = [], []
+    probe.create_subscription(JointState, 'state', states.append, QOS_STREAM)
+    probe.create_subscription(DiagnosticArray, '/diagnostics', diags.append, 10)
+    ex.add_node(probe)
+    while not plant.done and len(states) < 100:
+        n = len(states)
+        if not _spin(ex, lambda: len(states) > n or plant.done, 5.0):
+            break
+        pub.publish(Float64(data=0.0))  # free fall from q = (0.5, pi - 0.2)
+    assert plant.done and plant.diverged is not None
+    assert "|q'| > 0.2 rad/s" in plant.diverged['reason'] and 0 < plant.diverged['t'] < 0.1
+    steps = plant.k
+    pub.publish(Float64(data=0.0))
+    _spin(ex, lambda: any(d.status[0].level == DiagnosticStatus.ERROR for d in diags), 3.0)
+    assert plant.k == steps  # integration stopped
+    assert any(d.status[0].level == DiagnosticStatus.ERROR and 'rad/s' in d.status[0].message
+               for d in diags)
+    assert plant.stats()['diverged']['step'] == steps
+    probe.destroy_node()
+    plant.destroy_node()
+
+
+def test_torque_from_a_stray_node_is_refused(ros):
+    from std_msgs.msg import Float64
+    from uaman_tools.ros_common import QOS_STREAM
+    ctx, ex, plant = _plant(ros, 'mode:=lockstep')
+    probe = rclpy.create_node('controller', context=ctx)
+    pub = probe.create_publisher(Float64, 'torque', QOS_STREAM)
+    states = []
+    probe.create_subscription(JointState, 'state', states.append, QOS_STREAM)
+    ex.add_node(probe)
+    assert _spin(ex, lambda: states)
+    pub.publish(Float64(data=0.1))
+    assert _spin(ex, lambda: plant.k == 1)
+    assert plant.source == 'controller'
+    stray = rclpy.create_node('stray', context=ctx)
+    stray_pub = stray.create_publisher(Float64, 'torque', QOS_STREAM)
+    ex.add_node(stray)
+    assert _spin(ex, lambda: plant.torque_sub.get_publisher_count() == 2)
+    stray_pub.publish(Float64(data=5.0))
+    pub.publish(Float64(data=0.1))
+    assert _spin(ex, lambda: plant.rejected.counts['rejected_torque_unpinned'] == 2, 3.0)
+    assert plant.k == 1 and plant.strays == {'stray'}  # neither drove the arm
+    ex.remove_node(stray)
+    stray.destroy_node()
+    assert _spin(ex, lambda: plant.torque_sub.get_publisher_count() == 1, 5.0)
+    pub.publish(Float64(data=0.1))
+    assert _spin(ex, lambda: plant.k == 2, 3.0)  # the pinned controller drives it again
+    probe.destroy_node()
+    plant.destroy_node()
