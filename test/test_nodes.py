@@ -277,4 +277,5 @@ def test_run_reports_the_node_that_failed(domain, tmp_path):
     rep = run(bad, out=tmp_path, mode='lockstep', duration=1.0, domain=domain, startup_timeout=20,
               log=lambda *a: None)
     assert not rep.ok and 'controller' in rep.failed
-    assert 'gamma' in (tmp_path / 'controller.log').read_text()
+    log = (tmp_path / 'controller.log').read_text()
+    assert 'gamma' in log and f"parameters from {tmp_path / 'params.yaml'}" in log  # key and file named

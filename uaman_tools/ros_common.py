@@ -17,17 +17,21 @@ __all__ = ['JOINT_NAMES', 'QOS_CLOCK', 'QOS_REFERENCE', 'QOS_STREAM', 'joint_sta
 
 JOINT_NAMES = {'acrobot': ('q1', 'q2'), 'planar': ('q_a', 'q_u')}
 
-QOS_STREAM = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+QOS_STREAM = QoSProfile(history=HistoryPolicy.KEEP_ALL,
                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-"""state and torque: reliable, 100 deep (0.1 s at 1 kHz survives a stall)."""
+"""state, torque, switch_torque: reliable, KEEP_ALL. A publisher keeps every sample until
+each reader has it, so a reader that falls behind (the recorder during a stall of the
+machine) gets them late instead of never; KEEP_LAST 100 lost samples to the recorder in
+lockstep floods (bench/bench_bag.py). Volatile: no history for late joiners."""
 
 QOS_REFERENCE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                            reliability=ReliabilityPolicy.RELIABLE,
                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
 """reference: streamed ahead of the clock; a late joiner gets the last 1000 samples."""
 
-QOS_CLOCK = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+QOS_CLOCK = QoSProfile(history=HistoryPolicy.KEEP_ALL,
                        reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+"""/clock (lockstep): as QOS_STREAM, so the recorder gets every tick."""
 
 
 def stamp_ns(msg) -> int:
@@ -69,7 +73,10 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
         try:
             nodes = [f() for f in factories]
         except (ValueError, RuntimeError) as exc:
-            print(f'error: {exc}', file=sys.stderr)
+            argv = list(sys.argv if args is None else args)
+            files = [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == '--params-file']
+            print(f'error: {exc}' + (f" (parameters from {', '.join(files)})" if files else ''),
+                  file=sys.stderr)
             return 2
         executor = make_executor()
         for n in nodes:
