@@ -1,0 +1,526 @@
+"""Bags of runs: the rosbag2 files the recorder writes, read back for analysis.
+
+Only the rosbags library, no ROS import: `uaman analyze` and `uaman repair`
+work without a ROS installation. A bag is a rosbag2 directory (metadata
+version 9, as ROS 2 Jazzy writes it) holding one ``.mcap`` (default) or
+``.db3`` file; the messages are the CDR bytes the nodes published, with the
+recorder's receive time (ns since the epoch) as log time.
+
+What rosbags writes differently from rosbag2, and what uaman fixes:
+``ros_distro`` is ``jazzy`` (rosbags writes ``rosbags``) in metadata.yaml,
+in the MCAP ``rosbag2`` metadata record and in the sqlite3 ``schema``
+table; MCAP channels carry ``topic_type_hash`` next to
+``offered_qos_profiles``, as rosbag2's MCAP plugin writes them. Left as
+rosbags writes them: the MCAP header's library string, zero message
+sequence numbers and publish time = log time.
+
+While recording, the writer flushes every ``flush_period`` seconds (MCAP:
+closes the pending chunk and writes it to the file; sqlite3: commits), so a
+recorder killed with SIGKILL loses at most the last period: the file then
+has no summary, footer or metadata.yaml, and ``repair`` rewrites what it
+holds into a closed bag.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import struct
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from io import BytesIO
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.rosbag2.metadata import parse_qos
+from rosbags.rosbag2.storage_mcap import Channel, McapWriter, write_channel, write_string
+from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
+from rosbags.typesys import Stores, get_typestore
+
+__all__ = ['BagError', 'BagWriter', 'CONFIG_TOPIC', 'ROS_DISTRO', 'Recording', 'STORAGES', 'TOPICS',
+           'Stream', 'bag_files', 'qos', 'read_bag', 'repair']
+
+ROS_DISTRO = 'jazzy'
+STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
+SUFFIX = {'mcap': '.mcap', 'sqlite3': '.db3'}
+CONFIG_TOPIC = '/uaman/config'
+"""std_msgs/String, one message: JSON of the run's configuration (see the recorder)."""
+
+TOPICS: dict[str, str] = {
+    'state': 'sensor_msgs/msg/JointState',
+    'reference': 'sensor_msgs/msg/JointState',
+    'torque': 'std_msgs/msg/Float64',
+    'switch_torque': 'std_msgs/msg/Float64',
+    '/clock': 'rosgraph_msgs/msg/Clock',
+    '/parameter_events': 'rcl_interfaces/msg/ParameterEvent',
+}
+"""What the recorder subscribes to: topic (relative names as the nodes use them) -> type."""
+
+_INFINITE = QosTime(9223372036, 854775807)  # RMW_DURATION_INFINITE, as rosbag2 writes it
+_TYPESTORE = None
+
+
+def typestore():
+    """The ROS 2 Jazzy message definitions of rosbags (hashes equal rclpy's)."""
+    global _TYPESTORE
+    if _TYPESTORE is None:
+        _TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+    return _TYPESTORE
+
+
+class BagError(ValueError):
+    """A bag cannot be read or analysed; the message says which and why."""
+
+
+def qos(*, reliable: bool = True, transient_local: bool = False, depth: int = 0,
+        keep_all: bool = False) -> Qos:
+    """A QoS profile for offered_qos_profiles (durations infinite)."""
+    return Qos(QosHistory.KEEP_ALL if keep_all else QosHistory.KEEP_LAST, depth,
+               QosReliability.RELIABLE if reliable else QosReliability.BEST_EFFORT,
+               QosDurability.TRANSIENT_LOCAL if transient_local else QosDurability.VOLATILE,
+               _INFINITE, _INFINITE, QosLiveliness.AUTOMATIC, _INFINITE, False)
+
+
+# -- writing ----------------------------------------------------------------------
+
+class _McapStorage(McapWriter):
+    """rosbags' MCAP writer with rosbag2's channel metadata and ros_distro."""
+
+    def add_connection(self, connection, offered_qos_profiles: str) -> None:
+        meta = BytesIO()
+        for key, value in (('offered_qos_profiles', offered_qos_profiles),
+                           ('topic_type_hash', connection.digest)):
+            write_string(meta, key)
+            write_string(meta, value)
+        self.channels.append(Channel(connection.id, connection.msgtype, connection.topic,
+                                     connection.ext.serialization_format, meta.getvalue()))
+        self.channel_stats[connection.id] = 0
+        write_channel(self.chunk.bio, self.channels[-1], self.schemas)
+
+    def flush(self) -> None:
+        if self.chunk.msgs:
+            self.close_chunk()
+        self.bio.flush()
+
+    def close(self, version: int, metadata: str) -> None:
+        super().close(version, _distro(metadata))
+
+
+class _Sqlite3Storage(Sqlite3Writer):
+    """rosbags' sqlite3 writer with ros_distro and commits on flush."""
+
+    def __init__(self, path: Path, compression) -> None:
+        super().__init__(path, compression)
+        self.conn.execute('UPDATE schema SET ros_distro = ?', (ROS_DISTRO,))
+        self.conn.commit()
+
+    def flush(self) -> None:
+        self.conn.commit()
+
+    def close(self, version: int, metadata: str) -> None:
+        super().close(version, _distro(metadata))
+
+
+def _distro(text: str) -> str:
+    return text.replace('ros_distro: rosbags', f'ros_distro: {ROS_DISTRO}')
+
+
+class _Writer(Writer):
+    STORAGE_PLUGINS = {StoragePlugin.SQLITE3: _Sqlite3Storage, StoragePlugin.MCAP: _McapStorage}
+
+    def close(self) -> None:
+        super().close()
+        self.metapath.write_text(_distro(self.metapath.read_text()))
+
+
+class BagWriter:
+    """A rosbag2 bag being written: topics added on first use, flushed periodically.
+
+    Args:
+        path: the bag directory to create (must not exist).
+        storage: ``mcap`` or ``sqlite3``.
+        flush_period: seconds of log time between flushes to the file (a
+            SIGKILL loses at most this much); 0: only at close.
+    """
+
+    def __init__(self, path: str | Path, *, storage: str = 'mcap', flush_period: float = 1.0) -> None:
+        if storage not in STORAGES:
+            raise BagError(f'storage must be one of {list(STORAGES)}, got {storage!r}')
+        self.path = Path(path)
+        if self.path.exists():
+            raise BagError(f'{self.path} exists already; a bag is never overwritten')
+        self.storage = storage
+        self._writer = _Writer(self.path, version=9, storage_plugin=STORAGES[storage])
+        self._writer.open()
+        self._connections: dict[str, Any] = {}
+        self.counts: dict[str, int] = {}
+        self._period_ns = int(flush_period * 1e9)
+        self._last_flush = 0
+        self.closed = False
+
+    def add_topic(self, name: str, msgtype: str, *, offered_qos: Sequence[Qos] = (),
+                  msgdef: str | None = None, rihs01: str | None = None) -> None:
+        """Register a topic (absolute name); its type from the Jazzy typestore unless given."""
+        if name in self._connections:
+            return
+        kw = {'msgdef': msgdef, 'rihs01': rihs01} if msgdef and rihs01 else {'typestore': typestore()}
+        self._connections[name] = self._writer.add_connection(
+            name, msgtype, offered_qos_profiles=list(offered_qos), **kw)
+        self.counts[name] = 0
+
+    def has_topic(self, name: str) -> bool:
+        return name in self._connections
+
+    def write(self, name: str, log_time_ns: int, data: bytes | memoryview) -> None:
+        """Write one serialized (CDR) message of a registered topic."""
+        self._writer.write(self._connections[name], log_time_ns, data)
+        self.counts[name] += 1
+        if self._period_ns and log_time_ns - self._last_flush >= self._period_ns:
+            self.flush(log_time_ns)
+
+    def flush(self, now_ns: int = 0) -> None:
+        """Put everything written so far into the file (survives a SIGKILL)."""
+        self._writer.storage.flush()
+        self._last_flush = now_ns
+
+    def maybe_flush(self, now_ns: int) -> None:
+        """Flush if the last flush is older than flush_period (call it when idle)."""
+        if self._period_ns and not self.closed and now_ns - self._last_flush >= self._period_ns:
+            self.flush(now_ns)
+
+    def set_custom_data(self, key: str, value: str) -> None:
+        self._writer.set_custom_data(key, value)
+
+    def close(self) -> None:
+        """Write the summary, footer and metadata.yaml."""
+        if not self.closed:
+            self.closed = True
+            self._writer.close()
+
+
+# -- reading ----------------------------------------------------------------------
+
+@dataclass
+class Stream:
+    """One topic's messages in receive order.
+
+    Attributes:
+        log_ns: receive (log) times, ns since the epoch, shape (N,).
+        stamp_ns: header stamps (ns), shape (N,), for JointState; else None.
+        values: per-message numbers: (N, 6) position, velocity, effort for
+            JointState (NaN where a field does not hold 2 values), (N,) data
+            for Float64.
+    """
+
+    log_ns: np.ndarray
+    stamp_ns: np.ndarray | None = None
+    values: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.log_ns)
+
+
+@dataclass
+class Recording:
+    """What a bag holds of a run."""
+
+    path: Path
+    storage: str
+    counts: dict[str, int]
+    config: dict | None
+    streams: dict[str, Stream]
+    parameter_events: list[dict] = field(default_factory=list)
+    custom_data: dict[str, str] = field(default_factory=dict)
+    ros_distro: str | None = None
+    closed: bool = True
+
+    @property
+    def name(self) -> str:
+        """A short label: the bag directory's name, or its parent's for ``.../bag``."""
+        p = self.path.parent if self.path.is_file() else self.path
+        return p.parent.name if p.name == 'bag' and p.parent.name else p.name
+
+
+def bag_files(path: Path) -> list[Path]:
+    """The storage files of a bag directory."""
+    return sorted([*path.glob('*.mcap'), *path.glob('*.db3')])
+
+
+def _check(path: Path) -> None:
+    if not path.exists():
+        raise BagError(f'{path}: no such bag (the path does not exist)')
+    if path.is_dir():
+        if (path / 'metadata.yaml').exists():
+            return
+        if bag_files(path):
+            raise BagError(f'{path}: the bag was not closed (no metadata.yaml; was the recorder '
+                           f'killed?); `uaman repair {path}` rewrites what it holds into a closed bag')
+        raise BagError(f'{path}: not a rosbag2 bag (no metadata.yaml and no .mcap or .db3 file)')
+    if path.suffix not in ('.mcap', '.db3'):
+        raise BagError(f'{path}: not a bag (a rosbag2 directory, .mcap or .db3 file)')
+
+
+def _topic_names(config: dict | None) -> dict[str, str]:
+    """Role -> absolute topic name, from the recorder's config or the defaults."""
+    names = {k: (k if k.startswith('/') else '/' + k) for k in TOPICS}
+    if config and isinstance(config.get('topics'), dict):
+        names.update({k: v for k, v in config['topics'].items() if k in names})
+    return names
+
+
+def _joint_rows(msg) -> list[float]:
+    row = []
+    for arr in (msg.position, msg.velocity, msg.effort):
+        row.extend(arr if len(arr) == 2 else (np.nan, np.nan))
+    return row
+
+
+def read_bag(path: str | Path, *, progress: Callable[[int, int], None] | None = None) -> Recording:
+    """Read a run's bag (directory, .mcap or .db3); BagError says why one cannot be used.
+
+    ``progress(done, total)`` is called every 20000 messages and at the end.
+    """
+    path = Path(path)
+    _check(path)
+    ts = typestore()
+    try:
+        reader = Reader(path)
+        reader.open()
+    except Exception as exc:  # rosbags raises several kinds
+        raise BagError(f'{path}: cannot read the bag: {exc}') from None
+    try:
+        storage = 'sqlite3' if any(f.suffix == '.db3' for f in ([path] if path.is_file() else
+                                                                bag_files(path))) else 'mcap'
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        if reader.message_count == 0:
+            raise BagError(f'{path}: the bag is empty (no messages)')
+        custom = dict(reader.storage.metadata.custom or {})
+        distro = reader.ros_distro
+        config = None
+        cfg_conns = [c for c in reader.connections if c.topic == CONFIG_TOPIC
+                     and c.msgtype == 'std_msgs/msg/String']
+        try:
+            if cfg_conns:  # (no connections would mean all of them)
+                for _, _, raw in reader.messages(connections=cfg_conns):
+                    config = json.loads(ts.deserialize_cdr(raw, 'std_msgs/msg/String').data)
+            if config is None and 'uaman.config' in custom:
+                config = json.loads(custom['uaman.config'])
+        except (ValueError, TypeError) as exc:
+            raise BagError(f'{path}: the configuration in {CONFIG_TOPIC} is not JSON: {exc}') from None
+        if config is not None and not isinstance(config, dict):
+            raise BagError(f'{path}: the configuration in {CONFIG_TOPIC} is not a JSON object')
+        names = _topic_names(config)
+        by_name = {v: k for k, v in names.items()}
+        conns = [c for c in reader.connections if c.topic in by_name
+                 and c.msgtype == TOPICS[by_name[c.topic]]]
+        if not any(by_name[c.topic] == 'state' and c.msgcount for c in conns):
+            raise BagError(f"{path}: not a uaman run: no {names['state']} topic of type "
+                           f"{TOPICS['state']} (the bag holds {sorted(counts) or 'nothing'})")
+        total = sum(c.msgcount for c in conns)
+        log: dict[str, list[int]] = {k: [] for k in TOPICS}
+        stamps: dict[str, list[int]] = {'state': [], 'reference': []}
+        values: dict[str, list] = {k: [] for k in ('state', 'reference', 'torque', 'switch_torque')}
+        events: list[dict] = []
+        role_of = {c.id: by_name[c.topic] for c in conns}
+        f64 = struct.Struct('<d')
+        done = 0
+        for conn, t, raw in reader.messages(connections=conns):
+            role = role_of[conn.id]
+            log[role].append(t)
+            if role in ('state', 'reference'):
+                msg = ts.deserialize_cdr(raw, TOPICS[role])
+                stamps[role].append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+                values[role].append(_joint_rows(msg))
+            elif role in ('torque', 'switch_torque'):
+                values[role].append(f64.unpack_from(raw, 4)[0])  # CDR header, then the double
+            elif role == '/parameter_events':
+                events.extend(_changes(ts.deserialize_cdr(raw, TOPICS[role]), t))
+            done += 1
+            if progress is not None and done % 20000 == 0:
+                progress(done, total)
+        if progress is not None:
+            progress(done, total)
+    finally:
+        reader.close()
+    streams = {}
+    for role in TOPICS:
+        if role == '/parameter_events' or names[role] not in counts:
+            continue
+        v = values.get(role)
+        streams[role] = Stream(
+            log_ns=np.asarray(log[role], dtype=np.int64),
+            stamp_ns=np.asarray(stamps[role], dtype=np.int64) if role in stamps else None,
+            values=None if v is None else (np.asarray(v, dtype=float).reshape(len(v), 6) if role in stamps
+                                           else np.asarray(v, dtype=float)))
+    return Recording(path=path, storage=storage, counts=counts, config=config, streams=streams,
+                     parameter_events=events, custom_data=custom, ros_distro=distro)
+
+
+_PARAM_FIELDS = {1: 'bool_value', 2: 'integer_value', 3: 'double_value', 4: 'string_value',
+                 5: 'byte_array_value', 6: 'bool_array_value', 7: 'integer_array_value',
+                 8: 'double_array_value', 9: 'string_array_value'}
+
+
+def _changes(msg, log_ns: int) -> list[dict]:
+    """The changed parameters of one rcl_interfaces/ParameterEvent."""
+    out = []
+    for p in msg.changed_parameters:
+        name = _PARAM_FIELDS.get(p.value.type)
+        value = getattr(p.value, name) if name else None
+        if isinstance(value, np.ndarray):
+            value = value.tolist()
+        elif isinstance(value, (list, tuple)):
+            value = list(value)
+        out.append({'log_ns': int(log_ns), 'node': msg.node, 'name': p.name, 'value': value,
+                    'stamp_ns': msg.stamp.sec * 1_000_000_000 + msg.stamp.nanosec})
+    return out
+
+
+# -- repair -----------------------------------------------------------------------
+
+_MAGIC = b'\x89MCAP0\r\n'
+
+
+class _Buf:
+    """Little-endian reader over bytes."""
+
+    def __init__(self, data: bytes | memoryview) -> None:
+        self.data = memoryview(data)
+        self.pos = 0
+
+    def take(self, n: int) -> memoryview:
+        if self.pos + n > len(self.data):
+            raise EOFError
+        out = self.data[self.pos:self.pos + n]
+        self.pos += n
+        return out
+
+    def u16(self) -> int:
+        return int.from_bytes(self.take(2), 'little')
+
+    def u32(self) -> int:
+        return int.from_bytes(self.take(4), 'little')
+
+    def u64(self) -> int:
+        return int.from_bytes(self.take(8), 'little')
+
+    def string(self) -> str:
+        return bytes(self.take(self.u32())).decode()
+
+
+def _mcap_records(data: memoryview):
+    """(opcode, body) of every complete record; stops at a truncated one."""
+    buf = _Buf(data)
+    while True:
+        try:
+            op = buf.take(1)[0]
+            body = buf.take(buf.u64())
+        except EOFError:
+            return
+        yield op, body
+
+
+def _salvage_mcap(file: Path):
+    """Schemas, channels and messages of an MCAP file without summary or footer."""
+    data = file.read_bytes()
+    if not data.startswith(_MAGIC):
+        raise BagError(f'{file}: not an MCAP file')
+    schemas: dict[int, tuple[str, str]] = {}
+    channels: dict[int, dict] = {}
+    messages: list[tuple[int, int, bytes]] = []
+
+    def visit(op: int, body: memoryview) -> None:
+        b = _Buf(body)
+        if op == 0x03:
+            sid, name = b.u16(), b.string()
+            b.string()  # encoding: ros2msg
+            schemas[sid] = (name, b.string())
+        elif op == 0x04:
+            cid, sid, topic, enc = b.u16(), b.u16(), b.string(), b.string()
+            meta_end = b.u32() + b.pos
+            meta = {}
+            while b.pos < meta_end:
+                k = b.string()
+                meta[k] = b.string()
+            channels[cid] = {'schema': sid, 'topic': topic, 'encoding': enc, 'metadata': meta}
+        elif op == 0x05:
+            cid = b.u16()
+            b.u32()  # sequence
+            log_time = b.u64()
+            b.u64()  # publish time
+            messages.append((cid, log_time, bytes(body[b.pos:])))
+        elif op == 0x06:
+            b.u64(), b.u64(), b.u64(), b.u32()
+            compression = b.string()
+            records = b.take(b.u64())
+            if compression:
+                raise BagError(f'{file}: compressed chunks ({compression}) cannot be repaired')
+            for op2, body2 in _mcap_records(records):
+                visit(op2, body2)
+
+    for op, body in _mcap_records(memoryview(data)[len(_MAGIC):]):
+        try:
+            visit(op, body)
+        except EOFError:
+            break
+    topics = []
+    for cid, ch in sorted(channels.items()):
+        name, msgdef = schemas[ch['schema']]
+        topics.append((cid, ch['topic'], name, msgdef, ch['metadata'].get('topic_type_hash', ''),
+                       ch['metadata'].get('offered_qos_profiles', '')))
+    return topics, messages
+
+
+def _salvage_sqlite(file: Path):
+    """Topics and the committed messages of a .db3 file."""
+    con = sqlite3.connect(str(file))  # rolls back an interrupted transaction
+    try:
+        defs = {row[0]: row[1] for row in con.execute(
+            'SELECT topic_type, encoded_message_definition FROM message_definitions')}
+        topics = [(tid, name, typ, defs.get(typ, ''), digest, qos_text) for tid, name, typ, qos_text, digest
+                  in con.execute('SELECT id, name, type, offered_qos_profiles, type_description_hash '
+                                 'FROM topics ORDER BY id')]
+        messages = list(con.execute('SELECT topic_id, timestamp, data FROM messages ORDER BY id'))
+    finally:
+        con.close()
+    return topics, messages
+
+
+def repair(path: str | Path, *, out: str | Path | None = None) -> tuple[Path, dict[str, int]]:
+    """Rewrite a bag that was not closed (SIGKILL, power cut) into a closed one.
+
+    Reads every complete record of its MCAP file (or every committed row of
+    its sqlite3 file) and writes them, same storage, to ``out`` (default
+    ``<path>-repaired``). Returns the new bag and its message count per topic.
+    """
+    path = Path(path)
+    if not path.is_dir():
+        raise BagError(f'{path}: no such bag directory')
+    files = bag_files(path)
+    if not files:
+        raise BagError(f'{path}: no .mcap or .db3 file to repair')
+    file = files[0]
+    storage = 'sqlite3' if file.suffix == '.db3' else 'mcap'
+    topics, messages = _salvage_sqlite(file) if storage == 'sqlite3' else _salvage_mcap(file)
+    out = Path(out) if out is not None else path.with_name(path.name + '-repaired')
+    writer = BagWriter(out, storage=storage, flush_period=0.0)
+    try:
+        names = {}
+        ts = typestore()
+        for tid, name, msgtype, msgdef, digest, qos_text in topics:
+            writer.add_topic(name, msgtype, offered_qos=parse_qos(qos_text) if qos_text else (),
+                             msgdef=msgdef or None, rihs01=digest or None)
+            names[tid] = name
+        for tid, t, data in messages:
+            if tid in names:
+                writer.write(names[tid], t, data)
+                if names[tid] == CONFIG_TOPIC:
+                    writer.set_custom_data('uaman.config', ts.deserialize_cdr(
+                        data, 'std_msgs/msg/String').data)
+        writer.set_custom_data('uaman.repaired_from', str(path))
+    finally:
+        writer.close()
+    return out, dict(writer.counts)
