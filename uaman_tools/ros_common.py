@@ -3,17 +3,23 @@
 from __future__ import annotations
 
 import os
+import signal
 import sys
+import threading
+import time
 from collections.abc import Callable, Sequence
 
 import rclpy
+from rclpy.duration import Duration
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
-__all__ = ['JOINT_NAMES', 'QOS_CLOCK', 'QOS_REFERENCE', 'QOS_STREAM', 'joint_state', 'make_executor',
-           'run_nodes', 'stamp_ns']
+__all__ = ['JOINT_NAMES', 'QOS_CLOCK', 'QOS_REFERENCE', 'QOS_STREAM', 'deliver', 'joint_state',
+           'make_executor', 'run_nodes', 'stamp_ns', 'stop_signals']
 
 JOINT_NAMES = {'acrobot': ('q1', 'q2'), 'planar': ('q_a', 'q_u')}
 
@@ -64,15 +70,19 @@ def make_executor():
 def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = None) -> int:
     """Start nodes on one executor and spin until Ctrl-C, SIGTERM or a node is done.
 
-    A node that sets ``node.done = True`` ends the spin; ``node.close()`` is
-    called on every node before shutdown. Returns the exit code.
+    A node that sets ``node.done = True`` ends the spin. SIGINT and SIGTERM
+    end it too, with the context still valid, so that before shutdown every
+    node's published samples reach the readers that still lack them
+    (``deliver``: a recorder behind by a stall) and ``node.close()`` is called
+    on every node. Returns the exit code.
     """
-    rclpy.init(args=args)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stops = stop_signals()
     nodes: list[Node] = []
     try:
         try:
             nodes = [f() for f in factories]
-        except (ValueError, RuntimeError) as exc:
+        except (ValueError, RuntimeError, ParameterException) as exc:
             argv = list(sys.argv if args is None else args)
             files = [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == '--params-file']
             print(f'error: {exc}' + (f" (parameters from {', '.join(files)})" if files else ''),
@@ -81,11 +91,13 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
         executor = make_executor()
         for n in nodes:
             executor.add_node(n)
-        while rclpy.ok() and not any(getattr(n, 'done', False) for n in nodes):
+        while rclpy.ok() and not stops and not any(getattr(n, 'done', False) for n in nodes):
             executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        if rclpy.ok():
+            deliver(nodes)
         for n in nodes:
             close = getattr(n, 'close', None)
             if close is not None:
@@ -97,3 +109,33 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
         if rclpy.ok():
             rclpy.shutdown()
     return 0
+
+
+def stop_signals() -> list[int]:
+    """Make SIGINT and SIGTERM append to the returned list instead of stopping
+    the process (main thread only; elsewhere the list stays empty)."""
+    stops: list[int] = []
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, lambda signum, _frame: stops.append(signum))
+    return stops
+
+
+def deliver(nodes: Sequence[Node], *, timeout: float = 5.0) -> bool:
+    """Wait until every reliable reader acknowledged what the nodes' publishers
+    sent (at most ``timeout`` s in all); True if all were acknowledged.
+
+    With the KEEP_ALL publishers of QOS_STREAM a reader that fell behind (the
+    recorder) gets the rest from the publisher's history, which is gone once
+    the process exits: so a node waits for it before it shuts down.
+    """
+    deadline = time.monotonic() + timeout
+    ok = True
+    for n in nodes:
+        for pub in list(n.publishers):
+            left = deadline - time.monotonic()
+            try:
+                ok = left > 0 and pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))) and ok
+            except Exception:  # a publisher already destroyed or a context shut down
+                ok = False
+    return ok
