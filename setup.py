@@ -18,7 +18,7 @@ setup(
     ],
     # ROS 2 packages (rclpy, sensor_msgs, ...) come from the ROS installation or
     # from the ros-jazzy-* wheels (requirements.txt); see package.xml.
-    install_requires=['setuptools', 'numpy', 'scipy', 'matplotlib', 'pyyaml', 'rosbags'],
+    install_requires=['setuptools', 'numpy', 'scipy', 'matplotlib', 'pyyaml', 'rosbags>=0.11.9,<0.12'],
     zip_safe=True,
     maintainer='uaman developers',
     maintainer_email='dev@uaman.invalid',
@@ -31,6 +31,7 @@ setup(
             'plant = uaman_sim.plant_node:main',
             'trajectory = uaman_traj.trajectory_node:main',
             'controller = uaman_control.controller_node:main',
+            'recorder = uaman_tools.recorder_node:main',
         ],
     },
 )

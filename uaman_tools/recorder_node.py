@@ -1,0 +1,279 @@
+"""The recorder node: writes a run's topics to a rosbag2 bag, every message.
+
+Subscribes, as raw CDR bytes (no decoding in the loop), to ``state``,
+``reference``, ``torque``, ``switch_torque``, ``/clock`` and
+``/parameter_events`` with RELIABLE, KEEP_ALL subscriptions (durability
+TRANSIENT_LOCAL for ``reference``, so the window streamed before the
+recorder matched is delivered too; VOLATILE for the others), and writes each
+message with its receive time (ns since the epoch) as log time through
+uaman_tools.bag (rosbags; MCAP or sqlite3). A topic enters the bag with the
+QoS its publishers offer when its first message arrives, as rosbag2 does.
+
+Before it subscribes to ``state`` it fetches the parameters of the nodes in
+``nodes`` through their parameter services (at most ``config_timeout``
+seconds), and writes the run's configuration, JSON in a std_msgs/String, to
+``/uaman/config`` (also published, TRANSIENT_LOCAL) and, at close, to the
+bag's metadata ``custom_data`` (``uaman.config``, ``uaman.version``). A plant
+with ``wait_for: [recorder]`` starts only once this node subscribes to
+``state``, so no sample is missed.
+
+SIGINT and SIGTERM stop it cleanly: it keeps taking messages until none has
+come for 0.3 s (at most 5 s; a second signal cuts that short), then closes
+the bag (summary, footer, metadata.yaml). See uaman_tools.bag for SIGKILL.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor, ParameterEvent, ParameterType
+from rclpy.node import Node
+from rclpy.parameter import parameter_value_to_python
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
+from rclpy.signals import SignalHandlerOptions
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, String
+
+from uaman_tools.bag import CONFIG_TOPIC, STORAGES, TOPICS, BagWriter
+from uaman_tools.ros_common import make_executor, stop_signals
+
+__all__ = ['CONFIG_QOS', 'RecorderNode', 'main', 'subscription_qos', 'versions']
+
+_CLASSES = {'sensor_msgs/msg/JointState': JointState, 'std_msgs/msg/Float64': Float64,
+            'rosgraph_msgs/msg/Clock': Clock, 'rcl_interfaces/msg/ParameterEvent': ParameterEvent}
+
+CONFIG_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+"""/uaman/config: one latched message."""
+
+
+def subscription_qos(topic: str) -> QoSProfile:
+    """RELIABLE and KEEP_ALL: the recorder's queue never drops a sample (the
+    publishers' own KEEP_LAST histories then only need to cover the delivery)."""
+    durability = DurabilityPolicy.TRANSIENT_LOCAL if topic == 'reference' else DurabilityPolicy.VOLATILE
+    return QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=durability)
+
+
+def versions() -> dict[str, str]:
+    """Versions of uaman and of what wrote the bag."""
+    out = {'python': sys.version.split()[0]}
+    for dist in ('uaman', 'rosbags', 'ros-jazzy-rclpy'):
+        try:
+            out[dist] = version(dist)
+        except PackageNotFoundError:
+            pass
+    return out
+
+
+def _duration(d) -> QosTime:
+    return QosTime(*divmod(int(d.nanoseconds), 1_000_000_000))
+
+
+def _offered(profile) -> Qos:
+    """A publisher's QoS (rclpy) as rosbags writes it into offered_qos_profiles."""
+    return Qos(QosHistory(int(profile.history)), int(profile.depth),
+               QosReliability(int(profile.reliability)), QosDurability(int(profile.durability)),
+               _duration(profile.deadline), _duration(profile.lifespan),
+               QosLiveliness(int(profile.liveliness)), _duration(profile.liveliness_lease_duration),
+               bool(profile.avoid_ros_namespace_conventions))
+
+
+class _Parameters:
+    """Fetches all parameters of one node through its parameter services."""
+
+    def __init__(self, node: Node, name: str) -> None:
+        self.name = name
+        self.client = AsyncParameterClient(node, name)
+        self.values: dict | None = None
+        self._step = 0
+        self._future = None
+        self._names: list[str] = []
+        self._set: list[str] = []
+
+    def poll(self) -> bool:
+        """Advance the requests (list, types, values); True once the values are in."""
+        if self.values is not None:
+            return True
+        if self._future is None:
+            if self.client.services_are_ready():
+                self._future = self.client.list_parameters()
+            return False
+        if not self._future.done():
+            return False
+        res = self._future.result()
+        if self._step == 0:
+            self._names = sorted(res.result.names)
+            self._future = self.client.get_parameter_types(self._names)
+        elif self._step == 1:
+            # the service answers nothing at all for a request that holds a
+            # declared but unset parameter (such as an empty array): leave those out
+            self._set = [n for n, t in zip(self._names, res.types) if t != ParameterType.PARAMETER_NOT_SET]
+            self._future = self.client.get_parameters(self._set)
+        else:
+            got = dict(zip(self._set, (parameter_value_to_python(v) for v in res.values)))
+            self.values = {n: got.get(n) for n in self._names}
+            return True
+        self._step += 1
+        return False
+
+
+_PARAMS = (
+    ('bag', '', 'bag directory to create (must not exist); empty: bag_<date>-<time> here'),
+    ('storage', 'mcap', f'storage of the bag: {", ".join(STORAGES)}'),
+    ('nodes', ['plant', 'trajectory', 'controller'], 'nodes whose parameters go into the bag\'s '
+     'configuration; the recorder subscribes to state once it holds them (or after config_timeout)'),
+    ('run', '', 'JSON of the run section (duration, divergence_bound) the analysis applies'),
+    ('source', '', 'the config file the run was made from (recorded, not read)'),
+    ('stats_file', '', 'write the message count per topic (JSON) here at close; empty: none'),
+    ('flush_period', 1.0, 'seconds between flushes of the bag to its file (what a SIGKILL can lose)'),
+    ('config_timeout', 10.0, 'seconds to wait for the parameters of the nodes before recording anyway'),
+)
+
+
+class RecorderNode(Node):
+    """See the module docstring."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('recorder', **kwargs)
+        p = {}
+        for name, default, description in _PARAMS:
+            p[name] = self.declare_parameter(
+                name, default, ParameterDescriptor(description=description, read_only=True)).value
+        if p['storage'] not in STORAGES:
+            raise ValueError(f"storage must be one of {list(STORAGES)}, got {p['storage']!r}")
+        if p['flush_period'] < 0 or p['config_timeout'] < 0:
+            raise ValueError('flush_period and config_timeout must be >= 0')
+        try:
+            self.run_section = json.loads(p['run']) if p['run'] else {}
+        except json.JSONDecodeError as exc:
+            raise ValueError(f'run must be JSON: {exc}') from None
+        self.p = p
+        path = Path(p['bag'] or time.strftime('bag_%Y%m%d-%H%M%S'))
+        self.writer = BagWriter(path, storage=p['storage'], flush_period=p['flush_period'])
+        self.names = {role: self.resolve_topic_name(role) for role in TOPICS}
+        self.t_start = time.monotonic()
+        self.cpu_start = time.process_time()
+        self.last_message = self.t_start
+        self.config: dict | None = None
+        self._fetch = [_Parameters(self, n) for n in p['nodes'] if n]
+        self._config_pub = self.create_publisher(String, CONFIG_TOPIC, CONFIG_QOS)
+        self._subs = {}
+        for role in TOPICS:
+            if role != 'state':
+                self._subscribe(role)
+        self._timer = self.create_timer(0.05, self._on_timer)
+        self.get_logger().info(f"recording to {path} ({p['storage']}); fetching the parameters of "
+                               f"{[f.name for f in self._fetch]}")
+
+    def _subscribe(self, role: str) -> None:
+        topic = self.names[role]
+        self._subs[role] = self.create_subscription(
+            _CLASSES[TOPICS[role]], role, lambda raw, t=topic, r=role: self._on_message(r, t, raw),
+            subscription_qos(role), raw=True)
+
+    # -- messages -------------------------------------------------------------------
+    def _on_message(self, role: str, topic: str, raw: bytes) -> None:
+        now = time.time_ns()
+        if not self.writer.has_topic(topic):
+            offered = [_offered(i.qos_profile) for i in self.get_publishers_info_by_topic(topic)]
+            self.writer.add_topic(topic, TOPICS[role], offered_qos=offered)
+        self.writer.write(topic, now, raw)
+        self.last_message = time.monotonic()
+
+    def _on_timer(self) -> None:
+        if self.config is None:
+            for f in self._fetch:
+                if f.values is None and f.poll():
+                    self.get_logger().info(f'{len(f.values)} parameters of {f.name} after '
+                                           f'{time.monotonic() - self.t_start:.2f} s')
+            ready = all(f.values is not None for f in self._fetch)
+            if ready or time.monotonic() - self.t_start > self.p['config_timeout']:
+                self._write_config()
+                self._subscribe('state')
+                self.get_logger().info(f'configuration written after '
+                                       f'{time.monotonic() - self.t_start:.2f} s; subscribed to state')
+        self.writer.maybe_flush(time.time_ns())
+
+    # -- the configuration ------------------------------------------------------------
+    def _write_config(self) -> None:
+        missing = [f.name for f in self._fetch if f.values is None]
+        if missing:
+            self.get_logger().warn(f'no parameters from {missing}; the bag will not hold them')
+        self.config = {
+            'uaman_version': versions().get('uaman'), 'versions': versions(),
+            'created': time.strftime('%Y-%m-%dT%H:%M:%S%z'), 'source': self.p['source'],
+            'run': self.run_section, 'topics': self.names,
+            'nodes': {f.name: f.values for f in self._fetch if f.values is not None},
+            'missing_nodes': missing}
+        msg = String(data=json.dumps(self.config, sort_keys=True))
+        self._config_pub.publish(msg)
+        self.writer.add_topic(CONFIG_TOPIC, 'std_msgs/msg/String', offered_qos=[_offered(CONFIG_QOS)])
+        self.writer.write(CONFIG_TOPIC, time.time_ns(), serialize_message(msg))
+        self.writer.flush(time.time_ns())
+        self.writer.set_custom_data('uaman.config', msg.data)
+        self.writer.set_custom_data('uaman.version', str(self.config['uaman_version']))
+
+    # -- shutdown -------------------------------------------------------------------
+    def stats(self) -> dict:
+        wall = time.monotonic() - self.t_start
+        return {'bag': str(self.writer.path), 'storage': self.writer.storage,
+                'counts': dict(self.writer.counts), 'messages': sum(self.writer.counts.values()),
+                'missing_nodes': (self.config or {}).get('missing_nodes'), 'wall_time_s': wall,
+                'cpu_percent': 100.0 * (time.process_time() - self.cpu_start) / wall if wall > 0 else None}
+
+    def close(self) -> None:
+        if self.writer.closed:
+            return
+        if self.config is None:
+            self._write_config()
+        self.writer.close()
+        s = self.stats()
+        if self.p['stats_file']:
+            Path(self.p['stats_file']).write_text(json.dumps(s, indent=2))
+        self.get_logger().info(f"closed {s['bag']}: {s['messages']} messages "
+                               + ', '.join(f'{t} {n}' for t, n in s['counts'].items()))
+
+
+def main(args: list[str] | None = None) -> int:
+    """Record until SIGINT or SIGTERM, drain, close the bag. Exit code 2 on a bad parameter."""
+    # the nodes (run_nodes) wait at exit until the recorder acknowledged their samples
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stops = stop_signals()
+    node = None
+    try:
+        try:
+            node = RecorderNode()
+        except (ValueError, RuntimeError) as exc:
+            print(f'error: {exc}', file=sys.stderr)
+            return 2
+        executor = make_executor()
+        executor.add_node(node)
+        while rclpy.ok() and not stops:
+            executor.spin_once(timeout_sec=0.1)
+        deadline = time.monotonic() + 5.0
+        while (rclpy.ok() and len(stops) < 2 and time.monotonic() < deadline
+               and time.monotonic() - node.last_message < 0.3):
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        if node is not None:
+            try:
+                node.close()
+            finally:
+                node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
