@@ -96,8 +96,6 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        if rclpy.ok():
-            deliver(nodes)
         for n in nodes:
             close = getattr(n, 'close', None)
             if close is not None:
@@ -105,6 +103,9 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
                     close()
                 except Exception as exc:  # report, and still shut the others down
                     print(f'error while closing {n.get_name()}: {exc}', file=sys.stderr)
+        if rclpy.ok():
+            deliver(nodes)
+        for n in nodes:
             n.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
@@ -122,17 +123,21 @@ def stop_signals() -> list[int]:
 
 
 def deliver(nodes: Sequence[Node], *, timeout: float = 5.0) -> bool:
-    """Wait until every reliable reader acknowledged what the nodes' publishers
-    sent (at most ``timeout`` s in all); True if all were acknowledged.
+    """Wait until every reliable reader acknowledged what the nodes' KEEP_ALL
+    publishers sent (at most ``timeout`` s in all); True if all were acknowledged.
 
     With the KEEP_ALL publishers of QOS_STREAM a reader that fell behind (the
     recorder) gets the rest from the publisher's history, which is gone once
-    the process exits: so a node waits for it before it shuts down.
+    the process exits: so a node waits for it before it shuts down. (A reader
+    of a process killed moments before still counts until discovery drops it:
+    then this waits the whole timeout.)
     """
     deadline = time.monotonic() + timeout
     ok = True
     for n in nodes:
         for pub in list(n.publishers):
+            if pub.qos_profile.history != HistoryPolicy.KEEP_ALL or not pub.get_subscription_count():
+                continue
             left = deadline - time.monotonic()
             try:
                 ok = left > 0 and pub.wait_for_all_acked(Duration(nanoseconds=int(left * 1e9))) and ok

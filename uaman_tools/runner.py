@@ -83,7 +83,8 @@ def write_params(cfg: Config, path: Path, *, mode: str, duration: float,
                                           'use_sim_time': sim}
     sections = [('plant', plant), ('trajectory', trajectory), ('controller', controller)]
     if recorder is not None:
-        plant['wait_for'] = 'recorder'
+        waits = [w.strip() for w in str(plant.get('wait_for', '')).split(',') if w.strip()]
+        plant['wait_for'] = ','.join(waits + ['recorder'] if 'recorder' not in waits else waits)
         sections.append(('recorder', dict(recorder)))
     doc = {name: {'ros__parameters': values} for name, values in sections}
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
@@ -138,7 +139,7 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
     recorder_file.unlink(missing_ok=True)
     recorder = None if bag is None else {
         'bag': str(bag), 'storage': storage, 'stats_file': str(recorder_file), 'source': str(cfg.source),
-        'run': json.dumps({'duration': float(duration), 'divergence_bound': cfg.run['divergence_bound']})}
+        'run': json.dumps(cfg.run)}
     params = write_params(cfg, out / 'params.yaml', mode=mode, duration=duration,
                           stats_file=stats_file, recorder=recorder)
     env = node_env(domain, discovery)
@@ -152,7 +153,7 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
         f'discovery {discovery}, {"one process" if composed else "three processes"}'
         f'{f", recorded to {bag} ({storage})" if bag else ""}; logs in {out}')
     for name in names:
-        module = 'uaman_tools.composed' if composed else NODE_MODULES[name]
+        module = 'uaman_tools.composed' if name == 'composed' else NODE_MODULES[name]
         logs[name] = open(out / f'{name}.log', 'w')
         procs[name] = subprocess.Popen(
             [sys.executable, '-m', module, '--ros-args', '--params-file', str(params)],
