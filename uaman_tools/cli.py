@@ -1,4 +1,4 @@
-"""The ``uaman`` command: simulate, plan."""
+"""The ``uaman`` command: simulate, plan, study, run, analyze, repair."""
 
 from __future__ import annotations
 
@@ -101,8 +101,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     stamp = time.strftime('%Y%m%d-%H%M%S')
     out = Path(args.out) if args.out else Path('runs') / f'{Path(args.config).stem}-{stamp}'
+    bag = None if args.no_bag else (Path(args.bag) if args.bag else out / 'bag')
     rep = run(cfg, out=out, mode=args.mode, duration=args.duration, composed=args.composed,
-              domain=args.domain, discovery=args.discovery)
+              domain=args.domain, discovery=args.discovery, record=not args.no_bag, bag=bag,
+              storage=args.storage)
     s = rep.stats
     if s:
         print(f"plant: {s['steps']} steps, {s['sim_time_s']:.3f} s simulated in {s['wall_time_s']:.3f} s "
@@ -117,8 +119,43 @@ def cmd_run(args: argparse.Namespace) -> int:
         print('CPU: ' + ', '.join(f'{n} {c:.0f} %' for n, c in cpu.items()))
     for m in rep.messages:
         print(m)
+    if rep.recorder:
+        listed = ', '.join(f'{t} {n}' for t, n in rep.recorder.get('counts', {}).items())
+        print(f"bag: {rep.bag} ({rep.recorder.get('storage')}, {rep.recorder.get('messages', 0)} messages: "
+              f'{listed}); analyse it with `uaman analyze {rep.bag}`')
     print(('run ok' if rep.ok else f"run FAILED: {', '.join(rep.failed)}") + f'; logs and run.json in {out}')
     return 0 if rep.ok else 1
+
+
+def cmd_analyze(args: argparse.Namespace) -> int:
+    from uaman_tools.analyze import Progress, analyze, summary_table
+    from uaman_tools.config import load_config
+
+    fallback = load_config(args.config) if args.config else None
+    first = Path(args.bags[0])
+    home = first.parent if first.is_dir() or not first.parent.name else first.parent.parent
+    out = Path(args.out) if args.out else home / 'analysis'
+    results = analyze(args.bags, out=out, fallback=fallback, progress=Progress(enabled=not args.quiet))
+    print(summary_table(results))
+    for a in results:
+        m = a.metrics
+        if m['diverged']:
+            print(f"{m['label']}: diverged at t = {m['divergence_time']:.3f} s ({m['divergence_reason']}); "
+                  f"the metrics end there, the bag holds {m['bag']['samples']} samples")
+        for ch in m['parameter_changes']:
+            print(f"{m['label']}: t = {ch['t']:.3f} s: {ch['node']} {ch['name']} = {ch['value']}")
+    files = results[0].metrics['files']
+    print(f"wrote {out / 'metrics.json'} and {', '.join(Path(f).name for f in files)} in {out}")
+    return 0
+
+
+def cmd_repair(args: argparse.Namespace) -> int:
+    from uaman_tools.bag import repair
+
+    new, counts = repair(args.bag, out=args.out)
+    listed = ', '.join(f'{t} {n}' for t, n in counts.items())
+    print(f'wrote {new}: {sum(counts.values())} messages ({listed}); analyse it with `uaman analyze {new}`')
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -142,7 +179,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--domain', type=int, help='ROS_DOMAIN_ID; default a random one in 1..100')
     p.add_argument('--discovery', default='LOCALHOST', choices=('LOCALHOST', 'SUBNET', 'OFF'),
                    help='ROS_AUTOMATIC_DISCOVERY_RANGE (default LOCALHOST: this machine only)')
+    p.add_argument('--bag', help='record the run to this rosbag2 directory (must not exist); '
+                   'default DIR/bag of --out')
+    p.add_argument('--no-bag', action='store_true', help='do not record the run')
+    p.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap',
+                   help='storage of the bag (default mcap, as ROS 2 Jazzy)')
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser('analyze', help='metrics, loop timing and figures of recorded runs (bags)')
+    p.add_argument('bags', nargs='+', metavar='BAG', help='rosbag2 directories (or .mcap / .db3 files) '
+                   'written by `uaman run` or the recorder; several are overlaid and tabled together')
+    p.add_argument('--out', help='directory for metrics.json and figures; default analysis/ next to '
+                   'the first bag')
+    p.add_argument('--config', help='config file for a bag that holds no configuration '
+                   '(recorded with ros2 bag record)')
+    p.add_argument('--quiet', action='store_true', help='no progress on stderr')
+    p.set_defaults(func=cmd_analyze)
+
+    p = sub.add_parser('repair', help='rewrite a bag that was not closed (recorder killed) into a '
+                       'closed one')
+    p.add_argument('bag', help='the bag directory')
+    p.add_argument('--out', help='the new bag directory; default BAG-repaired')
+    p.set_defaults(func=cmd_repair)
 
     p = sub.add_parser('plan', help='solve alpha1, alpha2 of a class-II transfer (eqs. 38-41)')
     p.add_argument('--start', type=float, nargs=2, required=True, metavar=('QA0', 'QU0'))

@@ -5,21 +5,27 @@ from __future__ import annotations
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402
 
 from uaman_tools.trace import Trace  # noqa: E402
 
-__all__ = ['plot_traces']
+__all__ = ['plot_timing', 'plot_traces']
 
 _JOINTS = {'acrobot': ('q1 (passive)', 'q2 (actuated)'), 'planar': ('q_a (actuated)', 'q_u (passive)')}
 
 
-def _marks(ax, traces: list[Trace]) -> None:
+def _marks(ax, traces: list[Trace], *, text: bool = False) -> None:
+    """Parameter changes (dotted grey, labelled when ``text``) and divergence (dashed red)."""
     for tr in traces:
-        for t, _text in tr.events:
+        for t, label in tr.events:
             ax.axvline(t, color='grey', lw=0.8, ls=':')
+            if text:
+                ax.annotate(label, (t, 1.0), xycoords=('data', 'axes fraction'), xytext=(2, -2),
+                            textcoords='offset points', rotation=90, fontsize=6, color='dimgrey',
+                            va='top', ha='left')
         if tr.divergence_time is not None:
             ax.axvline(tr.divergence_time, color='red', lw=0.8, ls='--')
 
@@ -34,7 +40,7 @@ def _per_joint(traces: list[Trace], path: Path, title: str, series, ylabels: lis
         for tr in traces:
             ax.plot(tr.t, series(tr, j), lw=1.0, label=tr.label)
         ax.set_ylabel(ylabels[j])
-        _marks(ax, traces)
+        _marks(ax, traces, text=j == 0)
         ax.grid(alpha=0.3)
     axes[0].legend(loc='best', fontsize=8)
     axes[-1].set_xlabel('t (s)')
@@ -70,7 +76,7 @@ def plot_traces(traces: list[Trace], out: str | Path, *, model: str = 'acrobot')
         ax.plot(tr.t, tr.u, lw=0.8, label=tr.label)
     ax.set_ylabel('u (N m)')
     ax.set_xlabel('t (s)')
-    _marks(ax, traces)
+    _marks(ax, traces, text=True)
     ax.grid(alpha=0.3)
     ax.legend(loc='best', fontsize=8)
     ax.set_title('Control signal')
@@ -79,3 +85,29 @@ def plot_traces(traces: list[Trace], out: str | Path, *, model: str = 'acrobot')
     fig.savefig(files[-1], dpi=110)
     plt.close(fig)
     return files
+
+
+def plot_timing(latencies: list[tuple[str, np.ndarray]], out: str | Path) -> Path:
+    """timing.png: distribution of the state-to-torque latency (ms) of each run."""
+    out = Path(out)
+    fig, ax = plt.subplots(figsize=(8, 3.2))
+    drawn = False
+    for label, lat in latencies:
+        lat = np.asarray(lat, dtype=float)
+        lat = lat[np.isfinite(lat) & (lat > 0)]
+        if lat.size:
+            ax.hist(lat, bins=np.logspace(np.log10(lat.min()), np.log10(lat.max()) + 1e-9, 60),
+                    histtype='step', label=f'{label} (p50 {np.percentile(lat, 50):.2f} ms)')
+            drawn = True
+    ax.set_xscale('log')
+    ax.set_xlabel('state-to-torque latency, receive times at the recorder (ms)')
+    ax.set_ylabel('steps')
+    if drawn:
+        ax.legend(loc='best', fontsize=8)
+    ax.grid(alpha=0.3)
+    ax.set_title('Loop timing')
+    fig.tight_layout()
+    path = out / 'timing.png'
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

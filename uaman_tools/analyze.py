@@ -1,0 +1,364 @@
+"""``uaman analyze``: metrics, loop timing and figures of recorded runs, from their bags.
+
+A bag becomes the same Trace as an offline run (uaman_tools.trace) and goes
+through the same metrics (uaman_tools.metrics) and figures
+(uaman_tools.figures), so a lockstep run and ``uaman simulate`` of its config
+give the same numbers:
+
+- samples: the ``state`` messages, one per stamp (a repeated stamp, such as a
+  state the plant sent again, counts once: the first received), t_k = k dt;
+  x_k = the measured state; the reference row of the same stamp;
+- u_k = the torque applied over step k: the ``effort`` of state k + 1 on the
+  actuated joint (after the plant's actuator, as offline), NaN at the end;
+- the switching term: the i-th ``switch_torque`` message answers the i-th
+  state (None when the bag has no such topic);
+- the divergence rule of the offline simulator on the configuration stored
+  in the bag (run.divergence_bound): the trace ends at the first sample whose
+  error exceeds it or whose state is not finite, or at a non-finite torque.
+  A node run keeps going after that point; the metrics, as offline, do not.
+  (The bag holds the measured state: with sensor noise or filtering on, the
+  errors are those of the measurement, offline those of the exact state.)
+
+Loop timing comes from the recorder's receive times: steps, rate and
+real-time factor, gaps in the stamps (missing samples), repeated states, the
+receive period and the state-to-torque latency (receive time of the i-th
+torque minus that of the i-th state, so it includes the recorder's own
+delivery jitter). Parameter changes (``/parameter_events``) are listed with
+the sample time from which they apply (the first state received after the
+event) and marked on the figures.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from uaman_tools.bag import BagError, Recording, read_bag
+from uaman_tools.config import Config, ConfigError, resolve
+from uaman_tools.metrics import metrics
+from uaman_tools.params import NODES
+from uaman_tools.trace import Trace
+
+__all__ = ['Analysis', 'Progress', 'analyze', 'analyze_bag', 'config_of', 'summary_table', 'trace_of']
+
+_NODES = ('plant', 'trajectory', 'controller')
+
+
+class Progress:
+    """A one-line progress report on a stream (stderr), for long or several bags.
+
+    On a terminal the line is rewritten in place; otherwise a line is printed
+    at most every ``every`` seconds. Silent when ``enabled`` is false.
+    """
+
+    def __init__(self, *, stream: TextIO | None = None, enabled: bool = True, every: float = 2.0) -> None:
+        self.stream = stream if stream is not None else sys.stderr
+        self.enabled = enabled
+        self.tty = enabled and getattr(self.stream, 'isatty', lambda: False)()
+        self.every = every
+        self._last = 0.0
+        self._dirty = False
+
+    def __call__(self, text: str, *, final: bool = False) -> None:
+        if not self.enabled:
+            return
+        now = time.monotonic()
+        if self.tty:
+            self.stream.write('\r\x1b[K' + text + ('\n' if final else ''))
+            self._dirty = not final
+        elif final or now - self._last >= self.every:
+            self.stream.write(text + '\n')
+            self._last = now
+        self.stream.flush()
+
+    def done(self) -> None:
+        if self._dirty:
+            self.stream.write('\n')
+            self._dirty = False
+
+
+@dataclass
+class Analysis:
+    """One bag, analysed."""
+
+    recording: Recording
+    config: Config
+    trace: Trace
+    metrics: dict[str, Any]
+    latency_ms: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+
+# -- configuration ----------------------------------------------------------------
+
+def config_of(rec: Recording, *, fallback: Config | None = None) -> Config:
+    """The run's Config from the parameters the recorder stored in the bag.
+
+    Node-only parameters (use_sim_time, wait_for, ...) are left out; the
+    ``run`` section is the one the runner gave the recorder. ``fallback`` (a
+    config file) is used for a bag without a configuration.
+    """
+    doc = rec.config or {}
+    nodes = doc.get('nodes') or {}
+    missing = [n for n in _NODES if not nodes.get(n)]
+    if missing:
+        if fallback is not None:
+            return fallback
+        raise BagError(f'{rec.path}: the bag holds no parameters of {", ".join(missing)} '
+                       '(not recorded by uaman\'s recorder, or the node never answered); give the '
+                       'config file with --config')
+    raw: dict[str, Any] = {}
+    for node in _NODES:
+        names = {p.name for p in NODES[node]}
+        raw[node] = {'ros__parameters': {k: v for k, v in nodes[node].items()
+                                         if k in names and v is not None and v != []}}
+    names = {p.name for p in NODES['run']}
+    raw['run'] = {'ros__parameters': {k: v for k, v in (doc.get('run') or {}).items() if k in names}}
+    try:
+        return resolve(raw, doc.get('source') or str(rec.path))
+    except ConfigError as exc:
+        raise BagError(f'{rec.path}: the configuration in the bag is refused: {exc}') from None
+
+
+# -- the trace --------------------------------------------------------------------
+
+def _first(stamps_ns: np.ndarray, dt_ns: int) -> tuple[np.ndarray, np.ndarray]:
+    """Sample indices k (sorted, unique) and the index of each one's first message."""
+    return np.unique(stamps_ns // dt_ns, return_index=True)
+
+
+def _percentiles(a: np.ndarray) -> dict | None:
+    a = a[np.isfinite(a)]
+    if a.size == 0:
+        return None
+    return {'p50': float(np.percentile(a, 50)), 'p99': float(np.percentile(a, 99)),
+            'max': float(a.max()), 'mean': float(a.mean())}
+
+
+def trace_of(rec: Recording, cfg: Config, *, label: str | None = None) -> tuple[Trace, dict, np.ndarray]:
+    """The run's Trace, its loop timing and the state-to-torque latencies (ms)."""
+    st = rec.streams['state']
+    dt = cfg.plant['dt']
+    dt_ns = int(round(dt * 1e9))
+    ks, first = _first(st.stamp_ns, dt_ns)
+    if ks.size == 0:
+        raise BagError(f'{rec.path}: the bag holds no state message')
+    x = st.values[first, :4]
+    applied = st.values[first, 4 + cfg.model().actuated]
+    recv = st.log_ns[first]
+    n = ks.size
+    r = np.full((n, 6), np.nan)
+    ref = rec.streams.get('reference')
+    ref_gaps = None
+    if ref is not None and len(ref):
+        rk, rfirst = _first(ref.stamp_ns, dt_ns)
+        pos = np.clip(np.searchsorted(rk, ks), 0, rk.size - 1)
+        hit = rk[pos] == ks
+        r[hit] = ref.values[rfirst[pos[hit]]]
+        ref_gaps = int(rk[-1] - rk[0] + 1 - rk.size)
+    u = np.full(n, np.nan)
+    u[:-1] = applied[1:]
+    cmd = rec.streams.get('torque')
+    commanded = np.full(n, 0.0)
+    if cmd is not None:
+        m = min(len(cmd), n - 1)
+        commanded[:m] = cmd.values[:m]
+    sw_stream = rec.streams.get('switch_torque')
+    switch = None
+    if sw_stream is not None:
+        switch = np.full(n, np.nan)
+        m = min(len(sw_stream), n - 1)
+        switch[:m] = sw_stream.values[:m]
+    # the offline divergence rule (uaman_tools.simulate.closed_loop)
+    bound = cfg.run['divergence_bound']
+    bad_state = ~np.isfinite(x).all(axis=1)
+    with np.errstate(invalid='ignore'):
+        bad_error = (np.abs(x[:, :2] - r[:, :2]) > bound).any(axis=1)
+    bad_torque = ~np.isfinite(commanded)
+    bad_torque[-1] = False
+    end, reason = n, ''
+    hits = np.flatnonzero(bad_state | bad_error)
+    if hits.size:
+        end = int(hits[0])
+        reason = 'non-finite state' if bad_state[end] else f'|error| > {bound} rad'
+    torque_hits = np.flatnonzero(bad_torque[:end])
+    if torque_hits.size:
+        end, reason = int(torque_hits[0]), 'non-finite torque'
+    keep = min(end + 1, n)
+    u = u[:keep].copy()
+    u[-1] = np.nan
+    if switch is not None:
+        switch = switch[:keep].copy()
+        switch[-1] = np.nan
+    t = ks[:keep].astype(float) * dt
+    diverged = end < n
+    tr = Trace(t=t, x=x[:keep], r=r[:keep], u=u, switch=switch, diverged=diverged,
+               divergence_time=float(t[end]) if diverged else None, divergence_reason=reason,
+               label=label or rec.name)
+    # loop timing, over the whole bag (not only up to a divergence)
+    latency = np.zeros(0)
+    if cmd is not None and len(cmd):
+        m = min(len(cmd), n)
+        latency = (cmd.log_ns[:m] - recv[:m]) / 1e6
+    wall = (recv[-1] - recv[0]) / 1e9 if n > 1 else 0.0
+    span = int(ks[-1] - ks[0])
+    gaps = np.diff(ks) - 1
+    timing = {
+        'steps': span, 'first_step': int(ks[0]), 'last_step': int(ks[-1]), 'wall_time_s': wall,
+        'step_rate_hz': span / wall if wall > 0 else None,
+        'real_time_factor': span * dt / wall if wall > 0 else None,
+        'missing_samples': int(gaps.sum()) if gaps.size else 0,
+        'largest_gap_steps': int(gaps.max()) if gaps.size else 0,
+        'repeated_states': int(len(st) - n),
+        'missing_reference_samples': ref_gaps,
+        'receive_period_ms': _percentiles(np.diff(recv) / 1e6),
+        'state_to_torque_latency_ms': _percentiles(latency),
+        'torques': len(cmd) if cmd is not None else 0,
+    }
+    for ev in rec.parameter_events:
+        i = int(np.searchsorted(recv, ev['log_ns']))
+        ev['t'] = float(ks[min(i, n - 1)] * dt)
+        tr.events.append((ev['t'], f"{ev['node'].lstrip('/')} {ev['name']} = {ev['value']}"))
+    return tr, timing, latency
+
+
+# -- a bag, several bags ----------------------------------------------------------
+
+_REFERENCE_INFO: dict[str, Any] = {}
+
+
+def _reference_info(cfg: Config) -> dict:
+    """The reference's info as offline metrics give it (solved once per trajectory)."""
+    key = json.dumps([cfg.trajectory, cfg.plant['model'], cfg.plant['model_parameters'],
+                      cfg.run['duration'], cfg.controller['law']], sort_keys=True, default=str)
+    if key not in _REFERENCE_INFO:
+        _REFERENCE_INFO[key] = cfg.make_reference().info
+    return _REFERENCE_INFO[key]
+
+
+def analyze_bag(path: str | Path, *, label: str | None = None, fallback: Config | None = None,
+                progress: Progress | None = None, prefix: str = '') -> Analysis:
+    """Read one bag and compute its metrics (offline fields, plus timing and bag facts)."""
+    path = Path(path)
+    report = progress or Progress(enabled=False)
+
+    def on_read(done: int, total: int) -> None:
+        if total >= 100_000 or prefix:
+            report(f'{prefix}{path}: read {done}/{total} messages ({100 * done // max(total, 1)} %)',
+                   final=done == total)
+    rec = read_bag(path, progress=on_read)
+    cfg = config_of(rec, fallback=fallback)
+    tr, timing, latency = trace_of(rec, cfg, label=label)
+    m = metrics(tr)
+    m['config'] = cfg.source
+    m['parameters'] = cfg.as_dict()
+    m['reference'] = _reference_info(cfg)
+    m['timing'] = timing
+    m['parameter_changes'] = [{k: ev[k] for k in ('t', 'node', 'name', 'value')}
+                              for ev in rec.parameter_events]
+    doc = rec.config or {}
+    m['bag'] = {'path': str(path), 'storage': rec.storage, 'ros_distro': rec.ros_distro,
+                'message_counts': rec.counts, 'samples': int(len(np.unique(rec.streams['state'].stamp_ns))),
+                'mode': cfg.plant.get('mode'), 'uaman_version': doc.get('uaman_version'),
+                'created': doc.get('created')}
+    return Analysis(recording=rec, config=cfg, trace=tr, metrics=m, latency_ms=latency)
+
+
+def _labels(recs: Sequence[Analysis]) -> list[str]:
+    """Bag names, made distinct, with the controller keys in which the bags differ."""
+    names = [a.recording.name for a in recs]
+    if len(recs) > 1:
+        keys = sorted({k for a in recs for k in a.config.controller}
+                      - {'reference_duration'})
+        differ = [k for k in keys if len({json.dumps(a.config.controller.get(k)) for a in recs}) > 1]
+        names = [n + (' (' + ', '.join(f'{k}={a.config.controller.get(k)}' for k in differ[:3]) + ')'
+                      if differ else '') for n, a in zip(names, recs)]
+        seen: dict[str, int] = {}
+        for i, n in enumerate(names):
+            seen[n] = seen.get(n, 0) + 1
+            if names.count(n) > 1:
+                names[i] = f'{n} #{seen[n]}'
+    return names
+
+
+def analyze(paths: Sequence[str | Path], *, out: str | Path, fallback: Config | None = None,
+            progress: Progress | None = None) -> list[Analysis]:
+    """Analyse bags; write out/metrics.json and the figures (overlaid for several bags).
+
+    metrics.json holds one run's metrics (the fields of ``uaman simulate``'s,
+    plus timing, parameter_changes and bag) or, for several bags,
+    ``{"runs": [...]}`` in the order given.
+    """
+    from uaman_tools.figures import plot_timing, plot_traces
+
+    if not paths:
+        raise BagError('no bag given')
+    report = progress or Progress(enabled=False)
+    several = len(paths) > 1
+    results = []
+    for i, p in enumerate(paths):
+        prefix = f'[{i + 1}/{len(paths)}] ' if several else ''
+        results.append(analyze_bag(p, fallback=fallback, progress=report, prefix=prefix))
+    for a, label in zip(results, _labels(results)):
+        a.trace.label = label
+        a.metrics['label'] = label
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    doc: Any = {'runs': [a.metrics for a in results]} if several else results[0].metrics
+    (out / 'metrics.json').write_text(json.dumps(doc, indent=2, default=_json) + '\n')
+    if several or results[0].trace.t.size > 100_000:
+        report('writing figures', final=True)
+    files = plot_traces([a.trace for a in results], out, model=results[0].config.plant['model'])
+    files.append(plot_timing([(a.trace.label, a.latency_ms) for a in results], out))
+    report.done()
+    for a in results:
+        a.metrics['files'] = [str(f) for f in files]
+    return results
+
+
+def _json(v):
+    if isinstance(v, (np.integer,)):
+        return int(v)
+    if isinstance(v, (np.floating,)):
+        return None if not math.isfinite(v) else float(v)
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    return str(v)
+
+
+# -- the summary ------------------------------------------------------------------
+
+def _fmt(v, fmt: str = '{:.3f}') -> str:
+    if v is None:
+        return '-'
+    if isinstance(v, list):
+        return ' / '.join(_fmt(x, '{:.4f}') for x in v)
+    return fmt.format(v)
+
+
+def summary_table(results: Sequence[Analysis]) -> str:
+    """A short table of the runs: tracking, torque, switching, loop timing."""
+    head = ['run', 'law', 'max|e| t>0.5 s (rad)', 'settle 0.01 (s)', 'diverged', 'peak |u| (N m)',
+            'switches/s', 'steps', 'rate (Hz)', 'missing', 'latency p50/p99 (ms)', 'changes']
+    rows = [head]
+    for a in results:
+        m, tm = a.metrics, a.metrics['timing']
+        lat = tm['state_to_torque_latency_ms']
+        rows.append([
+            m['label'], a.config.controller['law'], _fmt(m['max_abs_error_after_0_5s']),
+            _fmt(m['settling_time_0_01']),
+            f"yes, t = {m['divergence_time']:.3f} s" if m['diverged'] else 'no',
+            _fmt(m['peak_torque']), _fmt(m['switches_per_second'], '{:.0f}'), str(tm['steps']),
+            _fmt(tm['step_rate_hz'], '{:.0f}'), str(tm['missing_samples']),
+            f"{lat['p50']:.2f} / {lat['p99']:.2f}" if lat else '-', str(len(m['parameter_changes']))])
+    widths = [max(len(r[i]) for r in rows) for i in range(len(head))]
+    lines = ['  '.join(v.ljust(w) for v, w in zip(r, widths)).rstrip() for r in rows]
+    lines.insert(1, '  '.join('-' * w for w in widths))
+    return '\n'.join(lines)
