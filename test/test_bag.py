@@ -1,0 +1,493 @@
+"""Bags: writing and reading them, repair, `uaman analyze`, and recorded runs of the nodes."""
+
+import json
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from uaman_tools.bag import CONFIG_TOPIC, ROS_DISTRO, BagError, BagWriter, qos, read_bag, repair, typestore
+from uaman_tools.cli import main as uaman
+from uaman_tools.config import load_config
+from uaman_tools.metrics import metrics
+from uaman_tools.simulate import simulate
+
+CONFIG = Path(__file__).resolve().parents[1] / 'config'
+T0 = 1_700_000_000_000_000_000  # log times: ns since the epoch
+METRIC_KEYS = ('samples', 'duration_s', 'max_abs_error', 'max_abs_error_after_0_5s', 'rms_error',
+               'settling_time_0_01', 'settling_time_0_05', 'diverged', 'divergence_time',
+               'divergence_reason', 'peak_torque', 'rms_torque', 'switches_per_second')
+
+
+# -- synthetic bags of offline runs (no ROS needed) -------------------------------
+
+def _msgs():
+    ts = typestore()
+    t = ts.types
+    return (ts, t['sensor_msgs/msg/JointState'], t['std_msgs/msg/Header'], t['builtin_interfaces/msg/Time'],
+            t['std_msgs/msg/Float64'], t['std_msgs/msg/String'])
+
+
+def _joint_state(k_ns, position, velocity, effort):
+    ts, js, header, stamp, _, _ = _msgs()
+    sec, nsec = divmod(int(k_ns), 1_000_000_000)
+    msg = js(header=header(stamp=stamp(sec=sec, nanosec=nsec), frame_id=''), name=['q1', 'q2'],
+             position=np.array(position, dtype=float), velocity=np.array(velocity, dtype=float),
+             effort=np.array(effort, dtype=float))
+    return ts.serialize_cdr(msg, 'sensor_msgs/msg/JointState')
+
+
+def config_doc(cfg):
+    return {'uaman_version': '0.1.0', 'source': cfg.source, 'run': cfg.run,
+            'nodes': {'plant': cfg.plant, 'trajectory': cfg.trajectory, 'controller': cfg.controller},
+            'missing_nodes': [], 'topics': {'state': '/state', 'reference': '/reference', 'torque': '/torque',
+                                            'switch_torque': '/switch_torque'}}
+
+
+def write_offline_bag(path, cfg, tr, *, storage='mcap', resend_first=True, with_config=True,
+                      with_switch=True, extra=0):
+    """A bag as the recorder would write it of a lockstep run equal to the trace ``tr``
+    (extra: samples recorded past the trace's end, as a node run keeps going)."""
+    ts, _, _, _, f64, string = _msgs()
+    w = BagWriter(path, storage=storage)
+    for name, typ in (('/state', 'sensor_msgs/msg/JointState'), ('/reference', 'sensor_msgs/msg/JointState'),
+                      ('/torque', 'std_msgs/msg/Float64'), ('/switch_torque', 'std_msgs/msg/Float64')):
+        if name != '/switch_torque' or with_switch:
+            w.add_topic(name, typ, offered_qos=[qos(depth=0, keep_all=True)])
+    t = T0
+    if with_config:
+        w.add_topic(CONFIG_TOPIC, 'std_msgs/msg/String', offered_qos=[qos(depth=1, transient_local=True)])
+        doc = string(data=json.dumps(config_doc(cfg)))
+        w.write(CONFIG_TOPIC, t, ts.serialize_cdr(doc, 'std_msgs/msg/String'))
+    dt_ns = int(round(cfg.plant['dt'] * 1e9))
+    j = cfg.model().actuated
+    n = len(tr.t) + extra
+    x = np.vstack([tr.x, np.repeat(tr.x[-1:], extra, axis=0)])
+    r = np.vstack([tr.r, np.repeat(tr.r[-1:], extra + 10, axis=0)])
+    u = np.concatenate([tr.u[:-1], np.full(extra + 1, 0.5)])
+    for k in range(len(r)):  # the reference streamed ahead
+        w.write('/reference', t, _joint_state(k * dt_ns, r[k, :2], r[k, 2:4], r[k, 4:6]))
+    for k in range(n):
+        effort = [0.0, 0.0]
+        if k:
+            effort[j] = u[k - 1]
+        t += 300_000
+        state = _joint_state(k * dt_ns, x[k, :2], x[k, 2:], effort)
+        w.write('/state', t, state)
+        if k == 0 and resend_first:
+            w.write('/state', t + 1, state)  # the plant sent state 0 again
+        t += 200_000
+        w.write('/torque', t, ts.serialize_cdr(f64(data=float(u[k])), 'std_msgs/msg/Float64'))
+        if with_switch:
+            sw = tr.switch[k] if k < len(tr.t) - 1 else 0.0
+            w.write('/switch_torque', t + 1, ts.serialize_cdr(f64(data=float(sw)), 'std_msgs/msg/Float64'))
+    w.close()
+    return path
+
+
+def assert_same_metrics(bag_metrics, offline, *, tol=1e-12):
+    for key in METRIC_KEYS:
+        a, b = bag_metrics[key], offline[key]
+        if isinstance(b, float) and a is not None:
+            assert a == pytest.approx(b, rel=tol, abs=tol), key
+        elif isinstance(b, list):
+            assert a == pytest.approx(b, rel=tol, abs=tol) if None not in b else a == b, key
+        else:
+            assert a == b, key
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_writer_writes_rosbag2_metadata(tmp_path, storage):
+    ts, _, _, _, f64, _ = _msgs()
+    w = BagWriter(tmp_path / 'b', storage=storage)
+    w.add_topic('/torque', 'std_msgs/msg/Float64', offered_qos=[qos(depth=100)])
+    for i in range(10):
+        w.write('/torque', T0 + i, ts.serialize_cdr(f64(data=float(i)), 'std_msgs/msg/Float64'))
+    w.set_custom_data('uaman.version', '0.1.0')
+    w.close()
+    meta = yaml.safe_load((tmp_path / 'b' / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert meta['version'] == 9 and meta['ros_distro'] == ROS_DISTRO
+    assert meta['storage_identifier'] == storage and meta['custom_data'] == {'uaman.version': '0.1.0'}
+    (topic,) = meta['topics_with_message_count']
+    assert topic['message_count'] == 10
+    assert topic['topic_metadata']['type_description_hash'] == typestore().hash_rihs01('std_msgs/msg/Float64')
+    qos_dict = topic['topic_metadata']['offered_qos_profiles'][0]
+    assert qos_dict['reliability'] == 'reliable' and qos_dict['history'] == 'keep_last'
+    if storage == 'mcap':
+        pytest.importorskip('mcap')
+        from mcap.reader import make_reader
+        with open(tmp_path / 'b' / 'b.mcap', 'rb') as f:
+            reader = make_reader(f)
+            (channel,) = reader.get_summary().channels.values()
+            assert channel.metadata['topic_type_hash'] == topic['topic_metadata']['type_description_hash']
+            assert 'offered_qos_profiles' in channel.metadata
+            (record,) = list(reader.iter_metadata())
+            assert f'ros_distro: {ROS_DISTRO}' in record.metadata['serialized_metadata']
+    else:
+        import sqlite3
+        con = sqlite3.connect(tmp_path / 'b' / 'b.db3')
+        assert con.execute('SELECT ros_distro FROM schema').fetchone()[0] == ROS_DISTRO
+        con.close()
+    with pytest.raises(BagError, match='exists already'):
+        BagWriter(tmp_path / 'b', storage=storage)
+
+
+@pytest.mark.parametrize('config,duration,storage', [
+    ('planar.yaml', 1.5, 'mcap'), ('acrobot.yaml', 0.3, 'sqlite3')], ids=['planar-mcap', 'acrobot-diverges'])
+def test_analysis_of_a_bag_equals_the_offline_metrics(tmp_path, config, duration, storage):
+    cfg = load_config(CONFIG / config)
+    tr = simulate(cfg, duration=duration)
+    extra = 200 if tr.diverged else 0  # a node run goes on after the divergence, offline stops
+    bag = write_offline_bag(tmp_path / 'bag', cfg, tr, storage=storage, extra=extra)
+    assert uaman(['analyze', str(bag), '--out', str(tmp_path / 'an'), '--quiet']) == 0
+    got = json.loads((tmp_path / 'an' / 'metrics.json').read_text())
+    assert_same_metrics(got, metrics(tr))
+    assert got['diverged'] == (config == 'acrobot.yaml')  # the acrobot's paper law diverges at 0.066 s
+    assert got['timing']['repeated_states'] == 1 and got['timing']['missing_samples'] == 0
+    assert got['bag']['samples'] == len(tr.t) + extra and got['bag']['storage'] == storage
+    assert got['parameters']['controller'] == cfg.controller
+    for name in ('positions', 'errors', 'torque', 'timing'):
+        assert (tmp_path / 'an' / f'{name}.png').stat().st_size > 1000
+
+
+def test_several_bags_are_overlaid_in_one_table(tmp_path, capsys):
+    cfg = load_config(CONFIG / 'acrobot.yaml')
+    configs = {'a': cfg, 'b': cfg.with_overrides('controller', eta=50.0)}
+    traces = {name: simulate(c, duration=0.5) for name, c in configs.items()}
+    bags = [write_offline_bag(tmp_path / name / 'bag', configs[name], tr, extra=100)
+            for name, tr in traces.items()]
+    assert uaman(['analyze', *map(str, bags), '--out', str(tmp_path / 'an')]) == 0
+    runs = json.loads((tmp_path / 'an' / 'metrics.json').read_text())['runs']
+    assert [r['label'] for r in runs] == ['a (eta=1.0)', 'b (eta=50.0)']
+    for r, tr in zip(runs, traces.values()):
+        assert_same_metrics(r, metrics(tr))
+    assert runs[0]['divergence_time'] < runs[1]['divergence_time']
+    out = capsys.readouterr()
+    assert 'a (eta=1.0)' in out.out and 'b (eta=50.0)' in out.out and '[2/2]' in out.err
+
+
+def test_without_switch_topic_switches_are_none(tmp_path):
+    cfg = load_config(CONFIG / 'acrobot.yaml')
+    bag = write_offline_bag(tmp_path / 'bag', cfg, simulate(cfg, duration=0.5), with_switch=False)
+    assert uaman(['analyze', str(bag), '--out', str(tmp_path / 'an'), '--quiet']) == 0
+    assert json.loads((tmp_path / 'an' / 'metrics.json').read_text())['switches_per_second'] is None
+
+
+def _unrelated(tmp_path):
+    ts, _, _, _, _, string = _msgs()
+    w = BagWriter(tmp_path / 'chatter')
+    w.add_topic('/chatter', 'std_msgs/msg/String')
+    w.write('/chatter', T0, ts.serialize_cdr(string(data='hello'), 'std_msgs/msg/String'))
+    w.close()
+    return tmp_path / 'chatter'
+
+
+def _empty(tmp_path):
+    w = BagWriter(tmp_path / 'empty')
+    w.add_topic('/state', 'sensor_msgs/msg/JointState')
+    w.close()
+    return tmp_path / 'empty'
+
+
+def _no_config(tmp_path):
+    cfg = load_config(CONFIG / 'acrobot.yaml')
+    return write_offline_bag(tmp_path / 'bag', cfg, simulate(cfg, duration=0.2), with_config=False)
+
+
+def _unclosed(tmp_path):
+    (tmp_path / 'killed').mkdir()
+    (tmp_path / 'killed' / 'killed.mcap').write_bytes(b'\x89MCAP0\r\n')
+    return tmp_path / 'killed'
+
+
+@pytest.mark.parametrize('make,message', [
+    (lambda p: p / 'nowhere', 'no such bag'),
+    (lambda p: p, 'not a rosbag2 bag'),
+    (lambda p: (p / 'notes.txt').write_text('x') and p / 'notes.txt', 'not a bag'),
+    (_empty, 'the bag is empty'),
+    (_unrelated, "not a uaman run: no /state topic"),
+    (_no_config, 'holds no parameters of plant, trajectory, controller'),
+    (_unclosed, 'the bag was not closed'),
+], ids=['missing', 'directory', 'file', 'empty', 'unrelated', 'no-config', 'unclosed'])
+def test_analyze_refuses_what_is_not_a_run(tmp_path, capsys, make, message):
+    path = make(tmp_path)
+    assert uaman(['analyze', str(path), '--out', str(tmp_path / 'an'), '--quiet']) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith('uaman analyze: error: ') and message in err and len(err.splitlines()) == 1
+
+
+def test_a_bag_without_config_is_analysed_with_the_config_file(tmp_path):
+    path = _no_config(tmp_path)
+    assert uaman(['analyze', str(path), '--config', str(CONFIG / 'acrobot.yaml'), '--out',
+                  str(tmp_path / 'an'), '--quiet']) == 0
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_repair_rewrites_what_an_unclosed_bag_holds(tmp_path, storage):
+    """What a SIGKILL leaves: the flushed part of the file, no summary, no metadata.yaml."""
+    ts, _, _, _, f64, _ = _msgs()
+    w = BagWriter(tmp_path / 'b', storage=storage, flush_period=0.0)
+    w.add_topic('/torque', 'std_msgs/msg/Float64', offered_qos=[qos(depth=100)])
+    for i in range(1000):
+        w.write('/torque', T0 + i, ts.serialize_cdr(f64(data=float(i)), 'std_msgs/msg/Float64'))
+    w.flush()
+    for i in range(1000, 1100):  # written after the last flush: lost
+        w.write('/torque', T0 + i, ts.serialize_cdr(f64(data=float(i)), 'std_msgs/msg/Float64'))
+    shutil.copytree(tmp_path / 'b', tmp_path / 'killed')  # the files as the killed process left them
+    w.close()
+    assert not (tmp_path / 'killed' / 'metadata.yaml').exists()
+    for f in (tmp_path / 'killed').iterdir():
+        f.rename(f.with_name(f.name.replace('b.', 'killed.')))
+    with pytest.raises(BagError, match='was not closed'):
+        read_bag(tmp_path / 'killed')
+    new, counts = repair(tmp_path / 'killed')
+    assert new == tmp_path / 'killed-repaired' and counts == {'/torque': 1000}
+    from rosbags.rosbag2 import Reader
+    with Reader(new) as r:
+        values = [ts.deserialize_cdr(raw, 'std_msgs/msg/Float64').data for _, _, raw in r.messages()]
+        assert values == [float(i) for i in range(1000)] and r.ros_distro == ROS_DISTRO
+
+
+# -- recorded runs of the nodes ---------------------------------------------------
+
+@pytest.fixture
+def rclpy():
+    return pytest.importorskip('rclpy')
+
+
+def _decoded_rosbags(bag: Path) -> dict:
+    from rosbags.rosbag2 import Reader
+    ts = typestore()
+    out: dict = {}
+    with Reader(bag) as r:
+        for conn, t, raw in r.messages():
+            out.setdefault(conn.topic, []).append((t, _plain(ts.deserialize_cdr(raw, conn.msgtype))))
+    return out
+
+
+def _decoded_mcap(bag: Path) -> dict:
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    out: dict = {}
+    (file,) = bag.glob('*.mcap')
+    with open(file, 'rb') as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _, channel, message, msg in reader.iter_decoded_messages():
+            out.setdefault(channel.topic, []).append((message.log_time, _plain(msg)))
+    return out
+
+
+def _plain(msg):
+    """A decoded message (rosbags or mcap_ros2) as comparable plain values."""
+    if hasattr(msg, 'position'):
+        s = msg.header.stamp
+        arrays = (msg.position, msg.velocity, msg.effort)
+        return (s.sec, s.nanosec, list(msg.name), *(list(map(float, a)) for a in arrays))
+    if hasattr(msg, 'clock'):
+        return (msg.clock.sec, msg.clock.nanosec)
+    if hasattr(msg, 'changed_parameters'):
+        return (msg.node, [p.name for p in msg.new_parameters], [p.name for p in msg.changed_parameters])
+    return msg.data
+
+
+@pytest.mark.nodes
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_a_lockstep_run_is_recorded_completely(rclpy, domain, tmp_path, storage):
+    cfg = load_config(CONFIG / 'planar.yaml')
+    duration = 1.5
+    n = int(round(duration / cfg.plant['dt']))
+    out = tmp_path / 'run'
+    assert uaman(['run', str(CONFIG / 'planar.yaml'), '--duration', str(duration), '--out', str(out),
+                  '--domain', str(domain), '--storage', storage]) == 0
+    bag = out / 'bag'
+    run = json.loads((out / 'run.json').read_text())
+    plant = run['plant']
+    assert plant['states_published'] == n + 1 + plant['resent_states']
+    lookahead = 500
+    expect = {'/state': plant['states_published'], '/clock': n + 1, '/torque': n + 1, '/switch_torque': n + 1,
+              '/reference': n + 1 + lookahead, CONFIG_TOPIC: 1}
+    meta = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    counts = {t['topic_metadata']['name']: t['message_count'] for t in meta['topics_with_message_count']}
+    assert {t: counts.get(t) for t in expect} == expect
+    assert run['recorder']['counts'] == counts
+    assert meta['ros_distro'] == ROS_DISTRO and meta['storage_identifier'] == storage
+    config = json.loads(meta['custom_data']['uaman.config'])
+    assert config['nodes']['controller']['law'] == 'paper' and config['uaman_version']
+    # every sample time, once (a resent state 0 repeats its stamp)
+    rec = read_bag(bag)
+    for topic, count in (('state', n + 1), ('reference', n + 1 + lookahead)):
+        stamps = np.unique(rec.streams[topic].stamp_ns)
+        np.testing.assert_array_equal(stamps, np.arange(count) * 1_000_000)
+    # the same messages through rosbags and through the mcap libraries
+    via_rosbags = _decoded_rosbags(bag)
+    assert {t: len(v) for t, v in via_rosbags.items()} == counts
+    if storage == 'mcap':
+        pytest.importorskip('mcap_ros2')
+        assert _decoded_mcap(bag) == via_rosbags
+    # the analysis of the bag gives the offline numbers
+    assert uaman(['analyze', str(bag), '--out', str(tmp_path / 'an'), '--quiet']) == 0
+    got = json.loads((tmp_path / 'an' / 'metrics.json').read_text())
+    assert_same_metrics(got, metrics(simulate(cfg, duration=duration)))
+    assert got['switches_per_second'] is not None and got['timing']['missing_samples'] == 0
+    assert got['timing']['state_to_torque_latency_ms']['p50'] > 0
+
+
+@pytest.mark.nodes
+def test_a_parameter_change_is_in_the_bag_and_the_analysis(rclpy, domain, tmp_path):
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+    from sensor_msgs.msg import JointState
+
+    from uaman_tools.ros_common import QOS_STREAM
+    from uaman_tools.runner import run
+
+    cfg = load_config(CONFIG / 'planar.yaml')
+    duration = 4.0
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    node = rclpy.create_node('tuner', context=ctx)
+    latest = [0]
+
+    def on_state(m):
+        latest[0] = m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec
+    node.create_subscription(JointState, 'state', on_state, QOS_STREAM)
+    client = AsyncParameterClient(node, 'controller')
+    ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    box = {}
+    th = threading.Thread(target=lambda: box.setdefault('report', run(
+        cfg, out=tmp_path / 'run', mode='lockstep', duration=duration, domain=domain, log=lambda *a: None)))
+    th.start()
+    future = None
+    try:
+        while th.is_alive():
+            ex.spin_once(timeout_sec=0.005)
+            if future is None and latest[0] >= 1_000_000_000 and client.services_are_ready():
+                future = client.set_parameters([Parameter('eta', value=2.0)])
+        assert future is not None and future.done() and future.result().results[0].successful
+    finally:
+        th.join()
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+    assert box['report'].ok, box['report'].messages
+    bag = tmp_path / 'run' / 'bag'
+    rec = read_bag(bag)
+    (change,) = [e for e in rec.parameter_events if e['name'] == 'eta']
+    assert change['node'] == '/controller' and change['value'] == 2.0
+    assert uaman(['analyze', str(bag), '--out', str(tmp_path / 'an'), '--quiet']) == 0
+    got = json.loads((tmp_path / 'an' / 'metrics.json').read_text())
+    (ch,) = got['parameter_changes']
+    assert ch['name'] == 'eta' and ch['value'] == 2.0 and 1.0 <= ch['t'] < duration
+    # the run follows the offline one up to the change and leaves it after
+    from uaman_tools.analyze import config_of, trace_of
+    tr, _, _ = trace_of(rec, config_of(rec))
+    assert tr.events and tr.events[0][0] == ch['t']
+    offline = simulate(cfg, duration=duration)
+    before = tr.t < ch['t'] - 0.01
+    assert np.abs(tr.x[before] - offline.x[:len(tr.t)][before]).max() <= 1e-12
+    assert np.abs(tr.x[~before] - offline.x[:len(tr.t)][~before]).max() > 1e-9
+
+
+def _recorder(tmp_path, domain, storage, **params):
+    from uaman_tools.runner import node_env
+    args = [sys.executable, '-m', 'uaman_tools.recorder_node', '--ros-args', '-p', f'bag:={tmp_path / "bag"}',
+            '-p', f'storage:={storage}', '-p', "nodes:=['']", '-p', f'stats_file:={tmp_path / "stats.json"}']
+    for k, v in params.items():
+        args += ['-p', f'{k}:={v}']
+    return subprocess.Popen(args, env=node_env(domain), stdout=open(tmp_path / 'recorder.log', 'w'),
+                            stderr=subprocess.STDOUT)
+
+
+def _flood(rclpy, domain, n: int, proc, *, pause: float = 0.0):
+    """Publish n states and n torques, ``pause`` s apart, once the recorder subscribes
+    (the publisher holds what the recorder has not taken yet: keep it alive)."""
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+
+    from uaman_tools.ros_common import QOS_STREAM, joint_state
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    node = rclpy.create_node('flood', context=ctx)
+    state = node.create_publisher(JointState, 'state', QOS_STREAM)
+    torque = node.create_publisher(Float64, 'torque', QOS_STREAM)
+    ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    t0 = time.monotonic()
+    while not (state.get_subscription_count() and torque.get_subscription_count()):
+        ex.spin_once(timeout_sec=0.05)
+        assert time.monotonic() - t0 < 30 and proc.poll() is None, 'the recorder did not subscribe'
+    time.sleep(0.5)  # both ends matched
+    for k in range(n):
+        state.publish(joint_state(('q1', 'q2'), k * 1_000_000, [k, 0.0], [0.0, 0.0], [0.0, 0.0]))
+        torque.publish(Float64(data=float(k)))
+        time.sleep(pause)
+    return ctx, node, ex
+
+
+@pytest.mark.nodes
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_sigterm_closes_the_bag_with_everything_in_flight(rclpy, domain, tmp_path, storage):
+    proc = _recorder(tmp_path, domain, storage)
+    n = 2000
+    ctx, node, _ = _flood(rclpy, domain, n, proc, pause=0.0005)  # about a lockstep run's rate
+    try:
+        proc.send_signal(signal.SIGTERM)  # right after the last one: the recorder drains, then closes
+        assert proc.wait(30) == 0
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+    from rosbags.rosbag2 import Reader
+    with Reader(tmp_path / 'bag') as r:
+        counts = {c.topic: c.msgcount for c in r.connections}
+    assert counts['/state'] == n and counts['/torque'] == n and counts[CONFIG_TOPIC] == 1
+    assert json.loads((tmp_path / 'stats.json').read_text())['counts'] == counts
+
+
+@pytest.mark.nodes
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_sigkill_leaves_what_was_flushed(rclpy, domain, tmp_path, storage, capsys):
+    proc = _recorder(tmp_path, domain, storage, flush_period=0.2)
+    n = 3000
+    ctx, node, ex = _flood(rclpy, domain, n, proc)
+    try:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 1.5:  # delivered and flushed (every 0.2 s)
+            ex.spin_once(timeout_sec=0.05)
+        proc.kill()
+        proc.wait(10)
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+    bag = tmp_path / 'bag'
+    assert not (bag / 'metadata.yaml').exists()
+    (file,) = [f for f in bag.iterdir() if f.suffix in ('.mcap', '.db3')]
+    from rosbags.rosbag2 import Reader
+    with pytest.raises(FileNotFoundError):
+        Reader(bag).open()  # rosbags wants metadata.yaml
+    if storage == 'mcap':
+        from rosbags.rosbag2.errors import ReaderError
+        with pytest.raises(ReaderError, match='magic'):
+            Reader(file).open()  # no footer
+    else:
+        with Reader(file) as r:  # the committed rows are a valid sqlite3 file
+            assert r.message_count == 2 * n + 1
+    assert uaman(['analyze', str(bag), '--quiet']) == 2
+    assert 'uaman repair' in capsys.readouterr().err
+    assert uaman(['repair', str(bag)]) == 0
+    with Reader(tmp_path / 'bag-repaired') as r:
+        counts = {c.topic: c.msgcount for c in r.connections}
+    assert counts == {CONFIG_TOPIC: 1, '/state': n, '/torque': n}
+
+
+def test_recorder_refuses_an_existing_bag(tmp_path):
+    from uaman_tools.runner import run
+    (tmp_path / 'bag').mkdir()
+    with pytest.raises(ValueError, match='exists already'):
+        run(load_config(CONFIG / 'planar.yaml'), out=tmp_path, duration=0.1, log=lambda *a: None)
