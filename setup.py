@@ -32,6 +32,7 @@ setup(
             'trajectory = uaman_traj.trajectory_node:main',
             'controller = uaman_control.controller_node:main',
             'recorder = uaman_tools.recorder_node:main',
+            'markers = uaman_tools.markers_node:main',
         ],
     },
 )

@@ -136,7 +136,8 @@ def test_node_draws_the_latest_state_and_the_reference_of_its_stamp(ros, executo
     for k in range(31, 331):
         state_pub.publish(joint_state(names, k * 1_000_000, q, (0.0, 0.0), (0.0, 0.0)))
         ex.spin_once(timeout_sec=0.0)
-    assert _spin_until(ex, lambda: node.counts['states'] == 302)
+    # best effort (a display wants the latest state, never to hold up the plant): the last one arrives
+    assert _spin_until(ex, lambda: node.latest is not None and node.latest[0] == 330_000_000)
     _spin_until(ex, lambda: False, 0.1)
     assert 1 <= len(got) - n <= 50 * (time.monotonic() - t0) + 2
     # malformed messages are counted and ignored

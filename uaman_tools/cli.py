@@ -1,4 +1,4 @@
-"""The ``uaman`` command: simulate, plan, study, run, analyze, repair."""
+"""The ``uaman`` command: simulate, plan, study, run, analyze, repair, animate."""
 
 from __future__ import annotations
 
@@ -34,6 +34,7 @@ def _print_table(rows: list[dict]) -> None:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
+    from uaman_tools.animate import animate_simulation
     from uaman_tools.config import load_config
     from uaman_tools.figures import plot_traces
     from uaman_tools.metrics import metrics
@@ -57,6 +58,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         print(f'diverged at t = {tr.divergence_time:.3f} s ({tr.divergence_reason}); '
               'the run ended there')
     print(f'wrote {out / "metrics.json"} and {", ".join(f.name for f in files)}')
+    animate_simulation(args, tr, model=cfg.plant['model'], out=out)
     return 0
 
 
@@ -159,6 +161,9 @@ def cmd_repair(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from uaman_tools.animate import add_arguments as add_animate_arguments
+    from uaman_tools.animate import add_simulate_arguments
+
     ap = argparse.ArgumentParser(prog='uaman', description=__doc__)
     sub = ap.add_subparsers(dest='command', required=True)
 
@@ -167,7 +172,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--out', required=True, help='directory for metrics.json and figures')
     p.add_argument('--duration', type=float, help='override the run duration (s)')
     p.add_argument('--integrator', choices=('euler', 'rk4'), help="override the plant's integrator")
+    add_simulate_arguments(p)
     p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser('animate', help='draw a recorded run (bag) as a GIF or MP4: the arm, a ghost of '
+                       'its reference, the time and the torque')
+    add_animate_arguments(p)
 
     p = sub.add_parser('run', help='run the plant, trajectory and controller nodes on a config')
     p.add_argument('config', help='config YAML, e.g. config/acrobot.yaml')

@@ -47,8 +47,11 @@ from visualization_msgs.msg import Marker, MarkerArray
 from uaman_sim.kinematics import chain, link_lengths, to_world
 from uaman_sim.model import MODELS
 from uaman_tools.params import SHARED, Param
-from uaman_tools.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, run_nodes, stamp_ns
+from uaman_tools.ros_common import JOINT_NAMES, QOS_REFERENCE, run_nodes, stamp_ns
 from uaman_tools.ros_params import ParameterSet
+
+QOS_DISPLAY = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                         reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
 
 __all__ = ['MARKERS', 'MARKER_IDS', 'QOS_MARKERS', 'MarkersNode', 'arm_markers', 'main']
 
@@ -188,7 +191,9 @@ class MarkersNode(Node):
         self.counts: Counter[str] = Counter()
         self.pub = self.create_publisher(MarkerArray, 'markers', QOS_MARKERS)
         self.create_subscription(JointState, 'reference', self.on_reference, QOS_REFERENCE)
-        self.create_subscription(JointState, 'state', self.on_state, QOS_STREAM)
+        # a display needs the latest state only: best effort, so that a stalled viewer
+        # never holds up the plant's reliable KEEP_ALL publisher
+        self.create_subscription(JointState, 'state', self.on_state, QOS_DISPLAY)
         self.timer = self.create_timer(1.0 / p['display_rate'], self.on_timer,
                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
