@@ -57,8 +57,9 @@ CONFIG_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=Re
 
 
 def subscription_qos(topic: str) -> QoSProfile:
-    """RELIABLE and KEEP_ALL: the recorder's queue never drops a sample (the
-    publishers' own KEEP_LAST histories then only need to cover the delivery)."""
+    """RELIABLE and KEEP_ALL: the recorder's own queue never drops a sample; when
+    it is full (the middleware's limit, 5000 here) the publishers resend from their
+    histories (QOS_STREAM: the last 5000) once it has room."""
     durability = DurabilityPolicy.TRANSIENT_LOCAL if topic == 'reference' else DurabilityPolicy.VOLATILE
     return QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
                       durability=durability)
@@ -136,7 +137,7 @@ _PARAMS = (
     ('source', '', 'the config file the run was made from (recorded, not read)'),
     ('stats_file', '', 'write the message count per topic (JSON) here at close; empty: none'),
     ('flush_period', 1.0, 'seconds between flushes of the bag to its file (what a SIGKILL can lose)'),
-    ('config_timeout', 10.0, 'seconds to wait for the parameters of the nodes before recording anyway'),
+    ('config_timeout', 30.0, 'seconds to wait for the parameters of the nodes before recording anyway'),
 )
 
 

@@ -18,24 +18,29 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
-__all__ = ['JOINT_NAMES', 'QOS_CLOCK', 'QOS_REFERENCE', 'QOS_STREAM', 'deliver', 'joint_state',
-           'make_executor', 'run_nodes', 'stamp_ns', 'stop_signals']
+__all__ = ['JOINT_NAMES', 'QOS_CLOCK', 'QOS_REFERENCE', 'QOS_STREAM', 'STREAM_DEPTH', 'deliver',
+           'joint_state', 'make_executor', 'run_nodes', 'stamp_ns', 'stop_signals']
 
 JOINT_NAMES = {'acrobot': ('q1', 'q2'), 'planar': ('q_a', 'q_u')}
 
-QOS_STREAM = QoSProfile(history=HistoryPolicy.KEEP_ALL,
+STREAM_DEPTH = 5000
+"""Samples a publisher keeps for a reader that has not acknowledged them yet (5 s at 1 kHz)."""
+
+QOS_STREAM = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH,
                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-"""state, torque, switch_torque: reliable, KEEP_ALL. A publisher keeps every sample until
-each reader has it, so a reader that falls behind (the recorder during a stall of the
-machine) gets them late instead of never; KEEP_LAST 100 lost samples to the recorder in
-lockstep floods (bench/bench_bag.py). Volatile: no history for late joiners."""
+"""state, torque, switch_torque: reliable, KEEP_LAST 5000, volatile. A reader that falls
+behind (the recorder during a stall of the machine) gets the missed samples late from the
+publisher's history instead of never, up to 5000 behind; KEEP_LAST 100 lost samples to the
+recorder in floods. Not KEEP_ALL: a KEEP_ALL publisher whose reader lags by its resource
+limit (5000 samples) blocks and then fails to publish, which would stop the control loop
+for the sake of a recorder (bench/bench_bag.py). Volatile: no history for late joiners."""
 
 QOS_REFERENCE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                            reliability=ReliabilityPolicy.RELIABLE,
                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
 """reference: streamed ahead of the clock; a late joiner gets the last 1000 samples."""
 
-QOS_CLOCK = QoSProfile(history=HistoryPolicy.KEEP_ALL,
+QOS_CLOCK = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH,
                        reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 """/clock (lockstep): as QOS_STREAM, so the recorder gets every tick."""
 
@@ -123,12 +128,12 @@ def stop_signals() -> list[int]:
 
 
 def deliver(nodes: Sequence[Node], *, timeout: float = 5.0) -> bool:
-    """Wait until every reliable reader acknowledged what the nodes' KEEP_ALL
+    """Wait until every reliable reader acknowledged what the nodes' reliable
     publishers sent (at most ``timeout`` s in all); True if all were acknowledged.
 
-    With the KEEP_ALL publishers of QOS_STREAM a reader that fell behind (the
-    recorder) gets the rest from the publisher's history, which is gone once
-    the process exits: so a node waits for it before it shuts down. (A reader
+    A reader that fell behind (the recorder) gets the rest from the publisher's
+    history, which is gone once the process exits: so a node waits for it
+    before it shuts down. /rosout and /parameter_events are left out. (A reader
     of a process killed moments before still counts until discovery drops it:
     then this waits the whole timeout.)
     """
@@ -136,7 +141,8 @@ def deliver(nodes: Sequence[Node], *, timeout: float = 5.0) -> bool:
     ok = True
     for n in nodes:
         for pub in list(n.publishers):
-            if pub.qos_profile.history != HistoryPolicy.KEEP_ALL or not pub.get_subscription_count():
+            if (pub.topic_name in ('/rosout', '/parameter_events') or not pub.get_subscription_count()
+                    or pub.qos_profile.reliability != ReliabilityPolicy.RELIABLE):
                 continue
             left = deadline - time.monotonic()
             try:

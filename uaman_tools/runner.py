@@ -4,7 +4,13 @@ Writes one resolved parameter file for the nodes, starts the recorder (unless
 told not to) and the nodes on an isolated ROS domain with discovery limited to
 this machine, waits for the plant to finish the run, stops the others in order
 (the recorder last, so it drains), reports which node failed and checks that
-the bag holds every state the plant published.
+the bag holds every state the plant published. A node that dies mid-run ends
+the run (the others are stopped cleanly, the bag closed); a plant that leaves
+its state bounds ends it as diverged, which is a result, not a failure.
+
+With ``only`` it starts a subset (the other nodes run on other hosts of the
+same ROS domain): with the plant it ends when the plant does, without it when
+it is interrupted (Ctrl-C or SIGTERM).
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ NODE_MODULES = {
     'plant': 'uaman_sim.plant_node',
 }
 START_ORDER = ('trajectory', 'controller', 'plant')
+NODES = ('plant', 'trajectory', 'controller', 'recorder')
 STOP_ORDER = ('plant', 'controller', 'trajectory')
 
 
@@ -48,6 +55,7 @@ class RunReport:
     stats: dict = field(default_factory=dict)
     bag: Path | None = None
     recorder: dict = field(default_factory=dict)
+    diverged: dict | None = None
 
 
 def node_env(domain: int, discovery: str = 'LOCALHOST') -> dict[str, str]:
@@ -118,13 +126,23 @@ def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> int | None:
 def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | None = None,
         composed: bool = False, domain: int | None = None, discovery: str = 'LOCALHOST',
         startup_timeout: float = 60.0, record: bool = True, bag: Path | None = None,
-        storage: str = 'mcap', log=print) -> RunReport:
+        storage: str = 'mcap', only: list[str] | None = None, log=print) -> RunReport:
     """Run the three nodes on a config and return what happened.
 
     With ``record`` (the default) a recorder process writes every message to
     the rosbag2 bag ``bag`` (default ``out/bag``; it must not exist) in
-    ``storage`` (mcap or sqlite3).
+    ``storage`` (mcap or sqlite3). ``only``: the subset of plant, trajectory,
+    controller and recorder to start here (record then only when it holds the
+    plant or the recorder).
     """
+    if only is not None:
+        unknown = sorted(set(only) - set(NODES))
+        if unknown or not only:
+            raise ValueError(f'only: unknown nodes {unknown}; choose from {list(NODES)}' if unknown
+                             else 'only: name at least one node')
+        if composed:
+            raise ValueError('composed runs all nodes in one process: not with only')
+        record = record and ('plant' in only or 'recorder' in only)
     duration = cfg.run['duration'] if duration is None else duration
     bag = (Path(bag) if bag is not None else out / 'bag') if record else None
     if bag is not None and bag.exists():
@@ -139,12 +157,15 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
     recorder_file.unlink(missing_ok=True)
     recorder = None if bag is None else {
         'bag': str(bag), 'storage': storage, 'stats_file': str(recorder_file), 'source': str(cfg.source),
+        'config_timeout': float(startup_timeout),  # the nodes' parameters: they start within it
         'run': json.dumps(cfg.run)}
     params = write_params(cfg, out / 'params.yaml', mode=mode, duration=duration,
                           stats_file=stats_file, recorder=recorder)
     env = node_env(domain, discovery)
     report = RunReport(ok=False, out=out, mode=mode, bag=bag)
     names = ('composed',) if composed else START_ORDER
+    if only is not None:
+        names = tuple(n for n in START_ORDER if n in only)
     if bag is not None:
         names = ('recorder',) + names  # first: the plant waits for it
     procs: dict[str, subprocess.Popen] = {}
@@ -158,10 +179,14 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
         procs[name] = subprocess.Popen(
             [sys.executable, '-m', module, '--ros-args', '--params-file', str(params)],
             env=env, stdout=logs[name], stderr=subprocess.STDOUT)
-    main = 'composed' if composed else 'plant'
+    main = 'composed' if composed else ('plant' if 'plant' in procs else None)
     limit = startup_timeout + duration * (30.0 if mode == 'lockstep' else 3.0)
+    if main is None:
+        limit = math.inf  # the plant runs elsewhere: until interrupted
+        log('no plant here: running until Ctrl-C or SIGTERM')
     t0 = time.monotonic()
     cpu0 = {n: _cpu_seconds(p.pid) for n, p in procs.items()}
+    old_term = _term_as_interrupt()
     try:
         while True:
             time.sleep(0.05)
@@ -181,7 +206,11 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
                 report.messages.append(f'the run did not finish within {limit:.0f} s')
                 break
     except KeyboardInterrupt:
-        report.messages.append('interrupted')
+        if main is not None:
+            report.messages.append('interrupted')
+    finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
     wall = time.monotonic() - t0
     for n, p in procs.items():
         c1 = _cpu_seconds(p.pid)
@@ -200,14 +229,14 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
         report.stats = json.loads(stats_file.read_text())
         steps = report.stats.get('steps', 0)
         expected = int(round(duration / cfg.plant['dt']))
-        if steps != expected and not report.failed:
+        report.diverged = report.stats.get('diverged')
+        if report.diverged:
+            d = report.diverged
+            report.messages.append(f"diverged at t = {d['t']:.3f} s ({d['reason']}); the run ended there")
+        elif steps != expected and not report.failed:
             report.failed.append('plant')
-            if not all(math.isfinite(v) for v in report.stats.get('final_state', [])):
-                report.messages.append(f'the plant state stopped being finite at t = '
-                                       f"{report.stats['sim_time_s']:.3f} s: the run diverged")
-            else:
-                report.messages.append(f'the plant took {steps} steps, expected {expected}')
-    elif 'plant' not in report.failed and main not in report.failed:
+            report.messages.append(f'the plant took {steps} steps, expected {expected}')
+    elif main is not None and 'plant' not in report.failed and main not in report.failed:
         report.failed.append(main)
         report.messages.append('the plant wrote no statistics')
     if bag is not None:
@@ -216,9 +245,21 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
     (out / 'run.json').write_text(json.dumps({
         'ok': report.ok, 'mode': mode, 'duration': duration, 'domain': domain,
         'failed': report.failed, 'messages': report.messages, 'exit_codes': report.exit_codes,
-        'cpu_percent': report.cpu_percent, 'plant': report.stats,
+        'cpu_percent': report.cpu_percent, 'plant': report.stats, 'diverged': report.diverged,
+        'only': list(only) if only is not None else None,
         'bag': str(bag) if bag else None, 'recorder': report.recorder}, indent=2))
     return report
+
+
+def _term_as_interrupt():
+    """SIGTERM raises KeyboardInterrupt, so the run stops its nodes cleanly (main thread only)."""
+    import threading
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+    return signal.signal(signal.SIGTERM, handler)
 
 
 def _check_recording(report: RunReport, stats_file: Path, *, lockstep: bool) -> None:
@@ -229,6 +270,9 @@ def _check_recording(report: RunReport, stats_file: Path, *, lockstep: bool) -> 
             report.messages.append('the recorder wrote no statistics (was the bag closed?)')
         return
     report.recorder = json.loads(stats_file.read_text())
+    if report.recorder.get('missing_nodes'):
+        report.messages.append('the bag holds no parameters of ' + ', '.join(report.recorder['missing_nodes'])
+                               + ' (they did not answer the recorder in time)')
     s = report.stats
     if not s or 'states_published' not in s:
         return
