@@ -4,11 +4,12 @@ Run: python bench/bench_bag.py [--messages 40000] [--duration 60] [--config conf
 
 1. Writer alone (no ROS): messages per second uaman_tools.bag.BagWriter
    writes pre-serialized JointState messages, MCAP and sqlite3.
-2. Recorder: a recorder process and 1 or 2 publisher processes that flood
-   it with JointState + Float64 messages (as state and torque, QOS_STREAM) as
-   fast as they can; the rate the recorder received them at (first to last
-   receive time in the bag), the messages lost, how long the publishers waited
-   at the end for the recorder to acknowledge the rest, recorder CPU.
+2. Recorder: a recorder process and 1 or 2 publisher processes that send it
+   JointState + Float64 messages (as state and torque, QOS_STREAM), paced at
+   10 k and 20 k msg/s for 10 s, then as fast as they can; the rate the
+   recorder received them at (first to last receive time in the bag), the
+   messages lost, how long the publishers waited at the end for the recorder
+   to acknowledge the rest, recorder CPU.
 3. A lockstep run of ``--duration`` s recorded by ``uaman run`` (default
    60 s of config/acrobot_tvlqr.yaml, a law that tracks), then ``uaman
    analyze`` of its bag, timed by part.
@@ -65,8 +66,12 @@ while not (state.get_subscription_count() and torque.get_subscription_count()):
     time.sleep(0.02)
 time.sleep(1.0)
 n = int(sys.argv[1])
+period = 2.0 / float(sys.argv[3]) if float(sys.argv[3]) > 0 else 0.0  # s per pair
 t0 = time.perf_counter()
 for k in range(n):
+    if period:
+        while time.perf_counter() < t0 + k * period:
+            pass
     state.publish(joint_state(('q1', 'q2'), k * 1000000, [k, 0.0], [0.0, 0.0], [0.0, 0.0]))
     torque.publish(Float64(data=float(k)))
 t1 = time.perf_counter()
@@ -76,7 +81,8 @@ rclpy.shutdown()
 '''
 
 
-def bench_recorder(n: int, publishers: int, storage: str, domain: int) -> None:
+def bench_recorder(n: int, publishers: int, storage: str, domain: int, rate: float = 0.0) -> None:
+    """n pairs per publisher, as fast as possible or paced at ``rate`` msg/s per publisher."""
     from uaman_tools.bag import read_bag
     from uaman_tools.runner import _cpu_seconds, node_env
     env = node_env(domain)
@@ -86,7 +92,7 @@ def bench_recorder(n: int, publishers: int, storage: str, domain: int) -> None:
                                 f'bag:={bag}', '-p', f'storage:={storage}', '-p', "nodes:=['']", '-p',
                                 f'stats_file:={tmp}/stats.json'], env=env,
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        pubs = [subprocess.Popen([sys.executable, '-c', _PUBLISHER, str(n), f'flood{i}'], env=env,
+        pubs = [subprocess.Popen([sys.executable, '-c', _PUBLISHER, str(n), f'flood{i}', str(rate)], env=env,
                                  stdout=subprocess.PIPE, text=True) for i in range(publishers)]
         cpu0 = None
         while cpu0 is None:
@@ -104,7 +110,8 @@ def bench_recorder(n: int, publishers: int, storage: str, domain: int) -> None:
         sent = 2 * n * publishers
         pub_rate = sum(float(o[0]) for o in outs)
         waited = max(float(o[1]) for o in outs)
-        print(f'recorder {storage:8} {publishers} publisher(s): sent {sent} at {pub_rate:7.0f} msg/s, '
+        how = f'paced at {rate:.0f} msg/s' if rate else 'as fast as they can'
+        print(f'recorder {storage:8} {publishers} publisher(s) {how}: sent {sent} at {pub_rate:7.0f} msg/s, '
               f'received {got} ({sent - got} lost) at {got / span:7.0f} msg/s, publishers waited '
               f'{waited:.2f} s at the end for acknowledgements, recorder CPU '
               f'{100 * (cpu - cpu0) / wall:.0f} % over {wall:.1f} s')
@@ -165,6 +172,8 @@ def main() -> None:
     args = ap.parse_args()
     bench_writer(200_000)
     for storage in ('mcap', 'sqlite3'):
+        for rate in (10_000.0, 20_000.0):  # 10 s each: a lockstep run makes about 5 messages per step
+            bench_recorder(int(rate * 5), 1, storage, args.domain, rate=rate)
         for publishers in (1, 2):
             bench_recorder(args.messages, publishers, storage, args.domain)
     if not args.skip_run:
