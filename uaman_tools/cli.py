@@ -106,7 +106,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     bag = None if args.no_bag else (Path(args.bag) if args.bag else out / 'bag')
     rep = run(cfg, out=out, mode=args.mode, duration=args.duration, composed=args.composed,
               domain=args.domain, discovery=args.discovery, record=not args.no_bag, bag=bag,
-              storage=args.storage)
+              storage=args.storage, only=args.only.split(',') if args.only else None)
     s = rep.stats
     if s:
         print(f"plant: {s['steps']} steps, {s['sim_time_s']:.3f} s simulated in {s['wall_time_s']:.3f} s "
@@ -125,7 +125,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         listed = ', '.join(f'{t} {n}' for t, n in rep.recorder.get('counts', {}).items())
         print(f"bag: {rep.bag} ({rep.recorder.get('storage')}, {rep.recorder.get('messages', 0)} messages: "
               f'{listed}); analyse it with `uaman analyze {rep.bag}`')
-    print(('run ok' if rep.ok else f"run FAILED: {', '.join(rep.failed)}") + f'; logs and run.json in {out}')
+    verdict = 'run ok' if rep.ok else f"run FAILED: {', '.join(rep.failed)}"
+    if rep.ok and rep.diverged:
+        verdict = f"run ok, the arm diverged at t = {rep.diverged['t']:.3f} s"
+    print(verdict + f'; logs and run.json in {out}')
     return 0 if rep.ok else 1
 
 
@@ -192,6 +195,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--bag', help='record the run to this rosbag2 directory (must not exist); '
                    'default DIR/bag of --out')
     p.add_argument('--no-bag', action='store_true', help='do not record the run')
+    p.add_argument('--only', metavar='NODES', help='start only these nodes here, comma-separated from '
+                   'plant,trajectory,controller,recorder (the others run on other hosts of the domain; '
+                   'without the plant: until Ctrl-C or SIGTERM)')
     p.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap',
                    help='storage of the bag (default mcap, as ROS 2 Jazzy)')
     p.set_defaults(func=cmd_run)

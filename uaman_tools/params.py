@@ -138,8 +138,9 @@ PLANT_NODE = (
           'this (s); 0: never', range=(0.0, 60.0), read_only=True),
     Param('safe_torque', 0.0, 'torque applied while the torque watchdog has tripped (N m)',
           range=(-_BIG, _BIG), read_only=True),
-    Param('position_bound', 50.0, 'the run stops as diverged when a joint angle leaves +-bound (rad); '
-          '0: no bound (a non-finite state always stops it)', range=(0.0, 1.0e6), read_only=True),
+    Param('position_bound', 4.0 * math.pi, 'the run stops as diverged when a joint angle leaves '
+          '+-bound (rad; default two turns); 0: no bound (a non-finite state always stops it)',
+          range=(0.0, 1.0e6), read_only=True),
     Param('velocity_bound', 500.0, 'the run stops as diverged when a joint velocity leaves +-bound '
           '(rad/s); 0: no bound', range=(0.0, 1.0e7), read_only=True),
     Param('torque_source', '', 'the only node whose torque is applied; empty: the controller the '
