@@ -475,6 +475,15 @@ def test_sigkill_leaves_what_was_flushed(rclpy, domain, tmp_path, storage, capsy
         from rosbags.rosbag2.errors import ReaderError
         with pytest.raises(ReaderError, match='magic'):
             Reader(file).open()  # no footer
+        pytest.importorskip('mcap')
+        from mcap.exceptions import EndOfFile
+        from mcap.records import Message
+        from mcap.stream_reader import StreamReader
+        seen = 0
+        with open(file, 'rb') as f, pytest.raises(EndOfFile):  # every complete record, then the cut
+            for record in StreamReader(f).records:
+                seen += isinstance(record, Message)
+        assert seen == 2 * n + 1
     else:
         with Reader(file) as r:  # the committed rows are a valid sqlite3 file
             assert r.message_count == 2 * n + 1
