@@ -7,18 +7,13 @@ ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET and talk over real UDP
 ``uaman run --only ...`` per host, as on three machines.
 """
 
-import json
-import random
-import signal
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 
-from uaman_tools.hosts import Hosts, hosts_unavailable
+from uaman_tools.hosts import hosts_unavailable, run_on_hosts
 
 _why = hosts_unavailable()
 if _why:
@@ -28,59 +23,11 @@ pytest.importorskip('rclpy')
 from uaman_tools.analyze import config_of, trace_of  # noqa: E402
 from uaman_tools.bag import read_bag  # noqa: E402
 from uaman_tools.config import load_config  # noqa: E402
-from uaman_tools.runner import node_env  # noqa: E402
 from uaman_tools.simulate import simulate  # noqa: E402
 
 pytestmark = pytest.mark.nodes
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
-UAMAN = [str(Path(sys.executable).parent / 'uaman')]
-if not Path(UAMAN[0]).exists():
-    UAMAN = [sys.executable, '-m', 'uaman_tools.cli']
 LOOKAHEAD = 500  # the trajectory node's default window
-
-
-def cross_host_run(tmp: Path, config: Path, layout: dict[str, str], *, mode: str, duration: float,
-                   domain: int | None = None, timeout: float = 120.0) -> dict:
-    """One ``uaman run --only`` per host of ``layout`` (host: nodes); the run
-    ends with the plant's runner, then the others are interrupted (SIGINT).
-
-    Returns {host: (exit code, run.json)}; a host whose nodes include the
-    recorder (or the plant, unless it lists no recorder anywhere) records to
-    tmp/<host>/bag.
-    """
-    domain = random.randint(101, 200) if domain is None else domain
-    env = node_env(domain, 'SUBNET') | {'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4'}
-    recorder_elsewhere = any('recorder' in nodes.split(',') for nodes in layout.values())
-    result = {}
-    with Hosts(list(layout)) as hosts:
-        procs = {}
-        plant_host = next(h for h, nodes in layout.items() if 'plant' in nodes.split(','))
-        for host, nodes in layout.items():
-            out = tmp / host
-            records = 'recorder' in nodes.split(',') or (host == plant_host and not recorder_elsewhere)
-            args = [*UAMAN, 'run', str(config), '--only', nodes, '--mode', mode, '--duration', str(duration),
-                    '--domain', str(domain), '--discovery', 'SUBNET', '--out', str(out)]
-            args += ['--bag', str(out / 'bag')] if records else ['--no-bag']
-            procs[host] = subprocess.Popen(hosts.run_args(host) + args, env=env, stdout=subprocess.PIPE,
-                                           stderr=subprocess.STDOUT, text=True)
-        outputs = {}
-        try:
-            outputs[plant_host] = procs[plant_host].communicate(timeout=timeout)[0]
-        finally:
-            for host, p in procs.items():
-                if host != plant_host and p.poll() is None:
-                    p.send_signal(signal.SIGINT)
-            for host, p in procs.items():
-                try:
-                    outputs[host] = (outputs.get(host) or '') + (p.communicate(timeout=60)[0] or '')
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    outputs[host] = (outputs.get(host) or '') + p.communicate()[0]
-    for host, p in procs.items():
-        run_json = tmp / host / 'run.json'
-        result[host] = (p.returncode, json.loads(run_json.read_text()) if run_json.exists() else None,
-                        outputs[host])
-    return result
 
 
 def _with_plant(config: Path, path: Path, **values) -> Path:
@@ -92,8 +39,8 @@ def _with_plant(config: Path, path: Path, **values) -> Path:
 
 
 def _assert_clean(result):
-    for host, (code, run, output) in result.items():
-        assert code == 0 and run is not None and run['ok'], f'{host}: exit code {code}\n{output}'
+    for host, r in result.items():
+        assert r.code == 0 and r.run is not None and r.run['ok'], f'{host}: exit code {r.code}\n{r.output}'
 
 
 @pytest.mark.parametrize('recorder_on', ['plant', 'controller'])
@@ -106,14 +53,14 @@ def test_lockstep_across_three_hosts_equals_the_offline_run(tmp_path, recorder_o
     if recorder_on == 'controller':
         layout['target'] = 'controller,recorder'
     duration = 1.2
-    result = cross_host_run(tmp_path, config, layout, mode='lockstep', duration=duration)
+    result = run_on_hosts(layout, config, tmp_path, mode='lockstep', duration=duration)
     _assert_clean(result)
     bag_host = 'sim' if recorder_on == 'plant' else 'target'
-    plant = result['sim'][1]['plant']
+    plant = result['sim'].run['plant']
     n = int(round(duration / 1e-3))
     assert plant['steps'] == n and plant['torque_source'] == 'controller'
     # every message reached the recorder on the other side of the link
-    counts = result[bag_host][1]['recorder']['counts']
+    counts = result[bag_host].run['recorder']['counts']
     expect = {'/state': plant['states_published'], '/clock': n + 1, '/torque': n + 1,
               '/reference': n + 1 + LOOKAHEAD}
     assert {t: counts.get(t) for t in expect} == expect
@@ -131,12 +78,11 @@ def test_lockstep_across_three_hosts_equals_the_offline_run(tmp_path, recorder_o
 
 def test_realtime_across_three_hosts_keeps_pace(tmp_path):
     duration = 3.0
-    result = cross_host_run(tmp_path, CONFIG / 'acrobot_tvlqr.yaml',
-                            {'sim': 'plant', 'ref': 'trajectory', 'target': 'controller'},
-                            mode='realtime', duration=duration)
+    layout = {'sim': 'plant', 'ref': 'trajectory', 'target': 'controller'}
+    result = run_on_hosts(layout, CONFIG / 'acrobot_tvlqr.yaml', tmp_path, mode='realtime', duration=duration)
     _assert_clean(result)
-    s = result['sim'][1]['plant']
+    s = result['sim'].run['plant']
     assert s['steps'] == 3000 and s['torque_source'] == 'controller'
     assert s['real_time_factor'] == pytest.approx(1.0, abs=0.05)
     assert s['torques_received'] > 0.5 * s['steps']
-    assert result['sim'][1]['recorder']['counts']['/state'] == s['states_published']
+    assert result['sim'].run['recorder']['counts']['/state'] == s['states_published']

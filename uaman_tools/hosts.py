@@ -8,13 +8,19 @@ those namespaces only. Needs root and iproute2 (``ip netns``, ``ip link``).
 
 from __future__ import annotations
 
+import json
 import os
+import random
 import shutil
+import signal
 import subprocess
+import sys
 import uuid
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
 
-__all__ = ['Hosts', 'hosts_unavailable']
+__all__ = ['HostRun', 'Hosts', 'hosts_unavailable', 'run_on_hosts', 'uaman_command']
 
 SUBNET = '10.213.0.'
 
@@ -102,3 +108,77 @@ class Hosts:
         for ns in reversed(self._made):
             subprocess.run(['ip', 'netns', 'del', ns], capture_output=True)
         self._made.clear()
+
+
+@dataclass
+class HostRun:
+    """What one host's ``uaman run --only`` did: exit code, its run.json (None if none), its output."""
+
+    code: int | None
+    run: dict | None
+    output: str
+
+
+def uaman_command() -> list[str]:
+    """The ``uaman`` console script next to this Python, else ``python -m uaman_tools.cli``."""
+    script = Path(sys.executable).parent / 'uaman'
+    return [str(script)] if script.exists() else [sys.executable, '-m', 'uaman_tools.cli']
+
+
+def run_on_hosts(layout: Mapping[str, str], config: str | Path, out: Path, *, mode: str = 'lockstep',
+                 duration: float | None = None, domain: int | None = None, transports: str | None = 'UDPv4',
+                 qdisc: Mapping[str, str] | None = None, timeout: float = 300.0) -> dict[str, HostRun]:
+    """One ``uaman run CONFIG --only NODES`` per emulated host of ``layout`` (host: NODES).
+
+    Every host gets the same config, ``--domain`` (default random in 101..200)
+    and ``--discovery SUBNET``; ``transports`` is FASTDDS_BUILTIN_TRANSPORTS
+    (UDPv4: real UDP, no shared memory across the namespaces; None: Fast DDS's
+    default). The host that starts the recorder (or the plant's host when no
+    host lists the recorder) records to out/<host>/bag. ``qdisc``: host: a tc
+    qdisc for its eth0 (e.g. 'tbf rate 5mbit burst 16kb latency 50ms'). The
+    run ends with the plant's runner; the others are then interrupted (SIGINT),
+    as one would press Ctrl-C on the other machines.
+    """
+    from uaman_tools.runner import node_env  # not at import: the hosts need no ROS
+
+    domain = random.randint(101, 200) if domain is None else domain
+    env = node_env(domain, 'SUBNET')
+    if transports:
+        env['FASTDDS_BUILTIN_TRANSPORTS'] = transports
+    nodes = {h: [n.strip() for n in v.split(',')] for h, v in layout.items()}
+    plant_host = next(h for h, v in nodes.items() if 'plant' in v)
+    recorder_host = next((h for h, v in nodes.items() if 'recorder' in v), plant_host)
+    procs: dict[str, subprocess.Popen] = {}
+    outputs: dict[str, str] = {}
+    with Hosts(list(layout)) as hosts:
+        for host, q in (qdisc or {}).items():
+            subprocess.run([*hosts.run_args(host), 'tc', 'qdisc', 'add', 'dev', 'eth0', 'root', *q.split()],
+                           check=True, capture_output=True)
+        try:
+            for host, v in layout.items():
+                args = [*uaman_command(), 'run', str(config), '--only', v, '--mode', mode,
+                        '--domain', str(domain), '--discovery', 'SUBNET', '--out', str(out / host)]
+                if duration is not None:
+                    args += ['--duration', str(duration)]
+                args += ['--bag', str(out / host / 'bag')] if host == recorder_host else ['--no-bag']
+                procs[host] = subprocess.Popen([*hosts.run_args(host), *args], env=env, text=True,
+                                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+            outputs[plant_host] = procs[plant_host].communicate(timeout=timeout)[0]
+        finally:
+            for host, p in procs.items():
+                if p.poll() is None:
+                    p.send_signal(signal.SIGINT)
+            for host, p in procs.items():
+                if host in outputs:
+                    continue
+                try:
+                    text = p.communicate(timeout=60)[0]
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    text = p.communicate()[0]
+                outputs[host] = text or ''
+    result = {}
+    for host, p in procs.items():
+        f = out / host / 'run.json'
+        result[host] = HostRun(p.returncode, json.loads(f.read_text()) if f.exists() else None, outputs[host])
+    return result
