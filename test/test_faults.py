@@ -242,7 +242,9 @@ def _spin(ex, cond, timeout=10.0):
 def test_watchdog_applies_the_safe_torque_and_recovers(ros):
     from std_msgs.msg import Float64
     from uaman_tools.ros_common import QOS_STREAM
-    ctx, ex, plant = _plant(ros, 'mode:=realtime', 'torque_timeout:=0.05', 'safe_torque:=0.125')
+    # the light Acrobot spins up fast under these torques: no bounds, this is about the torque
+    ctx, ex, plant = _plant(ros, 'mode:=realtime', 'torque_timeout:=0.05', 'safe_torque:=0.125',
+                            'position_bound:=0.0', 'velocity_bound:=0.0')
     probe = rclpy.create_node('controller', context=ctx)
     pub = probe.create_publisher(Float64, 'torque', QOS_STREAM)
     applied = []

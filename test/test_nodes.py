@@ -69,10 +69,11 @@ def test_controller_answers_a_state_with_the_laws_torque(ros):
     ref_pub.publish(joint_state(names, 7_000_000, q - e, dq, ddq_r))
     assert _spin_until(ex, lambda: got)
     assert got[0] == pytest.approx(-1.6058191085, abs=1e-10)  # spec section 3 reference value
-    # a repeated stamp is not answered twice
-    state_pub.publish(joint_state(names, 7_000_000, q, dq, [0.0, 0.0]))
-    _spin_until(ex, lambda: ctl.counts['repeated_states'], 2.0)
-    assert ctl.counts['repeated_states'] == 1 and len(got) == 1
+    # a repeated stamp (the plant resends a state whose torque it did not take) gets the same
+    # torque again, and the law is not stepped twice
+    state_pub.publish(joint_state(names, 7_000_000, [9.0, 9.0], dq, [0.0, 0.0]))
+    _spin_until(ex, lambda: len(got) == 2, 2.0)
+    assert ctl.counts['repeated_states'] == 1 and got == [got[0], got[0]] and ctl.counts['torques'] == 1
     ctl.destroy_node()
     probe.destroy_node()
 
@@ -260,7 +261,7 @@ def test_lockstep_run_matches_the_offline_simulation(domain, tmp_path, config, c
 
 
 def test_realtime_run_keeps_pace_with_wall_time(domain, tmp_path):
-    cfg = load_config(CONFIG / 'acrobot.yaml')
+    cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml')  # a law that tracks: the run lasts
     rep = run(cfg, out=tmp_path, mode='realtime', duration=3.0, domain=domain, log=lambda *a: None)
     assert rep.ok, rep.messages
     s = rep.stats

@@ -53,6 +53,7 @@ class ControllerNode(Node):
         self.names = JOINT_NAMES[p['model']]
         self.last_k = -1
         self.last_ref_k = -1
+        self._last_out: tuple[float, float] | None = None
         self._low = 0
         self.counts = {'torques': 0, 'repeated_states': 0, 'repeated_references': 0,
                        'waited_for_reference': 0, 'reference_mismatches': 0, 'non_finite_torques': 0}
@@ -133,7 +134,11 @@ class ControllerNode(Node):
             self.rejected('state', 'stamp_backwards', f'step {k} after {self.last_k}')
             return
         if k == self.last_k:
-            self.counts['repeated_states'] += 1  # the plant resends a state left unanswered
+            # the plant resends a state whose torque it did not take (refused, or lost to a late
+            # match): answer with the same torque again, without stepping the law twice
+            self.counts['repeated_states'] += 1
+            if self._last_out is not None:
+                self._publish(*self._last_out)
             return
         x = row[:4]
         if k in self.refs:
@@ -155,13 +160,17 @@ class ControllerNode(Node):
             self.get_logger().error(f'the law gave a non-finite torque at step {k}; not sent',
                                     throttle_duration_sec=1.0)
             return
+        self._last_out = (u, float(self.law.switch_torque))
+        self._publish(*self._last_out)
+        self.counts['torques'] += 1
+
+    def _publish(self, u: float, switch: float) -> None:
         msg = Float64()
         msg.data = u
         self.pub.publish(msg)
         msg = Float64()
-        msg.data = float(self.law.switch_torque)
+        msg.data = switch
         self.pub_switch.publish(msg)
-        self.counts['torques'] += 1
 
     def close(self) -> None:
         self.diagnostics.publish()

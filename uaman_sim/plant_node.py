@@ -96,6 +96,7 @@ class PlantNode(Node):
         self.source = p['torque_source']  # pinned once the run starts
         self.strays: set[str] = set()
         self.source_ok = False
+        self.source_endpoints = 0
         self.rejected = Rejections(self)
         self.diagnostics = Diagnostics(self, values=self._diagnostic_values, rejections=self.rejected,
                                        error=lambda: self.diverged['reason'] if self.diverged else '')
@@ -136,15 +137,20 @@ class PlantNode(Node):
         if not self.source:
             return
         infos = self.get_publishers_info_by_topic(self.resolve_topic_name('torque'))
-        names = {i.node_name for i in infos}
-        strays = names - {self.source}
+        names = [i.node_name for i in infos]
+        strays = set(names) - {self.source}
         for n in strays - self.strays:
-            self.get_logger().error(f'node {n!r} publishes torque too: refusing every torque while it '
+            who = 'a node not identified yet' if 'UNKNOWN' in n else f'node {n!r}'
+            self.get_logger().error(f'{who} publishes torque too: refusing every torque while it '
                                     f'does (only {self.source!r} may drive the arm)')
         for n in self.strays - strays:
-            self.get_logger().info(f'node {n!r} no longer publishes torque')
+            self.get_logger().info(f"{'the unidentified node' if 'UNKNOWN' in n else repr(n)} no longer "
+                                   'publishes torque')
         self.strays = strays
-        self.source_ok = names == {self.source}
+        # endpoints of the pinned name: a killed controller's stay matched until its lease ends,
+        # besides the restarted one's
+        self.source_endpoints = names.count(self.source)
+        self.source_ok = not strays and self.source_endpoints > 0
 
     def _wait_for_controller(self) -> None:
         if self.started or not self._controller_ready():
@@ -202,10 +208,11 @@ class PlantNode(Node):
         self.states_published += 1
 
     def _advance(self, now: float) -> None:
-        age = None
         if self.last_torque_wall is not None:
             age = now - self.last_torque_wall
             self.torque_ages.append(age)
+        else:
+            age = now - self.t_start  # the first torque has the same time to arrive
         u, event = self.watchdog.torque(self.u, age)
         if event == 'tripped':
             self.get_logger().warn(f'no torque for {self.watchdog.timeout * 1e3:.0f} ms at t = '
@@ -242,10 +249,12 @@ class PlantNode(Node):
             self.rejected_torques += 1
             self.rejected('torque', 'non_finite', f'{u}; keeping {self.u}')
             return
-        if self.started and not (self.source_ok and self.torque_sub.get_publisher_count() == 1):
+        if self.started and not (self.source_ok
+                                 and self.torque_sub.get_publisher_count() <= self.source_endpoints):
             # a message cannot be traced to its publisher: refuse all while a stray exists
+            # (a publisher matched since the last graph check is one)
             self._check_sources()
-            if not (self.source_ok and self.torque_sub.get_publisher_count() == 1):
+            if not (self.source_ok and self.torque_sub.get_publisher_count() <= self.source_endpoints):
                 self.rejected_torques += 1
                 self.rejected('torque', 'unpinned', f'publishers {sorted(self.strays | {self.source})}')
                 return

@@ -263,6 +263,8 @@ def analyze_bag(path: str | Path, *, label: str | None = None, fallback: Config 
     m['timing'] = timing
     m['parameter_changes'] = [{k: ev[k] for k in ('t', 'node', 'name', 'value')}
                               for ev in rec.parameter_events]
+    m['diagnostics'] = rec.diagnostics  # each node's last status: level, message, counts
+    m['rejected_messages'] = rejected_messages(rec.diagnostics)
     doc = rec.config or {}
     m['bag'] = {'path': str(path), 'storage': rec.storage, 'ros_distro': rec.ros_distro,
                 'message_counts': rec.counts, 'samples': int(len(np.unique(rec.streams['state'].stamp_ns))),
@@ -333,6 +335,16 @@ def _json(v):
     return str(v)
 
 
+def rejected_messages(diagnostics: dict[str, dict]) -> dict[str, int]:
+    """node/stream/reason -> count of messages a node rejected, from its last diagnostics."""
+    out = {}
+    for name, st in diagnostics.items():
+        for key, value in st.get('values', {}).items():
+            if key.startswith('rejected_') and value.isdigit() and int(value):
+                out[f"{name.removeprefix('uaman/')}/{key.removeprefix('rejected_')}"] = int(value)
+    return out
+
+
 # -- the summary ------------------------------------------------------------------
 
 def _fmt(v, fmt: str = '{:.3f}') -> str:
@@ -346,7 +358,7 @@ def _fmt(v, fmt: str = '{:.3f}') -> str:
 def summary_table(results: Sequence[Analysis]) -> str:
     """A short table of the runs: tracking, torque, switching, loop timing."""
     head = ['run', 'law', 'max|e| t>0.5 s (rad)', 'settle 0.01 (s)', 'diverged', 'peak |u| (N m)',
-            'switches/s', 'steps', 'rate (Hz)', 'missing', 'latency p50/p99 (ms)', 'changes']
+            'switches/s', 'steps', 'rate (Hz)', 'missing', 'latency p50/p99 (ms)', 'changes', 'rejected']
     rows = [head]
     for a in results:
         m, tm = a.metrics, a.metrics['timing']
@@ -357,7 +369,8 @@ def summary_table(results: Sequence[Analysis]) -> str:
             f"yes, t = {m['divergence_time']:.3f} s" if m['diverged'] else 'no',
             _fmt(m['peak_torque']), _fmt(m['switches_per_second'], '{:.0f}'), str(tm['steps']),
             _fmt(tm['step_rate_hz'], '{:.0f}'), str(tm['missing_samples']),
-            f"{lat['p50']:.2f} / {lat['p99']:.2f}" if lat else '-', str(len(m['parameter_changes']))])
+            f"{lat['p50']:.2f} / {lat['p99']:.2f}" if lat else '-', str(len(m['parameter_changes'])),
+            str(sum(m.get('rejected_messages', {}).values()))])
     widths = [max(len(r[i]) for r in rows) for i in range(len(head))]
     lines = ['  '.join(v.ljust(w) for v, w in zip(r, widths)).rstrip() for r in rows]
     lines.insert(1, '  '.join('-' * w for w in widths))

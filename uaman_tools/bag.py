@@ -56,9 +56,11 @@ TOPICS: dict[str, str] = {
     'switch_torque': 'std_msgs/msg/Float64',
     '/clock': 'rosgraph_msgs/msg/Clock',
     '/parameter_events': 'rcl_interfaces/msg/ParameterEvent',
+    '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
 }
 """What the recorder subscribes to: topic (relative names as the nodes use them) -> type."""
 
+_LEVELS = {0: 'OK', 1: 'WARN', 2: 'ERROR', 3: 'STALE'}
 _INFINITE = QosTime(9223372036, 854775807)  # RMW_DURATION_INFINITE, as rosbag2 writes it
 _TYPESTORE = None
 
@@ -233,6 +235,8 @@ class Recording:
     config: dict | None
     streams: dict[str, Stream]
     parameter_events: list[dict] = field(default_factory=list)
+    diagnostics: dict[str, dict] = field(default_factory=dict)
+    """The last /diagnostics status of each node: name -> {level, message, values}."""
     custom_data: dict[str, str] = field(default_factory=dict)
     ros_distro: str | None = None
     closed: bool = True
@@ -324,6 +328,7 @@ def read_bag(path: str | Path, *, progress: Callable[[int, int], None] | None = 
         stamps: dict[str, list[int]] = {'state': [], 'reference': []}
         values: dict[str, list] = {k: [] for k in ('state', 'reference', 'torque', 'switch_torque')}
         events: list[dict] = []
+        diagnostics: dict[str, dict] = {}
         role_of = {c.id: by_name[c.topic] for c in conns}
         f64 = struct.Struct('<d')
         done = 0
@@ -338,6 +343,11 @@ def read_bag(path: str | Path, *, progress: Callable[[int, int], None] | None = 
                 values[role].append(f64.unpack_from(raw, 4)[0])  # CDR header, then the double
             elif role == '/parameter_events':
                 events.extend(_changes(ts.deserialize_cdr(raw, TOPICS[role]), t))
+            elif role == '/diagnostics':
+                for st in ts.deserialize_cdr(raw, TOPICS[role]).status:
+                    diagnostics[st.name] = {'level': _LEVELS.get(int(st.level), str(st.level)),
+                                            'message': st.message,
+                                            'values': {kv.key: kv.value for kv in st.values}}
             done += 1
             if progress is not None and done % 20000 == 0:
                 progress(done, total)
@@ -347,7 +357,7 @@ def read_bag(path: str | Path, *, progress: Callable[[int, int], None] | None = 
         reader.close()
     streams = {}
     for role in TOPICS:
-        if role == '/parameter_events' or names[role] not in counts:
+        if role in ('/parameter_events', '/diagnostics') or names[role] not in counts:
             continue
         v = values.get(role)
         streams[role] = Stream(
@@ -356,7 +366,8 @@ def read_bag(path: str | Path, *, progress: Callable[[int, int], None] | None = 
             values=None if v is None else (np.asarray(v, dtype=float).reshape(len(v), 6) if role in stamps
                                            else np.asarray(v, dtype=float)))
     return Recording(path=path, storage=storage, counts=counts, config=config, streams=streams,
-                     parameter_events=events, custom_data=custom, ros_distro=distro)
+                     parameter_events=events, diagnostics=diagnostics, custom_data=custom,
+                     ros_distro=distro)
 
 
 _PARAM_FIELDS = {1: 'bool_value', 2: 'integer_value', 3: 'double_value', 4: 'string_value',

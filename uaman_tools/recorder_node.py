@@ -31,6 +31,7 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterDescriptor, ParameterEvent, ParameterType
 from rclpy.node import Node
 from rclpy.parameter import parameter_value_to_python
@@ -49,7 +50,8 @@ from uaman_tools.ros_common import make_executor, stop_signals
 __all__ = ['CONFIG_QOS', 'RecorderNode', 'main', 'subscription_qos', 'versions']
 
 _CLASSES = {'sensor_msgs/msg/JointState': JointState, 'std_msgs/msg/Float64': Float64,
-            'rosgraph_msgs/msg/Clock': Clock, 'rcl_interfaces/msg/ParameterEvent': ParameterEvent}
+            'rosgraph_msgs/msg/Clock': Clock, 'rcl_interfaces/msg/ParameterEvent': ParameterEvent,
+            'diagnostic_msgs/msg/DiagnosticArray': DiagnosticArray}
 
 CONFIG_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)

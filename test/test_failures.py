@@ -1,0 +1,169 @@
+"""Runs that meet dead nodes, a restarted controller, a diverging arm and a stray publisher."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+
+from std_msgs.msg import Float64  # noqa: E402
+
+from uaman_tools.analyze import analyze  # noqa: E402
+from uaman_tools.bag import read_bag  # noqa: E402
+from uaman_tools.config import load_config  # noqa: E402
+from uaman_tools.ros_common import QOS_STREAM  # noqa: E402
+from uaman_tools.runner import NODE_MODULES, node_env, run, write_params  # noqa: E402
+
+pytestmark = pytest.mark.nodes
+STRAY = 0.7654321  # N m, what a stray node publishes
+CONFIG = Path(__file__).resolve().parents[1] / 'config'
+
+
+def _pid_of(module: str, marker: Path) -> int | None:
+    """The process running ``python -m module`` with a parameter file under ``marker``."""
+    for d in Path('/proc').iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmd = (d / 'cmdline').read_bytes().split(b'\0')
+        except OSError:
+            continue
+        if module.encode() in cmd and any(str(marker).encode() in c for c in cmd):
+            return int(d.name)
+    return None
+
+
+def _wait_for(cond, timeout: float) -> bool:
+    t0 = time.monotonic()
+    while not cond() and time.monotonic() - t0 < timeout:
+        time.sleep(0.05)
+    return cond()
+
+
+def _started(log: Path) -> bool:
+    return log.exists() and 'found; starting' in log.read_text()
+
+
+def _run_in_thread(**kw):
+    box = {}
+    th = threading.Thread(target=lambda: box.setdefault('report', run(**kw)))
+    th.start()
+    return th, box
+
+
+@pytest.mark.parametrize('victim', ['controller', 'trajectory', 'recorder'])
+def test_a_node_killed_mid_run_ends_the_run_cleanly(domain, tmp_path, victim):
+    cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml')
+    th, box = _run_in_thread(cfg=cfg, out=tmp_path, mode='realtime', duration=20.0, domain=domain,
+                             log=lambda *a: None)
+    assert _wait_for(lambda: _started(tmp_path / 'plant.log'), 60.0)
+    time.sleep(1.0)
+    pid = _pid_of(NODE_MODULES[victim], tmp_path)
+    assert pid is not None
+    t_kill = time.monotonic()
+    os.kill(pid, signal.SIGKILL)
+    th.join(60.0)
+    assert not th.is_alive()
+    rep = box['report']
+    assert not rep.ok and victim in rep.failed
+    assert any(f'{victim} died during the run' in m for m in rep.messages)
+    assert time.monotonic() - t_kill < 30.0  # detected and stopped, not run to its end
+    stopped = {n for n in ('plant', 'controller', 'trajectory', 'recorder') if n != victim}
+    assert all(rep.exit_codes[n] in (0, -signal.SIGINT) for n in stopped), rep.exit_codes
+    if victim == 'recorder':
+        with pytest.raises(Exception, match='uaman repair'):
+            read_bag(rep.bag)  # unclosed, as the README says of a killed recorder
+    else:
+        rec = read_bag(rep.bag)  # closed cleanly, analysable
+        assert rec.closed and rec.counts['/state'] >= 1000
+        assert analyze([rep.bag], out=tmp_path / 'analysis')[0].metrics['samples'] >= 1000
+
+
+def _start(module: str, params: Path, env: dict, log: Path) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, '-m', module, '--ros-args', '--params-file', str(params)],
+                            env=env, stdout=open(log, 'a'), stderr=subprocess.STDOUT)
+
+
+@pytest.mark.parametrize('mode', ['lockstep', 'realtime'])
+def test_a_restarted_controller_is_picked_up(domain, tmp_path, mode):
+    # in real time the arm falls while no controller runs (seconds): no bounds, so the run goes on
+    cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml')
+    cfg = cfg.with_overrides('plant', position_bound=0.0, velocity_bound=0.0)
+    duration = 6.0
+    stats = tmp_path / 'plant_stats.json'
+    params = write_params(cfg, tmp_path / 'params.yaml', mode=mode, duration=duration, stats_file=stats)
+    env = node_env(domain)
+    procs = {n: _start(NODE_MODULES[n], params, env, tmp_path / f'{n}.log')
+             for n in ('trajectory', 'controller', 'plant')}
+    try:
+        assert _wait_for(lambda: _started(tmp_path / 'plant.log'), 60.0)
+        time.sleep(0.5 if mode == 'lockstep' else 1.0)
+        procs['controller'].kill()
+        procs['controller'].wait()
+        procs['controller'] = _start(NODE_MODULES['controller'], params, env, tmp_path / 'controller2.log')
+        assert procs['plant'].wait(120.0) == 0
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+                p.wait(20.0)
+    s = json.loads(stats.read_text())
+    assert s['steps'] == int(duration * 1000) and s['diverged'] is None
+    assert 'torques' in (tmp_path / 'controller2.log').read_text()  # the new one ran the loop
+    if mode == 'lockstep':
+        assert s['resent_states'] >= 1  # the state left unanswered was sent again
+    else:
+        assert s['watchdog']['trips'] >= 1  # safe torque while no controller was there ...
+        assert 'torque resumed' in (tmp_path / 'plant.log').read_text()  # ... then its torque again
+
+
+def test_a_diverging_arm_ends_the_run_as_diverged(domain, tmp_path):
+    cfg = load_config(CONFIG / 'acrobot.yaml')  # the paper's law on the Acrobot
+    rep = run(cfg, out=tmp_path, mode='lockstep', duration=10.0, domain=domain, log=lambda *a: None)
+    assert rep.ok and rep.diverged is not None  # a result, not a failure
+    assert 'rad' in rep.diverged['reason'] and rep.diverged['t'] < 10.0
+    assert any(m.startswith(f"diverged at t = {rep.diverged['t']:.3f} s") for m in rep.messages)
+    assert json.loads((tmp_path / 'run.json').read_text())['diverged'] == rep.diverged
+    rec = read_bag(rep.bag)
+    assert rec.diagnostics['uaman/plant']['level'] == 'ERROR'  # the plant's final word is in the bag
+    m = analyze([rep.bag], out=tmp_path / 'analysis')[0].metrics
+    assert m['diverged'] and m['divergence_time'] == pytest.approx(0.066)  # the offline rule, 1 rad
+
+
+def test_a_stray_torque_publisher_cannot_drive_the_arm(domain, tmp_path):
+    cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml')
+    th, box = _run_in_thread(cfg=cfg, out=tmp_path, mode='realtime', duration=6.0, domain=domain,
+                             log=lambda *a: None)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    try:
+        assert _wait_for(lambda: _started(tmp_path / 'plant.log'), 60.0)
+        time.sleep(1.0)
+        stray = rclpy.create_node('stray', context=ctx)
+        pub = stray.create_publisher(Float64, 'torque', QOS_STREAM)
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 0.3:
+            pub.publish(Float64(data=STRAY))
+            time.sleep(0.002)
+        stray.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
+    th.join(60.0)
+    rep = box['report']
+    assert rep.ok, rep.messages
+    assert rep.stats['rejected'].get('rejected_torque_unpinned', 0) > 0
+    assert rep.stats['torque_source'] == 'controller'
+    rec = read_bag(rep.bag)
+    applied = rec.streams['state'].values[:, 4 + 1]  # effort of the actuated joint (Acrobot: q2)
+    assert not np.any(np.abs(applied - STRAY) < 1e-9)  # never the stray's torque
+    m = analyze([rep.bag], out=tmp_path / 'analysis')[0].metrics
+    assert m['rejected_messages'].get('plant/torque_unpinned', 0) > 0
+    assert m['diagnostics']['uaman/plant']['values']['watchdog_trips'] != '0'
