@@ -49,3 +49,21 @@ _DOMAINS = iter(range(1 + (os.getpid() * 7) % 40, 102))
 def domain():
     """A ROS_DOMAIN_ID used by this test only."""
     return next(_DOMAINS)
+
+
+@pytest.fixture
+def ros(domain):
+    """rclpy on this test's own domain: ``start(args, executor='single'|'events')``
+    initialises a context and returns (context, executor); shut down after the test."""
+    rclpy = pytest.importorskip('rclpy')
+    ctx = rclpy.Context()
+
+    def start(args=None, executor='single'):
+        rclpy.init(args=args, context=ctx, domain_id=domain)
+        if executor == 'events':
+            from rclpy.experimental import EventsExecutor
+            return ctx, EventsExecutor(context=ctx)
+        return ctx, rclpy.executors.SingleThreadedExecutor(context=ctx)
+    yield start
+    if ctx.ok():
+        rclpy.shutdown(context=ctx)

@@ -25,18 +25,6 @@ CONFIG = Path(__file__).resolve().parents[1] / 'config'
 NAMES = ('q1', 'q2')
 
 
-@pytest.fixture
-def ros(domain):
-    ctx = rclpy.Context()
-
-    def start(args=None):
-        rclpy.init(args=args, context=ctx, domain_id=domain)
-        return ctx, rclpy.executors.SingleThreadedExecutor(context=ctx)
-    yield start
-    if ctx.ok():
-        rclpy.shutdown(context=ctx)
-
-
 def _msg(*, names=NAMES, k=0, position=(0.3, 2.5), velocity=(0.0, 0.0), effort=(0.0, 0.0)):
     return joint_state(names, k * 1_000_000, position, velocity, effort)
 

@@ -71,21 +71,6 @@ def test_ghost_deleted_without_a_reference_sample():
     assert [m.id for m in arr.markers] == [0, 1, 2, 3, 4]
 
 
-@pytest.fixture
-def ros(domain):
-    ctx = rclpy.Context()
-
-    def start(args=None, executor='single'):
-        rclpy.init(args=args, context=ctx, domain_id=domain)
-        if executor == 'events':
-            from rclpy.experimental import EventsExecutor
-            return ctx, EventsExecutor(context=ctx)
-        return ctx, rclpy.executors.SingleThreadedExecutor(context=ctx)
-    yield start
-    if ctx.ok():
-        rclpy.shutdown(context=ctx)
-
-
 def _spin_until(ex, cond, timeout=10.0):
     t0 = time.monotonic()
     while not cond() and time.monotonic() - t0 < timeout:

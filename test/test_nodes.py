@@ -24,19 +24,6 @@ pytestmark = pytest.mark.nodes
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 
 
-@pytest.fixture
-def ros(domain):
-    """rclpy on this test's own domain; yields (context, executor)."""
-    ctx = rclpy.Context()
-
-    def start(args=None):
-        rclpy.init(args=args, context=ctx, domain_id=domain)
-        return ctx, rclpy.executors.SingleThreadedExecutor(context=ctx)
-    yield start
-    if ctx.ok():
-        rclpy.shutdown(context=ctx)
-
-
 def _spin_until(ex, cond, timeout=10.0):
     t0 = time.monotonic()
     while not cond() and time.monotonic() - t0 < timeout:
