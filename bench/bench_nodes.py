@@ -4,6 +4,13 @@ Run: python bench/bench_nodes.py [--duration 10] [--config config/acrobot.yaml]
 Prints step rate, tick-period percentiles, late steps, torque age, the
 state-to-torque latency, the lockstep real-time factor and CPU per process.
 Asserts nothing.
+
+--hosts (root, iproute2): the cross-host rows instead: plant, trajectory and
+controller one per emulated host (network namespaces, SUBNET discovery, UDPv4)
+against the same three processes on one host, with shared memory (Fast DDS's
+default) and with UDPv4 only; no recorder in these rows. --slow (with --hosts):
+realtime across hosts with the plant's delay_steps 0 to 20 and with a rate-limited link (tc tbf on the
+plant host), tracking error from the bag.
 """
 
 from __future__ import annotations
@@ -12,6 +19,8 @@ import argparse
 import os
 import tempfile
 from pathlib import Path
+
+import yaml
 
 from uaman_tools.config import load_config
 from uaman_tools.runner import run
@@ -29,8 +38,13 @@ def main() -> None:
     ap.add_argument('--duration', type=float, default=10.0)
     ap.add_argument('--config', default=str(ROOT / 'config' / 'acrobot.yaml'))
     ap.add_argument('--domain', type=int, default=88)
+    ap.add_argument('--hosts', action='store_true', help='cross-host rows (emulated hosts: needs root)')
+    ap.add_argument('--slow', action='store_true', help='with --hosts: slow hosts and links, realtime')
     args = ap.parse_args()
     cfg = load_config(args.config)
+    if args.hosts:
+        cross_host(args, cfg)
+        return
     head = (f"{'mode':9} {'layout':9} {'executor':8} {'rate Hz':>8} {'RTF':>6} {'late':>5} "
             f"{'tick p50/p99/max ms':>20} {'age p50/p99 ms':>15} {'lat p50/p99/max ms':>20}  CPU %")
     print(head)
@@ -58,6 +72,108 @@ def main() -> None:
                       f"{s['step_rate_hz']:8.0f} {s['real_time_factor']:6.2f} {s['late_steps']:5d} "
                       f"{tick_s:>20} {age_s:>15} {lat_s:>20}  {cpu_s}", flush=True)
     os.environ.pop('UAMAN_EXECUTOR', None)
+
+
+LAYOUT = {'sim': 'plant', 'ref': 'trajectory', 'target': 'controller'}
+
+
+def _row(label: str, s: dict, cpu: dict, extra: str = '') -> None:
+    age, lat = s['torque_age_ms'], s['state_to_torque_latency_ms']
+    cpu_s = ', '.join(f'{k} {v:.0f}' for k, v in cpu.items() if v is not None)
+    got = s['torques_received'] / max(s['steps'], 1)
+    print(f"{label:30} {s['step_rate_hz']:8.0f} {s['real_time_factor']:6.2f} {s['late_steps']:5d} "
+          f"{got:6.1%} {s['watchdog']['trips']:4d} {_p(age, 'p50') + '/' + _p(age, 'p99'):>13} "
+          f"{_p(lat, 'p50') + '/' + _p(lat, 'p99') + '/' + _p(lat, 'max'):>18}{extra}  {cpu_s}", flush=True)
+
+
+def _header(extra: str = '') -> None:
+    print(f"{'run':30} {'rate Hz':>8} {'RTF':>6} {'late':>5} {'torque':>6} {'wdog':>4} "
+          f"{'age p50/p99':>13} {'lat p50/p99/max ms':>18}{extra}  CPU %")
+
+
+def _across(cfg_file: Path, tmp: Path, mode: str, duration: float, domain: int, qdisc=None,
+            record=True):
+    from uaman_tools.hosts import run_on_hosts
+    res = run_on_hosts(LAYOUT, cfg_file, tmp, mode=mode, duration=duration, domain=domain, qdisc=qdisc,
+                       record=record)
+    bad = {h: r for h, r in res.items() if r.code != 0 or not r.run or not r.run['ok']}
+    if bad:
+        return None, '; '.join(f"{h}: {(r.run or {}).get('messages') or r.output[-300:]}"
+                               for h, r in bad.items())
+    cpu = {'plant': res['sim'].run['plant']['cpu_percent']}
+    for h, r in res.items():
+        cpu |= {k: v for k, v in r.run['cpu_percent'].items() if k != 'plant'}
+    return (res['sim'].run['plant'], cpu), ''
+
+
+def _tracking(bag: Path) -> str:
+    from uaman_tools.analyze import config_of, trace_of
+    from uaman_tools.bag import read_bag
+    from uaman_tools.metrics import metrics
+    rec = read_bag(bag)
+    tr, _, _ = trace_of(rec, config_of(rec))
+    m = metrics(tr)
+    if tr.diverged:
+        return f'  diverged at {tr.divergence_time:.2f} s ({tr.divergence_reason})'
+    e, rms = m['max_abs_error_after_0_5s'], m['rms_error']
+    if None in e:
+        return f"  {m['samples']} samples, to {m['duration_s']:.2f} s"
+    return f"  max|e| {e[0]:.3f}/{e[1]:.3f} rms {rms[0]:.3f}/{rms[1]:.3f} rad"
+
+
+def cross_host(args, cfg) -> None:
+    from uaman_tools.hosts import hosts_unavailable
+    why = hosts_unavailable()
+    if why:
+        print(f'no cross-host rows: {why}')
+        return
+    os.environ['UAMAN_EXECUTOR'] = 'events'
+    cfg_file = Path(args.config)
+    if args.slow:
+        _slow(args, cfg_file)
+        return
+    _header()
+    for mode in ('lockstep', 'realtime'):
+        for label, transports in ((f'{mode} one host, shm', None), (f'{mode} one host, UDPv4', 'UDPv4')):
+            if transports:
+                os.environ['FASTDDS_BUILTIN_TRANSPORTS'] = transports
+            with tempfile.TemporaryDirectory() as tmp:
+                rep = run(cfg, out=Path(tmp), mode=mode, duration=args.duration, domain=args.domain,
+                          record=False, log=lambda *a: None)
+            os.environ.pop('FASTDDS_BUILTIN_TRANSPORTS', None)
+            if not rep.ok or not rep.stats:
+                print(f'{label:30} FAILED: {rep.messages}')
+                continue
+            _row(label, rep.stats, {'plant': rep.stats['cpu_percent']} | rep.cpu_percent)
+        with tempfile.TemporaryDirectory() as tmp:
+            got, why = _across(cfg_file, Path(tmp), mode, args.duration, args.domain + 100, record=False)
+        if got is None:
+            print(f'{mode + " three hosts, UDPv4":30} FAILED: {why}')
+        else:
+            _row(f'{mode} three hosts, UDPv4', *got)
+
+
+def _slow(args, cfg_file: Path) -> None:
+    """Realtime across hosts, slower and slower: the plant's delay_steps, then a rate-limited link."""
+    raw = yaml.safe_load(cfg_file.read_text())
+    _header('  tracking q1/q2 (t > 0.5 s)')
+    cases = [(f'delay_steps {n}', {'delay_steps': n}, None) for n in (0, 1, 5, 10, 15, 20)]
+    cases += [(f'plant link {rate}', {}, {'sim': f'tbf rate {rate} burst 16kb latency 100ms'})
+              for rate in ('10mbit', '5mbit', '3mbit', '2mbit')]
+    for label, plant, qdisc in cases:
+        with tempfile.TemporaryDirectory() as tmp:
+            doc = yaml.safe_load(yaml.safe_dump(raw))
+            doc.setdefault('plant', {}).setdefault('ros__parameters', {}).update(plant)
+            f = Path(tmp) / cfg_file.name
+            f.write_text(yaml.safe_dump(doc, sort_keys=False))
+            got, why = _across(f, Path(tmp), 'realtime', args.duration, args.domain + 100, qdisc=qdisc)
+            if got is None:
+                print(f'{label:30} FAILED: {why}')
+                continue
+            d = got[0].get('diverged')
+            extra = (f"  plant diverged at {d['t']:.2f} s ({d['reason']})" if d
+                     else _tracking(Path(tmp) / 'sim' / 'bag'))
+            _row(label, *got, extra=extra)
 
 
 if __name__ == '__main__':

@@ -127,14 +127,16 @@ def uaman_command() -> list[str]:
 
 def run_on_hosts(layout: Mapping[str, str], config: str | Path, out: Path, *, mode: str = 'lockstep',
                  duration: float | None = None, domain: int | None = None, transports: str | None = 'UDPv4',
-                 qdisc: Mapping[str, str] | None = None, timeout: float = 300.0) -> dict[str, HostRun]:
+                 qdisc: Mapping[str, str] | None = None, record: bool = True,
+                 timeout: float = 300.0) -> dict[str, HostRun]:
     """One ``uaman run CONFIG --only NODES`` per emulated host of ``layout`` (host: NODES).
 
     Every host gets the same config, ``--domain`` (default random in 101..200)
     and ``--discovery SUBNET``; ``transports`` is FASTDDS_BUILTIN_TRANSPORTS
     (UDPv4: real UDP, no shared memory across the namespaces; None: Fast DDS's
     default). The host that starts the recorder (or the plant's host when no
-    host lists the recorder) records to out/<host>/bag. ``qdisc``: host: a tc
+    host lists the recorder) records to out/<host>/bag, unless not ``record``.
+    ``qdisc``: host: a tc
     qdisc for its eth0 (e.g. 'tbf rate 5mbit burst 16kb latency 50ms'). The
     run ends with the plant's runner; the others are then interrupted (SIGINT),
     as one would press Ctrl-C on the other machines.
@@ -160,7 +162,8 @@ def run_on_hosts(layout: Mapping[str, str], config: str | Path, out: Path, *, mo
                         '--domain', str(domain), '--discovery', 'SUBNET', '--out', str(out / host)]
                 if duration is not None:
                     args += ['--duration', str(duration)]
-                args += ['--bag', str(out / host / 'bag')] if host == recorder_host else ['--no-bag']
+                here = record and host == recorder_host
+                args += ['--bag', str(out / host / 'bag')] if here else ['--no-bag']
                 procs[host] = subprocess.Popen([*hosts.run_args(host), *args], env=env, text=True,
                                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
             outputs[plant_host] = procs[plant_host].communicate(timeout=timeout)[0]
