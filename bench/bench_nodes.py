@@ -1,6 +1,6 @@
 """Benchmark the three nodes: each clock mode and executor for a fixed duration.
 
-Run: python bench/bench_nodes.py [--duration 10] [--config config/acrobot.yaml]
+Run: python bench/bench_nodes.py [--duration 10] [--config config/acrobot_tvlqr.yaml]
 Prints step rate, tick-period percentiles, late steps, torque age, the
 state-to-torque latency, the lockstep real-time factor and CPU per process.
 Asserts nothing.
@@ -36,7 +36,7 @@ def _p(d, key):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument('--duration', type=float, default=10.0)
-    ap.add_argument('--config', default=str(ROOT / 'config' / 'acrobot.yaml'))
+    ap.add_argument('--config', default=str(ROOT / 'config' / 'acrobot_tvlqr.yaml'))
     ap.add_argument('--domain', type=int, default=88)
     ap.add_argument('--hosts', action='store_true', help='cross-host rows (emulated hosts: needs root)')
     ap.add_argument('--slow', action='store_true', help='with --hosts: slow hosts and links, realtime')

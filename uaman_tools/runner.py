@@ -170,8 +170,10 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
         names = ('recorder',) + names  # first: the plant waits for it
     procs: dict[str, subprocess.Popen] = {}
     logs = {}
+    here = ', '.join(n for n in names if n != 'recorder')
+    layout = 'one process' if composed else (f'{here} here' if only else 'three processes')
     log(f'uaman run: {cfg.source}, {mode}, {duration} s, ROS_DOMAIN_ID={domain}, '
-        f'discovery {discovery}, {"one process" if composed else "three processes"}'
+        f'discovery {discovery}, {layout}'
         f'{f", recorded to {bag} ({storage})" if bag else ""}; logs in {out}')
     for name in names:
         module = 'uaman_tools.composed' if name == 'composed' else NODE_MODULES[name]
