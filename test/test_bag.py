@@ -294,6 +294,9 @@ def _plain(msg):
         return (msg.clock.sec, msg.clock.nanosec)
     if hasattr(msg, 'changed_parameters'):
         return (msg.node, [p.name for p in msg.new_parameters], [p.name for p in msg.changed_parameters])
+    if hasattr(msg, 'status'):
+        return [(st.name, int(st.level), st.message, [(kv.key, kv.value) for kv in st.values])
+                for st in msg.status]
     return msg.data
 
 
