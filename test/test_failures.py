@@ -149,6 +149,7 @@ def test_a_stray_torque_publisher_cannot_drive_the_arm(domain, tmp_path):
         time.sleep(1.0)
         stray = rclpy.create_node('stray', context=ctx)
         pub = stray.create_publisher(Float64, 'torque', QOS_STREAM)
+        assert _wait_for(lambda: pub.get_subscription_count() >= 2, 20.0)  # plant and recorder matched
         t0 = time.monotonic()
         while time.monotonic() - t0 < 0.3:
             pub.publish(Float64(data=STRAY))
