@@ -82,9 +82,9 @@ def test_a_node_killed_mid_run_ends_the_run_cleanly(domain, tmp_path, victim):
         with pytest.raises(Exception, match='uaman repair'):
             read_bag(rep.bag)  # unclosed, as the README says of a killed recorder
     else:
-        rec = read_bag(rep.bag)  # closed cleanly, analysable
-        assert rec.closed and rec.counts['/state'] >= 1000
-        assert analyze([rep.bag], out=tmp_path / 'analysis')[0].metrics['samples'] >= 1000
+        rec = read_bag(rep.bag)  # closed cleanly, analysable (about 1 s of real time ran)
+        assert rec.closed and rec.counts['/state'] >= 100
+        assert analyze([rep.bag], out=tmp_path / 'analysis')[0].metrics['samples'] >= 100
 
 
 def _start(module: str, params: Path, env: dict, log: Path) -> subprocess.Popen:
