@@ -287,6 +287,7 @@ def test_state_out_of_bounds_stops_the_run_as_diverged(ros):
 
 def test_torque_from_a_stray_node_is_refused(ros):
     from std_msgs.msg import Float64
+    from uaman_sim.plant_node import QUARANTINE
     from uaman_tools.ros_common import QOS_STREAM
     ctx, ex, plant = _plant(ros, 'mode:=lockstep')
     probe = rclpy.create_node('controller', context=ctx)
@@ -309,6 +310,9 @@ def test_torque_from_a_stray_node_is_refused(ros):
     ex.remove_node(stray)
     stray.destroy_node()
     assert _spin(ex, lambda: plant.torque_sub.get_publisher_count() == 1, 5.0)
+    pub.publish(Float64(data=0.1))  # refused: the stray's last messages may still be queued
+    assert _spin(ex, lambda: plant.rejected.counts['rejected_torque_unpinned'] == 3, 3.0)
+    _spin(ex, lambda: False, QUARANTINE + 0.3)
     pub.publish(Float64(data=0.1))
     assert _spin(ex, lambda: plant.k == 2, 3.0)  # the pinned controller drives it again
     probe.destroy_node()

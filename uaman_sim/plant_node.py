@@ -38,7 +38,10 @@ from uaman_tools.params import NODES
 from uaman_tools.ros_common import JOINT_NAMES, QOS_CLOCK, QOS_STREAM, joint_state, run_nodes
 from uaman_tools.ros_params import ParameterSet
 
-__all__ = ['PlantNode', 'main']
+__all__ = ['PlantNode', 'QUARANTINE', 'main']
+
+QUARANTINE = 0.5
+"""Torque stays refused this long (s) after a stray publisher has gone."""
 
 
 def _percentiles(values, scale: float = 1.0) -> dict | None:
@@ -97,6 +100,7 @@ class PlantNode(Node):
         self.strays: set[str] = set()
         self.source_ok = False
         self.source_endpoints = 0
+        self._quarantine_until = 0.0
         self.rejected = Rejections(self)
         self.diagnostics = Diagnostics(self, values=self._diagnostic_values, rejections=self.rejected,
                                        error=lambda: self.diverged['reason'] if self.diverged else '')
@@ -145,12 +149,16 @@ class PlantNode(Node):
                                     f'does (only {self.source!r} may drive the arm)')
         for n in self.strays - strays:
             self.get_logger().info(f"{'the unidentified node' if 'UNKNOWN' in n else repr(n)} no longer "
-                                   'publishes torque')
+                                   f'publishes torque; torque taken again in {QUARANTINE:g} s')
+        if self.strays and not strays:
+            # its last messages may still wait in our queue behind the graph's news
+            self._quarantine_until = time.monotonic() + QUARANTINE
         self.strays = strays
         # endpoints of the pinned name: a killed controller's stay matched until its lease ends,
         # besides the restarted one's
         self.source_endpoints = names.count(self.source)
-        self.source_ok = not strays and self.source_endpoints > 0
+        self.source_ok = (not strays and self.source_endpoints > 0
+                          and time.monotonic() >= self._quarantine_until)
 
     def _wait_for_controller(self) -> None:
         if self.started or not self._controller_ready():
