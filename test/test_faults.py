@@ -194,13 +194,16 @@ def test_handlers_survive_random_messages(ros):
         for kind, msg in stream:
             if kind == 'state':
                 ctl.on_state(msg)
+                before = len(traj.pub.sent)
                 traj.on_state(msg)
+                # one state publishes at most the window around it (lookahead behind and ahead),
+                # never the gap up to a stray future stamp
+                assert len(traj.pub.sent) - before <= 2 * traj.lookahead + 1
             else:
                 ctl.on_reference(msg)
         torques = [m.data for m in ctl.pub.sent] + [m.data for m in ctl.pub_switch.sent]
         assert all(math.isfinite(u) for u in torques)
         assert all(math.isfinite(v) for m in traj.pub.sent for v in (*m.position, *m.velocity, *m.effort))
-        assert len(traj.pub.sent) <= traj.next_k  # one message per sample, never a flood
     feed()
     assert ctl.rejected.total() > 0 and traj.rejected.total() > 0
     ctl.destroy_node()

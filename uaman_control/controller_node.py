@@ -23,19 +23,17 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
 from uaman_control import LAW_KEYS
-from uaman_tools.config import gain_reference_from, law_from
-from uaman_tools.messages import Diagnostics, Rejections, joint_state_row
-from uaman_tools.params import GAIN_REFERENCE, check_combinations
+from uaman_tools.config import GAIN_LAWS, GAIN_REFERENCE_KEYS, gain_reference_from, law_from
+from uaman_tools.messages import Diagnostics, Rejections
+from uaman_tools.params import check_combinations
 from uaman_tools.params import NODES
-from uaman_tools.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, run_nodes, stamp_ns
+from uaman_tools.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, run_nodes
 from uaman_tools.ros_params import ParameterSet
 
 __all__ = ['ControllerNode', 'main']
 
 REFERENCE_TOLERANCE = 1e-6
 """Largest difference (rad, rad/s) between a streamed sample and the gains' reference."""
-_REFERENCE_KEYS = tuple(p.name for p in GAIN_REFERENCE if p.name != 'integrator') + (
-    'model', 'model_parameters', 'allow_unphysical', 'dt', 'law', 'horizon_extension')
 
 
 class ControllerNode(Node):
@@ -75,8 +73,8 @@ class ControllerNode(Node):
         """The law of the parameters; for gain laws, gains along the reference (seconds)."""
         t0 = time.monotonic()
         reference = None
-        if p['law'] in ('tvlqr', 'tvlqr_smc'):
-            key = tuple(repr(p[k]) for k in _REFERENCE_KEYS)
+        if p['law'] in GAIN_LAWS:
+            key = tuple(repr(p[k]) for k in GAIN_REFERENCE_KEYS)
             if key not in self._references:
                 self._references = {key: gain_reference_from(p)}
             reference = self._references[key]
@@ -96,14 +94,10 @@ class ControllerNode(Node):
 
     # -- messages -------------------------------------------------------------------
     def on_reference(self, msg: JointState) -> None:
-        row, reason = joint_state_row(msg, self.names, 2)
-        if row is None:
-            self.rejected('reference', reason)
+        got = self.rejected.take('reference', msg, names=self.names, dt_ns=self.dt_ns, last=self.last_ref_k)
+        if got is None:
             return
-        k = stamp_ns(msg) // self.dt_ns
-        if k < self.last_ref_k:
-            self.rejected('reference', 'stamp_backwards', f'sample {k} after {self.last_ref_k}')
-            return
+        k, row = got
         if k == self.last_ref_k or k <= self.last_k:
             self.counts['repeated_references'] += 1
             return
@@ -125,14 +119,10 @@ class ControllerNode(Node):
             self._control(*self.pending)
 
     def on_state(self, msg: JointState) -> None:
-        row, reason = joint_state_row(msg, self.names, 2)
-        if row is None:
-            self.rejected('state', reason)
+        got = self.rejected.take('state', msg, names=self.names, dt_ns=self.dt_ns, last=self.last_k)
+        if got is None:
             return
-        k = stamp_ns(msg) // self.dt_ns
-        if k < self.last_k:
-            self.rejected('state', 'stamp_backwards', f'step {k} after {self.last_k}')
-            return
+        k, row = got
         if k == self.last_k:
             # the plant resends a state whose torque it did not take (refused, or lost to a late
             # match): answer with the same torque again, without stepping the law twice

@@ -77,7 +77,6 @@ class PlantNode(Node):
         self.started = False
         self.finished = False
         self.done = False
-        self.rejected_torques = 0
         self.unexpected_torques = 0
         self.resent_states = 0
         self.states_published = 0  # by publish_state; the resent ones are counted apart
@@ -254,7 +253,6 @@ class PlantNode(Node):
         now = time.monotonic()
         u = msg.data
         if not math.isfinite(u):
-            self.rejected_torques += 1
             self.rejected('torque', 'non_finite', f'{u}; keeping {self.u}')
             return
         if self.started and not (self.source_ok
@@ -263,7 +261,6 @@ class PlantNode(Node):
             # (a publisher matched since the last graph check is one)
             self._check_sources()
             if not (self.source_ok and self.torque_sub.get_publisher_count() <= self.source_endpoints):
-                self.rejected_torques += 1
                 self.rejected('torque', 'unpinned', f'publishers {sorted(self.strays | {self.source})}')
                 return
         if self._sent:
@@ -302,6 +299,10 @@ class PlantNode(Node):
                 'torque_source': self.source, 'stray_torque_publishers': ','.join(sorted(self.strays)),
                 'watchdog_tripped': self.watchdog.tripped, 'watchdog_trips': self.watchdog.trips,
                 'saturated_steps': self.actuator.saturated_steps if self.actuator else 0}
+
+    @property
+    def rejected_torques(self) -> int:
+        return self.rejected.total('torque')
 
     def stats(self) -> dict:
         wall = (time.monotonic() - self.t_start) if self.started else 0.0

@@ -24,7 +24,8 @@ from uaman_tools.params import NODES, ParamError, check_combinations, check_valu
 from uaman_traj.build import make_reference
 from uaman_traj.reference import Reference
 
-__all__ = ['GAIN_LAWS', 'Config', 'ConfigError', 'actuator_from', 'gain_reference_from',
+__all__ = ['GAIN_LAWS', 'GAIN_REFERENCE_KEYS',
+           'Config', 'ConfigError', 'actuator_from', 'gain_reference_from',
            'law_from', 'load_config', 'model_from', 'plant_from', 'reference_from', 'sensor_from']
 
 SECTIONS = ('/**', 'plant', 'trajectory', 'controller', 'run')
@@ -32,6 +33,8 @@ GAIN_LAWS = ('tvlqr', 'tvlqr_smc')
 """Laws whose gains are computed along the whole reference before the run."""
 _SHARED_REFERENCE = ('model', 'model_parameters', 'allow_unphysical', 'dt', 'kind', 'q1_0', 'phi',
                      'waypoints', 'times')
+GAIN_REFERENCE_KEYS = _SHARED_REFERENCE + ('law', 'horizon_extension', 'reference_duration')
+"""The controller keys that ``gain_reference_from`` depends on."""
 
 
 class ConfigError(ValueError):

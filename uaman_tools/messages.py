@@ -18,6 +18,8 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
+from uaman_tools.ros_common import stamp_ns
+
 __all__ = ['DIAGNOSTICS_TOPIC', 'REASONS', 'Diagnostics', 'Rejections', 'joint_state_row']
 
 REASONS = ('wrong_size', 'unknown_names', 'non_finite', 'stamp_backwards', 'stamp_jump')
@@ -57,8 +59,28 @@ class Rejections:
             f'rejected a {stream} message ({reason.replace("_", " ")}{": " + detail if detail else ""}); '
             f'{self.counts[key]} so far, keeping the last good data', throttle_duration_sec=1.0)
 
-    def total(self) -> int:
-        return sum(self.counts.values())
+    def total(self, stream: str | None = None) -> int:
+        """All rejections, or those of one stream."""
+        if stream is None:
+            return sum(self.counts.values())
+        return sum(v for k, v in self.counts.items() if k.startswith(f'rejected_{stream}_'))
+
+    def take(self, stream: str, msg: JointState, *, names: Sequence[str], dt_ns: int, last: int,
+             max_jump: int | None = None) -> tuple[int, list[float]] | None:
+        """(k, row) of a well-formed JointState whose step k = stamp / dt is not before ``last``
+        (nor more than ``max_jump`` steps after it, when given and last >= 0); else count and None."""
+        row, reason = joint_state_row(msg, names, 2)
+        if row is None:
+            self(stream, reason)
+            return None
+        k = stamp_ns(msg) // dt_ns
+        if k < last:
+            self(stream, 'stamp_backwards', f'step {k} after {last}')
+            return None
+        if max_jump is not None and last >= 0 and k - last > max_jump:
+            self(stream, 'stamp_jump', f'step {k} after {last}')
+            return None
+        return k, row
 
 
 class Diagnostics:

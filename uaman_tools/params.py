@@ -43,6 +43,11 @@ class Param:
         return list
 
 
+def _check_range(p: Param, value: float) -> None:
+    if p.range and not p.range[0] <= value <= p.range[1]:
+        raise ParamError(f'{p.name} = {value} is outside its range [{p.range[0]}, {p.range[1]}]')
+
+
 def check_value(p: Param, value: Any) -> Any:
     """Return value converted to the parameter's type, or raise ParamError."""
     kind = p.kind
@@ -52,8 +57,7 @@ def check_value(p: Param, value: Any) -> Any:
         value = float(value)
         if not math.isfinite(value):
             raise ParamError(f'{p.name} must be finite, got {value!r}')
-        if p.range and not p.range[0] <= value <= p.range[1]:
-            raise ParamError(f'{p.name} = {value} is outside its range [{p.range[0]}, {p.range[1]}]')
+        _check_range(p, value)
         return value
     if kind is bool:
         if not isinstance(value, bool):
@@ -62,8 +66,7 @@ def check_value(p: Param, value: Any) -> Any:
     if kind is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise ParamError(f'{p.name} must be an integer, got {value!r}')
-        if p.range and not p.range[0] <= value <= p.range[1]:
-            raise ParamError(f'{p.name} = {value} is outside its range [{p.range[0]}, {p.range[1]}]')
+        _check_range(p, value)
         return value
     if kind is str:
         if not isinstance(value, str):

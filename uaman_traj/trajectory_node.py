@@ -14,9 +14,9 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from uaman_tools.config import reference_from
-from uaman_tools.messages import Diagnostics, Rejections, joint_state_row
+from uaman_tools.messages import Diagnostics, Rejections
 from uaman_tools.params import NODES
-from uaman_tools.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, joint_state, run_nodes, stamp_ns
+from uaman_tools.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, joint_state, run_nodes
 from uaman_tools.ros_params import ParameterSet
 
 __all__ = ['MAX_JUMP', 'TrajectoryNode', 'main']
@@ -54,17 +54,11 @@ class TrajectoryNode(Node):
             self.next_k += 1
 
     def on_state(self, msg: JointState) -> None:
-        row, reason = joint_state_row(msg, self.names, 2)
-        if row is None:
-            self.rejected('state', reason)
+        got = self.rejected.take('state', msg, names=self.names, dt_ns=self.dt_ns, last=self.last_state_k,
+                                 max_jump=MAX_JUMP)
+        if got is None:
             return
-        k = stamp_ns(msg) // self.dt_ns
-        if k < self.last_state_k:
-            self.rejected('state', 'stamp_backwards', f'step {k} after {self.last_state_k}')
-            return
-        if self.last_state_k >= 0 and k - self.last_state_k > MAX_JUMP:
-            self.rejected('state', 'stamp_jump', f'step {k} after {self.last_state_k}')
-            return
+        k, _ = got
         self.last_state_k = k
         # a first state far ahead (a restarted trajectory node): stream from there
         self.next_k = max(self.next_k, k - self.lookahead)
