@@ -176,8 +176,11 @@ class Collector:
         rclpy.init(context=self.ctx, domain_id=domain)
         self.node = rclpy.create_node('collector', context=self.ctx)
         self.states, self.torques = [], []
-        self.node.create_subscription(JointState, 'state', self._state, QOS_STREAM)
-        self.node.create_subscription(Float64, 'torque', lambda m: self.torques.append(m.data), QOS_STREAM)
+        self.torque_sub = self.node.create_subscription(
+            Float64, 'torque', lambda m: self.torques.append(m.data), QOS_STREAM)
+        # subscribed to state (the plant waits for that: wait_for) only once the
+        # controller's torque has matched, so that no torque is missed either
+        self.state_sub = None
         from rclpy.experimental import EventsExecutor
         self.ex = EventsExecutor(context=self.ctx)  # keeps up with a 4 kHz composed lockstep run
         self.ex.add_node(self.node)
@@ -188,6 +191,8 @@ class Collector:
 
     def spin_while(self, thread):
         while thread.is_alive():
+            if self.state_sub is None and self.torque_sub.get_publisher_count():
+                self.state_sub = self.node.create_subscription(JointState, 'state', self._state, QOS_STREAM)
             self.ex.spin_once(timeout_sec=0.01)
         for _ in range(50):
             self.ex.spin_once(timeout_sec=0.01)
