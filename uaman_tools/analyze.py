@@ -41,6 +41,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from uaman_control import LAW_KEYS
 from uaman_tools.bag import BagError, Recording, read_bag
 from uaman_tools.config import Config, ConfigError, resolve
 from uaman_tools.metrics import metrics
@@ -280,14 +281,21 @@ def _labels(recs: Sequence[Analysis]) -> list[str]:
         keys = sorted({k for a in recs for k in a.config.controller}
                       - {'reference_duration'})
         differ = [k for k in keys if len({json.dumps(a.config.controller.get(k)) for a in recs}) > 1]
-        names = [n + (' (' + ', '.join(f'{k}={a.config.controller.get(k)}' for k in differ[:3]) + ')'
-                      if differ else '') for n, a in zip(names, recs)]
+        names = [n + _differing(a.config.controller, differ) for n, a in zip(names, recs)]
         seen: dict[str, int] = {}
         for i, n in enumerate(names):
             seen[n] = seen.get(n, 0) + 1
             if names.count(n) > 1:
                 names[i] = f'{n} #{seen[n]}'
     return names
+
+
+def _differing(controller: dict, differ: list[str]) -> str:
+    """' (law=tvlqr, beta=2.0)': the law first, then up to three differing keys that this law takes."""
+    law = controller.get('law')
+    own = [k for k in differ if k != 'law' and k in LAW_KEYS.get(law, ())][:3]
+    items = (['law=' + str(law)] if 'law' in differ else []) + [f'{k}={controller.get(k)}' for k in own]
+    return ' (' + ', '.join(items) + ')' if items else ''
 
 
 def analyze(paths: Sequence[str | Path], *, out: str | Path, fallback: Config | None = None,

@@ -30,6 +30,27 @@ def _marks(ax, traces: list[Trace], *, text: bool = False) -> None:
             ax.axvline(tr.divergence_time, color='red', lw=0.8, ls='--')
 
 
+def _distinct_references(traces: list[Trace]) -> list[int]:
+    """Indices of the traces whose references to draw: the longest of each distinct reference.
+
+    Two traces share a reference when their q_r agree (1e-9 rad) on the
+    samples both hold, so a run that diverged early does not hide the
+    reference of a longer one.
+    """
+    kept: list[int] = []
+    for i in sorted(range(len(traces)), key=lambda i: -traces[i].t.size):
+        tr = traces[i]
+        if not any(_same_reference(traces[k], tr) for k in kept):
+            kept.append(i)
+    return sorted(kept)
+
+
+def _same_reference(a: Trace, b: Trace) -> bool:
+    n = min(a.t.size, b.t.size)
+    return bool(np.allclose(a.t[:n], b.t[:n], rtol=0, atol=1e-9)
+                and np.allclose(a.q_r[:n], b.q_r[:n], rtol=0, atol=1e-9))
+
+
 def _per_joint(traces: list[Trace], path: Path, title: str, series, ylabels: list[str], *,
                reference=None) -> Path:
     """One panel per joint: series(trace, j) of every trace against t."""
@@ -37,8 +58,8 @@ def _per_joint(traces: list[Trace], path: Path, title: str, series, ylabels: lis
     for j, ax in enumerate(axes):
         if reference is not None:
             reference(ax, j)
-        for tr in traces:
-            ax.plot(tr.t, series(tr, j), lw=1.0, label=tr.label)
+        for i, tr in enumerate(traces):
+            ax.plot(tr.t, series(tr, j), lw=1.0, color=f'C{i}', label=tr.label)
         ax.set_ylabel(ylabels[j])
         _marks(ax, traces, text=j == 0)
         ax.grid(alpha=0.3)
@@ -54,7 +75,8 @@ def _per_joint(traces: list[Trace], path: Path, title: str, series, ylabels: lis
 def plot_traces(traces: list[Trace], out: str | Path, *, model: str = 'acrobot') -> list[Path]:
     """Write positions.png, errors.png and torque.png for the traces into out.
 
-    Positions are drawn against the (first trace's) reference; parameter
+    Positions are drawn against the references (dashed: black when the
+    traces share one reference, else each in its trace's colour); parameter
     changes are dotted grey lines and divergence a dashed red line.
     """
     out = Path(out)
@@ -62,11 +84,18 @@ def plot_traces(traces: list[Trace], out: str | Path, *, model: str = 'acrobot')
     names = _JOINTS.get(model, ('q1', 'q2'))
     files = []
 
-    ref = traces[0]
+    refs = _distinct_references(traces)
+
+    def reference(ax, j: int) -> None:
+        for i in refs:
+            tr = traces[i]
+            shared = len(refs) == 1
+            ax.plot(tr.t, tr.q_r[:, j], '--', color='k' if shared else f'C{i}', lw=1.2,
+                    label='reference' if shared else f'reference ({tr.label})')
+
     files.append(_per_joint(
         traces, out / 'positions.png', 'Positions and references',
-        lambda tr, j: tr.q[:, j], [f'{n} (rad)' for n in names],
-        reference=lambda ax, j: ax.plot(ref.t, ref.q_r[:, j], 'k--', lw=1.2, label='reference')))
+        lambda tr, j: tr.q[:, j], [f'{n} (rad)' for n in names], reference=reference))
     files.append(_per_joint(
         traces, out / 'errors.png', 'Tracking errors e = q - q_r',
         lambda tr, j: tr.error[:, j], [f'e{j + 1} (rad)' for j in range(2)]))
