@@ -62,11 +62,10 @@ def main() -> None:
                     continue
                 tick, age, lat = s['tick_period_ms'], s['torque_age_ms'], s['state_to_torque_latency_ms']
                 cpu = dict(rep.cpu_percent)
-                if not composed:
-                    cpu['plant'] = s['cpu_percent']
+                cpu['composed' if composed else 'plant'] = s['cpu_percent']  # the process has exited
                 cpu_s = ', '.join(f'{k} {v:.0f}' for k, v in cpu.items())
                 tick_s = f"{_p(tick, 'p50')}/{_p(tick, 'p99')}/{_p(tick, 'max')}"
-                age_s = f"{_p(age, 'p50')}/{_p(age, 'p99')}"
+                age_s = f"{_p(age, 'p50')}/{_p(age, 'p99')}" if mode == 'realtime' else '-'
                 lat_s = f"{_p(lat, 'p50')}/{_p(lat, 'p99')}/{_p(lat, 'max')}"
                 print(f"{mode:9} {'composed' if composed else 'processes':9} {executor:8} "
                       f"{s['step_rate_hz']:8.0f} {s['real_time_factor']:6.2f} {s['late_steps']:5d} "
