@@ -1,5 +1,8 @@
+import atexit
 import math
 import os
+import shutil
+import tempfile
 
 import numpy as np
 import pytest
@@ -39,6 +42,10 @@ def assert_printed(actual, printed):
         tol = max(1e-9 * abs(float(d)), half_ulp * (1 + 1e-9))
         assert abs(a - float(d)) <= tol, f'{a!r} != printed {p} (tolerance {tol:.1e})'
 
+
+# solved transfer plans: one cache for the session's processes, not the user's
+os.environ['UAMAN_REFERENCE_CACHE'] = tempfile.mkdtemp(prefix='uaman-transfers-')
+atexit.register(shutil.rmtree, os.environ['UAMAN_REFERENCE_CACHE'], True)
 
 # every test that speaks ROS 2: localhost-only discovery and a domain of its own
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'

@@ -1,3 +1,4 @@
+import json
 import math
 
 import numpy as np
@@ -5,6 +6,8 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from uaman_traj import TABLE1, Transfer, acrobot_orbit, plan_transfer, transfer_sequence, u_bar
+from uaman_traj import transfer as transfer_module
+from uaman_traj.transfer import reference_cache_dir
 
 
 def _derivatives_consistent(ref, tol):
@@ -80,6 +83,56 @@ def test_shooting_other_transfers(planar, start, goal, t0, tf):
     assert qu == pytest.approx(goal[1], abs=1e-9) and dqu == pytest.approx(0.0, abs=1e-9)
     qa, dqa, _ = plan.transfer.actuated(np.array([t0, tf]))
     np.testing.assert_allclose(qa, [start[0], goal[0]], atol=5e-4)
+
+
+_SHORT = {'start': (0.0, 0.0), 'goal': (0.5, -0.3), 't0': 2.0, 'tf': 5.0}
+
+
+def _no_shooting(monkeypatch):
+    def refuse(*args, **kwargs):
+        raise AssertionError('the shooting ran although a kept plan solves the transfer')
+    monkeypatch.setattr(transfer_module, 'root', refuse)
+
+
+def test_a_kept_plan_is_reused_from_disk(planar, tmp_path, monkeypatch):
+    solved = plan_transfer(planar, **_SHORT, cache_dir=tmp_path)
+    files = list(tmp_path.glob('transfer-*.json'))
+    assert len(files) == 1
+    monkeypatch.setattr(transfer_module, '_MEMORY', {})  # as in a new process
+    _no_shooting(monkeypatch)
+    kept = plan_transfer(planar, **_SHORT, cache_dir=tmp_path)
+    assert kept.transfer == solved.transfer and kept.residual == solved.residual
+    assert np.abs(kept.residual).max() < 1e-10
+    # other inputs are another plan
+    monkeypatch.undo()
+    other = plan_transfer(planar, **{**_SHORT, 'goal': (0.5, -0.2)}, cache_dir=tmp_path)
+    assert other.transfer.alpha != solved.transfer.alpha
+    assert len(list(tmp_path.glob('transfer-*.json'))) == 2
+
+
+@pytest.mark.parametrize('damage', ['alpha', 'nan', 'garbage', 'huge'])
+def test_a_damaged_plan_is_solved_again(planar, tmp_path, monkeypatch, damage):
+    solved = plan_transfer(planar, **_SHORT, cache_dir=tmp_path)
+    (path,) = tmp_path.glob('transfer-*.json')
+    doc = json.loads(path.read_text())
+    a1, a2 = doc['alpha']
+    doc['alpha'] = {'alpha': [a1 + 1e-3, a2], 'nan': [float('nan'), a2], 'huge': [1e300, a2]}.get(damage)
+    path.write_text('{not json' if damage == 'garbage' else json.dumps(doc))
+    monkeypatch.setattr(transfer_module, '_MEMORY', {})
+    again = plan_transfer(planar, **_SHORT, cache_dir=tmp_path)
+    assert again.transfer == solved.transfer
+    assert np.abs(again.residual).max() < 1e-10
+    assert json.loads(path.read_text())['alpha'] == list(solved.transfer.alpha)
+
+
+def test_reference_cache_dir_from_the_environment(monkeypatch, tmp_path):
+    monkeypatch.setenv('UAMAN_REFERENCE_CACHE', str(tmp_path))
+    assert reference_cache_dir() == tmp_path
+    monkeypatch.setenv('UAMAN_REFERENCE_CACHE', 'off')
+    assert reference_cache_dir() is None
+    monkeypatch.delenv('UAMAN_REFERENCE_CACHE')
+    monkeypatch.setenv('XDG_CACHE_HOME', str(tmp_path))
+    assert reference_cache_dir() == tmp_path / 'uaman' / 'transfers'
 
 
 def test_sequence_is_feasible_and_static_at_the_waypoints(planar):

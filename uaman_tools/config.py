@@ -22,6 +22,7 @@ from uaman_sim.model import DEFAULTS, Model, make_model
 from uaman_sim.plant import Plant
 from uaman_tools.params import NODES, ParamError, check_combinations, check_value
 from uaman_traj.build import make_reference
+from uaman_traj.transfer import reference_cache_dir
 from uaman_traj.reference import Reference
 
 __all__ = ['GAIN_LAWS', 'GAIN_REFERENCE_KEYS',
@@ -76,9 +77,11 @@ def actuator_from(p: dict[str, Any]) -> Actuator | None:
 
 
 def reference_from(p: dict[str, Any], *, duration: float) -> Reference:
-    """The trajectory section's reference, sampled on [0, duration]."""
+    """The trajectory section's reference, sampled on [0, duration] (transfers from
+    the plans kept in reference_cache_dir())."""
     return make_reference(model_from(p), kind=p['kind'], dt=p['dt'], duration=duration,
-                          q1_0=p['q1_0'], phi=p['phi'], waypoints=p['waypoints'], times=p['times'])
+                          q1_0=p['q1_0'], phi=p['phi'], waypoints=p['waypoints'], times=p['times'],
+                          cache_dir=reference_cache_dir())
 
 
 def _gain_extension(law: str, kind: str, horizon_extension: float) -> float:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from pathlib import Path
 
 from uaman_sim.model import Model
 from uaman_traj.acrobot_orbit import acrobot_orbit
@@ -22,11 +23,13 @@ KINDS = ('acrobot_orbit', 'transfers')
 def make_reference(model: Model, *, kind: str, dt: float, duration: float,
                    q1_0: float = 0.3, phi: float = math.pi,
                    waypoints: Sequence[float] = DEFAULT_WAYPOINTS,
-                   times: Sequence[float] = DEFAULT_TIMES) -> Reference:
+                   times: Sequence[float] = DEFAULT_TIMES,
+                   cache_dir: str | Path | None = None) -> Reference:
     """Sample a feasible reference on [0, duration] with period dt.
 
     kind 'acrobot_orbit' uses q1_0 and phi; kind 'transfers' uses waypoints
-    (flat list of (q_a, q_u) pairs, rad) and times (s), one per waypoint.
+    (flat list of (q_a, q_u) pairs, rad) and times (s), one per waypoint;
+    cache_dir keeps their solved plans (plan_transfer).
     """
     if kind == 'acrobot_orbit':
         return acrobot_orbit(model, duration=duration, dt=dt, q1_0=q1_0, phi=phi)  # type: ignore[arg-type]
@@ -37,5 +40,5 @@ def make_reference(model: Model, *, kind: str, dt: float, duration: float,
         pairs = [(float(waypoints[i]), float(waypoints[i + 1])) for i in range(0, len(waypoints), 2)]
         return transfer_sequence(model, waypoints=pairs,  # type: ignore[arg-type]
                                  times=[float(t) for t in times], dt=dt,
-                                 duration=max(duration, float(times[-1])))
+                                 duration=max(duration, float(times[-1])), cache_dir=cache_dir)
     raise ValueError(f'unknown reference kind {kind!r}; choose one of {list(KINDS)}')

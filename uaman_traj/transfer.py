@@ -14,12 +14,19 @@ follows from the unactuated row (eq. 41),
     q_u'' = -((a3 + a2 cos q_u) q_a'' + a2 q_a'^2 sin q_u) / a3,
 
 and alpha1, alpha2 are solved by shooting on q_u(tf) = q_uf, q_u'(tf) = 0.
+Solved plans can be kept in a directory (``cache_dir``; the nodes use
+``reference_cache_dir()``): a kept plan is used only after one integration
+shows that it still solves its transfer.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
+import os
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -28,7 +35,8 @@ from scipy.optimize import root
 from uaman_sim.model import Planar
 from uaman_traj.reference import Reference
 
-__all__ = ['TABLE1', 'Transfer', 'TransferPlan', 'plan_transfer', 'transfer_sequence']
+__all__ = ['CACHE_ENV', 'TABLE1', 'Transfer', 'TransferPlan', 'plan_transfer', 'reference_cache_dir',
+           'transfer_sequence']
 
 TABLE1 = {
     'T1': {'start': (-math.pi / 6, math.pi / 6), 'goal': (0.0, 0.0), 't0': 0.0, 'tf': 5.0,
@@ -40,6 +48,20 @@ TABLE1 = {
 
 _RTOL = 1e-12
 _ATOL = 1e-13
+
+CACHE_ENV = 'UAMAN_REFERENCE_CACHE'
+"""Environment variable: directory of solved transfer plans, or 'off'."""
+_METHOD = 'transfer-v1'  # part of every cache key: change it when the profile or the solver changes
+_MEMORY: dict[str, tuple[tuple[float, float], int]] = {}
+
+
+def reference_cache_dir() -> Path | None:
+    """Where solved plans are kept: $UAMAN_REFERENCE_CACHE ('off' or empty: nowhere),
+    else $XDG_CACHE_HOME/uaman/transfers (default ~/.cache/uaman/transfers)."""
+    v = os.environ.get(CACHE_ENV)
+    if v is not None:
+        return None if v.strip().lower() in ('', 'off', 'none', '0') else Path(v)
+    return Path(os.environ.get('XDG_CACHE_HOME') or Path.home() / '.cache') / 'uaman' / 'transfers'
 
 
 @dataclass(frozen=True)
@@ -121,14 +143,85 @@ class TransferPlan:
 
 def plan_transfer(model: Planar, *, start: tuple[float, float], goal: tuple[float, float],
                   t0: float, tf: float, tm: float | None = None,
-                  guess: tuple[float, float] = (0.0, 0.0), tol: float = 1e-10) -> TransferPlan:
+                  guess: tuple[float, float] = (0.0, 0.0), tol: float = 1e-10,
+                  cache_dir: str | Path | None = None) -> TransferPlan:
     """Solve alpha1, alpha2 by shooting so that q_u ends at q_uf at rest.
+
+    With ``cache_dir``, a plan solved before for the same inputs (kept in
+    this process and in cache_dir) is taken instead, once its residual is
+    below ``tol`` again; a new plan is written there.
 
     Raises RuntimeError when the shooting does not converge to ``tol``.
     """
     if not isinstance(model, Planar):
         raise ValueError('class-II transfers are defined for the planar model')
     base = Transfer(start=tuple(start), goal=tuple(goal), t0=t0, tf=tf, tm=tm)
+    if cache_dir is None:
+        return _solve(model, base, guess=guess, tol=tol)
+    key = _key(model, base, guess=guess, tol=tol)
+    path = Path(cache_dir) / f'transfer-{key}.json'
+    kept = _MEMORY.get(key) or _read_plan(path)
+    if kept is not None:
+        try:
+            plan = _plan(model, base, alpha=kept[0], iterations=kept[1])
+        except (RuntimeError, ValueError, OverflowError):  # a damaged file: solve again
+            plan = None
+        if plan is not None and max(abs(r) for r in plan.residual) < tol:
+            _MEMORY[key] = kept
+            if not path.exists():
+                _write_plan(path, plan)
+            return plan
+    plan = _solve(model, base, guess=guess, tol=tol)
+    _MEMORY[key] = (plan.transfer.alpha, plan.iterations)
+    _write_plan(path, plan)
+    return plan
+
+
+def _key(model: Planar, base: Transfer, *, guess: tuple[float, float], tol: float) -> str:
+    """Hash of everything a plan depends on (floats exactly, as hex)."""
+    inputs = [_METHOD, model.a2, model.a3, *base.start, *base.goal, base.t0, base.tf,
+              base.t_m, *guess, tol]
+    text = ','.join(float(v).hex() if not isinstance(v, str) else v for v in inputs)
+    return hashlib.sha256(text.encode()).hexdigest()[:32]
+
+
+def _read_plan(path: Path) -> tuple[tuple[float, float], int] | None:
+    try:
+        doc = json.loads(path.read_text())
+        a1, a2 = (float(a) for a in doc['alpha'])
+        return (a1, a2), int(doc['iterations'])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _write_plan(path: Path, plan: TransferPlan) -> None:
+    """Write atomically (the trajectory and controller nodes may solve the same plan at once)."""
+    tr = plan.transfer
+    doc = {'alpha': list(tr.alpha), 'iterations': plan.iterations, 'residual': list(plan.residual),
+           'start': list(tr.start), 'goal': list(tr.goal), 't0': tr.t0, 'tf': tr.tf, 'tm': tr.t_m,
+           'method': _METHOD}
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f'{path.name}.{os.getpid()}.tmp')
+        tmp.write_text(json.dumps(doc, indent=1) + '\n')
+        os.replace(tmp, path)
+    except OSError:
+        pass  # a cache that cannot be written only costs the next start-up its shooting
+
+
+def _plan(model: Planar, base: Transfer, *, alpha: tuple[float, float], iterations: int) -> TransferPlan:
+    tr = Transfer(start=base.start, goal=base.goal, t0=base.t0, tf=base.tf, tm=base.tm,
+                  alpha=(float(alpha[0]), float(alpha[1])))
+    r = tr.end_error(model)
+    qa_t0 = float(tr.actuated(tr.t0)[0]) - tr.start[0]
+    qa_tf = float(tr.actuated(tr.tf)[0]) - tr.goal[0]
+    return TransferPlan(transfer=tr, residual=(float(r[0]), float(r[1])),
+                        actuated_end_error=(qa_t0, qa_tf), iterations=iterations)
+
+
+def _solve(model: Planar, base: Transfer, *, guess: tuple[float, float], tol: float) -> TransferPlan:
+    """The shooting itself."""
+    start, goal, t0, tf, tm = base.start, base.goal, base.t0, base.tf, base.tm
 
     def err(alpha):
         return np.array(Transfer(start=base.start, goal=base.goal, t0=t0, tf=tf, tm=tm,
@@ -148,12 +241,7 @@ def plan_transfer(model: Planar, *, start: tuple[float, float], goal: tuple[floa
             f'shooting did not converge for start {start} -> goal {goal} on [{t0}, {tf}] s')
     # several (alpha1, alpha2) can solve the same transfer: take the smallest
     _, sol, r = min(found, key=lambda f: f[0])
-    tr = Transfer(start=base.start, goal=base.goal, t0=t0, tf=tf, tm=tm,
-                  alpha=(float(sol.x[0]), float(sol.x[1])))
-    qa_t0 = float(tr.actuated(t0)[0]) - start[0]
-    qa_tf = float(tr.actuated(tf)[0]) - goal[0]
-    return TransferPlan(transfer=tr, residual=(float(r[0]), float(r[1])),
-                        actuated_end_error=(qa_t0, qa_tf), iterations=int(sol.nfev))
+    return _plan(model, base, alpha=(float(sol.x[0]), float(sol.x[1])), iterations=int(sol.nfev))
 
 
 def _scan(model: Planar, base: Transfer, *, span: float = 2.0, n: int = 17,
@@ -196,11 +284,12 @@ def _scan(model: Planar, base: Transfer, *, span: float = 2.0, n: int = 17,
 
 def transfer_sequence(model: Planar, *, waypoints: list[tuple[float, float]],
                       times: list[float], dt: float = 1e-3,
-                      duration: float | None = None) -> Reference:
+                      duration: float | None = None, cache_dir: str | Path | None = None) -> Reference:
     """Chain solved transfers through waypoints at the given times.
 
     waypoints[i] -> waypoints[i + 1] on [times[i], times[i + 1]]; after the
     last time the reference holds the goal at rest. By default T1 then T2.
+    cache_dir: kept plans (plan_transfer).
     """
     if len(waypoints) < 2 or len(times) != len(waypoints):
         raise ValueError('a sequence needs at least two waypoints and one time per waypoint')
@@ -219,7 +308,7 @@ def transfer_sequence(model: Planar, *, waypoints: list[tuple[float, float]],
     plans = []
     for i in range(len(waypoints) - 1):
         plan = plan_transfer(model, start=tuple(waypoints[i]), goal=tuple(waypoints[i + 1]),
-                             t0=times[i], tf=times[i + 1])
+                             t0=times[i], tf=times[i + 1], cache_dir=cache_dir)
         plans.append(plan)
         tr = plan.transfer
         last = i == len(waypoints) - 2
