@@ -1,38 +1,53 @@
-"""Launch the plant, trajectory and controller on a config (ros2 launch uaman uaman.launch.py).
+"""Launch the nodes of ``uaman run`` on a config (ros2 launch uaman uaman.launch.py config:=FILE).
 
 Arguments: config (a parameter file, default share/uaman/config/acrobot.yaml),
-mode (realtime or lockstep), only (a comma-separated subset of plant,
+mode (lockstep or realtime), only (a comma-separated subset of plant,
 trajectory, controller, recorder: the others run on other hosts), record
-(true: the recorder writes the bag `bag`, default bag_<time>; the plant
-waits for it) and markers (true: the markers node for RViz/Foxglove). Like
-`uaman run`, set ROS_DOMAIN_ID and ROS_AUTOMATIC_DISCOVERY_RANGE (LOCALHOST
-on one machine, SUBNET across hosts) in the shell to isolate the run.
+(true: the recorder writes the bag `bag`, default out/bag; the plant waits for
+it), storage (mcap or sqlite3), out (the run directory: params.yaml, stats;
+default runs/<config>-<time>-launch) and markers (true: the markers node for
+RViz/Foxglove). The parameters are those `uaman run` writes
+(uaman_tools.launch_plan); the launch ends when the plant has run the
+config's duration. Like `uaman run`, set ROS_DOMAIN_ID and
+ROS_AUTOMATIC_DISCOVERY_RANGE (LOCALHOST on one machine, SUBNET across hosts)
+in the shell to isolate the run.
 """
 
 import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
-from launch.conditions import IfCondition
-from launch.substitutions import LaunchConfiguration, PythonExpression
+from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
+from launch.event_handlers import OnProcessExit
+from launch.events import Shutdown
+from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
+
+from uaman_tools.launch_plan import launch_plan
+
+
+def _nodes(context):
+    def arg(name):
+        return LaunchConfiguration(name).perform(context)
+
+    specs, out = launch_plan(config=arg('config'), mode=arg('mode'), only=arg('only'),
+                             record=arg('record').lower() == 'true', bag=arg('bag'),
+                             storage=arg('storage'), out=arg('out'),
+                             markers=arg('markers').lower() == 'true')
+    actions = []
+    for spec in specs:
+        node = Node(package='uaman', executable=spec.executable, name=spec.name,
+                    parameters=list(spec.parameters), output='screen')
+        actions.append(node)
+        if spec.name == 'plant':
+            actions.append(RegisterEventHandler(OnProcessExit(
+                target_action=node,
+                on_exit=[EmitEvent(event=Shutdown(reason=f'the plant has finished; run files in {out}'))])))
+    return actions
 
 
 def generate_launch_description():
     default = os.path.join(get_package_share_directory('uaman'), 'config', 'acrobot.yaml')
-    config = LaunchConfiguration('config')
-    mode = LaunchConfiguration('mode')
-    sim = PythonExpression(["'", mode, "' == 'lockstep'"])
-    only = LaunchConfiguration('only')
-    record = LaunchConfiguration('record')
-    recording = PythonExpression(["'", record, "' == 'true' and ('", only, "' in ('', 'all') or "
-                                  "'recorder' in '", only, "'.split(','))"])
-
-    def wanted(name):
-        return IfCondition(PythonExpression(["'", only, "' in ('', 'all') or '", name, "' in '",
-                                             only, "'.split(',')"]))
-
     return LaunchDescription([
         DeclareLaunchArgument('config', default_value=default),
         DeclareLaunchArgument('mode', default_value='lockstep'),
@@ -40,17 +55,8 @@ def generate_launch_description():
                               description='comma-separated subset: plant,trajectory,controller,recorder'),
         DeclareLaunchArgument('record', default_value='true'),
         DeclareLaunchArgument('bag', default_value=''),
+        DeclareLaunchArgument('storage', default_value='mcap'),
+        DeclareLaunchArgument('out', default_value=''),
         DeclareLaunchArgument('markers', default_value='false'),
-        Node(package='uaman', executable='recorder', name='recorder', condition=IfCondition(recording),
-             parameters=[{'bag': LaunchConfiguration('bag')}], output='screen'),
-        Node(package='uaman', executable='markers', name='markers',
-             condition=IfCondition(LaunchConfiguration('markers')), parameters=[config], output='screen'),
-        Node(package='uaman', executable='trajectory', name='trajectory', condition=wanted('trajectory'),
-             parameters=[config, {'use_sim_time': sim}], output='screen'),
-        Node(package='uaman', executable='controller', name='controller', condition=wanted('controller'),
-             parameters=[config, {'use_sim_time': sim}], output='screen'),
-        Node(package='uaman', executable='plant', name='plant', condition=wanted('plant'),
-             parameters=[config, {'mode': mode,
-                                  'wait_for': PythonExpression(["'recorder' if ", recording, " else ''"])}],
-             output='screen'),
+        OpaqueFunction(function=_nodes),
     ])

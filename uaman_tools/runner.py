@@ -30,7 +30,7 @@ import yaml
 
 from uaman_tools.config import Config
 
-__all__ = ['NODE_MODULES', 'RunReport', 'node_env', 'run', 'write_params']
+__all__ = ['NODE_MODULES', 'RunPlan', 'RunReport', 'node_env', 'prepare', 'run', 'write_params']
 
 NODE_MODULES = {
     'recorder': 'uaman_tools.recorder_node',
@@ -123,18 +123,33 @@ def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> int | None:
     return proc.returncode
 
 
-def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | None = None,
-        composed: bool = False, domain: int | None = None, discovery: str = 'LOCALHOST',
-        startup_timeout: float = 60.0, record: bool = True, bag: Path | None = None,
-        storage: str = 'mcap', only: list[str] | None = None, log=print) -> RunReport:
-    """Run the three nodes on a config and return what happened.
+@dataclass(frozen=True)
+class RunPlan:
+    """What a run starts, and with which parameters (``uaman run`` and the launch file).
 
-    With ``record`` (the default) a recorder process writes every message to
-    the rosbag2 bag ``bag`` (default ``out/bag``; it must not exist) in
-    ``storage`` (mcap or sqlite3). ``only``: the subset of plant, trajectory,
-    controller and recorder to start here (record then only when it holds the
-    plant or the recorder).
+    Attributes:
+        names: the nodes to start here, in start order (the recorder first).
+        params: the parameter file with a section per node (write_params).
+        duration: simulated time the plant runs (s).
+        bag: where the recorder writes, or None when nothing is recorded here.
+        stats_file, recorder_file: the plant's and the recorder's statistics (JSON).
     """
+
+    names: tuple[str, ...]
+    params: Path
+    duration: float
+    bag: Path | None
+    stats_file: Path
+    recorder_file: Path
+
+
+def prepare(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | None = None,
+            composed: bool = False, record: bool = True, bag: Path | None = None,
+            storage: str = 'mcap', only: list[str] | None = None,
+            startup_timeout: float = 60.0) -> RunPlan:
+    """Check the run's options and write out/params.yaml (see ``run`` for the options)."""
+    if mode not in ('lockstep', 'realtime'):
+        raise ValueError(f'mode must be lockstep or realtime, got {mode!r}')
     if only is not None:
         unknown = sorted(set(only) - set(NODES))
         if unknown or not only:
@@ -150,7 +165,6 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
     if storage not in ('mcap', 'sqlite3'):
         raise ValueError(f'storage must be mcap or sqlite3, got {storage!r}')
     out.mkdir(parents=True, exist_ok=True)
-    domain = random.randint(1, 100) if domain is None else domain
     stats_file = out / 'plant_stats.json'
     stats_file.unlink(missing_ok=True)
     recorder_file = out / 'recorder_stats.json'
@@ -161,13 +175,34 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
         'run': json.dumps(cfg.run)}
     params = write_params(cfg, out / 'params.yaml', mode=mode, duration=duration,
                           stats_file=stats_file, recorder=recorder)
-    env = node_env(domain, discovery)
-    report = RunReport(ok=False, out=out, mode=mode, bag=bag)
     names = ('composed',) if composed else START_ORDER
     if only is not None:
         names = tuple(n for n in START_ORDER if n in only)
     if bag is not None:
         names = ('recorder',) + names  # first: the plant waits for it
+    return RunPlan(names=names, params=params, duration=float(duration), bag=bag,
+                   stats_file=stats_file, recorder_file=recorder_file)
+
+
+def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | None = None,
+        composed: bool = False, domain: int | None = None, discovery: str = 'LOCALHOST',
+        startup_timeout: float = 60.0, record: bool = True, bag: Path | None = None,
+        storage: str = 'mcap', only: list[str] | None = None, log=print) -> RunReport:
+    """Run the three nodes on a config and return what happened.
+
+    With ``record`` (the default) a recorder process writes every message to
+    the rosbag2 bag ``bag`` (default ``out/bag``; it must not exist) in
+    ``storage`` (mcap or sqlite3). ``only``: the subset of plant, trajectory,
+    controller and recorder to start here (record then only when it holds the
+    plant or the recorder).
+    """
+    plan = prepare(cfg, out=out, mode=mode, duration=duration, composed=composed, record=record,
+                   bag=bag, storage=storage, only=only, startup_timeout=startup_timeout)
+    names, params, duration, bag = plan.names, plan.params, plan.duration, plan.bag
+    stats_file, recorder_file = plan.stats_file, plan.recorder_file
+    domain = random.randint(1, 100) if domain is None else domain
+    env = node_env(domain, discovery)
+    report = RunReport(ok=False, out=out, mode=mode, bag=bag)
     procs: dict[str, subprocess.Popen] = {}
     logs = {}
     here = ', '.join(n for n in names if n != 'recorder')

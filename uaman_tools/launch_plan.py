@@ -1,0 +1,55 @@
+"""What ``ros2 launch uaman uaman.launch.py`` starts: the nodes of ``uaman run`` with its parameters.
+
+Kept out of the launch file (which needs the ``launch`` packages of a ROS 2
+installation) so that it is tested here: the launch file maps each NodeSpec
+to a launch_ros Node.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from uaman_tools.config import load_config
+from uaman_tools.runner import prepare
+
+__all__ = ['NodeSpec', 'launch_plan']
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """One node to launch: its executable, node name and parameter files."""
+
+    executable: str
+    name: str
+    parameters: tuple[str, ...]
+
+
+def _only(only: str) -> list[str] | None:
+    names = [n.strip() for n in only.split(',') if n.strip()]
+    return None if not names or names == ['all'] else names
+
+
+def launch_plan(*, config: str | Path, mode: str = 'lockstep', only: str = '', record: bool = True,
+                bag: str = '', storage: str = 'mcap', out: str = '',
+                markers: bool = False) -> tuple[list[NodeSpec], Path]:
+    """The nodes to launch for a config, and the run directory.
+
+    The parameter file is ``uaman run``'s (runner.prepare, written to
+    out/params.yaml; default out: runs/<config>-<time>-launch): the plant
+    runs the config's run duration, the recorder gets the run section and
+    the config's name, and the plant waits for the recorder when one runs.
+    ``only``: comma-separated subset of plant, trajectory, controller,
+    recorder ('' or 'all': every node). ``markers`` adds the markers node on
+    the config file itself.
+    """
+    cfg = load_config(config)
+    stamp = time.strftime('%Y%m%d-%H%M%S')
+    run_dir = Path(out) if out else Path('runs') / f'{Path(config).stem}-{stamp}-launch'
+    plan = prepare(cfg, out=run_dir, mode=mode, record=record, bag=Path(bag) if bag else None,
+                   storage=storage, only=_only(only))
+    specs = [NodeSpec(executable=n, name=n, parameters=(str(plan.params),)) for n in plan.names]
+    if markers:
+        specs.append(NodeSpec(executable='markers', name='markers', parameters=(str(config),)))
+    return specs, run_dir
