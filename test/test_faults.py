@@ -101,6 +101,15 @@ def test_controller_never_sends_a_non_finite_torque(controller):
     ctl.on_reference(_msg(k=0))
     ctl.on_state(_msg(k=0, velocity=(1e200, -1e200)))  # finite, but the law overflows
     assert ctl.pub.sent == [] and ctl.counts['non_finite_torques'] == 1
+    # after a good step, an overflowing one and the plant's resend of it: nothing for either
+    ctl.on_reference(_msg(k=1))
+    ctl.on_state(_msg(k=1))
+    assert len(ctl.pub.sent) == 1 and math.isfinite(ctl.pub.sent[0].data)
+    ctl.on_reference(_msg(k=2))
+    ctl.on_state(_msg(k=2, velocity=(1e200, -1e200)))
+    ctl.on_state(_msg(k=2, velocity=(1e200, -1e200)))
+    assert len(ctl.pub.sent) == 1 and ctl.counts['non_finite_torques'] == 2
+    assert ctl.counts['repeated_states'] == 1
 
 
 def test_diagnostics_are_published(ros):

@@ -145,8 +145,10 @@ class ControllerNode(Node):
             self.refs.pop(self._low, None)
             self._low += 1
         if not math.isfinite(u):
-            # a finite but absurd state can overflow the law: never send that to the arm
+            # a finite but absurd state can overflow the law: never send that to the arm, and
+            # never answer this state again with the torque of an earlier one
             self.counts['non_finite_torques'] += 1
+            self._last_out = None
             self.get_logger().error(f'the law gave a non-finite torque at step {k}; not sent',
                                     throttle_duration_sec=1.0)
             return
