@@ -128,7 +128,10 @@ def test_node_draws_the_latest_state_and_the_reference_of_its_stamp(ros, executo
     # malformed messages are counted and ignored
     state_pub.publish(joint_state(('qa', 'qb'), 400_000_000, q, (0.0, 0.0), (0.0, 0.0)))
     state_pub.publish(joint_state(names, 401_000_000, (math.nan, 0.0), (0.0, 0.0), (0.0, 0.0)))
-    assert _spin_until(ex, lambda: node.counts['rejected_states'] == 2)
+    state_pub.publish(joint_state(names, 300_000_000, q, (0.0, 0.0), (0.0, 0.0)))  # backwards
+    assert _spin_until(ex, lambda: node.rejected.total('state') == 3)
+    assert node.rejected.counts == {'rejected_state_unknown_names': 1, 'rejected_state_non_finite': 1,
+                                    'rejected_state_stamp_backwards': 1}
     assert node.latest[0] == 330_000_000
     node.destroy_node()
     probe.destroy_node()

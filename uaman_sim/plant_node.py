@@ -95,6 +95,8 @@ class PlantNode(Node):
                                  safe_torque=p['safe_torque'])
         self.bounds = StateBounds(position=p['position_bound'], velocity=p['velocity_bound'])
         self.diverged: dict | None = None
+        self.stalled: dict | None = None  # lockstep: no torque answered the state for stall_timeout
+        self.stall_timeout = p['stall_timeout']
         self.source = p['torque_source']  # pinned once the run starts
         self.strays: set[str] = set()
         self.source_ok = False
@@ -102,7 +104,9 @@ class PlantNode(Node):
         self._quarantine_until = 0.0
         self.rejected = Rejections(self)
         self.diagnostics = Diagnostics(self, values=self._diagnostic_values, rejections=self.rejected,
-                                       error=lambda: self.diverged['reason'] if self.diverged else '')
+                                       error=lambda: (self.diverged or self.stalled or {}).get('reason', ''),
+                                       warn=self._warning)
+        self._saturated_reported = 0
 
         self.state_pub = self.create_publisher(JointState, 'state', QOS_STREAM)
         self.clock_pub = self.create_publisher(Clock, '/clock', QOS_CLOCK) if self.lockstep else None
@@ -178,20 +182,30 @@ class PlantNode(Node):
         if self.lockstep:
             # a state may be lost by a node whose endpoints matched late (the
             # trajectory node then stops streaming ahead): after 2 s without a
-            # torque, send the latest state again (the controller ignores repeats)
-            self._progress_wall = time.monotonic()
-            self._resend_timer = self.create_timer(2.0, self._resend_stalled)
+            # torque, send the latest state again (the controller ignores repeats); after
+            # stall_timeout, end the run as stalled
+            self._progress_wall = self._resent_wall = time.monotonic()
+            self._resend_timer = self.create_timer(0.5, self._resend_stalled)
         else:
             self._tick_timer = self.create_timer(self.dt, self.on_tick)
 
     def _resend_stalled(self) -> None:
+        now = time.monotonic()
+        waited = now - self._progress_wall
         if self.finished:
             self._resend_timer.cancel()
-        elif time.monotonic() - self._progress_wall >= 2.0:
+        elif self.stall_timeout > 0 and waited >= self.stall_timeout:
+            why = f'no torque for the state at step {self.k} for {waited:.1f} s (stall_timeout)'
+            self.stalled = {'t': self.k * self.dt, 'step': self.k, 'reason': why}
+            self.get_logger().error(f'stalled at t = {self.k * self.dt:.3f} s: {why}; stopping')
+            self.finish()
+        elif now - max(self._progress_wall, self._resent_wall) >= 2.0:
+            self._resent_wall = now
             self.resent_states += 1
-            self.get_logger().warn(f'no torque for the state at step {self.k} for 2 s; sending it again')
+            self.get_logger().warn(f'no torque for the state at step {self.k} for {waited:.0f} s; '
+                                   'sending it again')
             self._sent.clear()
-            self._sent.append(time.monotonic())
+            self._sent.append(now)
             self.state_pub.publish(self._last_state)
 
     # -- the loop ---------------------------------------------------------------
@@ -227,7 +241,16 @@ class PlantNode(Node):
                                    f'{self.watchdog.safe_torque} N m')
         elif event == 'recovered':
             self.get_logger().info(f'torque resumed at t = {self.k * self.dt:.3f} s')
-        self.applied = u if self.actuator is None else self.actuator.apply(u)
+        if self.actuator is None:
+            self.applied = u
+        else:
+            before = self.actuator.saturated_steps
+            self.applied = self.actuator.apply(u)
+            if self.actuator.saturated_steps > before:
+                self.get_logger().warn(
+                    f'torque saturated at t = {self.k * self.dt:.3f} s: {self.applied:+g} N m applied '
+                    f'(actuator_torque_limit); {self.actuator.saturated_steps} steps so far',
+                    throttle_duration_sec=1.0)
         self.plant.step(self.applied)
         self.k += 1
         self._measure()
@@ -244,7 +267,7 @@ class PlantNode(Node):
             self.finished = True
             if self._tick_timer is not None:
                 self._tick_timer.cancel()
-            if not self.diverged:
+            if not (self.diverged or self.stalled):
                 self.get_logger().info(f'run complete: {self.k} steps, t = {self.k * self.dt:.3f} s')
             self.diagnostics.publish()  # the final word, also on divergence
             self.done = True
@@ -294,6 +317,19 @@ class PlantNode(Node):
         self.publish_state()
 
     # -- report -----------------------------------------------------------------
+    def _warning(self) -> str:
+        """WARN of the diagnostics: the watchdog's safe torque, saturation since the last report."""
+        parts = []
+        if self.watchdog.tripped:
+            parts.append(f'no torque for {self.watchdog.timeout:g} s: '
+                         f'safe torque {self.watchdog.safe_torque:g} N m')
+        sat = self.actuator.saturated_steps if self.actuator else 0
+        if sat > self._saturated_reported:
+            parts.append(f'torque saturated at +-{self.actuator.torque_limit:g} N m in '
+                         f'{sat - self._saturated_reported} steps')
+        self._saturated_reported = sat
+        return '; '.join(parts)
+
     def _diagnostic_values(self) -> dict:
         return {'steps': self.k, 'late_steps': self.late_steps, 'torques': self.torque_count,
                 'torque_source': self.source, 'stray_torque_publishers': ','.join(sorted(self.strays)),
@@ -323,7 +359,7 @@ class PlantNode(Node):
             'unexpected_torques': self.unexpected_torques, 'resent_states': self.resent_states,
             'states_published': self.states_published + self.resent_states,
             'final_state': list(self.plant.state),
-            'diverged': self.diverged,
+            'diverged': self.diverged, 'stalled': self.stalled,
             'watchdog': {'timeout_s': self.watchdog.timeout, 'trips': self.watchdog.trips,
                          'steps': self.watchdog.tripped_steps},
             'saturated_steps': self.actuator.saturated_steps if self.actuator else 0,

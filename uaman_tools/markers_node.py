@@ -46,6 +46,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from uaman_sim.kinematics import chain, link_lengths, to_world
 from uaman_sim.model import MODELS
+from uaman_tools.messages import Diagnostics, Rejections
 from uaman_tools.params import SHARED, Param
 from uaman_tools.ros_common import JOINT_NAMES, QOS_REFERENCE, run_nodes, stamp_ns
 from uaman_tools.ros_params import ParameterSet
@@ -163,17 +164,10 @@ def _check(values: dict[str, Any]) -> None:
         raise ValueError('frame_id must not be empty')
 
 
-def _angles(msg: JointState, names: Sequence[str]) -> list[float] | None:
-    """The two joint angles of a well-formed message, else None."""
-    if len(msg.position) != 2 or (len(msg.name) and tuple(msg.name) != tuple(names)):
-        return None
-    q = [float(msg.position[0]), float(msg.position[1])]
-    return q if math.isfinite(q[0]) and math.isfinite(q[1]) else None
-
-
 class MarkersNode(Node):
-    """See the module docstring. ``counts``: states, references, published arrays,
-    rejected messages and arrays sent without a matching reference sample."""
+    """See the module docstring. ``counts``: states, references, published arrays and
+    arrays sent without a matching reference sample; ``rejected``: malformed messages
+    (the checks of every node, uaman_tools.messages), both on /diagnostics."""
 
     def __init__(self, **kwargs) -> None:
         super().__init__('markers', **kwargs)
@@ -189,10 +183,14 @@ class MarkersNode(Node):
         self.references: dict[int, list[float]] = {}  # stamp (ns) -> q_r, in arrival order
         self.fresh = False
         self.counts: Counter[str] = Counter()
+        self.dt_ns = int(round(p['dt'] * 1e9))
+        self.last_k = {'state': -1, 'reference': -1}
+        self.rejected = Rejections(self)
+        self.diagnostics = Diagnostics(self, values=lambda: dict(self.counts), rejections=self.rejected)
         self.pub = self.create_publisher(MarkerArray, 'markers', QOS_MARKERS)
         self.create_subscription(JointState, 'reference', self.on_reference, QOS_REFERENCE)
         # a display needs the latest state only: best effort, so that a stalled viewer
-        # never holds up the plant's reliable KEEP_ALL publisher
+        # never holds up the plant's reliable publisher (nor fills its history)
         self.create_subscription(JointState, 'state', self.on_state, QOS_DISPLAY)
         self.timer = self.create_timer(1.0 / p['display_rate'], self.on_timer,
                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -200,10 +198,17 @@ class MarkersNode(Node):
             f'{self.model} in frame {self.frame_id!r}, links {self.lengths[0]:g} m and '
             f"{self.lengths[1]:g} m, markers at {p['display_rate']:g} Hz")
 
+    def _take(self, stream: str, msg: JointState) -> list[float] | None:
+        """The joint angles of a well-formed message whose stamp does not go backwards."""
+        got = self.rejected.take(stream, msg, names=self.names, dt_ns=self.dt_ns, last=self.last_k[stream])
+        if got is None:
+            return None
+        self.last_k[stream] = got[0]
+        return got[1][:2]
+
     def on_reference(self, msg: JointState) -> None:
-        q = _angles(msg, self.names)
+        q = self._take('reference', msg)
         if q is None:
-            self.counts['rejected_references'] += 1
             return
         self.counts['references'] += 1
         self.references[stamp_ns(msg)] = q
@@ -211,13 +216,12 @@ class MarkersNode(Node):
             del self.references[next(iter(self.references))]
 
     def on_state(self, msg: JointState) -> None:
-        q = _angles(msg, self.names)
+        q = self._take('state', msg)
         if q is None:
-            self.counts['rejected_states'] += 1
             return
         self.counts['states'] += 1
         t = stamp_ns(msg)
-        u = float(msg.effort[self.actuated]) if len(msg.effort) == 2 else math.nan
+        u = float(msg.effort[self.actuated])
         self.latest = (t, q, u)
         self.fresh = True
         refs = self.references
@@ -247,7 +251,8 @@ class MarkersNode(Node):
         self.counts['published'] += 1
 
     def close(self) -> None:
-        counts = sorted(self.counts.items())
+        self.diagnostics.publish()
+        counts = sorted({**self.counts, **self.rejected.counts}.items())
         self.get_logger().info('; '.join(f'{k} {v}' for k, v in counts) or 'no messages')
 
 

@@ -86,17 +86,20 @@ class Rejections:
 class Diagnostics:
     """Publishes one DiagnosticStatus ``uaman/<node>`` with the node's counts, once a second.
 
-    ``values`` returns the key/value pairs to report; the level is WARN while
-    any rejection has been counted (or ``warn`` says so), ERROR when ``error``
-    returns a message, else OK.
+    ``values`` returns the key/value pairs to report; the level is ERROR when
+    ``error`` returns a message, else WARN while any rejection has been
+    counted or ``warn`` returns a message, else OK. Each is called once per
+    status.
     """
 
     def __init__(self, node: Node, *, values: Callable[[], dict], rejections: Rejections,
-                 error: Callable[[], str] | None = None, period: float = 1.0) -> None:
+                 error: Callable[[], str] | None = None, warn: Callable[[], str] | None = None,
+                 period: float = 1.0) -> None:
         self._node = node
         self._values = values
         self._rejections = rejections
         self._error = error
+        self._warn = warn
         self.pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.timer = node.create_timer(period, self.publish)
 
@@ -105,12 +108,14 @@ class Diagnostics:
         st.name = f'uaman/{self._node.get_name()}'
         st.hardware_id = 'uaman'
         err = self._error() if self._error is not None else ''
+        warn = self._warn() if self._warn is not None else ''
+        if self._rejections.total():
+            warn = '; '.join(w for w in (warn, f'{self._rejections.total()} messages rejected') if w)
         values = {**self._values(), **self._rejections.counts}
         if err:
             st.level, st.message = DiagnosticStatus.ERROR, err
-        elif self._rejections.total():
-            st.level = DiagnosticStatus.WARN
-            st.message = f'{self._rejections.total()} messages rejected'
+        elif warn:
+            st.level, st.message = DiagnosticStatus.WARN, warn
         else:
             st.level, st.message = DiagnosticStatus.OK, 'ok'
         st.values = [KeyValue(key=str(k), value=str(v)) for k, v in values.items()]

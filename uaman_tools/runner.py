@@ -267,9 +267,15 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
         steps = report.stats.get('steps', 0)
         expected = int(round(duration / cfg.plant['dt']))
         report.diverged = report.stats.get('diverged')
+        stalled = report.stats.get('stalled')
         if report.diverged:
             d = report.diverged
             report.messages.append(f"diverged at t = {d['t']:.3f} s ({d['reason']}); the run ended there")
+        elif stalled:
+            if 'plant' not in report.failed:
+                report.failed.append('plant')
+            report.messages.append(f"stalled at t = {stalled['t']:.3f} s ({stalled['reason']}); "
+                                   'the run ended there')
         elif steps != expected and not report.failed:
             report.failed.append('plant')
             report.messages.append(f'the plant took {steps} steps, expected {expected}')
