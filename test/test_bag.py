@@ -323,6 +323,7 @@ def test_a_lockstep_run_is_recorded_completely(rclpy, domain, tmp_path, storage)
     assert meta['ros_distro'] == ROS_DISTRO and meta['storage_identifier'] == storage
     config = json.loads(meta['custom_data']['uaman.config'])
     assert config['nodes']['controller']['law'] == 'paper' and config['uaman_version']
+    assert config['recorder']['storage'] == storage and config['recorder']['bag'] == str(bag)
     # every sample time, once (a resent state 0 repeats its stamp)
     rec = read_bag(bag)
     for topic, count in (('state', n + 1), ('reference', n + 1 + lookahead)):

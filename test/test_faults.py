@@ -297,6 +297,84 @@ def test_state_out_of_bounds_stops_the_run_as_diverged(ros):
     plant.destroy_node()
 
 
+def test_the_plant_saturates_and_reports_it(ros):
+    from std_msgs.msg import Float64
+    from uaman_tools.ros_common import QOS_STREAM
+    ctx, ex, plant = _plant(ros, 'mode:=lockstep', 'actuator_torque_limit:=0.25')
+    probe = rclpy.create_node('controller', context=ctx)
+    pub = probe.create_publisher(Float64, 'torque', QOS_STREAM)
+    states, diags = [], []
+    probe.create_subscription(JointState, 'state', states.append, QOS_STREAM)
+    probe.create_subscription(DiagnosticArray, '/diagnostics', diags.append, 10)
+    ex.add_node(probe)
+    for k, u in enumerate((0.1, 1.0, -3.0, 0.2)):
+        assert _spin(ex, lambda: len(states) > k)
+        pub.publish(Float64(data=u))
+    assert _spin(ex, lambda: len(states) == 5)
+    # effort of state k + 1: the torque applied over step k, on the actuated joint (q2)
+    assert [s.effort[1] for s in states[1:]] == [0.1, 0.25, -0.25, 0.2]
+    assert plant.actuator.saturated_steps == 2
+    assert _spin(ex, lambda: any(d.status[0].level == DiagnosticStatus.WARN for d in diags), 3.0)
+    warn = next(d.status[0] for d in diags if d.status[0].level == DiagnosticStatus.WARN)
+    assert 'torque saturated at +-0.25 N m in 2 steps' in warn.message
+    assert {v.key: v.value for v in warn.values}['saturated_steps'] == '2'
+    probe.destroy_node()
+    plant.destroy_node()
+
+
+def test_a_lockstep_run_without_torque_ends_as_stalled(ros):
+    from std_msgs.msg import Float64
+    from uaman_tools.ros_common import QOS_STREAM
+    ctx, ex, plant = _plant(ros, 'mode:=lockstep', 'stall_timeout:=3.0')
+    probe = rclpy.create_node('controller', context=ctx)
+    pub = probe.create_publisher(Float64, 'torque', QOS_STREAM)
+    states, diags = [], []
+    probe.create_subscription(JointState, 'state', states.append, QOS_STREAM)
+    probe.create_subscription(DiagnosticArray, '/diagnostics', diags.append, 10)
+    ex.add_node(probe)
+    assert _spin(ex, lambda: states)
+    pub.publish(Float64(data=0.0))
+    assert _spin(ex, lambda: plant.k == 1)
+    t0 = time.monotonic()  # from here on the controller is silent
+    assert _spin(ex, lambda: plant.done, 10.0)
+    waited = time.monotonic() - t0
+    assert plant.stalled is not None and plant.stalled['step'] == 1
+    assert 'stall_timeout' in plant.stalled['reason'] and waited >= 3.0
+    assert plant.resent_states == 1  # at 2 s
+    assert [s.header.stamp.nanosec for s in states[-2:]] == [1_000_000, 1_000_000]
+    assert _spin(ex, lambda: any(d.status[0].level == DiagnosticStatus.ERROR for d in diags), 3.0)
+    assert plant.stats()['stalled']['step'] == 1 and plant.k == 1
+    probe.destroy_node()
+    plant.destroy_node()
+
+
+def test_a_configured_torque_source_is_the_only_one_that_drives_the_arm(ros):
+    from std_msgs.msg import Float64
+    from uaman_sim.plant_node import QUARANTINE
+    from uaman_tools.ros_common import QOS_STREAM
+    ctx, ex, plant = _plant(ros, 'mode:=lockstep', 'torque_source:=pilot')
+    other = rclpy.create_node('controller', context=ctx)  # the usual name, not the configured one
+    other.create_subscription(JointState, 'state', lambda m: None, QOS_STREAM)
+    other_pub = other.create_publisher(Float64, 'torque', QOS_STREAM)
+    ex.add_node(other)
+    _spin(ex, lambda: plant.started, 1.5)
+    assert not plant.started  # it waits for the pilot
+    other.destroy_node()
+    pilot = rclpy.create_node('pilot', context=ctx)
+    pub = pilot.create_publisher(Float64, 'torque', QOS_STREAM)
+    states = []
+    pilot.create_subscription(JointState, 'state', states.append, QOS_STREAM)
+    ex.add_node(pilot)
+    assert _spin(ex, lambda: states)
+    _spin(ex, lambda: False, QUARANTINE + 0.2)  # the other node left only just now
+    pub.publish(Float64(data=0.1))
+    assert _spin(ex, lambda: plant.k == 1)
+    assert plant.source == 'pilot' and plant.stats()['torque_source'] == 'pilot'
+    del other_pub
+    pilot.destroy_node()
+    plant.destroy_node()
+
+
 def test_torque_from_a_stray_node_is_refused(ros):
     from std_msgs.msg import Float64
     from uaman_sim.plant_node import QUARANTINE
@@ -329,3 +407,39 @@ def test_torque_from_a_stray_node_is_refused(ros):
     assert _spin(ex, lambda: plant.k == 2, 3.0)  # the pinned controller drives it again
     probe.destroy_node()
     plant.destroy_node()
+
+
+def _start(module: str, params: Path, domain: int, *extra: str):
+    import os
+    import subprocess
+    import sys
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    return subprocess.run([sys.executable, '-m', module, '--ros-args', '--params-file', str(params), *extra],
+                          env=env, capture_output=True, text=True, timeout=60)
+
+
+@pytest.mark.parametrize('module', ['uaman_sim.plant_node', 'uaman_control.controller_node',
+                                    'uaman_tools.recorder_node'])
+def test_a_parameter_file_that_is_not_yaml_is_refused(tmp_path, domain, module):
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('plant:\n  ros__parameters:\n    dt: [0.001\n')
+    res = _start(module, bad, domain)
+    assert res.returncode == 2
+    assert f'the parameter file {bad} is not valid YAML' in res.stderr and 'line 3' in res.stderr
+    assert 'Traceback' not in res.stderr
+
+
+@pytest.mark.parametrize(('module', 'section', 'key', 'hint'), [
+    ('uaman_control.controller_node', 'controller', 'gama', "did you mean 'gamma'?"),
+    ('uaman_sim.plant_node', 'plant', 'torque_timout', "did you mean 'torque_timeout'?"),
+    ('uaman_tools.recorder_node', 'recorder', 'storag', "did you mean 'storage'?"),
+])
+def test_a_misspelt_key_in_a_nodes_section_is_refused(tmp_path, domain, module, section, key, hint):
+    f = tmp_path / 'typo.yaml'
+    # a /** key the node does not declare is fine: it is meant for other nodes
+    f.write_text(f'/**:\n  ros__parameters:\n    kind: acrobot_orbit\n'
+                 f'{section}:\n  ros__parameters:\n    {key}: 3.0\n')
+    res = _start(module, f, domain, '-p', f'recorder:bag:={tmp_path / "bag"}')
+    assert res.returncode == 2, res.stderr
+    assert f'{f}: section {section}: {section} has no parameter {key!r} ({hint})' in res.stderr
+    assert not (tmp_path / 'bag').exists()  # nothing written by a node refused at start

@@ -28,24 +28,25 @@ import json
 import sys
 import time
 from importlib.metadata import PackageNotFoundError, version
+from collections.abc import Sequence
 from pathlib import Path
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterDescriptor, ParameterEvent, ParameterType
+from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
-from rclpy.signals import SignalHandlerOptions
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 
 from uaman_tools.bag import CONFIG_TOPIC, STORAGES, TOPICS, BagWriter
-from uaman_tools.ros_common import make_executor, stop_signals
+from uaman_tools.ros_common import check_sections, init, make_executor, params_files, stop_signals
 
 __all__ = ['CONFIG_QOS', 'RecorderNode', 'main', 'subscription_qos', 'versions']
 
@@ -146,12 +147,13 @@ _PARAMS = (
 class RecorderNode(Node):
     """See the module docstring."""
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, *, param_files: Sequence[str] = (), **kwargs) -> None:
         super().__init__('recorder', **kwargs)
         p = {}
         for name, default, description in _PARAMS:
             p[name] = self.declare_parameter(
                 name, default, ParameterDescriptor(description=description, read_only=True)).value
+        check_sections(self, param_files)  # before the bag is created
         if p['storage'] not in STORAGES:
             raise ValueError(f"storage must be one of {list(STORAGES)}, got {p['storage']!r}")
         if p['flush_period'] < 0 or p['config_timeout'] < 0:
@@ -217,7 +219,8 @@ class RecorderNode(Node):
             'created': time.strftime('%Y-%m-%dT%H:%M:%S%z'), 'source': self.p['source'],
             'run': self.run_section, 'topics': self.names,
             'nodes': {f.name: f.values for f in self._fetch if f.values is not None},
-            'missing_nodes': missing}
+            'missing_nodes': missing,
+            'recorder': {k: self.p[k] for k in ('bag', 'storage', 'flush_period', 'config_timeout')}}
         msg = String(data=json.dumps(self.config, sort_keys=True))
         self._config_pub.publish(msg)
         self.writer.add_topic(CONFIG_TOPIC, 'std_msgs/msg/String', offered_qos=[_offered(CONFIG_QOS)])
@@ -250,13 +253,17 @@ class RecorderNode(Node):
 def main(args: list[str] | None = None) -> int:
     """Record until SIGINT or SIGTERM, drain, close the bag. Exit code 2 on a bad parameter."""
     # the nodes (run_nodes) wait at exit until the recorder acknowledged their samples
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    files = params_files(args)
+    error = init(args, files)
+    if error:
+        print(f'error: {error}', file=sys.stderr)
+        return 2
     stops = stop_signals()
     node = None
     try:
         try:
-            node = RecorderNode()
-        except (ValueError, RuntimeError) as exc:
+            node = RecorderNode(param_files=files)
+        except (ValueError, RuntimeError, ParameterException) as exc:
             print(f'error: {exc}', file=sys.stderr)
             return 2
         executor = make_executor()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import difflib
 import os
 import signal
 import sys
@@ -81,15 +82,22 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
     (``deliver``: a recorder behind by a stall) and ``node.close()`` is called
     on every node. Returns the exit code.
     """
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    files = params_files(args)
+    error = init(args, files)
+    if error:
+        print(f'error: {error}', file=sys.stderr)
+        return 2
     stops = stop_signals()
     nodes: list[Node] = []
     try:
         try:
-            nodes = [f() for f in factories]
+            for f in factories:
+                nodes.append(f())
+                check_sections(nodes[-1], files)
         except (ValueError, RuntimeError, ParameterException) as exc:
-            argv = list(sys.argv if args is None else args)
-            files = [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == '--params-file']
+            for n in nodes:  # refused at start: nothing to close or report
+                n.destroy_node()
+            nodes = []
             print(f'error: {exc}' + (f" (parameters from {', '.join(files)})" if files else ''),
                   file=sys.stderr)
             return 2
@@ -115,6 +123,66 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
         if rclpy.ok():
             rclpy.shutdown()
     return 0
+
+
+def params_files(args: list[str] | None) -> list[str]:
+    """The files given with --params-file in the ROS arguments (sys.argv without args)."""
+    argv = list(sys.argv if args is None else args)
+    return [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == '--params-file']
+
+
+def init(args: list[str] | None, files: Sequence[str]) -> str:
+    """rclpy.init, after reading every parameter file; the error ('' when none).
+
+    rcl's own message for a file it cannot parse names no key and comes as a
+    traceback: the files are read first with PyYAML, which names the line.
+    """
+    import yaml
+    for f in files:
+        try:
+            with open(f) as fh:
+                yaml.safe_load(fh)
+        except OSError as exc:
+            return f'cannot read the parameter file {f}: {exc.strerror}'
+        except yaml.YAMLError as exc:
+            return f'the parameter file {f} is not valid YAML: {exc}'.replace('\n', ' ')
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # rclpy's RCLError: arguments rcl refuses
+        return f'{exc}'.split(', at ')[0]
+    return ''
+
+
+def check_sections(node: Node, files: Sequence[str]) -> None:
+    """Refuse (ValueError) a key in a node's own section of a parameter file that it does not declare.
+
+    ROS 2 ignores such keys silently, so a typo (``gama``) would leave the
+    default in place. Wildcard sections (``/**``) may hold keys for other
+    nodes and are not checked.
+    """
+    import yaml
+    names = {node.get_name(), node.get_fully_qualified_name(), node.get_fully_qualified_name().lstrip('/')}
+    for f in files:
+        with open(f) as fh:
+            doc = yaml.safe_load(fh) or {}
+        for section, body in doc.items() if isinstance(doc, dict) else ():
+            if str(section) not in names or not isinstance(body, dict):
+                continue
+            for key in _flat(body.get('ros__parameters') or {}):
+                if not node.has_parameter(key):
+                    declared = [p for p in node._parameters if p != 'use_sim_time']
+                    close = difflib.get_close_matches(key, declared, n=1)
+                    raise ValueError(f'{f}: section {section}: {node.get_name()} has no parameter {key!r}'
+                                     + (f' (did you mean {close[0]!r}?)' if close else ''))
+
+
+def _flat(params: dict, prefix: str = '') -> list[str]:
+    """Parameter names of a ros__parameters mapping (nested mappings are dotted names)."""
+    out = []
+    for k, v in params.items():
+        name = f'{prefix}{k}'
+        out += _flat(v, name + '.') if isinstance(v, dict) else [name]
+    return out
 
 
 def stop_signals() -> list[int]:
