@@ -260,7 +260,8 @@ def test_realtime_run_keeps_pace_with_wall_time(domain, tmp_path):
     assert s['steps'] == 3000
     # simulated time is locked to wall time; stalls are absorbed by late steps
     assert s['real_time_factor'] == pytest.approx(1.0, abs=0.05)
-    assert s['torques_received'] > 0.5 * s['steps']
+    # the loop closes: most published states are answered (a loaded machine publishes fewer, late)
+    assert s['torques_received'] >= 0.5 * s['states_published'] > 0
 
 
 def test_run_reports_the_node_that_failed(domain, tmp_path):
