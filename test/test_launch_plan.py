@@ -58,3 +58,11 @@ def test_markers_on_the_config_and_refusals(tmp_path):
         launch_plan(config=CONFIG, only='plant,simulator', out=str(tmp_path / 'c'))
     with pytest.raises(ValueError, match='storage'):
         launch_plan(config=CONFIG, storage='csv', out=str(tmp_path / 'd'))
+
+
+@pytest.mark.parametrize('domain', [-1, 233, 1000])
+def test_run_refuses_a_domain_out_of_range(tmp_path, domain):
+    from uaman_tools.runner import run
+    with pytest.raises(ValueError, match='ROS_DOMAIN_ID in 0..232'):
+        run(load_config(CONFIG), out=tmp_path / 'run', domain=domain, log=lambda *a: None)
+    assert not (tmp_path / 'run').exists()  # refused before anything is written

@@ -196,6 +196,9 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
     controller and recorder to start here (record then only when it holds the
     plant or the recorder).
     """
+    if domain is not None and not 0 <= domain <= 232:
+        raise ValueError(f'domain must be a ROS_DOMAIN_ID in 0..232 (0..101 on Linux to be safe), '
+                         f'got {domain}')
     plan = prepare(cfg, out=out, mode=mode, duration=duration, composed=composed, record=record,
                    bag=bag, storage=storage, only=only, startup_timeout=startup_timeout)
     names, params, duration, bag = plan.names, plan.params, plan.duration, plan.bag
