@@ -232,6 +232,19 @@ def _plant(ros, *overrides):
     return ctx, ex, plant
 
 
+def _controller_probe(ctx, ex):
+    """A node named controller that publishes torque and collects state and /diagnostics."""
+    from std_msgs.msg import Float64
+    from uaman_tools.ros_common import QOS_STREAM
+    probe = rclpy.create_node('controller', context=ctx)
+    pub = probe.create_publisher(Float64, 'torque', QOS_STREAM)
+    states, diags = [], []
+    probe.create_subscription(JointState, 'state', states.append, QOS_STREAM)
+    probe.create_subscription(DiagnosticArray, '/diagnostics', diags.append, 10)
+    ex.add_node(probe)
+    return probe, pub, states, diags
+
+
 def _spin(ex, cond, timeout=10.0):
     t0 = time.monotonic()
     while not cond() and time.monotonic() - t0 < timeout:
@@ -271,14 +284,8 @@ def test_watchdog_applies_the_safe_torque_and_recovers(ros):
 
 def test_state_out_of_bounds_stops_the_run_as_diverged(ros):
     from std_msgs.msg import Float64
-    from uaman_tools.ros_common import QOS_STREAM
     ctx, ex, plant = _plant(ros, 'mode:=lockstep', 'velocity_bound:=0.2')
-    probe = rclpy.create_node('controller', context=ctx)
-    pub = probe.create_publisher(Float64, 'torque', QOS_STREAM)
-    states, diags = [], []
-    probe.create_subscription(JointState, 'state', states.append, QOS_STREAM)
-    probe.create_subscription(DiagnosticArray, '/diagnostics', diags.append, 10)
-    ex.add_node(probe)
+    probe, pub, states, diags = _controller_probe(ctx, ex)
     while not plant.done and len(states) < 100:
         n = len(states)
         if not _spin(ex, lambda: len(states) > n or plant.done, 5.0):
@@ -299,14 +306,8 @@ def test_state_out_of_bounds_stops_the_run_as_diverged(ros):
 
 def test_the_plant_saturates_and_reports_it(ros):
     from std_msgs.msg import Float64
-    from uaman_tools.ros_common import QOS_STREAM
     ctx, ex, plant = _plant(ros, 'mode:=lockstep', 'actuator_torque_limit:=0.25')
-    probe = rclpy.create_node('controller', context=ctx)
-    pub = probe.create_publisher(Float64, 'torque', QOS_STREAM)
-    states, diags = [], []
-    probe.create_subscription(JointState, 'state', states.append, QOS_STREAM)
-    probe.create_subscription(DiagnosticArray, '/diagnostics', diags.append, 10)
-    ex.add_node(probe)
+    probe, pub, states, diags = _controller_probe(ctx, ex)
     for k, u in enumerate((0.1, 1.0, -3.0, 0.2)):
         assert _spin(ex, lambda: len(states) > k)
         pub.publish(Float64(data=u))
@@ -324,14 +325,8 @@ def test_the_plant_saturates_and_reports_it(ros):
 
 def test_a_lockstep_run_without_torque_ends_as_stalled(ros):
     from std_msgs.msg import Float64
-    from uaman_tools.ros_common import QOS_STREAM
     ctx, ex, plant = _plant(ros, 'mode:=lockstep', 'stall_timeout:=3.0')
-    probe = rclpy.create_node('controller', context=ctx)
-    pub = probe.create_publisher(Float64, 'torque', QOS_STREAM)
-    states, diags = [], []
-    probe.create_subscription(JointState, 'state', states.append, QOS_STREAM)
-    probe.create_subscription(DiagnosticArray, '/diagnostics', diags.append, 10)
-    ex.add_node(probe)
+    probe, pub, states, diags = _controller_probe(ctx, ex)
     assert _spin(ex, lambda: states)
     pub.publish(Float64(data=0.0))
     assert _spin(ex, lambda: plant.k == 1)
