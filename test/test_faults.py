@@ -232,11 +232,11 @@ def _plant(ros, *overrides):
     return ctx, ex, plant
 
 
-def _controller_probe(ctx, ex):
-    """A node named controller that publishes torque and collects state and /diagnostics."""
+def _controller_probe(ctx, ex, name='controller'):
+    """A node (a controller by name) that publishes torque and collects state and /diagnostics."""
     from std_msgs.msg import Float64
     from uaman_tools.ros_common import QOS_STREAM
-    probe = rclpy.create_node('controller', context=ctx)
+    probe = rclpy.create_node(name, context=ctx)
     pub = probe.create_publisher(Float64, 'torque', QOS_STREAM)
     states, diags = [], []
     probe.create_subscription(JointState, 'state', states.append, QOS_STREAM)
@@ -355,11 +355,7 @@ def test_a_configured_torque_source_is_the_only_one_that_drives_the_arm(ros):
     _spin(ex, lambda: plant.started, 1.5)
     assert not plant.started  # it waits for the pilot
     other.destroy_node()
-    pilot = rclpy.create_node('pilot', context=ctx)
-    pub = pilot.create_publisher(Float64, 'torque', QOS_STREAM)
-    states = []
-    pilot.create_subscription(JointState, 'state', states.append, QOS_STREAM)
-    ex.add_node(pilot)
+    pilot, pub, states, _ = _controller_probe(ctx, ex, 'pilot')
     assert _spin(ex, lambda: states)
     _spin(ex, lambda: False, QUARANTINE + 0.2)  # the other node left only just now
     pub.publish(Float64(data=0.1))
@@ -375,11 +371,7 @@ def test_torque_from_a_stray_node_is_refused(ros):
     from uaman_sim.plant_node import QUARANTINE
     from uaman_tools.ros_common import QOS_STREAM
     ctx, ex, plant = _plant(ros, 'mode:=lockstep')
-    probe = rclpy.create_node('controller', context=ctx)
-    pub = probe.create_publisher(Float64, 'torque', QOS_STREAM)
-    states = []
-    probe.create_subscription(JointState, 'state', states.append, QOS_STREAM)
-    ex.add_node(probe)
+    probe, pub, states, _ = _controller_probe(ctx, ex)
     assert _spin(ex, lambda: states)
     pub.publish(Float64(data=0.1))
     assert _spin(ex, lambda: plant.k == 1)
