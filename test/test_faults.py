@@ -282,6 +282,24 @@ def test_watchdog_applies_the_safe_torque_and_recovers(ros):
     plant.destroy_node()
 
 
+def test_late_torques_are_counted_and_reported(ros):
+    from std_msgs.msg import Float64
+    ctx, ex, plant = _plant(ros, 'mode:=realtime', 'torque_timeout:=0.05',
+                            'position_bound:=0.0', 'velocity_bound:=0.0')
+    probe, pub, states, diags = _controller_probe(ctx, ex)
+    assert _spin(ex, lambda: states)
+    first = time.monotonic()
+    _spin(ex, lambda: time.monotonic() - first > 0.12)  # a slow loop: 120 ms from the first state
+    for _ in range(3):
+        pub.publish(Float64(data=0.0))
+    assert _spin(ex, lambda: plant.torque_count == 3, 3.0)
+    assert plant.late_torques >= 1 and max(plant.latencies) > 0.1
+    assert _spin(ex, lambda: any('after their state' in d.status[0].message for d in diags), 3.0)
+    assert plant.stats()['late_torques'] == plant.late_torques
+    probe.destroy_node()
+    plant.destroy_node()
+
+
 def test_state_out_of_bounds_stops_the_run_as_diverged(ros):
     from std_msgs.msg import Float64
     ctx, ex, plant = _plant(ros, 'mode:=lockstep', 'velocity_bound:=0.2')

@@ -79,6 +79,8 @@ class PlantNode(Node):
         self.done = False
         self.unexpected_torques = 0
         self.resent_states = 0
+        self.late_torques = 0  # real time: arrived more than torque_timeout after their state
+        self._late_reported = 0
         self.states_published = 0  # by publish_state; the resent ones are counted apart
         # statistics
         self.t_start = 0.0
@@ -287,7 +289,15 @@ class PlantNode(Node):
                 self.rejected('torque', 'unpinned', f'publishers {sorted(self.strays | {self.source})}')
                 return
         if self._sent:
-            self.latencies.append(now - self._sent.popleft())
+            latency = now - self._sent.popleft()
+            self.latencies.append(latency)
+            if not self.lockstep and 0.0 < self.watchdog.timeout < latency:
+                # applied all the same (it is the latest torque), but the loop is too slow
+                self.late_torques += 1
+                self.get_logger().warn(
+                    f'a torque arrived {latency * 1e3:.0f} ms after its state (torque_timeout '
+                    f'{self.watchdog.timeout * 1e3:.0f} ms); {self.late_torques} late so far',
+                    throttle_duration_sec=1.0)
         self.torque_count += 1
         self.last_torque_wall = now
         if not self.started or self.finished:
@@ -328,12 +338,17 @@ class PlantNode(Node):
             parts.append(f'torque saturated at +-{self.actuator.torque_limit:g} N m in '
                          f'{sat - self._saturated_reported} steps')
         self._saturated_reported = sat
+        if self.late_torques > self._late_reported:
+            parts.append(f'{self.late_torques - self._late_reported} torques arrived more than '
+                         f'{self.watchdog.timeout:g} s after their state')
+        self._late_reported = self.late_torques
         return '; '.join(parts)
 
     def _diagnostic_values(self) -> dict:
         return {'steps': self.k, 'late_steps': self.late_steps, 'torques': self.torque_count,
                 'torque_source': self.source, 'stray_torque_publishers': ','.join(sorted(self.strays)),
                 'watchdog_tripped': self.watchdog.tripped, 'watchdog_trips': self.watchdog.trips,
+                'late_torques': self.late_torques,
                 'saturated_steps': self.actuator.saturated_steps if self.actuator else 0}
 
     @property
@@ -357,6 +372,7 @@ class PlantNode(Node):
             'torques_received': self.torque_count,
             'rejected_torques': self.rejected_torques,
             'unexpected_torques': self.unexpected_torques, 'resent_states': self.resent_states,
+            'late_torques': self.late_torques,
             'states_published': self.states_published + self.resent_states,
             'final_state': list(self.plant.state),
             'diverged': self.diverged, 'stalled': self.stalled,
