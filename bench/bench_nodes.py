@@ -81,12 +81,13 @@ def _row(label: str, s: dict, cpu: dict, extra: str = '') -> None:
     cpu_s = ', '.join(f'{k} {v:.0f}' for k, v in cpu.items() if v is not None)
     got = s['torques_received'] / max(s['steps'], 1)
     print(f"{label:30} {s['step_rate_hz']:8.0f} {s['real_time_factor']:6.2f} {s['late_steps']:5d} "
-          f"{got:6.1%} {s['watchdog']['trips']:4d} {_p(age, 'p50') + '/' + _p(age, 'p99'):>13} "
+          f"{got:6.1%} {s['watchdog']['trips']:4d} {s.get('late_torques', 0):6d} "
+          f"{_p(age, 'p50') + '/' + _p(age, 'p99'):>13} "
           f"{_p(lat, 'p50') + '/' + _p(lat, 'p99') + '/' + _p(lat, 'max'):>18}{extra}  {cpu_s}", flush=True)
 
 
 def _header(extra: str = '') -> None:
-    print(f"{'run':30} {'rate Hz':>8} {'RTF':>6} {'late':>5} {'torque':>6} {'wdog':>4} "
+    print(f"{'run':30} {'rate Hz':>8} {'RTF':>6} {'late':>5} {'torque':>6} {'wdog':>4} {'late u':>6} "
           f"{'age p50/p99':>13} {'lat p50/p99/max ms':>18}{extra}  CPU %")
 
 
