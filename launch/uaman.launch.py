@@ -7,23 +7,26 @@ trajectory, controller, recorder: the others run on other hosts), record
 it), storage (mcap or sqlite3), out (the run directory: params.yaml, stats;
 default runs/<config>-<time>-launch) and markers (true: the markers node for
 RViz/Foxglove). The parameters are those `uaman run` writes
-(uaman_tools.launch_plan); the launch ends when the plant has run the
-config's duration. Like `uaman run`, set ROS_DOMAIN_ID and
+(uaman_tools.launch_plan); when the plant has run the config's duration
+(or any node exits) the others are stopped in uaman run's order, the
+recorder last, and the launch ends. Like `uaman run`, set ROS_DOMAIN_ID and
 ROS_AUTOMATIC_DISCOVERY_RANGE (LOCALHOST on one machine, SUBNET across hosts)
 in the shell to isolate the run.
 """
 
 import os
+import signal
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
 from launch.event_handlers import OnProcessExit
-from launch.events import Shutdown
+from launch.events import Shutdown, matches_action
+from launch.events.process import SignalProcess
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from uaman_tools.launch_plan import launch_plan
+from uaman_tools.launch_plan import launch_plan, stop_chain
 
 
 def _nodes(context):
@@ -34,15 +37,19 @@ def _nodes(context):
                              record=arg('record').lower() == 'true', bag=arg('bag'),
                              storage=arg('storage'), out=arg('out'),
                              markers=arg('markers').lower() == 'true')
-    actions = []
+    nodes = {}
     for spec in specs:
-        node = Node(package='uaman', executable=spec.executable, name=spec.name,
-                    parameters=list(spec.parameters), output='screen')
-        actions.append(node)
-        if spec.name == 'plant':
-            actions.append(RegisterEventHandler(OnProcessExit(
-                target_action=node,
-                on_exit=[EmitEvent(event=Shutdown(reason=f'the plant has finished; run files in {out}'))])))
+        # the recorder drains and closes the bag: give it uaman run's 30 s before SIGTERM
+        timeout = {'sigterm_timeout': '30'} if spec.name == 'recorder' else {}
+        nodes[spec.name] = Node(package='uaman', executable=spec.executable, name=spec.name,
+                                parameters=list(spec.parameters), output='screen', **timeout)
+    actions = list(nodes.values())
+    # as uaman run: once a node exits (the plant after its duration), the others stop in order
+    for name, following in stop_chain(list(nodes)):
+        then = (EmitEvent(event=SignalProcess(signal_number=signal.SIGINT,
+                                              process_matcher=matches_action(nodes[following])))
+                if following else EmitEvent(event=Shutdown(reason=f'the run has ended; files in {out}')))
+        actions.append(RegisterEventHandler(OnProcessExit(target_action=nodes[name], on_exit=[then])))
     return actions
 
 

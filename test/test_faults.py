@@ -300,6 +300,32 @@ def test_late_torques_are_counted_and_reported(ros):
     plant.destroy_node()
 
 
+def test_torques_resumed_after_an_outage_are_not_late(ros):
+    from std_msgs.msg import Float64
+    from uaman_tools.ros_common import QOS_STREAM
+    ctx, ex, plant = _plant(ros, 'mode:=realtime', 'torque_timeout:=0.05',
+                            'position_bound:=0.0', 'velocity_bound:=0.0')
+    probe = rclpy.create_node('controller', context=ctx)
+    pub = probe.create_publisher(Float64, 'torque', QOS_STREAM)
+    answering = [True]
+    # a controller that answers every state at once, then falls silent, then answers again
+    probe.create_subscription(JointState, 'state',
+                              lambda m: answering[0] and pub.publish(Float64(data=0.0)), QOS_STREAM)
+    ex.add_node(probe)
+    assert _spin(ex, lambda: plant.torque_count > 100)
+    answering[0] = False
+    assert _spin(ex, lambda: plant.watchdog.tripped, 2.0)
+    _spin(ex, lambda: False, 0.3)
+    answering[0] = True
+    n = plant.torque_count
+    assert _spin(ex, lambda: plant.torque_count > n + 100)
+    assert plant.watchdog.trips == 1 and not plant.watchdog.tripped
+    # the states sent during the outage stay unanswered: no torque after it counts as late
+    assert plant.late_torques == 0
+    probe.destroy_node()
+    plant.destroy_node()
+
+
 def test_state_out_of_bounds_stops_the_run_as_diverged(ros):
     from std_msgs.msg import Float64
     ctx, ex, plant = _plant(ros, 'mode:=lockstep', 'velocity_bound:=0.2')

@@ -5,7 +5,7 @@ import pytest
 import yaml
 
 from uaman_tools.config import load_config
-from uaman_tools.launch_plan import launch_plan
+from uaman_tools.launch_plan import launch_plan, stop_chain
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / 'config' / 'acrobot_tvlqr.yaml'
@@ -66,3 +66,14 @@ def test_run_refuses_a_domain_out_of_range(tmp_path, domain):
     with pytest.raises(ValueError, match='ROS_DOMAIN_ID in 0..232'):
         run(load_config(CONFIG), out=tmp_path / 'run', domain=domain, log=lambda *a: None)
     assert not (tmp_path / 'run').exists()  # refused before anything is written
+
+
+@pytest.mark.parametrize(('names', 'chain'), [
+    (['recorder', 'trajectory', 'controller', 'plant'],
+     [('plant', 'controller'), ('controller', 'trajectory'), ('trajectory', 'recorder'), ('recorder', None)]),
+    (['trajectory', 'controller', 'plant', 'markers'],
+     [('plant', 'controller'), ('controller', 'trajectory'), ('trajectory', 'markers'), ('markers', None)]),
+    (['controller'], [('controller', None)]),
+])
+def test_the_launch_stops_its_nodes_as_uaman_run_does(names, chain):
+    assert stop_chain(names) == chain

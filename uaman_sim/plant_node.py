@@ -91,7 +91,7 @@ class PlantNode(Node):
         self.ticks = array('d')
         self.torque_ages = array('d')
         self.latencies = array('d')
-        self._sent: deque[float] = deque()
+        self._sent: deque[float] = deque(maxlen=max(1, int(round(1.0 / self.dt))))  # publish times
         # safety
         self.watchdog = Watchdog(timeout=0.0 if self.lockstep else p['torque_timeout'],
                                  safe_torque=p['safe_torque'])
@@ -276,6 +276,13 @@ class PlantNode(Node):
 
     def on_torque(self, msg: Float64) -> None:
         now = time.monotonic()
+        # the state this torque answers (the i-th torque the i-th state), refused or not
+        if self.watchdog.tripped and self.torque_count and len(self._sent) > 1:
+            # torques stopped and resumed (a restarted controller): the states sent meanwhile stay
+            # unanswered, this torque answers the newest (from the start every state is answered)
+            while len(self._sent) > 1:
+                self._sent.popleft()
+        sent = self._sent.popleft() if self._sent else None
         u = msg.data
         if not math.isfinite(u):
             self.rejected('torque', 'non_finite', f'{u}; keeping {self.u}')
@@ -288,8 +295,8 @@ class PlantNode(Node):
             if not (self.source_ok and self.torque_sub.get_publisher_count() <= self.source_endpoints):
                 self.rejected('torque', 'unpinned', f'publishers {sorted(self.strays | {self.source})}')
                 return
-        if self._sent:
-            latency = now - self._sent.popleft()
+        if sent is not None:
+            latency = now - sent
             self.latencies.append(latency)
             if not self.lockstep and 0.0 < self.watchdog.timeout < latency:
                 # applied all the same (it is the latest torque), but the loop is too slow

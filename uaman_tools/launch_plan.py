@@ -8,13 +8,17 @@ to a launch_ros Node.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 from uaman_tools.config import load_config
 from uaman_tools.runner import prepare
 
-__all__ = ['NodeSpec', 'launch_plan']
+__all__ = ['STOP_ORDER', 'NodeSpec', 'launch_plan', 'stop_chain']
+
+STOP_ORDER = ('plant', 'controller', 'trajectory', 'markers', 'recorder')
+"""As ``uaman run`` stops its nodes: the recorder last, so the bag holds what the others sent."""
 
 
 @dataclass(frozen=True)
@@ -53,3 +57,14 @@ def launch_plan(*, config: str | Path, mode: str = 'lockstep', only: str = '', r
     if markers:
         specs.append(NodeSpec(executable='markers', name='markers', parameters=(str(config),)))
     return specs, run_dir
+
+
+def stop_chain(names: Sequence[str]) -> list[tuple[str, str | None]]:
+    """(node, next): when ``node`` exits, stop ``next`` with SIGINT (None: shut the launch down).
+
+    The nodes present, in STOP_ORDER: the plant finishing its duration stops
+    the controller, which stops the trajectory, ..., the recorder last; the
+    launch ends when the recorder has closed the bag.
+    """
+    order = [n for n in STOP_ORDER if n in names]
+    return [(n, order[i + 1] if i + 1 < len(order) else None) for i, n in enumerate(order)]
