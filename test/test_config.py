@@ -86,3 +86,13 @@ def test_overrides_are_validated():
     assert cfg.with_overrides('controller', eta=2.0).controller['eta'] == 2.0
     with pytest.raises(ValueError, match='eta'):
         cfg.with_overrides('controller', eta=-1.0)
+
+
+def test_a_markers_section_is_checked_not_kept():
+    from uaman_tools.config import ConfigError, resolve
+    cfg = resolve({'markers': {'ros__parameters': {'display_rate': 10.0, 'frame_id': 'map'}}}, 'm.yaml')
+    assert 'display_rate' not in cfg.plant and 'markers' not in cfg.as_dict()
+    with pytest.raises(ConfigError, match="m.yaml: markers: unknown parameter 'rate'"):
+        resolve({'markers': {'ros__parameters': {'rate': 10.0}}}, 'm.yaml')
+    with pytest.raises(ConfigError, match='m.yaml: markers: .*ghost_alpha'):
+        resolve({'markers': {'ros__parameters': {'ghost_alpha': 2.0}}}, 'm.yaml')

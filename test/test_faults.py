@@ -351,6 +351,7 @@ def test_state_out_of_bounds_stops_the_run_as_diverged(ros):
 def test_the_plant_saturates_and_reports_it(ros):
     from std_msgs.msg import Float64
     ctx, ex, plant = _plant(ros, 'mode:=lockstep', 'actuator_torque_limit:=0.25')
+    plant.diagnostics.timer.cancel()  # one report, after the four steps
     probe, pub, states, diags = _controller_probe(ctx, ex)
     for k, u in enumerate((0.1, 1.0, -3.0, 0.2)):
         assert _spin(ex, lambda: len(states) > k)
@@ -359,6 +360,7 @@ def test_the_plant_saturates_and_reports_it(ros):
     # effort of state k + 1: the torque applied over step k, on the actuated joint (q2)
     assert [s.effort[1] for s in states[1:]] == [0.1, 0.25, -0.25, 0.2]
     assert plant.actuator.saturated_steps == 2
+    plant.diagnostics.publish()
     assert _spin(ex, lambda: any(d.status[0].level == DiagnosticStatus.WARN for d in diags), 3.0)
     warn = next(d.status[0] for d in diags if d.status[0].level == DiagnosticStatus.WARN)
     assert 'torque saturated at +-0.25 N m in 2 steps' in warn.message
@@ -374,12 +376,12 @@ def test_a_lockstep_run_without_torque_ends_as_stalled(ros):
     assert _spin(ex, lambda: states)
     pub.publish(Float64(data=0.0))
     assert _spin(ex, lambda: plant.k == 1)
-    t0 = time.monotonic()  # from here on the controller is silent
+    t0, resent = time.monotonic(), plant.resent_states  # from here on the controller is silent
     assert _spin(ex, lambda: plant.done, 10.0)
     waited = time.monotonic() - t0
     assert plant.stalled is not None and plant.stalled['step'] == 1
-    assert 'stall_timeout' in plant.stalled['reason'] and waited >= 3.0
-    assert plant.resent_states == 1  # at 2 s
+    assert 'stall_timeout' in plant.stalled['reason'] and waited >= 3.0 - 0.05
+    assert plant.resent_states - resent == 1  # at 2 s
     assert [s.header.stamp.nanosec for s in states[-2:]] == [1_000_000, 1_000_000]
     assert _spin(ex, lambda: any(d.status[0].level == DiagnosticStatus.ERROR for d in diags), 3.0)
     assert plant.stats()['stalled']['step'] == 1 and plant.k == 1

@@ -38,6 +38,8 @@ def test_plot_traces_writes_the_figures(tmp_path):
     ({'law': 'tvlqr', 'eta': 1.0, 'beta': 2.0}, ['beta', 'law'], ' (law=tvlqr, beta=2.0)'),
     ({'law': 'paper', 'eta': 50.0}, ['eta'], ' (eta=50.0)'),
     ({'law': 'paper', 'eta': 50.0}, [], ''),
+    # keys every law takes stay: runs that differ in the controller's model error
+    ({'law': 'tvlqr', 'model_error': [0.05]}, ['model_error'], ' (model_error=[0.05])'),
 ])
 def test_labels_name_only_the_keys_the_law_takes(controller, differ, expected):
     assert _differing(controller, differ) == expected

@@ -128,11 +128,13 @@ def test_node_draws_the_latest_state_and_the_reference_of_its_stamp(ros, executo
     # malformed messages are counted and ignored
     state_pub.publish(joint_state(('qa', 'qb'), 400_000_000, q, (0.0, 0.0), (0.0, 0.0)))
     state_pub.publish(joint_state(names, 401_000_000, (math.nan, 0.0), (0.0, 0.0), (0.0, 0.0)))
-    state_pub.publish(joint_state(names, 300_000_000, q, (0.0, 0.0), (0.0, 0.0)))  # backwards
-    assert _spin_until(ex, lambda: node.rejected.total('state') == 3)
-    assert node.rejected.counts == {'rejected_state_unknown_names': 1, 'rejected_state_non_finite': 1,
-                                    'rejected_state_stamp_backwards': 1}
+    assert _spin_until(ex, lambda: node.rejected.total('state') == 2)
+    assert node.rejected.counts == {'rejected_state_unknown_names': 1, 'rejected_state_non_finite': 1}
     assert node.latest[0] == 330_000_000
+    # a display outlives runs: stamps that start again are the next run, not refused
+    state_pub.publish(joint_state(names, 0, q, (0.0, 0.0), (0.0, 0.0)))
+    assert _spin_until(ex, lambda: node.latest[0] == 0)
+    assert node.counts['state_restarts'] == 1 and node.rejected.total('state') == 2
     node.destroy_node()
     probe.destroy_node()
 

@@ -291,9 +291,11 @@ def _labels(recs: Sequence[Analysis]) -> list[str]:
 
 
 def _differing(controller: dict, differ: list[str]) -> str:
-    """' (law=tvlqr, beta=2.0)': the law first, then up to three differing keys that this law takes."""
+    """' (law=tvlqr, beta=2.0)': the law first, then up to three differing keys, leaving out
+    those of other laws (a paper run's beta means nothing)."""
     law = controller.get('law')
-    own = [k for k in differ if k != 'law' and k in LAW_KEYS.get(law, ())][:3]
+    others = {k for name, keys in LAW_KEYS.items() if name != law for k in keys} - set(LAW_KEYS.get(law, ()))
+    own = [k for k in differ if k != 'law' and k not in others][:3]
     items = (['law=' + str(law)] if 'law' in differ else []) + [f'{k}={controller.get(k)}' for k in own]
     return ' (' + ', '.join(items) + ')' if items else ''
 

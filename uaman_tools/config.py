@@ -20,7 +20,7 @@ from uaman_control.law import Law
 from uaman_sim.imperfections import Actuator, Sensor
 from uaman_sim.model import DEFAULTS, Model, make_model
 from uaman_sim.plant import Plant
-from uaman_tools.params import NODES, ParamError, check_combinations, check_value
+from uaman_tools.params import MARKERS, NODES, SHARED, ParamError, check_combinations, check_value
 from uaman_traj.build import make_reference
 from uaman_traj.transfer import reference_cache_dir
 from uaman_traj.reference import Reference
@@ -29,7 +29,7 @@ __all__ = ['GAIN_LAWS', 'GAIN_REFERENCE_KEYS',
            'Config', 'ConfigError', 'actuator_from', 'gain_reference_from',
            'law_from', 'load_config', 'model_from', 'plant_from', 'reference_from', 'sensor_from']
 
-SECTIONS = ('/**', 'plant', 'trajectory', 'controller', 'run')
+SECTIONS = ('/**', 'plant', 'trajectory', 'controller', 'run', 'markers')
 GAIN_LAWS = ('tvlqr', 'tvlqr_smc')
 """Laws whose gains are computed along the whole reference before the run."""
 _SHARED_REFERENCE = ('model', 'model_parameters', 'allow_unphysical', 'dt', 'kind', 'q1_0', 'phi',
@@ -174,6 +174,15 @@ def resolve(raw: dict[str, Any], source: str = '<dict>') -> Config:
             raise ConfigError(f'{source}: section {name!r} must hold exactly one mapping '
                               '"ros__parameters"')
         sections[name] = body['ros__parameters']
+    # the markers node reads its section itself (ros2 launch ... markers:=true): checked, not kept
+    display = {p.name: p for p in SHARED + MARKERS}
+    for key, value in sections.pop('markers', {}).items():
+        if key not in display:
+            raise ConfigError(f'{source}: markers: unknown parameter {key!r}; known: {sorted(display)}')
+        try:
+            check_value(display[key], value)
+        except ParamError as exc:
+            raise ConfigError(f'{source}: markers: {exc}') from None
     # /** reaches every node that declares the key, as in ROS
     shared = sections.get('/**', {})
     declared = {p.name for node in ('plant', 'trajectory', 'controller') for p in NODES[node]}

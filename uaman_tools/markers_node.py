@@ -47,7 +47,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from uaman_sim.kinematics import chain, link_lengths, to_world
 from uaman_sim.model import MODELS
 from uaman_tools.messages import Diagnostics, Rejections
-from uaman_tools.params import SHARED, Param
+from uaman_tools.params import MARKERS, SHARED
 from uaman_tools.ros_common import JOINT_NAMES, QOS_REFERENCE, run_nodes, stamp_ns
 from uaman_tools.ros_params import ParameterSet
 
@@ -56,17 +56,6 @@ QOS_DISPLAY = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 
 __all__ = ['MARKERS', 'MARKER_IDS', 'QOS_MARKERS', 'MarkersNode', 'arm_markers', 'main']
 
-MARKERS = (
-    Param('display_rate', 30.0, 'markers published per second at most, on the wall clock (Hz)',
-          range=(0.1, 1000.0), read_only=True),
-    Param('frame_id', 'world', 'frame of the markers: base joint at the origin, the Acrobot in its '
-          'x-z plane (z up), the planar arm in its x-y plane', read_only=True),
-    Param('link_lengths', [], 'drawn link lengths (l1, l2) (m); empty: 1 m each (lumped model '
-          'parameters hold no lengths)', range=(1e-3, 1e3), read_only=True),
-    Param('ghost_alpha', 0.35, 'opacity of the reference ghost (0 transparent, 1 opaque)',
-          range=(0.0, 1.0), read_only=True),
-)
-"""The markers node's own parameters (beyond the shared keys of /**)."""
 
 TABLE = SHARED + MARKERS
 
@@ -199,11 +188,19 @@ class MarkersNode(Node):
             f"{self.lengths[1]:g} m, markers at {p['display_rate']:g} Hz")
 
     def _take(self, stream: str, msg: JointState) -> list[float] | None:
-        """The joint angles of a well-formed message whose stamp does not go backwards."""
-        got = self.rejected.take(stream, msg, names=self.names, dt_ns=self.dt_ns, last=self.last_k[stream])
+        """The joint angles of a well-formed message. A display outlives runs: a stamp that
+        goes backwards starts a new run (logged), it is not refused."""
+        got = self.rejected.take(stream, msg, names=self.names, dt_ns=self.dt_ns, last=-1)
         if got is None:
             return None
-        self.last_k[stream] = got[0]
+        k = got[0]
+        if k < self.last_k[stream]:
+            self.counts[f'{stream}_restarts'] += 1
+            self.get_logger().info(f'{stream} stamps went back from step {self.last_k[stream]} to {k}: '
+                                   'a new run')
+            if stream == 'reference':
+                self.references.clear()
+        self.last_k[stream] = k
         return got[1][:2]
 
     def on_reference(self, msg: JointState) -> None:

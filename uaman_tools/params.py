@@ -219,6 +219,18 @@ RUN = (
           '(rad)', range=(0.01, 1.0e6)),
 )
 
+MARKERS = (
+    Param('display_rate', 30.0, 'markers published per second at most, on the wall clock (Hz)',
+          range=(0.1, 1000.0), read_only=True),
+    Param('frame_id', 'world', 'frame of the markers: base joint at the origin, the Acrobot in its '
+          'x-z plane (z up), the planar arm in its x-y plane', read_only=True),
+    Param('link_lengths', [], 'drawn link lengths (l1, l2) (m); empty: 1 m each (lumped model '
+          'parameters hold no lengths)', range=(1e-3, 1e3), read_only=True),
+    Param('ghost_alpha', 0.35, 'opacity of the reference ghost (0 transparent, 1 opaque)',
+          range=(0.0, 1.0), read_only=True),
+)
+"""The markers node's own parameters (beyond the shared keys of /**)."""
+
 NODES: dict[str, tuple[Param, ...]] = {
     'plant': SHARED + PLANT + IMPERFECTIONS + PLANT_NODE,
     'trajectory': SHARED + TRAJECTORY + TRAJECTORY_NODE,

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import scipy
 from scipy.integrate import solve_ivp
 from scipy.optimize import root
 
@@ -179,8 +180,9 @@ def plan_transfer(model: Planar, *, start: tuple[float, float], goal: tuple[floa
 
 def _key(model: Planar, base: Transfer, *, guess: tuple[float, float], tol: float) -> str:
     """Hash of everything a plan depends on (floats exactly, as hex)."""
-    inputs = [_METHOD, model.a2, model.a3, *base.start, *base.goal, base.t0, base.tf,
-              base.t_m, *guess, tol]
+    # the library versions too: where several alphas solve a transfer, another scipy may pick another
+    inputs = [_METHOD, scipy.__version__, np.__version__, model.a2, model.a3, *base.start, *base.goal,
+              base.t0, base.tf, base.t_m, *guess, tol]
     text = ','.join(float(v).hex() if not isinstance(v, str) else v for v in inputs)
     return hashlib.sha256(text.encode()).hexdigest()[:32]
 
