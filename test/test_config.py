@@ -96,3 +96,21 @@ def test_a_markers_section_is_checked_not_kept():
         resolve({'markers': {'ros__parameters': {'rate': 10.0}}}, 'm.yaml')
     with pytest.raises(ConfigError, match='m.yaml: markers: .*ghost_alpha'):
         resolve({'markers': {'ros__parameters': {'ghost_alpha': 2.0}}}, 'm.yaml')
+
+
+def test_overrides_are_validated_as_the_file_is(tmp_path):
+    from uaman_tools.config import ConfigError, load_config
+    f = CONFIG / 'acrobot.yaml'
+    cfg = load_config(f, ['controller.eta=2.5', 'run.divergence_bound=10.0', '/**.dt=0.0005'])
+    assert cfg.controller['eta'] == 2.5 and cfg.run['divergence_bound'] == 10.0
+    assert cfg.plant['dt'] == cfg.controller['dt'] == 0.0005
+    assert load_config(f).controller['eta'] != 2.5
+    with pytest.raises(ConfigError, match="controller: unknown parameter 'gama'"):
+        load_config(f, ['controller.gama=2.0'])
+    with pytest.raises(ConfigError, match='eta'):
+        load_config(f, ['controller.eta=-1.0'])
+    with pytest.raises(ConfigError, match='expected SECTION.KEY=VALUE'):
+        load_config(f, ['eta=2.0'])
+    # a gain law's reference keys must still agree with the trajectory's
+    with pytest.raises(ConfigError, match='q1_0'):
+        load_config(CONFIG / 'acrobot_tvlqr.yaml', ['trajectory.q1_0=0.2'])

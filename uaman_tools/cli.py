@@ -40,7 +40,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from uaman_tools.metrics import metrics
     from uaman_tools.simulate import simulate
 
-    cfg = load_config(args.config)
+    cfg = load_config(args.config, args.set)
     if args.integrator:
         cfg = cfg.with_overrides('plant', integrator=args.integrator)
     duration = args.duration if args.duration is not None else cfg.run['duration']
@@ -100,7 +100,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from uaman_tools.config import load_config
     from uaman_tools.runner import run
 
-    cfg = load_config(args.config)
+    cfg = load_config(args.config, args.set)
     stamp = time.strftime('%Y%m%d-%H%M%S')
     out = Path(args.out) if args.out else Path('runs') / f'{Path(args.config).stem}-{stamp}'
     bag = None if args.no_bag else (Path(args.bag) if args.bag else out / 'bag')
@@ -163,6 +163,12 @@ def cmd_repair(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_set(p: argparse.ArgumentParser) -> None:
+    p.add_argument('--set', action='append', default=[], metavar='SECTION.KEY=VALUE',
+                   help="change one of the config's parameters, validated as the file is "
+                   '(repeatable), e.g. --set controller.law=tvlqr --set run.divergence_bound=10.0')
+
+
 def build_parser() -> argparse.ArgumentParser:
     from uaman_tools.animate import add_arguments as add_animate_arguments
     from uaman_tools.animate import add_simulate_arguments
@@ -175,6 +181,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--out', required=True, help='directory for metrics.json and figures')
     p.add_argument('--duration', type=float, help='override the run duration (s)')
     p.add_argument('--integrator', choices=('euler', 'rk4'), help="override the plant's integrator")
+    _add_set(p)
     add_simulate_arguments(p)
     p.set_defaults(func=cmd_simulate)
 
@@ -200,6 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
                    'without the plant: until Ctrl-C or SIGTERM)')
     p.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap',
                    help='storage of the bag (default mcap, as ROS 2 Jazzy)')
+    _add_set(p)
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser('analyze', help='metrics, loop timing and figures of recorded runs (bags)')

@@ -9,6 +9,7 @@ controller), an optional ``/**`` section for the keys every node shares
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -228,8 +229,13 @@ def resolve(raw: dict[str, Any], source: str = '<dict>') -> Config:
     return cfg
 
 
-def load_config(path: str | Path) -> Config:
-    """Read and validate a config file; errors name the file and the key."""
+def load_config(path: str | Path, overrides: Sequence[str] = ()) -> Config:
+    """Read and validate a config file; errors name the file and the key.
+
+    ``overrides``: ``SECTION.KEY=VALUE`` items (VALUE in YAML, e.g.
+    ``controller.eta=2.0``, ``/**.dt=0.0005``) set before the validation, so
+    they are checked as the file is.
+    """
     path = Path(path)
     try:
         text = path.read_text()
@@ -239,4 +245,17 @@ def load_config(path: str | Path) -> Config:
         raw = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise ConfigError(f'{path}: not valid YAML: {exc}') from None
-    return resolve(raw or {}, str(path))
+    raw = raw or {}
+    for item in overrides:
+        name, sep, value = item.partition('=')
+        section, dot, key = name.rpartition('.')
+        if not (sep and dot and section and key):
+            raise ConfigError(f'--set {item!r}: expected SECTION.KEY=VALUE, e.g. controller.eta=2.0')
+        try:
+            parsed = yaml.safe_load(value)
+        except yaml.YAMLError as exc:
+            raise ConfigError(f'--set {item!r}: the value is not YAML: {exc}') from None
+        if not isinstance(raw, dict):
+            break  # resolve names the problem
+        raw.setdefault(section, {'ros__parameters': {}}).setdefault('ros__parameters', {})[key] = parsed
+    return resolve(raw, str(path) + ''.join(f' --set {o}' for o in overrides))
