@@ -476,3 +476,15 @@ def test_a_misspelt_key_in_a_nodes_section_is_refused(tmp_path, domain, module, 
     assert res.returncode == 2, res.stderr
     assert f'{f}: section {section}: {section} has no parameter {key!r} ({hint})' in res.stderr
     assert not (tmp_path / 'bag').exists()  # nothing written by a node refused at start
+
+
+def test_throttle_lets_one_log_through_per_period_and_key(monkeypatch):
+    from uaman_tools import messages
+    now = [100.0]
+    monkeypatch.setattr(messages.time, 'monotonic', lambda: now[0])
+    log = messages.Throttle(period=1.0)
+    assert log.due('late') and not log.due('late') and log.due('saturated')
+    now[0] += 0.999
+    assert not log.due('late')
+    now[0] += 0.002
+    assert log.due('late') and not log.due('late')

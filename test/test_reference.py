@@ -7,7 +7,7 @@ from scipy.integrate import solve_ivp
 
 from uaman_traj import TABLE1, Transfer, acrobot_orbit, plan_transfer, transfer_sequence, u_bar
 from uaman_traj import transfer as transfer_module
-from uaman_traj.transfer import reference_cache_dir
+from uaman_traj.cache import reference_cache_dir
 
 
 def _derivatives_consistent(ref, tol):

@@ -24,7 +24,7 @@ from std_msgs.msg import Float64
 
 from uaman_control import LAW_KEYS
 from uaman_tools.config import GAIN_LAWS, GAIN_REFERENCE_KEYS, gain_reference_from, law_from
-from uaman_tools.messages import Diagnostics, Rejections
+from uaman_tools.messages import Diagnostics, Rejections, Throttle
 from uaman_tools.params import check_combinations
 from uaman_tools.params import NODES
 from uaman_tools.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, run_nodes
@@ -56,6 +56,7 @@ class ControllerNode(Node):
         self.counts = {'torques': 0, 'repeated_states': 0, 'repeated_references': 0,
                        'waited_for_reference': 0, 'reference_mismatches': 0, 'non_finite_torques': 0}
         self.rejected = Rejections(self)
+        self._log = Throttle()
         self.diagnostics = Diagnostics(self, values=lambda: {'law': self.params.values['law'],
                                                              **self.counts},
                                        rejections=self.rejected)
@@ -108,10 +109,10 @@ class ControllerNode(Node):
             mine = own.sample(k)
             if max(abs(a - b) for a, b in zip(row[:4], mine[:4])) > REFERENCE_TOLERANCE:
                 self.counts['reference_mismatches'] += 1
-                self.get_logger().warn(
-                    f'the streamed reference differs from the one the gains were computed along '
-                    f'(sample {k}): check that trajectory and controller share the reference keys',
-                    throttle_duration_sec=1.0)
+                if self._log.due('mismatch'):
+                    self.get_logger().warn(
+                        f'the streamed reference differs from the one the gains were computed along '
+                        f'(sample {k}): check that trajectory and controller share the reference keys')
         self.refs[k] = row
         if self._state_sub is None:
             self._state_sub = self.create_subscription(JointState, 'state', self.on_state, QOS_STREAM)
@@ -149,8 +150,8 @@ class ControllerNode(Node):
             # never answer this state again with the torque of an earlier one
             self.counts['non_finite_torques'] += 1
             self._last_out = None
-            self.get_logger().error(f'the law gave a non-finite torque at step {k}; not sent',
-                                    throttle_duration_sec=1.0)
+            if self._log.due('non_finite'):
+                self.get_logger().error(f'the law gave a non-finite torque at step {k}; not sent')
             return
         self._last_out = (u, float(self.law.switch_torque))
         self._publish(*self._last_out)

@@ -46,6 +46,7 @@ import scipy.linalg
 
 from uaman_control.law import clip
 from uaman_sim.model import Model
+from uaman_traj.cache import write_atomically
 from uaman_traj.reference import Reference, feedforward
 
 __all__ = ['DISCRETISATIONS', 'TVLQR', 'TVLQRSMC', 'discretise', 'linearise',
@@ -229,10 +230,7 @@ def tracking_gains(model: Model, reference: Reference, *, q_weights: Sequence[fl
     out = {'u_ff': u_ff, 'K': gains}
     _MEMORY[key] = out
     if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f'.{os.getpid()}.tmp.npz')
-        np.savez(tmp, **out)
-        os.replace(tmp, path)
+        write_atomically(path, lambda tmp: np.savez(tmp, **out))
     return out
 
 

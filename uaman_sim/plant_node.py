@@ -33,7 +33,7 @@ from std_msgs.msg import Float64
 
 from uaman_sim.safety import StateBounds, Watchdog
 from uaman_tools.config import actuator_from, plant_from, sensor_from
-from uaman_tools.messages import Diagnostics, Rejections
+from uaman_tools.messages import Diagnostics, Rejections, Throttle
 from uaman_tools.params import NODES
 from uaman_tools.ros_common import JOINT_NAMES, QOS_CLOCK, QOS_STREAM, joint_state, run_nodes
 from uaman_tools.ros_params import ParameterSet
@@ -80,7 +80,8 @@ class PlantNode(Node):
         self.unexpected_torques = 0
         self.resent_states = 0
         self.late_torques = 0  # real time: arrived more than torque_timeout after their state
-        self._late_reported = 0
+        self._reported = {'saturated': 0, 'late': 0}  # counts in the last WARN of the diagnostics
+        self._log = Throttle()
         self.states_published = 0  # by publish_state; the resent ones are counted apart
         # statistics
         self.t_start = 0.0
@@ -108,7 +109,6 @@ class PlantNode(Node):
         self.diagnostics = Diagnostics(self, values=self._diagnostic_values, rejections=self.rejected,
                                        error=lambda: (self.diverged or self.stalled or {}).get('reason', ''),
                                        warn=self._warning)
-        self._saturated_reported = 0
 
         self.state_pub = self.create_publisher(JointState, 'state', QOS_STREAM)
         self.clock_pub = self.create_publisher(Clock, '/clock', QOS_CLOCK) if self.lockstep else None
@@ -248,11 +248,10 @@ class PlantNode(Node):
         else:
             before = self.actuator.saturated_steps
             self.applied = self.actuator.apply(u)
-            if self.actuator.saturated_steps > before:
+            if self.actuator.saturated_steps > before and self._log.due('saturated'):
                 self.get_logger().warn(
                     f'torque saturated at t = {self.k * self.dt:.3f} s: {self.applied:+g} N m applied '
-                    f'(actuator_torque_limit); {self.actuator.saturated_steps} steps so far',
-                    throttle_duration_sec=1.0)
+                    f'(actuator_torque_limit); {self.actuator.saturated_steps} steps so far')
         self.plant.step(self.applied)
         self.k += 1
         self._measure()
@@ -277,12 +276,13 @@ class PlantNode(Node):
     def on_torque(self, msg: Float64) -> None:
         now = time.monotonic()
         # the state this torque answers (the i-th torque the i-th state), refused or not
-        if self.watchdog.tripped and self.torque_count and len(self._sent) > 1:
+        if self.watchdog.tripped and self.torque_count and self._sent:
             # torques stopped and resumed (a restarted controller): the states sent meanwhile stay
             # unanswered, this torque answers the newest (from the start every state is answered)
-            while len(self._sent) > 1:
-                self._sent.popleft()
-        sent = self._sent.popleft() if self._sent else None
+            sent = self._sent[-1]
+            self._sent.clear()
+        else:
+            sent = self._sent.popleft() if self._sent else None
         u = msg.data
         if not math.isfinite(u):
             self.rejected('torque', 'non_finite', f'{u}; keeping {self.u}')
@@ -301,10 +301,10 @@ class PlantNode(Node):
             if not self.lockstep and 0.0 < self.watchdog.timeout < latency:
                 # applied all the same (it is the latest torque), but the loop is too slow
                 self.late_torques += 1
-                self.get_logger().warn(
-                    f'a torque arrived {latency * 1e3:.0f} ms after its state (torque_timeout '
-                    f'{self.watchdog.timeout * 1e3:.0f} ms); {self.late_torques} late so far',
-                    throttle_duration_sec=1.0)
+                if self._log.due('late'):
+                    self.get_logger().warn(
+                        f'a torque arrived {latency * 1e3:.0f} ms after its state (torque_timeout '
+                        f'{self.watchdog.timeout * 1e3:.0f} ms); {self.late_torques} late so far')
         self.torque_count += 1
         self.last_torque_wall = now
         if not self.started or self.finished:
@@ -340,15 +340,15 @@ class PlantNode(Node):
         if self.watchdog.tripped:
             parts.append(f'no torque for {self.watchdog.timeout:g} s: '
                          f'safe torque {self.watchdog.safe_torque:g} N m')
-        sat = self.actuator.saturated_steps if self.actuator else 0
-        if sat > self._saturated_reported:
-            parts.append(f'torque saturated at +-{self.actuator.torque_limit:g} N m in '
-                         f'{sat - self._saturated_reported} steps')
-        self._saturated_reported = sat
-        if self.late_torques > self._late_reported:
-            parts.append(f'{self.late_torques - self._late_reported} torques arrived more than '
-                         f'{self.watchdog.timeout:g} s after their state')
-        self._late_reported = self.late_torques
+        now = {'saturated': self.actuator.saturated_steps if self.actuator else 0, 'late': self.late_torques}
+        new = {k: now[k] - self._reported[k] for k in now}
+        self._reported = now
+        if new['saturated']:
+            parts.append(f"torque saturated at +-{self.actuator.torque_limit:g} N m "
+                         f"in {new['saturated']} steps")
+        if new['late']:
+            parts.append(f"{new['late']} torques arrived more than {self.watchdog.timeout:g} s "
+                         'after their state')
         return '; '.join(parts)
 
     def _diagnostic_values(self) -> dict:

@@ -23,7 +23,7 @@ from uaman_sim.model import DEFAULTS, Model, make_model
 from uaman_sim.plant import Plant
 from uaman_tools.params import MARKERS, NODES, SHARED, ParamError, check_combinations, check_value
 from uaman_traj.build import make_reference
-from uaman_traj.transfer import reference_cache_dir
+from uaman_traj.cache import reference_cache_dir
 from uaman_traj.reference import Reference
 
 __all__ = ['GAIN_LAWS', 'GAIN_REFERENCE_KEYS',
@@ -246,6 +246,8 @@ def load_config(path: str | Path, overrides: Sequence[str] = ()) -> Config:
     except yaml.YAMLError as exc:
         raise ConfigError(f'{path}: not valid YAML: {exc}') from None
     raw = raw or {}
+    if overrides and not isinstance(raw, dict):
+        return resolve(raw, str(path))  # which names the problem
     for item in overrides:
         name, sep, value = item.partition('=')
         section, dot, key = name.rpartition('.')
@@ -255,7 +257,5 @@ def load_config(path: str | Path, overrides: Sequence[str] = ()) -> Config:
             parsed = yaml.safe_load(value)
         except yaml.YAMLError as exc:
             raise ConfigError(f'--set {item!r}: the value is not YAML: {exc}') from None
-        if not isinstance(raw, dict):
-            break  # resolve names the problem
         raw.setdefault(section, {'ros__parameters': {}}).setdefault('ros__parameters', {})[key] = parsed
     return resolve(raw, str(path) + ''.join(f' --set {o}' for o in overrides))

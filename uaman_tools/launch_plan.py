@@ -13,11 +13,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from uaman_tools.config import load_config
-from uaman_tools.runner import prepare
+from uaman_tools import runner
 
 __all__ = ['STOP_ORDER', 'NodeSpec', 'launch_plan', 'stop_chain']
 
-STOP_ORDER = ('plant', 'controller', 'trajectory', 'markers', 'recorder')
+STOP_ORDER = runner.STOP_ORDER + ('markers', 'recorder')
 """As ``uaman run`` stops its nodes: the recorder last, so the bag holds what the others sent."""
 
 
@@ -51,8 +51,8 @@ def launch_plan(*, config: str | Path, mode: str = 'lockstep', only: str = '', r
     cfg = load_config(config)
     stamp = time.strftime('%Y%m%d-%H%M%S')
     run_dir = Path(out) if out else Path('runs') / f'{Path(config).stem}-{stamp}-launch'
-    plan = prepare(cfg, out=run_dir, mode=mode, record=record, bag=Path(bag) if bag else None,
-                   storage=storage, only=_only(only))
+    plan = runner.prepare(cfg, out=run_dir, mode=mode, record=record, bag=Path(bag) if bag else None,
+                          storage=storage, only=_only(only))
     specs = [NodeSpec(executable=n, name=n, parameters=(str(plan.params),)) for n in plan.names]
     if markers:
         specs.append(NodeSpec(executable='markers', name='markers', parameters=(str(config),)))

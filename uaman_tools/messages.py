@@ -11,6 +11,7 @@ out as diagnostic_msgs/DiagnosticArray on /diagnostics once a second.
 from __future__ import annotations
 
 import math
+import time
 from collections import Counter
 from collections.abc import Callable, Sequence
 
@@ -20,7 +21,7 @@ from sensor_msgs.msg import JointState
 
 from uaman_tools.ros_common import stamp_ns
 
-__all__ = ['DIAGNOSTICS_TOPIC', 'REASONS', 'Diagnostics', 'Rejections', 'joint_state_row']
+__all__ = ['DIAGNOSTICS_TOPIC', 'REASONS', 'Diagnostics', 'Rejections', 'Throttle', 'joint_state_row']
 
 REASONS = ('wrong_size', 'unknown_names', 'non_finite', 'stamp_backwards', 'stamp_jump')
 """Why a message is rejected (keys of the counts)."""
@@ -45,19 +46,38 @@ def joint_state_row(msg: JointState, names: Sequence[str], n_effort: int
     return row, ''
 
 
+class Throttle:
+    """``due(key)``: log now? At most once per ``period`` s per key, decided before the
+    message is built. rclpy's own ``throttle_duration_sec`` costs about 0.2 ms a call here,
+    a fifth of a 1 kHz step, on every call it suppresses."""
+
+    def __init__(self, period: float = 1.0) -> None:
+        self.period = period
+        self._next: dict[str, float] = {}
+
+    def due(self, key: str) -> bool:
+        now = time.monotonic()
+        if now < self._next.get(key, 0.0):
+            return False
+        self._next[key] = now + self.period
+        return True
+
+
 class Rejections:
     """Counts of rejected messages per (stream, reason), logged at most once a second."""
 
     def __init__(self, node: Node) -> None:
         self._node = node
         self.counts: Counter[str] = Counter()
+        self._log = Throttle()
 
     def __call__(self, stream: str, reason: str, detail: str = '') -> None:
         key = f'rejected_{stream}_{reason}'
         self.counts[key] += 1
-        self._node.get_logger().warn(
-            f'rejected a {stream} message ({reason.replace("_", " ")}{": " + detail if detail else ""}); '
-            f'{self.counts[key]} so far, keeping the last good data', throttle_duration_sec=1.0)
+        if self._log.due('rejected'):
+            self._node.get_logger().warn(
+                f'rejected a {stream} message ({reason.replace("_", " ")}{": " + detail if detail else ""}); '
+                f'{self.counts[key]} so far, keeping the last good data')
 
     def total(self, stream: str | None = None) -> int:
         """All rejections, or those of one stream."""

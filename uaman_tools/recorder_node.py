@@ -27,9 +27,10 @@ from __future__ import annotations
 import json
 import sys
 import time
+from collections.abc import Mapping
 from importlib.metadata import PackageNotFoundError, version
-from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
@@ -147,13 +148,13 @@ _PARAMS = (
 class RecorderNode(Node):
     """See the module docstring."""
 
-    def __init__(self, *, param_files: Sequence[str] = (), **kwargs) -> None:
+    def __init__(self, *, param_docs: Mapping[str, Any] | None = None, **kwargs) -> None:
         super().__init__('recorder', **kwargs)
         p = {}
         for name, default, description in _PARAMS:
             p[name] = self.declare_parameter(
                 name, default, ParameterDescriptor(description=description, read_only=True)).value
-        check_sections(self, param_files)  # before the bag is created
+        check_sections(self, param_docs or {})  # before the bag is created
         if p['storage'] not in STORAGES:
             raise ValueError(f"storage must be one of {list(STORAGES)}, got {p['storage']!r}")
         if p['flush_period'] < 0 or p['config_timeout'] < 0:
@@ -253,16 +254,16 @@ class RecorderNode(Node):
 def main(args: list[str] | None = None) -> int:
     """Record until SIGINT or SIGTERM, drain, close the bag. Exit code 2 on a bad parameter."""
     # the nodes (run_nodes) wait at exit until the recorder acknowledged their samples
-    files = params_files(args)
-    error = init(args, files)
-    if error:
-        print(f'error: {error}', file=sys.stderr)
+    try:
+        docs = init(args, params_files(args))
+    except ValueError as exc:
+        print(f'error: {exc}', file=sys.stderr)
         return 2
     stops = stop_signals()
     node = None
     try:
         try:
-            node = RecorderNode(param_files=files)
+            node = RecorderNode(param_docs=docs)
         except (ValueError, RuntimeError, ParameterException) as exc:
             print(f'error: {exc}', file=sys.stderr)
             return 2

@@ -8,7 +8,8 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
 
 import rclpy
 from rclpy.duration import Duration
@@ -83,9 +84,10 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
     on every node. Returns the exit code.
     """
     files = params_files(args)
-    error = init(args, files)
-    if error:
-        print(f'error: {error}', file=sys.stderr)
+    try:
+        docs = init(args, files)
+    except ValueError as exc:
+        print(f'error: {exc}', file=sys.stderr)
         return 2
     stops = stop_signals()
     nodes: list[Node] = []
@@ -93,7 +95,7 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
         try:
             for f in factories:
                 nodes.append(f())
-                check_sections(nodes[-1], files)
+                check_sections(nodes[-1], docs)
         except (ValueError, RuntimeError, ParameterException) as exc:
             for n in nodes:  # refused at start: nothing to close or report
                 n.destroy_node()
@@ -131,46 +133,45 @@ def params_files(args: list[str] | None) -> list[str]:
     return [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == '--params-file']
 
 
-def init(args: list[str] | None, files: Sequence[str]) -> str:
-    """rclpy.init, after reading every parameter file; the error ('' when none).
+def init(args: list[str] | None, files: Sequence[str]) -> dict[str, Any]:
+    """Read every parameter file, then rclpy.init; the parsed files by name.
 
     rcl's own message for a file it cannot parse names no key and comes as a
     traceback: the files are read first with PyYAML, which names the line.
+    Raises ValueError with the reason.
     """
     import yaml
+    docs = {}
     for f in files:
         try:
             with open(f) as fh:
-                yaml.safe_load(fh)
+                docs[f] = yaml.safe_load(fh) or {}
         except OSError as exc:
-            return f'cannot read the parameter file {f}: {exc.strerror}'
+            raise ValueError(f'cannot read the parameter file {f}: {exc.strerror}') from None
         except yaml.YAMLError as exc:
-            return f'the parameter file {f} is not valid YAML: {exc}'.replace('\n', ' ')
+            raise ValueError(f'the parameter file {f} is not valid YAML: {exc}'.replace('\n', ' ')) from None
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # rclpy's RCLError: arguments rcl refuses
-        return f'{exc}'.split(', at ')[0]
-    return ''
+        raise ValueError(f'{exc}'.split(', at ')[0]) from None
+    return docs
 
 
-def check_sections(node: Node, files: Sequence[str]) -> None:
+def check_sections(node: Node, docs: Mapping[str, Any]) -> None:
     """Refuse (ValueError) a key in a node's own section of a parameter file that it does not declare.
 
     ROS 2 ignores such keys silently, so a typo (``gama``) would leave the
     default in place. Wildcard sections (``/**``) may hold keys for other
     nodes and are not checked.
     """
-    import yaml
     names = {node.get_name(), node.get_fully_qualified_name(), node.get_fully_qualified_name().lstrip('/')}
-    for f in files:
-        with open(f) as fh:
-            doc = yaml.safe_load(fh) or {}
+    for f, doc in docs.items():
         for section, body in doc.items() if isinstance(doc, dict) else ():
             if str(section) not in names or not isinstance(body, dict):
                 continue
             for key in _flat(body.get('ros__parameters') or {}):
                 if not node.has_parameter(key):
-                    declared = [p for p in node._parameters if p != 'use_sim_time']
+                    declared = [p for p in node.get_parameters_by_prefix('') if p != 'use_sim_time']
                     close = difflib.get_close_matches(key, declared, n=1)
                     raise ValueError(f'{f}: section {section}: {node.get_name()} has no parameter {key!r}'
                                      + (f' (did you mean {close[0]!r}?)' if close else ''))

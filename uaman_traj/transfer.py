@@ -15,16 +15,14 @@ follows from the unactuated row (eq. 41),
 
 and alpha1, alpha2 are solved by shooting on q_u(tf) = q_uf, q_u'(tf) = 0.
 Solved plans can be kept in a directory (``cache_dir``; the nodes use
-``reference_cache_dir()``): a kept plan is used only after one integration
-shows that it still solves its transfer.
+``uaman_traj.cache.reference_cache_dir()``): a kept plan is used only after one
+integration shows that it still solves its transfer.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,10 +32,10 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import root
 
 from uaman_sim.model import Planar
+from uaman_traj import cache
 from uaman_traj.reference import Reference
 
-__all__ = ['CACHE_ENV', 'TABLE1', 'Transfer', 'TransferPlan', 'plan_transfer', 'reference_cache_dir',
-           'transfer_sequence']
+__all__ = ['TABLE1', 'Transfer', 'TransferPlan', 'plan_transfer', 'transfer_sequence']
 
 TABLE1 = {
     'T1': {'start': (-math.pi / 6, math.pi / 6), 'goal': (0.0, 0.0), 't0': 0.0, 'tf': 5.0,
@@ -50,19 +48,8 @@ TABLE1 = {
 _RTOL = 1e-12
 _ATOL = 1e-13
 
-CACHE_ENV = 'UAMAN_REFERENCE_CACHE'
-"""Environment variable: directory of solved transfer plans, or 'off'."""
 _METHOD = 'transfer-v1'  # part of every cache key: change it when the profile or the solver changes
-_MEMORY: dict[str, tuple[tuple[float, float], int]] = {}
-
-
-def reference_cache_dir() -> Path | None:
-    """Where solved plans are kept: $UAMAN_REFERENCE_CACHE ('off' or empty: nowhere),
-    else $XDG_CACHE_HOME/uaman/transfers (default ~/.cache/uaman/transfers)."""
-    v = os.environ.get(CACHE_ENV)
-    if v is not None:
-        return None if v.strip().lower() in ('', 'off', 'none', '0') else Path(v)
-    return Path(os.environ.get('XDG_CACHE_HOME') or Path.home() / '.cache') / 'uaman' / 'transfers'
+_MEMORY: dict[str, TransferPlan] = {}
 
 
 @dataclass(frozen=True)
@@ -159,62 +146,44 @@ def plan_transfer(model: Planar, *, start: tuple[float, float], goal: tuple[floa
     base = Transfer(start=tuple(start), goal=tuple(goal), t0=t0, tf=tf, tm=tm)
     if cache_dir is None:
         return _solve(model, base, guess=guess, tol=tol)
-    key = _key(model, base, guess=guess, tol=tol)
+    # the library versions too: where several alphas solve a transfer, another scipy may pick another
+    key = cache.key(_METHOD, scipy.__version__, np.__version__, model.a2, model.a3, *base.start,
+                    *base.goal, base.t0, base.tf, base.t_m, *guess, tol)
     path = Path(cache_dir) / f'transfer-{key}.json'
-    kept = _MEMORY.get(key) or _read_plan(path)
-    if kept is not None:
+    plan, solved = _MEMORY.get(key), False
+    if plan is None:
+        plan = _kept(model, base, cache.read_json(path), tol=tol)
+    if plan is None:
+        plan, solved = _solve(model, base, guess=guess, tol=tol), True
+    _MEMORY[key] = plan
+    if solved or not path.exists():  # a damaged file is replaced
+        tr = plan.transfer
+        doc = {'alpha': list(tr.alpha), 'iterations': plan.iterations, 'residual': list(plan.residual),
+               'start': list(tr.start), 'goal': list(tr.goal), 't0': tr.t0, 'tf': tr.tf, 'tm': tr.t_m,
+               'method': _METHOD}
         try:
-            plan = _plan(model, base, alpha=kept[0], iterations=kept[1])
-        except (RuntimeError, ValueError, OverflowError):  # a damaged file: solve again
-            plan = None
-        if plan is not None and max(abs(r) for r in plan.residual) < tol:
-            _MEMORY[key] = kept
-            if not path.exists():
-                _write_plan(path, plan)
-            return plan
-    plan = _solve(model, base, guess=guess, tol=tol)
-    _MEMORY[key] = (plan.transfer.alpha, plan.iterations)
-    _write_plan(path, plan)
+            cache.write_atomically(path, lambda tmp: tmp.write_text(json.dumps(doc, indent=1) + '\n'))
+        except OSError:
+            pass  # a cache that cannot be written only costs the next start-up its shooting
     return plan
 
 
-def _key(model: Planar, base: Transfer, *, guess: tuple[float, float], tol: float) -> str:
-    """Hash of everything a plan depends on (floats exactly, as hex)."""
-    # the library versions too: where several alphas solve a transfer, another scipy may pick another
-    inputs = [_METHOD, scipy.__version__, np.__version__, model.a2, model.a3, *base.start, *base.goal,
-              base.t0, base.tf, base.t_m, *guess, tol]
-    text = ','.join(float(v).hex() if not isinstance(v, str) else v for v in inputs)
-    return hashlib.sha256(text.encode()).hexdigest()[:32]
-
-
-def _read_plan(path: Path) -> tuple[tuple[float, float], int] | None:
+def _kept(model: Planar, base: Transfer, doc, *, tol: float) -> TransferPlan | None:
+    """The plan of a cache file, if it still solves the transfer to tol (one integration)."""
     try:
-        doc = json.loads(path.read_text())
         a1, a2 = (float(a) for a in doc['alpha'])
-        return (a1, a2), int(doc['iterations'])
-    except (OSError, ValueError, KeyError, TypeError):
+        plan = _plan(model, base, alpha=(a1, a2), iterations=int(doc['iterations']))
+    except (TypeError, KeyError, ValueError, RuntimeError, OverflowError):  # missing or damaged
         return None
+    return plan if max(abs(r) for r in plan.residual) < tol else None
 
 
-def _write_plan(path: Path, plan: TransferPlan) -> None:
-    """Write atomically (the trajectory and controller nodes may solve the same plan at once)."""
-    tr = plan.transfer
-    doc = {'alpha': list(tr.alpha), 'iterations': plan.iterations, 'residual': list(plan.residual),
-           'start': list(tr.start), 'goal': list(tr.goal), 't0': tr.t0, 'tf': tr.tf, 'tm': tr.t_m,
-           'method': _METHOD}
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f'{path.name}.{os.getpid()}.tmp')
-        tmp.write_text(json.dumps(doc, indent=1) + '\n')
-        os.replace(tmp, path)
-    except OSError:
-        pass  # a cache that cannot be written only costs the next start-up its shooting
-
-
-def _plan(model: Planar, base: Transfer, *, alpha: tuple[float, float], iterations: int) -> TransferPlan:
+def _plan(model: Planar, base: Transfer, *, alpha: tuple[float, float], iterations: int,
+          residual: tuple[float, float] | None = None) -> TransferPlan:
+    """The plan of base with these alphas; ``residual`` integrated unless given."""
     tr = Transfer(start=base.start, goal=base.goal, t0=base.t0, tf=base.tf, tm=base.tm,
                   alpha=(float(alpha[0]), float(alpha[1])))
-    r = tr.end_error(model)
+    r = tr.end_error(model) if residual is None else residual
     qa_t0 = float(tr.actuated(tr.t0)[0]) - tr.start[0]
     qa_tf = float(tr.actuated(tr.tf)[0]) - tr.goal[0]
     return TransferPlan(transfer=tr, residual=(float(r[0]), float(r[1])),
@@ -243,7 +212,8 @@ def _solve(model: Planar, base: Transfer, *, guess: tuple[float, float], tol: fl
             f'shooting did not converge for start {start} -> goal {goal} on [{t0}, {tf}] s')
     # several (alpha1, alpha2) can solve the same transfer: take the smallest
     _, sol, r = min(found, key=lambda f: f[0])
-    return _plan(model, base, alpha=(float(sol.x[0]), float(sol.x[1])), iterations=int(sol.nfev))
+    return _plan(model, base, alpha=(float(sol.x[0]), float(sol.x[1])), iterations=int(sol.nfev),
+                 residual=(float(r[0]), float(r[1])))
 
 
 def _scan(model: Planar, base: Transfer, *, span: float = 2.0, n: int = 17,
