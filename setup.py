@@ -9,7 +9,7 @@ package_name = 'uaman'
 setup(
     name=package_name,
     version='0.1.0',
-    packages=['uaman_sim', 'uaman_traj', 'uaman_control', 'uaman_tools'],
+    packages=['uaman_sim', 'uaman_traj', 'uaman_control', 'uaman_config', 'uaman_ros', 'uaman_tools'],
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
@@ -28,11 +28,11 @@ setup(
     entry_points={
         'console_scripts': [
             'uaman = uaman_tools.cli:main',
-            'plant = uaman_sim.plant_node:main',
-            'trajectory = uaman_traj.trajectory_node:main',
-            'controller = uaman_control.controller_node:main',
+            'plant = uaman_ros.plant_node:main',
+            'trajectory = uaman_ros.trajectory_node:main',
+            'controller = uaman_ros.controller_node:main',
             'recorder = uaman_tools.recorder_node:main',
-            'markers = uaman_tools.markers_node:main',
+            'markers = uaman_ros.markers_node:main',
         ],
     },
 )

@@ -57,7 +57,7 @@ _PUBLISHER = r'''
 import sys, time, rclpy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
-from uaman_tools.ros_common import QOS_STREAM, deliver, joint_state
+from uaman_ros.ros_common import QOS_STREAM, deliver, joint_state
 rclpy.init()
 node = rclpy.create_node(sys.argv[2])
 state = node.create_publisher(JointState, 'state', QOS_STREAM)
@@ -120,7 +120,7 @@ def bench_recorder(n: int, publishers: int, storage: str, domain: int, rate: flo
 def bench_run(config: str, duration: float, domain: int) -> None:
     from uaman_tools.analyze import analyze_bag, trace_of
     from uaman_tools.bag import read_bag
-    from uaman_tools.config import load_config
+    from uaman_config.config import load_config
     from uaman_tools.figures import plot_traces
     from uaman_tools.runner import run
     cfg = load_config(config)

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import yaml
 
-from uaman_tools.config import load_config
+from uaman_config.config import load_config
 from uaman_tools.runner import run
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -93,7 +93,7 @@ def _header(extra: str = '') -> None:
 
 def _across(cfg_file: Path, tmp: Path, mode: str, duration: float, domain: int, qdisc=None,
             record=True):
-    from uaman_tools.hosts import run_on_hosts
+    from support.hosts import run_on_hosts
     res = run_on_hosts(LAYOUT, cfg_file, tmp, mode=mode, duration=duration, domain=domain, qdisc=qdisc,
                        record=record)
     bad = {h: r for h, r in res.items() if r.code != 0 or not r.run or not r.run['ok']}
@@ -122,7 +122,7 @@ def _tracking(bag: Path) -> str:
 
 
 def cross_host(args, cfg) -> None:
-    from uaman_tools.hosts import hosts_unavailable
+    from support.hosts import hosts_unavailable
     why = hosts_unavailable()
     if why:
         print(f'no cross-host rows: {why}')

@@ -10,7 +10,7 @@ from PIL import Image
 
 from uaman_tools import animate as anim
 from uaman_tools.animate import AnimationError, animate, frame_indices, gif_fps
-from uaman_tools.config import load_config
+from uaman_config.config import load_config
 from uaman_tools.simulate import simulate
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'

@@ -15,7 +15,7 @@ import yaml
 
 from uaman_tools.bag import CONFIG_TOPIC, ROS_DISTRO, BagError, BagWriter, qos, read_bag, repair, typestore
 from uaman_tools.cli import main as uaman
-from uaman_tools.config import load_config
+from uaman_config.config import load_config
 from uaman_tools.metrics import metrics
 from uaman_tools.simulate import simulate
 
@@ -349,7 +349,7 @@ def test_a_parameter_change_is_in_the_bag_and_the_analysis(rclpy, domain, tmp_pa
     from rclpy.parameter_client import AsyncParameterClient
     from sensor_msgs.msg import JointState
 
-    from uaman_tools.ros_common import QOS_STREAM
+    from uaman_ros.ros_common import QOS_STREAM
     from uaman_tools.runner import run
 
     cfg = load_config(CONFIG / 'planar.yaml')
@@ -415,7 +415,7 @@ def _flood(rclpy, domain, n: int, proc, *, pause: float = 0.0):
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64
 
-    from uaman_tools.ros_common import QOS_STREAM, joint_state
+    from uaman_ros.ros_common import QOS_STREAM, joint_state
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=domain)
     node = rclpy.create_node('flood', context=ctx)

@@ -4,7 +4,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from uaman_tools.config import ConfigError, load_config, resolve
+from uaman_config.config import ConfigError, load_config, resolve
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 
@@ -89,7 +89,7 @@ def test_overrides_are_validated():
 
 
 def test_a_markers_section_is_checked_not_kept():
-    from uaman_tools.config import ConfigError, resolve
+    from uaman_config.config import ConfigError, resolve
     cfg = resolve({'markers': {'ros__parameters': {'display_rate': 10.0, 'frame_id': 'map'}}}, 'm.yaml')
     assert 'display_rate' not in cfg.plant and 'markers' not in cfg.as_dict()
     with pytest.raises(ConfigError, match="m.yaml: markers: unknown parameter 'rate'"):
@@ -99,7 +99,7 @@ def test_a_markers_section_is_checked_not_kept():
 
 
 def test_overrides_are_validated_as_the_file_is(tmp_path):
-    from uaman_tools.config import ConfigError, load_config
+    from uaman_config.config import ConfigError, load_config
     f = CONFIG / 'acrobot.yaml'
     cfg = load_config(f, ['controller.eta=2.5', 'run.divergence_bound=10.0', '/**.dt=0.0005'])
     assert cfg.controller['eta'] == 2.5 and cfg.run['divergence_bound'] == 10.0

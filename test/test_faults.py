@@ -14,11 +14,11 @@ from hypothesis import strategies as st  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
-from uaman_control.controller_node import ControllerNode  # noqa: E402
-from uaman_tools.config import ConfigError, resolve  # noqa: E402
-from uaman_tools.messages import joint_state_row  # noqa: E402
-from uaman_tools.ros_common import joint_state  # noqa: E402
-from uaman_traj.trajectory_node import MAX_JUMP, TrajectoryNode  # noqa: E402
+from uaman_ros.controller_node import ControllerNode  # noqa: E402
+from uaman_config.config import ConfigError, resolve  # noqa: E402
+from uaman_ros.messages import joint_state_row  # noqa: E402
+from uaman_ros.ros_common import joint_state  # noqa: E402
+from uaman_ros.trajectory_node import MAX_JUMP, TrajectoryNode  # noqa: E402
 
 pytestmark = pytest.mark.nodes
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
@@ -222,7 +222,7 @@ def test_handlers_survive_random_messages(ros):
 # -- the plant: watchdog, bounds, pinning ---------------------------------------------
 
 def _plant(ros, *overrides):
-    from uaman_sim.plant_node import PlantNode
+    from uaman_ros.plant_node import PlantNode
     args = ['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml')]
     for o in overrides:
         args += ['-p', f'plant:{o}']
@@ -235,7 +235,7 @@ def _plant(ros, *overrides):
 def _controller_probe(ctx, ex, name='controller'):
     """A node (a controller by name) that publishes torque and collects state and /diagnostics."""
     from std_msgs.msg import Float64
-    from uaman_tools.ros_common import QOS_STREAM
+    from uaman_ros.ros_common import QOS_STREAM
     probe = rclpy.create_node(name, context=ctx)
     pub = probe.create_publisher(Float64, 'torque', QOS_STREAM)
     states, diags = [], []
@@ -254,7 +254,7 @@ def _spin(ex, cond, timeout=10.0):
 
 def test_watchdog_applies_the_safe_torque_and_recovers(ros):
     from std_msgs.msg import Float64
-    from uaman_tools.ros_common import QOS_STREAM
+    from uaman_ros.ros_common import QOS_STREAM
     # the light Acrobot spins up fast under these torques: no bounds, this is about the torque
     ctx, ex, plant = _plant(ros, 'mode:=realtime', 'torque_timeout:=0.05', 'safe_torque:=0.125',
                             'position_bound:=0.0', 'velocity_bound:=0.0')
@@ -302,7 +302,7 @@ def test_late_torques_are_counted_and_reported(ros):
 
 def test_torques_resumed_after_an_outage_are_not_late(ros):
     from std_msgs.msg import Float64
-    from uaman_tools.ros_common import QOS_STREAM
+    from uaman_ros.ros_common import QOS_STREAM
     ctx, ex, plant = _plant(ros, 'mode:=realtime', 'torque_timeout:=0.05',
                             'position_bound:=0.0', 'velocity_bound:=0.0')
     probe = rclpy.create_node('controller', context=ctx)
@@ -391,8 +391,8 @@ def test_a_lockstep_run_without_torque_ends_as_stalled(ros):
 
 def test_a_configured_torque_source_is_the_only_one_that_drives_the_arm(ros):
     from std_msgs.msg import Float64
-    from uaman_sim.plant_node import QUARANTINE
-    from uaman_tools.ros_common import QOS_STREAM
+    from uaman_ros.plant_node import QUARANTINE
+    from uaman_ros.ros_common import QOS_STREAM
     ctx, ex, plant = _plant(ros, 'mode:=lockstep', 'torque_source:=pilot')
     other = rclpy.create_node('controller', context=ctx)  # the usual name, not the configured one
     other.create_subscription(JointState, 'state', lambda m: None, QOS_STREAM)
@@ -414,8 +414,8 @@ def test_a_configured_torque_source_is_the_only_one_that_drives_the_arm(ros):
 
 def test_torque_from_a_stray_node_is_refused(ros):
     from std_msgs.msg import Float64
-    from uaman_sim.plant_node import QUARANTINE
-    from uaman_tools.ros_common import QOS_STREAM
+    from uaman_ros.plant_node import QUARANTINE
+    from uaman_ros.ros_common import QOS_STREAM
     ctx, ex, plant = _plant(ros, 'mode:=lockstep')
     probe, pub, states, _ = _controller_probe(ctx, ex)
     assert _spin(ex, lambda: states)
@@ -451,7 +451,7 @@ def _start(module: str, params: Path, domain: int, *extra: str):
                           env=env, capture_output=True, text=True, timeout=60)
 
 
-@pytest.mark.parametrize('module', ['uaman_sim.plant_node', 'uaman_control.controller_node',
+@pytest.mark.parametrize('module', ['uaman_ros.plant_node', 'uaman_ros.controller_node',
                                     'uaman_tools.recorder_node'])
 def test_a_parameter_file_that_is_not_yaml_is_refused(tmp_path, domain, module):
     bad = tmp_path / 'bad.yaml'
@@ -463,8 +463,8 @@ def test_a_parameter_file_that_is_not_yaml_is_refused(tmp_path, domain, module):
 
 
 @pytest.mark.parametrize(('module', 'section', 'key', 'hint'), [
-    ('uaman_control.controller_node', 'controller', 'gama', "did you mean 'gamma'?"),
-    ('uaman_sim.plant_node', 'plant', 'torque_timout', "did you mean 'torque_timeout'?"),
+    ('uaman_ros.controller_node', 'controller', 'gama', "did you mean 'gamma'?"),
+    ('uaman_ros.plant_node', 'plant', 'torque_timout', "did you mean 'torque_timeout'?"),
     ('uaman_tools.recorder_node', 'recorder', 'storag', "did you mean 'storage'?"),
 ])
 def test_a_misspelt_key_in_a_nodes_section_is_refused(tmp_path, domain, module, section, key, hint):
@@ -479,7 +479,7 @@ def test_a_misspelt_key_in_a_nodes_section_is_refused(tmp_path, domain, module, 
 
 
 def test_throttle_lets_one_log_through_per_period_and_key(monkeypatch):
-    from uaman_tools import messages
+    from uaman_ros import messages
     now = [100.0]
     monkeypatch.setattr(messages.time, 'monotonic', lambda: now[0])
     log = messages.Throttle(period=1.0)

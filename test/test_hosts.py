@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import yaml
 
-from uaman_tools.hosts import hosts_unavailable, run_on_hosts
+from support.hosts import hosts_unavailable, run_on_hosts
 
 _why = hosts_unavailable()
 if _why:
@@ -22,7 +22,7 @@ pytest.importorskip('rclpy')
 
 from uaman_tools.analyze import config_of, trace_of  # noqa: E402
 from uaman_tools.bag import read_bag  # noqa: E402
-from uaman_tools.config import load_config  # noqa: E402
+from uaman_config.config import load_config  # noqa: E402
 from uaman_tools.simulate import simulate  # noqa: E402
 
 pytestmark = pytest.mark.nodes

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from uaman_sim.imperfections import Actuator, Sensor
-from uaman_tools.config import ConfigError, load_config, resolve
+from uaman_config.config import ConfigError, load_config, resolve
 from uaman_tools.simulate import simulate
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'

@@ -4,7 +4,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from uaman_tools.config import load_config
+from uaman_config.config import load_config
 from uaman_tools.launch_plan import launch_plan, stop_chain
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -16,8 +16,8 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from visualization_msgs.msg import Marker, MarkerArray  # noqa: E402
 
 from uaman_sim.kinematics import forward_kinematics  # noqa: E402
-from uaman_tools.markers_node import MARKER_IDS, QOS_MARKERS, MarkersNode, arm_markers  # noqa: E402
-from uaman_tools.ros_common import QOS_REFERENCE, QOS_STREAM, joint_state  # noqa: E402
+from uaman_ros.markers_node import MARKER_IDS, QOS_MARKERS, MarkersNode, arm_markers  # noqa: E402
+from uaman_ros.ros_common import QOS_REFERENCE, QOS_STREAM, joint_state  # noqa: E402
 
 pytestmark = pytest.mark.nodes
 ROOT = Path(__file__).resolve().parents[1]
@@ -172,7 +172,7 @@ def test_bad_parameters_refused(ros, override, match):
 
 def test_main_exits_2_on_a_bad_parameter(domain):
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-    res = subprocess.run([sys.executable, '-m', 'uaman_tools.markers_node', '--ros-args', '-p',
+    res = subprocess.run([sys.executable, '-m', 'uaman_ros.markers_node', '--ros-args', '-p',
                           'display_rate:=0.0'], env=env, cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert res.returncode != 0
     assert 'display_rate' in res.stderr + res.stdout

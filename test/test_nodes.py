@@ -14,9 +14,9 @@ from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
-from uaman_control.controller_node import ControllerNode  # noqa: E402
-from uaman_tools.config import load_config, sensor_from  # noqa: E402
-from uaman_tools.ros_common import QOS_REFERENCE, QOS_STREAM, joint_state  # noqa: E402
+from uaman_ros.controller_node import ControllerNode  # noqa: E402
+from uaman_config.config import load_config, sensor_from  # noqa: E402
+from uaman_ros.ros_common import QOS_REFERENCE, QOS_STREAM, joint_state  # noqa: E402
 from uaman_tools.runner import run  # noqa: E402
 from uaman_tools.simulate import simulate  # noqa: E402
 
@@ -68,7 +68,7 @@ def test_controller_answers_a_state_with_the_laws_torque(ros):
 def test_plant_steps_once_per_torque_in_lockstep(ros):
     ctx, ex = ros(['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml'),
                    '-p', 'plant:mode:=lockstep'])
-    from uaman_sim.plant_node import PlantNode
+    from uaman_ros.plant_node import PlantNode
     plant = PlantNode(context=ctx)
     probe = rclpy.create_node('controller', context=ctx)  # stands in for the controller
     states = []
@@ -97,7 +97,7 @@ def test_plant_steps_once_per_torque_in_lockstep(ros):
 def test_trajectory_streams_samples_ahead_of_the_state(ros):
     ctx, ex = ros(['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml'),
                    '-p', 'trajectory:duration:=2.0', '-p', 'trajectory:lookahead:=50'])
-    from uaman_traj.trajectory_node import TrajectoryNode
+    from uaman_ros.trajectory_node import TrajectoryNode
     traj = TrajectoryNode(context=ctx)
     probe = rclpy.create_node('probe', context=ctx)
     refs = []

@@ -8,7 +8,7 @@ import pytest
 from uaman_control import PaperLaw
 from uaman_sim import Plant
 from uaman_tools.cli import main
-from uaman_tools.config import load_config
+from uaman_config.config import load_config
 from uaman_tools.metrics import metrics, settling_time
 from uaman_tools.simulate import closed_loop, simulate
 from uaman_tools.trace import Trace

@@ -15,7 +15,7 @@ from uaman_control import TVLQR, TVLQRSMC, PaperLaw, make_law
 from uaman_control import tvlqr as tv
 from uaman_sim import Plant, make_model
 from uaman_sim.imperfections import Actuator
-from uaman_tools.config import ConfigError, load_config, resolve
+from uaman_config.config import ConfigError, load_config, resolve
 from uaman_tools.metrics import metrics
 from uaman_tools.simulate import closed_loop, simulate
 from uaman_traj import acrobot_orbit

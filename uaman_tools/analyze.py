@@ -43,9 +43,9 @@ import numpy as np
 
 from uaman_control import LAW_KEYS
 from uaman_tools.bag import BagError, Recording, read_bag
-from uaman_tools.config import Config, ConfigError, resolve
+from uaman_config.config import Config, ConfigError, resolve
 from uaman_tools.metrics import metrics
-from uaman_tools.params import NODES
+from uaman_config.params import NODES
 from uaman_tools.trace import Trace
 
 __all__ = ['Analysis', 'Progress', 'analyze', 'analyze_bag', 'config_of', 'summary_table', 'trace_of']

@@ -40,7 +40,7 @@ from uaman_sim.model import MODELS
 from uaman_tools.trace import Trace
 
 if TYPE_CHECKING:
-    from uaman_tools.config import Config
+    from uaman_config.config import Config
 
 __all__ = ['AnimationError', 'SUFFIXES', 'add_arguments', 'add_simulate_arguments', 'animate',
            'animate_simulation', 'cmd_animate', 'frame_indices', 'gif_fps', 'mp4_available', 'trace_from_bag']
@@ -325,7 +325,7 @@ def _write(trace: Trace, model: str, out: Path, args: argparse.Namespace) -> Pat
 def cmd_animate(args: argparse.Namespace) -> int:
     """``uaman animate``: 0 when written, 2 (with the reason on stderr) when refused."""
     from uaman_tools.bag import BagError
-    from uaman_tools.config import ConfigError, load_config
+    from uaman_config.config import ConfigError, load_config
 
     try:
         fallback = load_config(args.config) if args.config else None

@@ -35,7 +35,7 @@ def _print_table(rows: list[dict]) -> None:
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     from uaman_tools.animate import animate_simulation
-    from uaman_tools.config import load_config
+    from uaman_config.config import load_config
     from uaman_tools.figures import plot_traces
     from uaman_tools.metrics import metrics
     from uaman_tools.simulate import simulate
@@ -97,7 +97,7 @@ def cmd_study(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     import time
 
-    from uaman_tools.config import load_config
+    from uaman_config.config import load_config
     from uaman_tools.runner import run
 
     cfg = load_config(args.config, args.set)
@@ -134,7 +134,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_analyze(args: argparse.Namespace) -> int:
     from uaman_tools.analyze import Progress, analyze, summary_table
-    from uaman_tools.config import load_config
+    from uaman_config.config import load_config
 
     fallback = load_config(args.config) if args.config else None
     first = Path(args.bags[0])

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import sys
 
-from uaman_control.controller_node import ControllerNode
-from uaman_sim.plant_node import PlantNode
-from uaman_tools.ros_common import run_nodes
-from uaman_traj.trajectory_node import TrajectoryNode
+from uaman_ros.controller_node import ControllerNode
+from uaman_ros.plant_node import PlantNode
+from uaman_ros.ros_common import run_nodes
+from uaman_ros.trajectory_node import TrajectoryNode
 
 
 def main(args: list[str] | None = None) -> int:

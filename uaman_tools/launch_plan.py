@@ -12,7 +12,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from uaman_tools.config import load_config
+from uaman_config.config import load_config
 from uaman_tools import runner
 
 __all__ = ['STOP_ORDER', 'NodeSpec', 'launch_plan', 'stop_chain']

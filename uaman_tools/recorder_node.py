@@ -47,7 +47,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 
 from uaman_tools.bag import CONFIG_TOPIC, STORAGES, TOPICS, BagWriter
-from uaman_tools.ros_common import check_sections, init, make_executor, params_files, stop_signals
+from uaman_ros.ros_common import check_sections, init, make_executor, params_files, stop_signals
 
 __all__ = ['CONFIG_QOS', 'RecorderNode', 'main', 'subscription_qos', 'versions']
 

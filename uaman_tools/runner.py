@@ -28,15 +28,15 @@ from pathlib import Path
 
 import yaml
 
-from uaman_tools.config import Config
+from uaman_config.config import Config
 
 __all__ = ['NODE_MODULES', 'RunPlan', 'RunReport', 'node_env', 'prepare', 'run', 'write_params']
 
 NODE_MODULES = {
     'recorder': 'uaman_tools.recorder_node',
-    'trajectory': 'uaman_traj.trajectory_node',
-    'controller': 'uaman_control.controller_node',
-    'plant': 'uaman_sim.plant_node',
+    'trajectory': 'uaman_ros.trajectory_node',
+    'controller': 'uaman_ros.controller_node',
+    'plant': 'uaman_ros.plant_node',
 }
 START_ORDER = ('trajectory', 'controller', 'plant')
 NODES = ('plant', 'trajectory', 'controller', 'recorder')

@@ -15,7 +15,7 @@ import numpy as np
 from uaman_control.law import Law
 from uaman_sim.imperfections import Actuator, Sensor
 from uaman_sim.plant import Plant
-from uaman_tools.config import Config
+from uaman_config.config import Config
 from uaman_tools.trace import Trace
 from uaman_traj.reference import Reference
 

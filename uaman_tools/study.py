@@ -101,7 +101,7 @@ class Study:
                           'tolerance': float(basin.get('tolerance', 0.01)),
                           'duration': float(basin.get('duration', self.duration))}
         # validate every case's parameters now, not in a worker
-        from uaman_tools.config import ConfigError
+        from uaman_config.config import ConfigError
         for law, scenario in itertools.product(self.laws, self.scenarios):
             try:
                 _config(self.case(law, scenario))
@@ -157,7 +157,7 @@ def load_study(path: str | Path) -> Study:
 
 # -- one case -------------------------------------------------------------------------------------
 def _config(case: dict):
-    from uaman_tools.config import resolve
+    from uaman_config.config import resolve
 
     cfg = resolve(copy.deepcopy(case['base']), case['base_path'])
     cfg = cfg.with_overrides('controller', **case['law_params'])

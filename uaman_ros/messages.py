@@ -19,7 +19,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from uaman_tools.ros_common import stamp_ns
+from uaman_ros.ros_common import stamp_ns
 
 __all__ = ['DIAGNOSTICS_TOPIC', 'REASONS', 'Diagnostics', 'Rejections', 'Throttle', 'joint_state_row']
 

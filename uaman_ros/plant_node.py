@@ -32,11 +32,11 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
 from uaman_sim.safety import StateBounds, Watchdog
-from uaman_tools.config import actuator_from, plant_from, sensor_from
-from uaman_tools.messages import Diagnostics, Rejections, Throttle
-from uaman_tools.params import NODES
-from uaman_tools.ros_common import JOINT_NAMES, QOS_CLOCK, QOS_STREAM, joint_state, run_nodes
-from uaman_tools.ros_params import ParameterSet
+from uaman_config.config import actuator_from, plant_from, sensor_from
+from uaman_ros.messages import Diagnostics, Rejections, Throttle
+from uaman_config.params import NODES
+from uaman_ros.ros_common import JOINT_NAMES, QOS_CLOCK, QOS_STREAM, joint_state, run_nodes
+from uaman_ros.ros_params import ParameterSet
 
 __all__ = ['PlantNode', 'QUARANTINE', 'main']
 

@@ -1,4 +1,4 @@
-"""Declare a node's ROS parameters from the table in uaman_tools.params.
+"""Declare a node's ROS parameters from the table in uaman_config.params.
 
 Every parameter gets a descriptor (description, floating-point range,
 read-only flag); every change, from a params file, ``-p`` or the parameter
@@ -15,7 +15,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from uaman_tools.params import Param, ParamError, check_value
+from uaman_config.params import Param, ParamError, check_value
 
 __all__ = ['ParameterSet']
 

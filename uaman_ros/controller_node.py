@@ -23,12 +23,12 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
 from uaman_control import LAW_KEYS
-from uaman_tools.config import GAIN_LAWS, GAIN_REFERENCE_KEYS, gain_reference_from, law_from
-from uaman_tools.messages import Diagnostics, Rejections, Throttle
-from uaman_tools.params import check_combinations
-from uaman_tools.params import NODES
-from uaman_tools.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, run_nodes
-from uaman_tools.ros_params import ParameterSet
+from uaman_config.config import GAIN_LAWS, GAIN_REFERENCE_KEYS, gain_reference_from, law_from
+from uaman_ros.messages import Diagnostics, Rejections, Throttle
+from uaman_config.params import check_combinations
+from uaman_config.params import NODES
+from uaman_ros.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, run_nodes
+from uaman_ros.ros_params import ParameterSet
 
 __all__ = ['ControllerNode', 'main']
 

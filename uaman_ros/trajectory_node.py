@@ -3,7 +3,7 @@
 Publishes ``reference`` (sensor_msgs/JointState: position q_r, velocity q_r',
 effort q_r'' in rad/s^2, stamp = the sample's time k dt), one message per
 sample, ``lookahead`` samples ahead of the latest ``state`` it has seen.
-A malformed state is rejected and counted (uaman_tools.messages).
+A malformed state is rejected and counted (uaman_ros.messages).
 """
 
 from __future__ import annotations
@@ -13,11 +13,11 @@ import sys
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from uaman_tools.config import reference_from
-from uaman_tools.messages import Diagnostics, Rejections
-from uaman_tools.params import NODES
-from uaman_tools.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, joint_state, run_nodes
-from uaman_tools.ros_params import ParameterSet
+from uaman_config.config import reference_from
+from uaman_ros.messages import Diagnostics, Rejections
+from uaman_config.params import NODES
+from uaman_ros.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, joint_state, run_nodes
+from uaman_ros.ros_params import ParameterSet
 
 __all__ = ['MAX_JUMP', 'TrajectoryNode', 'main']
 

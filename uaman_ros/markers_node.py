@@ -46,10 +46,10 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from uaman_sim.kinematics import chain, link_lengths, to_world
 from uaman_sim.model import MODELS
-from uaman_tools.messages import Diagnostics, Rejections
-from uaman_tools.params import MARKERS, SHARED
-from uaman_tools.ros_common import JOINT_NAMES, QOS_REFERENCE, run_nodes, stamp_ns
-from uaman_tools.ros_params import ParameterSet
+from uaman_ros.messages import Diagnostics, Rejections
+from uaman_config.params import MARKERS, SHARED
+from uaman_ros.ros_common import JOINT_NAMES, QOS_REFERENCE, run_nodes, stamp_ns
+from uaman_ros.ros_params import ParameterSet
 
 QOS_DISPLAY = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                          reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
@@ -156,7 +156,7 @@ def _check(values: dict[str, Any]) -> None:
 class MarkersNode(Node):
     """See the module docstring. ``counts``: states, references, published arrays and
     arrays sent without a matching reference sample; ``rejected``: malformed messages
-    (the checks of every node, uaman_tools.messages), both on /diagnostics."""
+    (the checks of every node, uaman_ros.messages), both on /diagnostics."""
 
     def __init__(self, **kwargs) -> None:
         super().__init__('markers', **kwargs)

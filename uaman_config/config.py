@@ -21,7 +21,7 @@ from uaman_control.law import Law
 from uaman_sim.imperfections import Actuator, Sensor
 from uaman_sim.model import DEFAULTS, Model, make_model
 from uaman_sim.plant import Plant
-from uaman_tools.params import MARKERS, NODES, SHARED, ParamError, check_combinations, check_value
+from uaman_config.params import MARKERS, NODES, SHARED, ParamError, check_combinations, check_value
 from uaman_traj.build import make_reference
 from uaman_traj.cache import reference_cache_dir
 from uaman_traj.reference import Reference
