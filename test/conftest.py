@@ -1,4 +1,5 @@
 import atexit
+import itertools
 import math
 import os
 import shutil
@@ -49,7 +50,10 @@ atexit.register(shutil.rmtree, os.environ['UAMAN_REFERENCE_CACHE'], True)
 
 # every test that speaks ROS 2: localhost-only discovery and a domain of its own
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-_DOMAINS = iter(range(1 + (os.getpid() * 7) % 40, 102))
+# UAMAN_TEST_DOMAINS=A-B keeps concurrent suites on one machine apart (each its own range)
+_first, _, _last = os.environ.get('UAMAN_TEST_DOMAINS', '').partition('-')
+_DOMAINS = (itertools.cycle(range(int(_first), int(_last) + 1)) if _last
+            else iter(range(1 + (os.getpid() * 7) % 40, 102)))
 
 
 @pytest.fixture
