@@ -8,10 +8,11 @@ PY="${PYTHON:-python3}"
 if [ ! -x "$VENV/bin/python" ]; then
   "$PY" -m venv "$VENV"
 fi
-stamp="$VENV/.uaman-$(basename "$REQ")-$(cat "$REQ" "$ROOT/requirements.txt" "$ROOT/setup.py" | sha1sum | cut -c1-12)"
+CONSTRAINTS="$ROOT/constraints.txt"  # the versions CI ran
+stamp="$VENV/.uaman-$(basename "$REQ")-$(cat "$REQ" "$ROOT/requirements.txt" "$ROOT/setup.py" "$CONSTRAINTS" | sha1sum | cut -c1-12)"
 if [ ! -f "$stamp" ]; then
   "$VENV/bin/pip" install --quiet --upgrade pip
-  "$VENV/bin/pip" install --quiet -r "$REQ"
+  "$VENV/bin/pip" install --quiet -r "$REQ" -c "$CONSTRAINTS"
   "$VENV/bin/pip" install --quiet --no-deps -e "$ROOT"
   touch "$stamp"
 fi
