@@ -31,6 +31,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
+from uaman_sim.rig import Rig
 from uaman_sim.safety import StateBounds, Watchdog
 from uaman_config.config import actuator_from, plant_from, sensor_from
 from uaman_ros.messages import Diagnostics, Rejections, Throttle
@@ -59,9 +60,13 @@ class PlantNode(Node):
         super().__init__('plant', **kwargs)
         self.params = ParameterSet(self, NODES['plant'])
         p = self.params.values
-        self.plant = plant_from(p)
-        self.sensor = sensor_from(p)
-        self.actuator = actuator_from(p)
+        # safety
+        self.watchdog = Watchdog(timeout=0.0 if p['mode'] == 'lockstep' else p['torque_timeout'],
+                                 safe_torque=p['safe_torque'])
+        self.bounds = StateBounds(position=p['position_bound'], velocity=p['velocity_bound'])
+        self.rig = Rig(plant_from(p), sensor=sensor_from(p), actuator=actuator_from(p),
+                       watchdog=self.watchdog, bounds=self.bounds)  # the step chain uaman simulate runs
+        self.plant, self.actuator = self.rig.plant, self.rig.actuator
         model = self.plant.model
         self.names = JOINT_NAMES[model.name]
         self.actuated = model.actuated
@@ -69,10 +74,7 @@ class PlantNode(Node):
         self.dt_ns = int(round(p['dt'] * 1e9))
         self.lockstep = p['mode'] == 'lockstep'
         self.max_steps = int(round(p['duration'] / p['dt'])) if p['duration'] > 0 else None
-        self.k = 0
         self.u = 0.0  # latest commanded torque
-        self.applied = 0.0  # torque applied over the last step (after the actuator)
-        self._measure()
         self._last_state: JointState | None = None
         self.started = False
         self.finished = False
@@ -93,10 +95,6 @@ class PlantNode(Node):
         self.torque_ages = array('d')
         self.latencies = array('d')
         self._sent: deque[float] = deque(maxlen=max(1, int(round(1.0 / self.dt))))  # publish times
-        # safety
-        self.watchdog = Watchdog(timeout=0.0 if self.lockstep else p['torque_timeout'],
-                                 safe_torque=p['safe_torque'])
-        self.bounds = StateBounds(position=p['position_bound'], velocity=p['velocity_bound'])
         self.diverged: dict | None = None
         self.stalled: dict | None = None  # lockstep: no torque answered the state for stall_timeout
         self.stall_timeout = p['stall_timeout']
@@ -211,13 +209,18 @@ class PlantNode(Node):
             self.state_pub.publish(self._last_state)
 
     # -- the loop ---------------------------------------------------------------
-    def _measure(self) -> None:
-        """What the sensor reads of the state at step k (the exact state without one)."""
-        x = self.plant.state
-        self.measured = x if self.sensor is None else self.sensor.measure(x)
+    @property
+    def k(self) -> int:
+        """Steps taken."""
+        return self.rig.k
+
+    @property
+    def applied(self) -> float:
+        """Torque applied over the last step, after watchdog and actuator (N m)."""
+        return self.rig.applied
 
     def publish_state(self) -> None:
-        x = self.measured
+        x = self.rig.measured
         t_ns = self.k * self.dt_ns
         effort = [0.0, 0.0]
         effort[self.actuated] = self.applied
@@ -236,26 +239,20 @@ class PlantNode(Node):
             self.torque_ages.append(age)
         else:
             age = now - self.t_start  # the first torque has the same time to arrive
-        u, event = self.watchdog.torque(self.u, age)
-        if event == 'tripped':
+        rig = self.rig
+        rig.step(self.u, age=age)
+        t = (rig.k - 1) * self.dt  # the step just taken
+        if rig.event == 'tripped':
             self.get_logger().warn(f'no torque for {self.watchdog.timeout * 1e3:.0f} ms at t = '
-                                   f'{self.k * self.dt:.3f} s: applying the safe torque '
+                                   f'{t:.3f} s: applying the safe torque '
                                    f'{self.watchdog.safe_torque} N m')
-        elif event == 'recovered':
-            self.get_logger().info(f'torque resumed at t = {self.k * self.dt:.3f} s')
-        if self.actuator is None:
-            self.applied = u
-        else:
-            before = self.actuator.saturated_steps
-            self.applied = self.actuator.apply(u)
-            if self.actuator.saturated_steps > before and self._log.due('saturated'):
-                self.get_logger().warn(
-                    f'torque saturated at t = {self.k * self.dt:.3f} s: {self.applied:+g} N m applied '
-                    f'(actuator_torque_limit); {self.actuator.saturated_steps} steps so far')
-        self.plant.step(self.applied)
-        self.k += 1
-        self._measure()
-        why = self.bounds.violation(self.plant.state)
+        elif rig.event == 'recovered':
+            self.get_logger().info(f'torque resumed at t = {t:.3f} s')
+        if rig.saturated and self._log.due('saturated'):
+            self.get_logger().warn(
+                f'torque saturated at t = {t:.3f} s: {rig.applied:+g} N m applied '
+                f'(actuator_torque_limit); {self.actuator.saturated_steps} steps so far')
+        why = rig.violation
         if why:
             self.diverged = {'t': self.k * self.dt, 'step': self.k, 'reason': why}
             self.get_logger().error(f'diverged at t = {self.k * self.dt:.3f} s: {why}; stopping')

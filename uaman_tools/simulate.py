@@ -15,6 +15,7 @@ import numpy as np
 from uaman_control.law import Law
 from uaman_sim.imperfections import Actuator, Sensor
 from uaman_sim.plant import Plant
+from uaman_sim.rig import Rig
 from uaman_config.config import Config
 from uaman_tools.trace import Trace
 from uaman_traj.reference import Reference
@@ -35,10 +36,7 @@ def closed_loop(plant: Plant, reference: Reference, law: Law, *, steps: int,
     the exact state, the applied torque and the divergence rule (|error| >
     ``bound`` rad) on the exact state.
     """
-    if sensor is not None:
-        sensor.reset()
-    if actuator is not None:
-        actuator.reset()
+    rig = Rig(plant, sensor=sensor, actuator=actuator)  # what the plant node steps
     xs: list = []
     rs: list = []
     us: list = []
@@ -48,7 +46,7 @@ def closed_loop(plant: Plant, reference: Reference, law: Law, *, steps: int,
     reason = ''
     k = 0
     for k in range(steps + 1):
-        x = plant.state
+        x = rig.state
         r = reference.sample(k)
         if not (isfinite(x[0]) and isfinite(x[1]) and isfinite(x[2]) and isfinite(x[3])):
             diverged_at, reason = k, 'non-finite state'
@@ -60,17 +58,14 @@ def closed_loop(plant: Plant, reference: Reference, law: Law, *, steps: int,
             us.append(math.nan)
             sw.append(math.nan)
             break
-        u = law.torque(k, x if sensor is None else sensor.measure(x), r)
+        u = law.torque(k, rig.measured, r)
         if not isfinite(u):
             diverged_at, reason = k, 'non-finite torque'
             us.append(math.nan)
             sw.append(math.nan)
             break
-        if actuator is not None:
-            u = actuator.apply(u)
-        us.append(u)
+        us.append(rig.step(u))
         sw.append(law.switch_torque)
-        plant.step(u)
     n = len(xs)
     t = np.arange(n) * plant.dt
     return Trace(t=t, x=np.array(xs), r=np.array(rs), u=np.array(us), switch=np.array(sw),
