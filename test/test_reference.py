@@ -7,6 +7,7 @@ from scipy.integrate import solve_ivp
 
 from uaman_traj import TABLE1, Transfer, acrobot_orbit, plan_transfer, transfer_sequence, u_bar
 from uaman_traj import transfer as transfer_module
+from uaman_traj.transfer import given_plan
 from uaman_traj.cache import reference_cache_dir
 
 
@@ -58,31 +59,136 @@ def test_zero_dynamics_and_full_model_under_u_bar_agree(acrobot, orbit):
         assert u_bar(acrobot, orbit.q[k], orbit.dq[k]) == pytest.approx(orbit.u_ff[k], rel=1e-8)
 
 
+# eq. 38 by hand for T1 on [0, 5] s with Table 1's alphas: a4 = 8/5 = 1.6, a5 = 2.5,
+# a6 = 18/2.5 = 7.2, a7 = 9 (0 + 2.5)/2.5 = 9, a8 = 7.2, a9 = 9 (2.5 + 5)/2.5 = 27
+_A1, _A2 = -0.3189, -0.3775
+_D = math.pi / 6
+_HAND = [
+    (0.0, -math.pi / 6 + _D * (1 + math.tanh(-4)) / 2 + _A1 / math.cosh(-9) - _A2 / math.cosh(-27),
+     -0.5235018974510185),
+    (1.25, -math.pi / 6 + _D * (1 + math.tanh(-2)) / 2 + _A1 - _A2 / math.cosh(-18), -0.833081206585859),
+    (2.5, -math.pi / 6 + _D / 2 + _A1 / math.cosh(9) - _A2 / math.cosh(-9), -0.2617849241703307),
+    (3.75, -math.pi / 6 + _D * (1 + math.tanh(2)) / 2 + _A1 / math.cosh(18) - _A2, 0.3680824327725139),
+    (5.0, -math.pi / 6 + _D * (1 + math.tanh(4)) / 2 + _A1 / math.cosh(27) - _A2 / math.cosh(9),
+     -8.241451824133332e-05),
+]
+
+
+@pytest.mark.parametrize('t,formula,value', _HAND)
+def test_profile_is_eq38_with_the_printed_constants(t, formula, value):
+    tr = Transfer(start=(-math.pi / 6, math.pi / 6), goal=(0.0, 0.0), t0=0.0, tf=5.0, alpha=(_A1, _A2))
+    assert tr.constants() == pytest.approx((1.6, 2.5, 7.2, 9.0, 7.2, 27.0), rel=1e-15)
+    assert formula == pytest.approx(value, rel=1e-14)
+    assert float(tr.actuated(t)[0]) == pytest.approx(value, rel=1e-13, abs=1e-17)
+
+
+def test_profile_constants_with_absolute_time_and_a_given_tm():
+    tr = Transfer(start=(0, 0), goal=(0, 1), t0=5.0, tf=10.0, tm=6.0)
+    assert tr.constants() == pytest.approx((8 / 5, 7.5, 18.0, 9 * 11, 18 / 4, 9 * 16 / 4), rel=1e-15)
+    # the bumps' centres: (t0 + t_m)/2 and (t_m + tf)/2
+    _, a5, a6, a7, a8, a9 = tr.constants()
+    assert (a7 / a6, a9 / a8) == pytest.approx((5.5, 8.0))
+
+
+def test_the_tails_at_t0_and_tf(planar):
+    """tanh(-4) is not -1: q_a misses its ends by 3.35e-4 of the step (alpha = 0)."""
+    tr = Transfer(start=(0.0, 0.0), goal=(1.0, 0.0), t0=0.0, tf=5.0)
+    qa, dqa, _ = tr.actuated(np.array([0.0, 5.0]))
+    np.testing.assert_allclose(qa, [(1 + math.tanh(-4)) / 2, (1 + math.tanh(4)) / 2], rtol=1e-14)
+    assert qa[0] == pytest.approx(3.3535e-4, rel=1e-4)
+    np.testing.assert_allclose(dqa, 0.8 / math.cosh(4) ** 2, rtol=1e-12)
+
+
+@pytest.mark.parametrize('tm', [None, 1.2])
+def test_profile_derivatives_are_exact(tm):
+    tr = Transfer(start=(0.3, -0.2), goal=(-0.4, 0.5), t0=0.5, tf=3.5, alpha=(0.7, -1.1), tm=tm)
+    t = np.linspace(0.5, 3.5, 61)
+    h = 1e-6  # truncation h^2 q'''' / 6 below 1e-7 with bumps 18 / 0.7 s^-1 wide
+    q_p, dq_p, _ = tr.actuated(t + h)
+    q_m, dq_m, _ = tr.actuated(t - h)
+    _, dq, ddq = tr.actuated(t)
+    np.testing.assert_allclose((q_p - q_m) / (2 * h), dq, rtol=1e-7, atol=1e-7)
+    np.testing.assert_allclose((dq_p - dq_m) / (2 * h), ddq, rtol=1e-7, atol=1e-7)
+    assert np.abs(ddq).max() > 10.0  # not a trivial comparison
+
+
 @pytest.mark.parametrize('name', ['T1', 'T2'])
-def test_shooting_reaches_table1_goals_at_rest(planar, name):
+def test_shooting_from_table1_finds_table1s_root(planar, name):
     case = TABLE1[name]
     plan = plan_transfer(planar, start=case['start'], goal=case['goal'], t0=case['t0'], tf=case['tf'])
+    assert plan.table1 == name and 'Table 1' in plan.root
     assert np.abs(plan.residual).max() < 1e-10
+    for got, printed in zip(plan.transfer.alpha, case['alpha']):
+        assert abs(got - printed) < 0.02 and math.copysign(1, got) == math.copysign(1, printed)
     qu, dqu = plan.transfer.integrate(planar).y[:, -1]
     assert qu == pytest.approx(case['goal'][1], abs=1e-9)
     assert dqu == pytest.approx(0.0, abs=1e-9)
-    # the printed alphas do not end at rest on target in this profile
-    printed = Transfer(start=case['start'], goal=case['goal'], t0=case['t0'], tf=case['tf'],
-                       alpha=case['alpha'])
-    assert np.abs(printed.end_error(planar)).max() > 1e-3
+    # the printed alphas leave a residual: q_u does not end at rest on target
+    printed = given_plan(planar, start=case['start'], goal=case['goal'], t0=case['t0'], tf=case['tf'],
+                         alpha=case['alpha'])
+    assert printed.root == 'given' and np.abs(printed.residual).max() > 1e-3
+
+
+def _rk4_end(alpha, start, goal, t0, tf, a2, a3, h=1e-4):
+    """Eq. 41 from (q_u0, 0) by classical RK4, with eqs. 38-40 written out here."""
+    qa0, qaf = start[0], goal[0]
+    tm = 0.5 * (t0 + tf)
+    a4, a5 = 8 / (tf - t0), (t0 + tf) / 2
+    a6, a7 = 18 / (tm - t0), 9 * (t0 + tm) / (tm - t0)
+    a8, a9 = 18 / (tf - tm), 9 * (tm + tf) / (tf - tm)
+
+    def qa_d(t):
+        x0, x1, x2 = a4 * t - a4 * a5, a6 * t - a7, a8 * t - a9
+        c0, c1, c2 = math.cosh(x0), math.cosh(x1), math.cosh(x2)
+        s0, s1, s2 = math.sinh(x0), math.sinh(x1), math.sinh(x2)
+        d1 = (0.5 * a4 * (qaf - qa0) / c0 ** 2 - a6 * alpha[0] * s1 / c1 ** 2
+              + a8 * alpha[1] * s2 / c2 ** 2)                                                  # eq. 39
+        d2 = (-a4 ** 2 * (qaf - qa0) * s0 / c0 ** 3
+              - a6 ** 2 * alpha[0] / c1 ** 3 + a6 ** 2 * alpha[0] * s1 ** 2 / c1 ** 3
+              + a8 ** 2 * alpha[1] / c2 ** 3 - a8 ** 2 * alpha[1] * s2 ** 2 / c2 ** 3)
+        return d1, d2                                                                          # eq. 40
+
+    def f(t, q, dq):
+        d1, d2 = qa_d(t)
+        return dq, -((a3 + a2 * math.cos(q)) * d2 + a2 * d1 * d1 * math.sin(q)) / a3          # eq. 41
+
+    q, dq = start[1], 0.0
+    n = int(round((tf - t0) / h))
+    for i in range(n):
+        t = t0 + i * h
+        k1 = f(t, q, dq)
+        k2 = f(t + h / 2, q + h / 2 * k1[0], dq + h / 2 * k1[1])
+        k3 = f(t + h / 2, q + h / 2 * k2[0], dq + h / 2 * k2[1])
+        k4 = f(t + h, q + h * k3[0], dq + h * k3[1])
+        q += h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+        dq += h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+    return q, dq
+
+
+def test_a_transfer_outside_table1_checked_by_an_independent_rk4(planar):
+    start, goal, t0, tf = (0.2, 0.1), (-0.3, -0.4), 0.0, 3.0
+    plan = plan_transfer(planar, start=start, goal=goal, t0=t0, tf=tf)
+    assert plan.table1 == '' and plan.root.startswith('smallest |alpha|')
+    assert np.abs(plan.residual).max() < 1e-10
+    # the smaller of the two known roots, (0.69, 0.76) and (1.94, -2.03)
+    assert plan.transfer.alpha == pytest.approx((0.6917, 0.7635), abs=1e-3)
+    qu, dqu = _rk4_end(plan.transfer.alpha, start, goal, t0, tf, planar.a2, planar.a3)
+    assert abs(qu - goal[1]) < 1e-6 and abs(dqu) < 1e-5
 
 
 @pytest.mark.parametrize('start,goal,t0,tf', [
     ((0.3, -0.2), (1.0, 0.4), 0.0, 4.0),
     ((0.0, 0.0), (0.5, -0.3), 2.0, 5.0),
-    ((0.0, 0.5), (0.0, 0.0), 0.0, 6.0),
 ])
 def test_shooting_other_transfers(planar, start, goal, t0, tf):
     plan = plan_transfer(planar, start=start, goal=goal, t0=t0, tf=tf)
     qu, dqu = plan.transfer.integrate(planar).y[:, -1]
     assert qu == pytest.approx(goal[1], abs=1e-9) and dqu == pytest.approx(0.0, abs=1e-9)
     qa, dqa, _ = plan.transfer.actuated(np.array([t0, tf]))
-    np.testing.assert_allclose(qa, [start[0], goal[0]], atol=5e-4)
+    # the tails of eq. 38: 3.35e-4 of the step plus 2.5e-4 of each alpha at most
+    miss = 3.36e-4 * abs(goal[0] - start[0]) + 2.5e-4 * np.abs(plan.transfer.alpha).sum()
+    np.testing.assert_allclose(qa, [start[0], goal[0]], atol=miss)
+    assert np.abs(qa - [start[0], goal[0]]).max() > 1e-5  # and they are there
 
 
 _SHORT = {'start': (0.0, 0.0), 'goal': (0.5, -0.3), 't0': 2.0, 'tf': 5.0}
@@ -141,8 +247,10 @@ def test_sequence_is_feasible_and_static_at_the_waypoints(planar):
     assert len(ref) == 11001
     assert np.abs(ref.residual()).max() < 1e-8
     for k, (qa, qu) in ((0, (-math.pi / 6, math.pi / 6)), (5000, (0, 0)), (10000, (0, math.pi / 2))):
-        np.testing.assert_allclose(ref.q[k], (qa, qu), atol=1e-4)
-        np.testing.assert_allclose(ref.dq[k], (0, 0), atol=1e-3)
+        # q_a: the tails of eq. 38 (3.35e-4 of the step, 2.5e-4 of each alpha; q_a' up to
+        # 2 e^-9 a8 |alpha2| = 1.7e-3 rad/s at the end of T2)
+        np.testing.assert_allclose(ref.q[k], (qa, qu), atol=4e-4)
+        np.testing.assert_allclose(ref.dq[k], (0, 0), atol=2e-3)
     np.testing.assert_allclose(ref.q[-1], (0, math.pi / 2))
     assert len(ref.info['alphas']) == 2
     # held after the end

@@ -95,3 +95,17 @@ def test_plan_command_prints_solved_alphas(capsys):
     out = json.loads(capsys.readouterr().out)
     assert abs(out['end_residual']['q_u(tf) - q_uf']) < 1e-10
     assert abs(out['end_residual']["q_u'(tf)"]) < 1e-10
+    assert out['root'] == 'from Table 1 T1' and out['table1']['alpha'] == [-0.3189, -0.3775]
+    assert abs(out['alpha1'] - -0.3189) < 0.02 and abs(out['alpha2'] - -0.3775) < 0.02
+
+
+def test_plan_command_runs_given_alphas(capsys, planar):
+    from uaman_traj.transfer import Transfer
+    assert main(['plan', '--start', '0', '0', '--goal', '0', str(math.pi / 2), '--t0', '5', '--tf', '10',
+                 '--alphas', '-0.6204', '0.9552', '--json']) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out['root'] == 'given' and (out['alpha1'], out['alpha2']) == (-0.6204, 0.9552)
+    tr = Transfer(start=(0, 0), goal=(0, math.pi / 2), t0=5, tf=10, alpha=(-0.6204, 0.9552))
+    end = tr.end_error(planar)
+    assert [out['end_residual']['q_u(tf) - q_uf'], out['end_residual']["q_u'(tf)"]] == list(end)
+    assert abs(end[0]) > 1e-3

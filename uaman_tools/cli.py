@@ -64,22 +64,27 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 def cmd_plan(args: argparse.Namespace) -> int:
     from uaman_sim.model import make_model
-    from uaman_traj.transfer import plan_transfer
+    from uaman_traj.transfer import TABLE1, given_plan, plan_transfer
 
     model = make_model('planar', args.parameters or None)
-    plan = plan_transfer(model, start=tuple(args.start), goal=tuple(args.goal), t0=args.t0,
-                         tf=args.tf, tm=args.tm)
+    kw = dict(start=tuple(args.start), goal=tuple(args.goal), t0=args.t0, tf=args.tf, tm=args.tm)
+    plan = given_plan(model, alpha=tuple(args.alphas), **kw) if args.alphas else plan_transfer(model, **kw)
     tr = plan.transfer
     out = {'start': list(tr.start), 'goal': list(tr.goal), 't0': tr.t0, 'tf': tr.tf,
-           'tm': tr.t_m, 'alpha1': tr.alpha[0], 'alpha2': tr.alpha[1],
+           'tm': tr.t_m, 'alpha1': tr.alpha[0], 'alpha2': tr.alpha[1], 'root': plan.root,
+           'table1': ({'case': plan.table1, 'alpha': list(TABLE1[plan.table1]['alpha'])}
+                      if plan.table1 else None),
            'end_residual': {'q_u(tf) - q_uf': plan.residual[0], "q_u'(tf)": plan.residual[1]},
            'actuated_end_error': {'q_a(t0) - q_a0': plan.actuated_end_error[0],
                                   'q_a(tf) - q_af': plan.actuated_end_error[1]}}
     if args.json:
         print(json.dumps(out, indent=2))
     else:
-        print(f"alpha1 = {tr.alpha[0]:.6f}, alpha2 = {tr.alpha[1]:.6f}; end residual "
+        print(f"alpha1 = {tr.alpha[0]:.6f}, alpha2 = {tr.alpha[1]:.6f} ({plan.root}); end residual "
               f"q_u {plan.residual[0]:.2e} rad, q_u' {plan.residual[1]:.2e} rad/s")
+        if plan.table1:
+            a = TABLE1[plan.table1]['alpha']
+            print(f'Table 1 {plan.table1}: alpha1 = {a[0]:.4f}, alpha2 = {a[1]:.4f}')
     return 0
 
 
@@ -234,6 +239,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--tm', type=float, default=None, help='step centre (s); default the midpoint')
     p.add_argument('--parameters', type=float, nargs=3, metavar=('A1', 'A2', 'A3'),
                    help='planar model parameters; default eq. 37')
+    p.add_argument('--alphas', type=float, nargs=2, metavar=('ALPHA1', 'ALPHA2'),
+                   help='run these alphas as they are (e.g. Table 1 as printed) and report the end '
+                   'residual they leave; default: solve them')
     p.add_argument('--json', action='store_true', help='print JSON')
     p.set_defaults(func=cmd_plan)
 
