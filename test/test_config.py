@@ -27,6 +27,10 @@ def test_paper_studies_as_the_paper_gives_them():
     assert (p.controller['gamma'], p.controller['alpha']) == (7.0, 25.0)
     assert p.plant['friction'] == [0.005, 0.005]
     assert p.run['duration'] == 10.0
+    assert p.trajectory['alphas'] == []  # solved
+    t = load_config(CONFIG / 'planar_table1.yaml')
+    assert t.trajectory['alphas'] == [-0.3189, -0.3775, -0.6204, 0.9552]  # Table 1 as printed
+    assert t.as_dict() == {**p.as_dict(), 'trajectory': {**p.trajectory, 'alphas': t.trajectory['alphas']}}
 
 
 def _write(tmp_path, data):

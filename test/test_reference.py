@@ -262,3 +262,21 @@ def test_transfer_refuses_bad_times():
         Transfer(start=(0, 0), goal=(1, 0), t0=2.0, tf=1.0)
     with pytest.raises(ValueError, match='t_m'):
         Transfer(start=(0, 0), goal=(1, 0), t0=0.0, tf=1.0, tm=3.0)
+
+
+def test_printed_alphas_run_as_given_and_report_their_residual(planar):
+    from uaman_traj.build import make_reference
+    printed = [TABLE1['T1']['alpha'], TABLE1['T2']['alpha']]
+    ref = make_reference(planar, kind='transfers', dt=1e-3, duration=10.0,
+                         alphas=[a for pair in printed for a in pair])
+    assert ref.info['alphas_source'] == 'given' and ref.info['alphas'] == [list(a) for a in printed]
+    for case, got in zip(('T1', 'T2'), ref.info['end_residuals']):
+        c = TABLE1[case]
+        qu, dqu = _rk4_end(c['alpha'], c['start'], c['goal'], c['t0'], c['tf'], planar.a2, planar.a3)
+        assert got == pytest.approx([qu - c['goal'][1], dqu], abs=1e-8)
+        assert max(abs(got[0]), abs(got[1])) > 3e-3  # the printed alphas miss the goal at rest
+    # each segment from its own start: T2 starts at (0, 0) at rest, whatever T1 left
+    assert tuple(ref.q[5000]) == pytest.approx((0.0, 0.0), abs=4e-4) and ref.dq[5000][1] == 0.0
+    assert np.abs(ref.residual()).max() < 1e-8  # still feasible within each segment
+    with pytest.raises(ValueError, match='one .alpha1, alpha2. pair per transfer'):
+        make_reference(planar, kind='transfers', dt=1e-3, duration=10.0, alphas=[0.1, 0.2])

@@ -34,7 +34,7 @@ SECTIONS = ('/**', 'plant', 'trajectory', 'controller', 'run', 'markers')
 GAIN_LAWS = ('tvlqr', 'tvlqr_smc')
 """Laws whose gains are computed along the whole reference before the run."""
 _SHARED_REFERENCE = ('model', 'model_parameters', 'allow_unphysical', 'dt', 'kind', 'q1_0', 'phi',
-                     'waypoints', 'times')
+                     'waypoints', 'times', 'alphas')
 GAIN_REFERENCE_KEYS = _SHARED_REFERENCE + ('law', 'horizon_extension', 'reference_duration')
 """The controller keys that ``gain_reference_from`` depends on."""
 
@@ -82,7 +82,7 @@ def reference_from(p: dict[str, Any], *, duration: float) -> Reference:
     the plans kept in reference_cache_dir())."""
     return make_reference(model_from(p), kind=p['kind'], dt=p['dt'], duration=duration,
                           q1_0=p['q1_0'], phi=p['phi'], waypoints=p['waypoints'], times=p['times'],
-                          cache_dir=reference_cache_dir())
+                          alphas=p['alphas'], cache_dir=reference_cache_dir())
 
 
 def _gain_extension(law: str, kind: str, horizon_extension: float) -> float:

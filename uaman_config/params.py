@@ -163,6 +163,9 @@ TRAJECTORY = (
     Param('waypoints', [-math.pi / 6, math.pi / 6, 0.0, 0.0, 0.0, math.pi / 2],
           'transfers: static configurations as flat (q_a, q_u) pairs (rad)', read_only=True),
     Param('times', [0.0, 5.0, 10.0], 'transfers: time of each waypoint (s)', read_only=True),
+    Param('alphas', [], 'transfers: alpha1, alpha2 of eq. 38 as flat pairs, one per transfer, run as '
+          "given (e.g. Table 1's, as printed; the end residual they leave is reported); empty: solved "
+          'by shooting', read_only=True),
 )
 
 CONTROLLER = (

@@ -18,6 +18,7 @@ from uaman_ros.messages import Diagnostics, Rejections
 from uaman_config.params import NODES
 from uaman_ros.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, joint_state, run_nodes
 from uaman_ros.ros_params import ParameterSet
+from uaman_traj.transfer import transfer_report
 
 __all__ = ['MAX_JUMP', 'TrajectoryNode', 'main']
 
@@ -44,6 +45,8 @@ class TrajectoryNode(Node):
         self.create_subscription(JointState, 'state', self.on_state, QOS_STREAM)
         self.get_logger().info(f'{self.reference.description}, {len(self.reference)} samples; '
                                f'max feasibility residual {abs(self.reference.residual()).max():.1e} N m')
+        for line in transfer_report(self.reference.info):
+            self.get_logger().info(line)
         self.publish_until(self.lookahead)
 
     def publish_until(self, k_end: int) -> None:

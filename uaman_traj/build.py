@@ -24,12 +24,14 @@ def make_reference(model: Model, *, kind: str, dt: float, duration: float,
                    q1_0: float = 0.3, phi: float = math.pi,
                    waypoints: Sequence[float] = DEFAULT_WAYPOINTS,
                    times: Sequence[float] = DEFAULT_TIMES,
+                   alphas: Sequence[float] = (),
                    cache_dir: str | Path | None = None) -> Reference:
     """Sample a feasible reference on [0, duration] with period dt.
 
     kind 'acrobot_orbit' uses q1_0 and phi; kind 'transfers' uses waypoints
-    (flat list of (q_a, q_u) pairs, rad) and times (s), one per waypoint;
-    cache_dir keeps their solved plans (plan_transfer).
+    (flat list of (q_a, q_u) pairs, rad) and times (s), one per waypoint,
+    and alphas (flat (alpha1, alpha2) pairs, one per transfer, run as given;
+    empty: solved, cache_dir keeps their solved plans, plan_transfer).
     """
     if kind == 'acrobot_orbit':
         return acrobot_orbit(model, duration=duration, dt=dt, q1_0=q1_0, phi=phi)  # type: ignore[arg-type]
@@ -38,7 +40,15 @@ def make_reference(model: Model, *, kind: str, dt: float, duration: float,
             raise ValueError('waypoints must hold one (q_a, q_u) pair per entry of times, '
                              f'got {len(waypoints)} numbers for {len(times)} times')
         pairs = [(float(waypoints[i]), float(waypoints[i + 1])) for i in range(0, len(waypoints), 2)]
+        given = None
+        if len(alphas):
+            if len(alphas) != 2 * (len(pairs) - 1):
+                raise ValueError(f'alphas must hold one (alpha1, alpha2) pair per transfer, '
+                                 f'{2 * (len(pairs) - 1)} numbers for {len(pairs) - 1} transfers, '
+                                 f'got {len(alphas)}; empty: solved')
+            given = [(float(alphas[i]), float(alphas[i + 1])) for i in range(0, len(alphas), 2)]
         return transfer_sequence(model, waypoints=pairs,  # type: ignore[arg-type]
                                  times=[float(t) for t in times], dt=dt,
-                                 duration=max(duration, float(times[-1])), cache_dir=cache_dir)
+                                 duration=max(duration, float(times[-1])), cache_dir=cache_dir,
+                                 alphas=given)
     raise ValueError(f'unknown reference kind {kind!r}; choose one of {list(KINDS)}')

@@ -50,7 +50,7 @@ from uaman_traj import cache
 from uaman_traj.reference import Reference
 
 __all__ = ['TABLE1', 'Transfer', 'TransferPlan', 'given_plan', 'plan_transfer', 'table1_case',
-           'transfer_sequence']
+           'transfer_report', 'transfer_sequence']
 
 TABLE1 = {
     'T1': {'start': (-math.pi / 6, math.pi / 6), 'goal': (0.0, 0.0), 't0': 0.0, 'tf': 5.0,
@@ -404,3 +404,14 @@ def transfer_sequence(model: Planar, *, waypoints: list[tuple[float, float]],
     return Reference(model=model, dt=dt, q=q, dq=dq, ddq=ddq, info=info,
                      description=f'class-II transfers through {len(waypoints)} waypoints'
                      + ('' if alphas is None else ' (alphas given)'))
+
+
+def transfer_report(info: dict) -> list[str]:
+    """One line per transfer of a sequence's info: its alphas, their source and the end residual."""
+    if info.get('kind') != 'transfers':
+        return []
+    w, times = info['waypoints'], info['times']
+    return [f"transfer {i + 1} {tuple(w[i])} -> {tuple(w[i + 1])} on [{times[i]}, {times[i + 1]}] s: "
+            f"alpha = ({a[0]:.6f}, {a[1]:.6f}) ({root}); end residual "
+            f"q_u(tf) - q_uf = {r[0]:.3e} rad, q_u'(tf) = {r[1]:.3e} rad/s"
+            for i, (a, root, r) in enumerate(zip(info['alphas'], info['roots'], info['end_residuals']))]
