@@ -1,0 +1,398 @@
+"""The batch closed loop: N offline runs of one config stepped together as arrays (beyond the paper).
+
+The runs share the plant's model, the reference and the law's gains; each
+run has its own initial state, noise seed, controller model error, actuator
+delay and actuator torque limit (``Runs``). Per control step k, for every run
+at once, exactly as ``uaman_tools.simulate.closed_loop``:
+
+    x_k --BatchSensor.measure--> law --u_k--> BatchActuator.apply --> BatchPlant.step
+
+Each run of a batch equals the single-run simulator to the last bits (the
+tests check 1e-12 on every sample). The divergence rule (non-finite state,
+|error| > bound rad, non-finite torque) and the metrics of
+``uaman_tools.metrics.metrics`` are evaluated per run on chunks of steps; a
+run that diverges stops counting at its divergence sample while the others
+go on (its arrays keep stepping on a harmless state until the batch ends).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from uaman_config.config import Config, law_from
+from uaman_control.batch import BatchPaperLaw, BatchTVLQR
+from uaman_control.tvlqr import TVLQR
+from uaman_sim.batch import BatchActuator, BatchModel, BatchPlant, BatchSensor, check_property1
+from uaman_sim.model import DEFAULTS
+from uaman_tools.metrics import _round
+from uaman_tools.trace import Trace
+from uaman_traj.reference import Reference
+
+__all__ = ['BatchResult', 'Runs', 'batch_loop', 'make_batch', 'simulate_batch']
+
+SETTLE_THRESHOLDS = (0.01, 0.05)
+"""rad: the settling times of ``metrics`` (settling_time_0_01, settling_time_0_05)."""
+
+
+@dataclass
+class Runs:
+    """Per-run settings of a batch; None: the config's value for every run.
+
+    Attributes:
+        initial_state: (q1, q2, q1', q2') of each run, shape (N, 4) (rad, rad/s).
+        noise_seed: plant.noise_seed per run, shape (N,) of int.
+        model_error: controller.model_error per run, shape (N, n_params) (relative).
+        delay_steps: plant.delay_steps per run, shape (N,) of int.
+        torque_limit: plant.actuator_torque_limit per run, shape (N,) (N m).
+        labels: a label per run (default 'run i').
+    """
+
+    initial_state: np.ndarray
+    noise_seed: np.ndarray | None = None
+    model_error: np.ndarray | None = None
+    delay_steps: np.ndarray | None = None
+    torque_limit: np.ndarray | None = None
+    labels: list[str] | None = None
+
+    def __post_init__(self) -> None:
+        self.initial_state = np.atleast_2d(np.asarray(self.initial_state, dtype=float))
+        n = len(self.initial_state)
+        if self.initial_state.shape != (n, 4) or not np.isfinite(self.initial_state).all():
+            raise ValueError(f'initial_state must be finite, shape (N, 4), got {self.initial_state.shape}')
+        for name in ('noise_seed', 'delay_steps', 'torque_limit'):
+            v = getattr(self, name)
+            if v is not None and np.shape(v) != (n,):
+                raise ValueError(f'{name} must hold one value per run ({n}), got shape {np.shape(v)}')
+        if self.model_error is not None:
+            self.model_error = np.atleast_2d(np.asarray(self.model_error, dtype=float))
+            if len(self.model_error) != n:
+                raise ValueError(f'model_error must hold one row per run ({n}), '
+                                 f'got {len(self.model_error)}')
+        if self.labels is not None and len(self.labels) != n:
+            raise ValueError(f'labels must hold one label per run ({n})')
+
+    def __len__(self) -> int:
+        return len(self.initial_state)
+
+
+@dataclass
+class BatchResult:
+    """What a batch produced: per-run metrics (and traces when recorded).
+
+    Attributes:
+        metrics: one dict per run, the keys and values of ``metrics(trace)``.
+        traces: one Trace per run (record=True), else None.
+        end: index of each run's last sample, shape (N,).
+        diverged: shape (N,) bool.
+        window_max: name -> max |e| per joint over t >= t_from, shape (N, 2); NaN where
+            no sample (or a non-finite one) lies in the window.
+        settle: threshold -> settling time (s), shape (N,), NaN where none (or diverged).
+        wall_s: wall time of the loop (s); steps: control steps of a full run.
+    """
+
+    metrics: list[dict[str, Any]]
+    end: np.ndarray
+    diverged: np.ndarray
+    window_max: dict[str, np.ndarray]
+    settle: dict[float, np.ndarray]
+    steps: int
+    wall_s: float
+    traces: list[Trace] | None = None
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def run_steps(self) -> int:
+        """Control steps the runs made in all (diverged runs up to their divergence)."""
+        return int(self.end.sum())
+
+
+class _Stats:
+    """Per-run divergence rule and metrics, accumulated over chunks of samples."""
+
+    def __init__(self, n: int, *, steps: int, dt: float, bound: float,
+                 windows: dict[str, float], record: bool) -> None:
+        self.n, self.steps, self.dt, self.bound = n, steps, dt, bound
+        self.windows = dict(windows)
+        self.end = np.full(n, -1, dtype=np.int64)         # -1: still running
+        self.reason = [''] * n
+        self.emax = np.full((2, n), -np.inf)
+        self.wmax = {k: np.full((2, n), -np.inf) for k in self.windows}
+        self.wcount = {k: np.zeros(n, dtype=np.int64) for k in self.windows}
+        self.esq = np.zeros((2, n))
+        self.last_over = {t: np.full(n, -1, dtype=np.int64) for t in SETTLE_THRESHOLDS}
+        self.upeak = np.full(n, -np.inf)
+        self.usq = np.zeros(n)
+        self.ucount = np.zeros(n, dtype=np.int64)
+        self.sign = np.zeros(n)
+        self.changes = np.zeros(n, dtype=np.int64)
+        self.cols = np.arange(n)
+        self.chunks: list | None = [] if record else None
+
+    @property
+    def running(self) -> np.ndarray:
+        return self.end < 0
+
+    def add(self, k0: int, xs: list, us: list, laws: list, sws: list, rows: list) -> np.ndarray:
+        """Take the samples k0.. of a chunk; returns the runs that stopped in it."""
+        m = len(xs[0])
+        n = self.n
+        q = [np.stack(c) for c in xs]
+        nan_pad = [np.full(n, np.nan)] * (m - len(us))
+        u = np.stack(us + nan_pad)
+        u_law = np.stack(laws + nan_pad)
+        sw = np.stack(sws + nan_pad)
+        r = np.array(rows)
+        ks = np.arange(k0, k0 + m)
+        running = self.running
+        finite = np.isfinite(q[0]) & np.isfinite(q[1]) & np.isfinite(q[2]) & np.isfinite(q[3])
+        e1 = q[0] - r[:, 0:1]
+        e2 = q[1] - r[:, 1:2]
+        out = (np.abs(e1) > self.bound) | (np.abs(e2) > self.bound)
+        bad_u = ~np.isfinite(u_law)
+        bad_u[ks == self.steps] = False                   # the last sample has no torque
+        bad = ~finite | out | bad_u
+        first = np.argmax(bad, axis=0)
+        hit = bad[first, self.cols] & running
+        stopped = np.flatnonzero(hit)
+        for i in stopped:
+            j = first[i]
+            self.reason[i] = ('non-finite state' if not finite[j, i] else
+                              f'|error| > {self.bound} rad' if out[j, i] else 'non-finite torque')
+        end = np.where(hit, k0 + first, -1)
+        if ks[-1] == self.steps:
+            end = np.where(running & ~hit, self.steps, end)
+        last = np.where(end >= 0, end, np.iinfo(np.int64).max)
+        valid = running[None, :] & (ks[:, None] <= last[None, :])
+        # the torque and switch of a run's last sample are NaN (as in closed_loop)
+        at_end = ks[:, None] == end[None, :]
+        u = np.where(at_end, np.nan, u)
+        sw = np.where(at_end, np.nan, sw)
+        ae = (np.abs(e1), np.abs(e2))
+        t = ks * self.dt
+        for j, a in enumerate(ae):
+            self.emax[j] = np.maximum(self.emax[j], np.where(valid, a, -np.inf).max(axis=0))
+            self.esq[j] += np.where(valid, (e1 if j == 0 else e2) ** 2, 0.0).sum(axis=0)
+            for name, t_from in self.windows.items():
+                late = t >= t_from
+                if late.any():
+                    v = np.where(valid[late], a[late], -np.inf).max(axis=0)
+                    self.wmax[name][j] = np.maximum(self.wmax[name][j], v)
+        for name, t_from in self.windows.items():
+            self.wcount[name] += valid[t >= t_from].sum(axis=0)
+        for thr in SETTLE_THRESHOLDS:
+            over = (~(ae[0] < thr) | ~(ae[1] < thr)) & valid
+            self.last_over[thr] = np.maximum(self.last_over[thr],
+                                             np.where(over, ks[:, None], -1).max(axis=0))
+        fu = valid & np.isfinite(u)
+        self.upeak = np.maximum(self.upeak, np.where(fu, np.abs(u), -np.inf).max(axis=0))
+        self.usq += np.where(fu, u ** 2, 0.0).sum(axis=0)
+        self.ucount += fu.sum(axis=0)
+        self._switches(np.where(valid & np.isfinite(sw), np.sign(sw), 0.0))
+        self.end = np.where(running, end, self.end)
+        if self.chunks is not None:
+            self.chunks.append((k0, np.stack(q, axis=-1), r, u, sw))
+        return stopped
+
+    def _switches(self, sg: np.ndarray) -> None:
+        # sign changes between consecutive non-zero signs, carried over chunks
+        ext = np.vstack([self.sign[None, :], sg])
+        rows = np.arange(len(ext))[:, None]
+        ff = np.maximum.accumulate(np.where(ext != 0.0, rows, 0), axis=0)
+        prev = ext[ff[:-1], self.cols]
+        cur = ext[1:]
+        self.changes += ((cur != 0.0) & (prev != 0.0) & (cur != prev)).sum(axis=0)
+        self.sign = ext[ff[-1], self.cols]
+
+    def result(self, labels: list[str], wall_s: float) -> BatchResult:
+        dt = self.dt
+        end = self.end
+        diverged = np.array([bool(r) for r in self.reason])
+        samples = end + 1
+        with np.errstate(invalid='ignore', divide='ignore'):
+            rms = np.sqrt(self.esq / samples)
+            urms = np.sqrt(self.usq / self.ucount)
+        settle = {}
+        for thr, lo in self.last_over.items():
+            st = np.where(lo < 0, 0.0, (lo + 1) * dt)
+            settle[thr] = np.where(diverged | (lo + 1 >= samples), np.nan, st)
+        wmax = {name: np.where(self.wcount[name][None, :] > 0, v, np.nan).T
+                for name, v in self.wmax.items()}
+        out = []
+        for i in range(self.n):
+            duration = float(end[i]) * dt
+            d = {
+                'label': labels[i],
+                'samples': int(samples[i]),
+                'duration_s': duration,
+                'max_abs_error': self.emax[:, i].tolist(),
+                'max_abs_error_after_0_5s': (self.wmax['after_0_5s'][:, i].tolist()
+                                             if self.wcount['after_0_5s'][i] else [None, None]),
+                'rms_error': rms[:, i].tolist(),
+                'settling_time_0_01': _nan_none(settle[0.01][i]),
+                'settling_time_0_05': _nan_none(settle[0.05][i]),
+                'diverged': bool(diverged[i]),
+                'divergence_time': float(end[i] * dt) if diverged[i] else None,
+                'divergence_reason': self.reason[i] or None,
+                'peak_torque': float(self.upeak[i]) if self.ucount[i] else None,
+                'rms_torque': float(urms[i]) if self.ucount[i] else None,
+                'switches_per_second': float(self.changes[i] / duration) if duration > 0 else 0.0,
+            }
+            out.append({k: _round(v) for k, v in d.items()})
+        res = BatchResult(metrics=out, end=end.copy(), diverged=diverged, window_max=wmax,
+                          settle=settle, steps=self.steps, wall_s=wall_s)
+        if self.chunks is not None:
+            res.traces = self._traces(labels, diverged)
+        return res
+
+    def _traces(self, labels: list[str], diverged: np.ndarray) -> list[Trace]:
+        x = np.concatenate([c[1] for c in self.chunks])    # (samples, N, 4)
+        r = np.concatenate([c[2] for c in self.chunks])
+        u = np.concatenate([c[3] for c in self.chunks])
+        sw = np.concatenate([c[4] for c in self.chunks])
+        traces = []
+        for i in range(self.n):
+            n = int(self.end[i]) + 1
+            t = np.arange(n) * self.dt
+            traces.append(Trace(t=t, x=x[:n, i], r=r[:n, :6], u=u[:n, i], switch=sw[:n, i],
+                                diverged=bool(diverged[i]),
+                                divergence_time=float(t[-1]) if diverged[i] else None,
+                                divergence_reason=self.reason[i], label=labels[i]))
+        return traces
+
+
+def _nan_none(v: float) -> float | None:
+    return None if not np.isfinite(v) else float(v)
+
+
+def batch_loop(plant: BatchPlant, reference: Reference, law: BatchPaperLaw | BatchTVLQR,
+               initial_state: np.ndarray, *, steps: int, bound: float,
+               sensor: BatchSensor | None = None, actuator: BatchActuator | None = None,
+               record: bool = False, windows: dict[str, float] | None = None,
+               labels: list[str] | None = None, chunk: int | None = None) -> BatchResult:
+    """Run N closed loops of ``steps`` control steps together (``closed_loop`` per run).
+
+    Args:
+        initial_state: shape (N, 4) (rad, rad/s).
+        bound: the divergence bound on |error| (rad).
+        record: keep every sample (Trace per run); off, only the metrics are kept.
+        windows: extra name -> t_from (s): max |e| per joint over t >= t_from per run
+            (BatchResult.window_max); 'after_0_5s' (0.5 s) is always there.
+        chunk: samples per evaluation of the divergence rule and the metrics.
+    """
+    import time
+
+    x0 = np.asarray(initial_state, dtype=float)
+    n = len(x0)
+    labels = labels or [f'run {i}' for i in range(n)]
+    windows = {'after_0_5s': 0.5, **(windows or {})}
+    chunk = chunk or int(max(16, min(1000, 2 ** 20 // max(n, 1))))
+    rows = [reference.sample(k) for k in range(steps + 1)]
+    stats = _Stats(n, steps=steps, dt=plant.dt, bound=bound, windows=windows, record=record)
+    law.reset()
+    if sensor is not None:
+        sensor.reset()
+    if actuator is not None:
+        actuator.reset()
+    share = (sensor is None and isinstance(law, BatchPaperLaw) and law.model is plant.model)
+    terms_of = plant.model.terms
+    x = tuple(np.ascontiguousarray(x0[:, i]) for i in range(4))
+    t0 = time.perf_counter()
+    with np.errstate(all='ignore'):  # diverged runs may overflow until the chunk ends
+        for k0 in range(0, steps + 1, chunk):
+            k1 = min(k0 + chunk, steps + 1)
+            if sensor is not None:
+                sensor.draw(k1 - k0)
+            xs: list = [[], [], [], []]
+            us: list = []
+            uls: list = []
+            sws: list = []
+            for k in range(k0, k1):
+                xs[0].append(x[0])
+                xs[1].append(x[1])
+                xs[2].append(x[2])
+                xs[3].append(x[3])
+                if k == steps:
+                    break
+                terms = terms_of(*x) if share else None
+                u, sw = law.torque(k, x if sensor is None else sensor.measure(x), rows[k], terms)
+                uls.append(u)
+                if actuator is not None:
+                    u = actuator.apply(k, u)
+                us.append(u)
+                sws.append(sw)
+                x = plant.step(x, u, terms)
+            stats.add(k0, xs, us, uls, sws, rows[k0:k1])
+            running = stats.running
+            if not running.any():
+                break
+            if not running.all():  # park the stopped runs on a finite state
+                x = tuple(np.where(running, v, 0.0) for v in x)
+    return stats.result(labels, time.perf_counter() - t0)
+
+
+def make_batch(cfg: Config, runs: Runs) -> dict[str, Any]:
+    """The batch parts of a config (as ``simulate``): plant, reference, law, sensor, actuator."""
+    n = len(runs)
+    p, c = cfg.plant, cfg.controller
+    plant_model = BatchModel.of(cfg.model('plant'))
+    plant = BatchPlant(plant_model, integrator=p['integrator'], dt=p['dt'], friction=p['friction'])
+    reference = cfg.make_reference()
+    law_cfg = dict(c)
+    if runs.model_error is not None:
+        rows, group = np.unique(runs.model_error, axis=0, return_inverse=True)
+        group = np.asarray(group).reshape(-1)
+    else:
+        rows, group = None, None
+    if c['law'] == 'paper':
+        base = law_from(law_cfg, reference, plant_integrator=p['integrator'])
+        if rows is None:
+            model = plant_model if base.model.params == plant_model.params else BatchModel.of(base.model)
+        else:
+            nominal = list(c['model_parameters'] or DEFAULTS[c['model']])
+            if runs.model_error.shape[1] != len(nominal):
+                raise ValueError(f'model_error must hold {len(nominal)} relative errors per run, '
+                                 f'got {runs.model_error.shape[1]}')
+            params = [a * (1.0 + runs.model_error[:, j]) for j, a in enumerate(nominal)]
+            if not c['allow_unphysical']:
+                check_property1(c['model'], params)
+            model = BatchModel(c['model'], params)
+        law: BatchPaperLaw | BatchTVLQR = BatchPaperLaw.of(base, model)
+    else:
+        sets: list[TVLQR] = []
+        for row in ([None] if rows is None else rows):
+            lc = law_cfg if row is None else law_cfg | {'model_error': [float(v) for v in row]}
+            sets.append(law_from(lc, reference, plant_integrator=p['integrator']))  # type: ignore
+        law = BatchTVLQR(sets, n=n, group=group)
+    sensor = BatchSensor(p['dt'], n=n, position_noise_std=p['position_noise_std'],
+                         velocity_filter=p['velocity_filter'],
+                         seeds=runs.noise_seed if runs.noise_seed is not None else [p['noise_seed']])
+    actuator = BatchActuator(
+        n=n, delay_steps=runs.delay_steps if runs.delay_steps is not None else p['delay_steps'],
+        torque_limit=runs.torque_limit if runs.torque_limit is not None else p['actuator_torque_limit'])
+    return {'plant': plant, 'reference': reference, 'law': law,
+            'sensor': sensor if sensor.active else None,
+            'actuator': actuator if actuator.active else None}
+
+
+def default_state(cfg: Config) -> list[float]:
+    """The config's initial (q1, q2, q1', q2')."""
+    return list(cfg.plant['initial_position']) + list(cfg.plant['initial_velocity'])
+
+
+def simulate_batch(cfg: Config, runs: Runs | None = None, *, duration: float | None = None,
+                   record: bool = False, windows: dict[str, float] | None = None,
+                   chunk: int | None = None) -> BatchResult:
+    """``simulate`` for N runs of one config at once (default: one run, the config's own)."""
+    duration = cfg.run['duration'] if duration is None else duration
+    if duration > cfg.run['duration']:
+        cfg = cfg.with_overrides('run', duration=duration)
+    runs = runs if runs is not None else Runs(initial_state=[default_state(cfg)])
+    parts = make_batch(cfg, runs)
+    steps = int(round(duration / parts['plant'].dt))
+    return batch_loop(parts['plant'], parts['reference'], parts['law'], runs.initial_state,
+                      steps=steps, bound=cfg.run['divergence_bound'], sensor=parts['sensor'],
+                      actuator=parts['actuator'], record=record, windows=windows,
+                      labels=runs.labels, chunk=chunk)
