@@ -84,12 +84,13 @@ class BatchPaperLaw:
             c1, c2, hj = m12, m22, h2
             ncol = np.sqrt(c1 * c1 + self._c2sq)
         eta = self.eta
-        scale = np.where(sigma > 0.0, -eta, eta) / ncol   # -eta sign(sigma) / |M[:, j]|
+        # -eta sign(sigma) / |M[:, j]|, 0 where |z| = 0 (ncol > 0 by Property 1): the
+        # single law's (-eta (+-1)) / ncol, up to the sign of a zero
+        scale = np.sign(sigma) * -eta / ncol
         eps = self.boundary_layer
         if eps > 0.0:
             nz = np.abs(sigma) * ncol
             scale = np.where(nz < eps, -eta * sigma / eps, scale)
-        scale = np.where(sigma == 0.0, 0.0, scale)      # |z| = 0 (ncol > 0 by Property 1)
         o1 = scale * c1
         o2 = scale * c2
         switch = c1 * o1 + c2 * o2

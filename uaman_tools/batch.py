@@ -90,7 +90,8 @@ class BatchResult:
         window_max: name -> max |e| per joint over t >= t_from, shape (N, 2); NaN where
             no sample (or a non-finite one) lies in the window.
         settle: threshold -> settling time (s), shape (N,), NaN where none (or diverged).
-        wall_s: wall time of the loop (s); steps: control steps of a full run.
+        wall_s, cpu_s: wall and CPU (process) time of the loop (s); steps: control steps of a
+            full run.
     """
 
     metrics: list[dict[str, Any]]
@@ -100,6 +101,7 @@ class BatchResult:
     settle: dict[float, np.ndarray]
     steps: int
     wall_s: float
+    cpu_s: float = 0.0
     traces: list[Trace] | None = None
     extra: dict = field(default_factory=dict)
 
@@ -136,75 +138,134 @@ class _Stats:
         return self.end < 0
 
     def add(self, k0: int, xs: list, us: list, laws: list, sws: list, rows: list) -> np.ndarray:
-        """Take the samples k0.. of a chunk; returns the runs that stopped in it."""
+        """Take the samples k0.. of a chunk (lists of arrays of shape (N,)); returns the
+        runs that stopped in it."""
         m = len(xs[0])
-        n = self.n
-        q = [np.stack(c) for c in xs]
-        nan_pad = [np.full(n, np.nan)] * (m - len(us))
-        u = np.stack(us + nan_pad)
-        u_law = np.stack(laws + nan_pad)
-        sw = np.stack(sws + nan_pad)
-        r = np.array(rows)
+        mu = len(us)                                      # samples with a torque (m or m - 1)
         ks = np.arange(k0, k0 + m)
-        running = self.running
-        finite = np.isfinite(q[0]) & np.isfinite(q[1]) & np.isfinite(q[2]) & np.isfinite(q[3])
+        cols = np.flatnonzero(self.running)               # the runs still counting
+        full = len(cols) == self.n
+
+        def take(items):
+            a = np.stack(items) if items else np.empty((0, self.n))
+            return a if full else a[:, cols]
+        q = [take(c) for c in xs]
+        u, u_law, sw = take(us), take(laws), take(sws)
+        if self.chunks is not None:
+            self.chunks.append((k0, np.stack([np.stack(c) for c in xs], axis=-1), np.array(rows),
+                                np.stack(us + [np.full(self.n, np.nan)] * (m - mu)),
+                                np.stack(sws + [np.full(self.n, np.nan)] * (m - mu))))
+        r = np.array(rows)
         e1 = q[0] - r[:, 0:1]
         e2 = q[1] - r[:, 1:2]
-        out = (np.abs(e1) > self.bound) | (np.abs(e2) > self.bound)
-        bad_u = ~np.isfinite(u_law)
-        bad_u[ks == self.steps] = False                   # the last sample has no torque
-        bad = ~finite | out | bad_u
-        first = np.argmax(bad, axis=0)
-        hit = bad[first, self.cols] & running
-        stopped = np.flatnonzero(hit)
-        for i in stopped:
-            j = first[i]
-            self.reason[i] = ('non-finite state' if not finite[j, i] else
-                              f'|error| > {self.bound} rad' if out[j, i] else 'non-finite torque')
-        end = np.where(hit, k0 + first, -1)
+        a1, a2 = np.abs(e1), np.abs(e2)
+        amax = np.maximum(a1, a2)                         # NaN where either is
+        # candidates of the divergence rule (a superset), then the exact rule per candidate
+        ok = (amax <= self.bound).all() & np.isfinite(q[2] + q[3]).all() & np.isfinite(u_law).all()
+        if ok:
+            flag = np.zeros((m, len(cols)), dtype=bool)
+        else:
+            flag = ~(amax <= self.bound) | ~np.isfinite(q[2] + q[3])
+            flag[:mu] |= ~np.isfinite(u_law)
+        end = np.full(len(cols), -1, dtype=np.int64)
+        for c in np.flatnonzero(flag.any(axis=0)):
+            finite = (np.isfinite(q[0][:, c]) & np.isfinite(q[1][:, c]) & np.isfinite(q[2][:, c])
+                      & np.isfinite(q[3][:, c]))
+            out = (a1[:, c] > self.bound) | (a2[:, c] > self.bound)
+            bad_u = np.zeros(m, dtype=bool)
+            bad_u[:mu] = ~np.isfinite(u_law[:, c])
+            bad = ~finite | out | bad_u
+            if bad.any():
+                j = int(np.argmax(bad))
+                end[c] = k0 + j
+                self.reason[cols[c]] = ('non-finite state' if not finite[j] else
+                                        f'|error| > {self.bound} rad' if out[j] else 'non-finite torque')
         if ks[-1] == self.steps:
-            end = np.where(running & ~hit, self.steps, end)
-        last = np.where(end >= 0, end, np.iinfo(np.int64).max)
-        valid = running[None, :] & (ks[:, None] <= last[None, :])
-        # the torque and switch of a run's last sample are NaN (as in closed_loop)
-        at_end = ks[:, None] == end[None, :]
-        u = np.where(at_end, np.nan, u)
-        sw = np.where(at_end, np.nan, sw)
-        ae = (np.abs(e1), np.abs(e2))
-        t = ks * self.dt
-        for j, a in enumerate(ae):
-            self.emax[j] = np.maximum(self.emax[j], np.where(valid, a, -np.inf).max(axis=0))
-            self.esq[j] += np.where(valid, (e1 if j == 0 else e2) ** 2, 0.0).sum(axis=0)
-            for name, t_from in self.windows.items():
-                late = t >= t_from
-                if late.any():
-                    v = np.where(valid[late], a[late], -np.inf).max(axis=0)
-                    self.wmax[name][j] = np.maximum(self.wmax[name][j], v)
-        for name, t_from in self.windows.items():
-            self.wcount[name] += valid[t >= t_from].sum(axis=0)
-        for thr in SETTLE_THRESHOLDS:
-            over = (~(ae[0] < thr) | ~(ae[1] < thr)) & valid
-            self.last_over[thr] = np.maximum(self.last_over[thr],
-                                             np.where(over, ks[:, None], -1).max(axis=0))
-        fu = valid & np.isfinite(u)
-        self.upeak = np.maximum(self.upeak, np.where(fu, np.abs(u), -np.inf).max(axis=0))
-        self.usq += np.where(fu, u ** 2, 0.0).sum(axis=0)
-        self.ucount += fu.sum(axis=0)
-        self._switches(np.where(valid & np.isfinite(sw), np.sign(sw), 0.0))
-        self.end = np.where(running, end, self.end)
-        if self.chunks is not None:
-            self.chunks.append((k0, np.stack(q, axis=-1), r, u, sw))
-        return stopped
+            end[end < 0] = self.steps
+        stopping = end >= 0
+        go = ~stopping
+        if go.any():       # every sample of the chunk counts
+            g = slice(None) if go.all() else go
+            self._accumulate(cols[g], m, mu, ks, e1[:, g], e2[:, g], a1[:, g], a2[:, g],
+                             amax[:, g], u[:, g], sw[:, g], None)
+        if stopping.any():  # samples up to each run's end count, its end has no torque
+            s_ = stopping
+            self._accumulate(cols[s_], m, mu, ks, e1[:, s_], e2[:, s_], a1[:, s_], a2[:, s_],
+                             amax[:, s_], u[:, s_], sw[:, s_], end[s_] - k0 + 1)
+            self.end[cols[s_]] = end[s_]
+        return cols[stopping]
 
-    def _switches(self, sg: np.ndarray) -> None:
-        # sign changes between consecutive non-zero signs, carried over chunks
-        ext = np.vstack([self.sign[None, :], sg])
+    def _accumulate(self, idx, m, mu, ks, e1, e2, a1, a2, amax, u, sw, nvalid) -> None:
+        """Metrics of the chunk's samples for the runs idx: all m (nvalid None) or the
+        first nvalid[i] of each (then torques of the first nvalid[i] - 1)."""
+        t = ks * self.dt
+        if nvalid is None:
+            valid = None
+            nv = np.full(len(idx), m)
+            nu = mu
+            uu, ss = u[:mu], sw[:mu]
+        else:
+            rows = np.arange(m)[:, None]
+            valid = rows < nvalid[None, :]
+            uvalid = rows[:mu] < (nvalid - 1)[None, :]
+            nv = nvalid
+            a1 = np.where(valid, a1, -np.inf)
+            a2 = np.where(valid, a2, -np.inf)
+            e1 = np.where(valid, e1, 0.0)
+            e2 = np.where(valid, e2, 0.0)
+            uu = np.where(uvalid, u[:mu], np.nan)
+            ss = np.where(uvalid, sw[:mu], np.nan)
+            nu = uvalid.sum(axis=0)
+        self.emax[0, idx] = np.maximum(self.emax[0, idx], a1.max(axis=0, initial=-np.inf))
+        self.emax[1, idx] = np.maximum(self.emax[1, idx], a2.max(axis=0, initial=-np.inf))
+        self.esq[0, idx] += np.einsum('ij,ij->j', e1, e1)
+        self.esq[1, idx] += np.einsum('ij,ij->j', e2, e2)
+        for name, t_from in self.windows.items():
+            j0 = int(np.searchsorted(t >= t_from, True))  # t increases: the late rows are j0..
+            if j0 >= m:
+                continue
+            for j, a in enumerate((a1, a2)):
+                self.wmax[name][j, idx] = np.maximum(self.wmax[name][j, idx], a[j0:].max(axis=0))
+            self.wcount[name][idx] += np.maximum(nv - j0, 0)
+        for thr in SETTLE_THRESHOLDS:
+            over = ~(amax < thr)
+            if valid is not None:
+                over &= valid
+            rev = over[::-1]
+            last = np.where(rev.any(axis=0), ks[-1] - rev.argmax(axis=0), -1)
+            self.last_over[thr][idx] = np.maximum(self.last_over[thr][idx], last)
+        if len(uu):
+            if valid is None:   # every torque of the chunk is finite (else the run stopped)
+                au = np.abs(uu)
+            else:
+                fin = np.isfinite(uu)
+                au = np.where(fin, np.abs(uu), -np.inf)
+                uu = np.where(fin, uu, 0.0)
+            self.upeak[idx] = np.maximum(self.upeak[idx], au.max(axis=0))
+            self.usq[idx] += np.einsum('ij,ij->j', uu, uu)
+            self.ucount[idx] += nu
+            if ss.any():
+                self._switches(idx, np.sign(ss))
+
+    def _switches(self, idx: np.ndarray, sg: np.ndarray) -> None:
+        # sign changes between consecutive non-zero finite signs, carried over chunks
+        carry = self.sign[idx]
+        if (np.abs(sg) == 1.0).all():
+            n = (sg[1:] != sg[:-1]).sum(axis=0) + ((carry != 0.0) & (carry != sg[0]))
+            self.changes[idx] += n
+            self.sign[idx] = sg[-1]
+            return
+        sg = np.where(np.isfinite(sg), sg, 0.0)
+        if not sg.any():
+            return
+        ext = np.vstack([carry[None, :], sg])
         rows = np.arange(len(ext))[:, None]
         ff = np.maximum.accumulate(np.where(ext != 0.0, rows, 0), axis=0)
-        prev = ext[ff[:-1], self.cols]
+        c = np.arange(ext.shape[1])
+        prev = ext[ff[:-1], c]
         cur = ext[1:]
-        self.changes += ((cur != 0.0) & (prev != 0.0) & (cur != prev)).sum(axis=0)
-        self.sign = ext[ff[-1], self.cols]
+        self.changes[idx] += ((cur != 0.0) & (prev != 0.0) & (cur != prev)).sum(axis=0)
+        self.sign[idx] = ext[ff[-1], c]
 
     def result(self, labels: list[str], wall_s: float) -> BatchResult:
         dt = self.dt
@@ -256,7 +317,9 @@ class _Stats:
         for i in range(self.n):
             n = int(self.end[i]) + 1
             t = np.arange(n) * self.dt
-            traces.append(Trace(t=t, x=x[:n, i], r=r[:n, :6], u=u[:n, i], switch=sw[:n, i],
+            ui, si = u[:n, i].copy(), sw[:n, i].copy()
+            ui[-1] = si[-1] = np.nan  # no torque at the last sample
+            traces.append(Trace(t=t, x=x[:n, i], r=r[:n, :6], u=ui, switch=si,
                                 diverged=bool(diverged[i]),
                                 divergence_time=float(t[-1]) if diverged[i] else None,
                                 divergence_reason=self.reason[i], label=labels[i]))
@@ -288,7 +351,7 @@ def batch_loop(plant: BatchPlant, reference: Reference, law: BatchPaperLaw | Bat
     n = len(x0)
     labels = labels or [f'run {i}' for i in range(n)]
     windows = {'after_0_5s': 0.5, **(windows or {})}
-    chunk = chunk or int(max(16, min(1000, 2 ** 20 // max(n, 1))))
+    chunk = chunk or int(max(16, min(1000, 2 ** 16 // max(n, 1))))  # cache-sized
     rows = [reference.sample(k) for k in range(steps + 1)]
     stats = _Stats(n, steps=steps, dt=plant.dt, bound=bound, windows=windows, record=record)
     law.reset()
@@ -299,7 +362,7 @@ def batch_loop(plant: BatchPlant, reference: Reference, law: BatchPaperLaw | Bat
     share = (sensor is None and isinstance(law, BatchPaperLaw) and law.model is plant.model)
     terms_of = plant.model.terms
     x = tuple(np.ascontiguousarray(x0[:, i]) for i in range(4))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     with np.errstate(all='ignore'):  # diverged runs may overflow until the chunk ends
         for k0 in range(0, steps + 1, chunk):
             k1 = min(k0 + chunk, steps + 1)
@@ -330,7 +393,9 @@ def batch_loop(plant: BatchPlant, reference: Reference, law: BatchPaperLaw | Bat
                 break
             if not running.all():  # park the stopped runs on a finite state
                 x = tuple(np.where(running, v, 0.0) for v in x)
-    return stats.result(labels, time.perf_counter() - t0)
+    res = stats.result(labels, time.perf_counter() - t0)
+    res.cpu_s = time.process_time() - c0
+    return res
 
 
 def make_batch(cfg: Config, runs: Runs) -> dict[str, Any]:
