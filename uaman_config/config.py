@@ -9,6 +9,9 @@ controller), an optional ``/**`` section for the keys every node shares
 
 from __future__ import annotations
 
+import math
+import os
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,7 +30,7 @@ from uaman_traj.cache import reference_cache_dir
 from uaman_traj.reference import Reference
 
 __all__ = ['GAIN_LAWS', 'GAIN_REFERENCE_KEYS',
-           'Config', 'ConfigError', 'actuator_from', 'gain_reference_from',
+           'Config', 'ConfigError', 'actuator_from', 'check_run_memory', 'gain_reference_from',
            'law_from', 'load_config', 'model_from', 'plant_from', 'reference_from', 'sensor_from']
 
 SECTIONS = ('/**', 'plant', 'trajectory', 'controller', 'run', 'markers')
@@ -39,8 +42,78 @@ GAIN_REFERENCE_KEYS = _SHARED_REFERENCE + ('law', 'horizon_extension', 'referenc
 """The controller keys that ``gain_reference_from`` depends on."""
 
 
+MESSAGE_LIMIT = 400
+"""Characters of a refusal kept in its message (a quoted value can be huge: an alias bomb)."""
+ALIAS_LIMIT = 10_000
+"""Nodes a config may hold once its YAML aliases are expanded (a real config: about 100)."""
+
+
 class ConfigError(ValueError):
-    """A config file is refused; the message names the file and the key."""
+    """A config file is refused; the message names the file and the key (at most
+    MESSAGE_LIMIT characters: a longer one is cut, saying how long it was)."""
+
+    def __init__(self, message: str) -> None:
+        if len(message) > MESSAGE_LIMIT:
+            message = f'{message[:MESSAGE_LIMIT]}... (message cut, {len(message)} characters)'
+        super().__init__(message)
+
+
+class _Loader(yaml.SafeLoader):
+    """YAML with the floats of YAML 1.2 (``1e3``, ``1.0e308``, as the ROS parameter
+    parser reads them) besides PyYAML's YAML 1.1 ones."""
+
+
+_Loader.add_implicit_resolver(
+    'tag:yaml.org,2002:float', re.compile(r'^[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)[eE][-+]?[0-9]+$'),
+    list('-+0123456789.'))
+
+
+def _expanded_size(root: yaml.Node, limit: int) -> int | None:
+    """Nodes of the document with its aliases expanded, or None past ``limit`` (or a cycle)."""
+    size: dict[int, int] = {}
+    stack: list[tuple[yaml.Node, bool]] = [(root, False)]
+    open_: set[int] = set()
+    while stack:
+        node, done = stack.pop()
+        if isinstance(node, yaml.ScalarNode):
+            size[id(node)] = 1
+            continue
+        kids = ([c for pair in node.value for c in pair] if isinstance(node, yaml.MappingNode)
+                else list(node.value))
+        if done:
+            open_.discard(id(node))
+            size[id(node)] = 1 + sum(size[id(c)] for c in kids)
+            if size[id(node)] > limit:
+                return None
+            continue
+        if id(node) in size:
+            continue
+        if id(node) in open_:
+            return None  # an alias inside its own anchor
+        open_.add(id(node))
+        stack.append((node, True))
+        stack.extend((c, False) for c in kids if id(c) not in size)
+    return size[id(root)]
+
+
+def parse_yaml(text: str, source: str) -> Any:
+    """A YAML document (YAML 1.2 floats), refused with a ConfigError naming ``source``
+    when it is not YAML, nests too deeply or expands its aliases past ALIAS_LIMIT nodes."""
+    loader = _Loader(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        if _expanded_size(node, ALIAS_LIMIT) is None:
+            raise ConfigError(f'{source}: refused: its YAML aliases expand past {ALIAS_LIMIT} '
+                              'values (an alias bomb?) or refer to themselves')
+        return loader.construct_document(node)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f'{source}: not valid YAML: {exc}') from None
+    except RecursionError:
+        raise ConfigError(f'{source}: not a config: brackets or blocks nested too deeply') from None
+    finally:
+        loader.dispose()
 
 
 # -- the parts, from one node's resolved parameter values (a config section or
@@ -204,12 +277,17 @@ def resolve(raw: dict[str, Any], source: str = '<dict>') -> Config:
                 values[key] = check_value(params[key], value)
             except ParamError as exc:
                 raise ConfigError(f'{source}: {node}: {exc}') from None
+            except OverflowError:  # an integer too large for a double
+                raise ConfigError(f'{source}: {node}: {key} = an integer of {len(str(value))} digits '
+                                  'is too large for a floating-point number') from None
         for p in table:
             values.setdefault(p.name, list(p.default) if isinstance(p.default, list) else p.default)
         try:
             check_combinations(node, values)
         except ParamError as exc:
             raise ConfigError(f'{source}: {node}: {exc}') from None
+        if node in ('trajectory', 'controller') and values['kind'] == 'transfers':
+            _check_transfers(values, f'{source}: {node}')
         out[node] = values
     cfg = Config(**out, source=source)
     for node in ('plant', 'trajectory', 'controller'):
@@ -229,6 +307,42 @@ def resolve(raw: dict[str, Any], source: str = '<dict>') -> Config:
     return cfg
 
 
+def _check_transfers(p: dict[str, Any], where: str) -> None:
+    """Waypoints and times of a transfers reference: two or more, times from 0 up (eqs. 38-41)."""
+    wp, times = p['waypoints'], p['times']
+    if len(times) < 2:
+        raise ConfigError(f'{where}: times: transfers need at least two waypoints and their times, '
+                          f'got {len(times)} times')
+    if len(wp) != 2 * len(times):
+        raise ConfigError(f'{where}: waypoints must hold one (q_a, q_u) pair per entry of times: '
+                          f'{len(wp)} numbers for {len(times)} times')
+    if times[0] < 0.0 or any(b <= a for a, b in zip(times, times[1:])):
+        raise ConfigError(f'{where}: times must start at 0 s or later and increase, got {times}')
+
+
+BYTES_PER_STEP = {'paper': 500, 'gains': 1700}
+"""Memory an offline run holds per control step (B): measured with tracemalloc over 10 s runs of
+config/acrobot.yaml (485) and config/acrobot_tvlqr.yaml (1626, the gains along the reference)."""
+
+
+def check_run_memory(cfg: Config, duration: float, *, limit: int | None = None) -> int:
+    """Refuse (ConfigError, with the estimate) a run whose traces would not fit in memory.
+
+    Estimate: BYTES_PER_STEP x (duration / dt) steps; ``limit`` in bytes, default half the
+    machine's physical memory. Returns the estimate (B).
+    """
+    steps = math.ceil(duration / cfg.plant['dt'])
+    per = BYTES_PER_STEP['gains' if cfg.controller['law'] in GAIN_LAWS else 'paper']
+    need = steps * per
+    if limit is None:
+        limit = os.sysconf('SC_PHYS_PAGES') * os.sysconf('SC_PAGE_SIZE') // 2
+    if need > limit:
+        raise ConfigError(f"{cfg.source}: run: duration {duration:g} s at dt = {cfg.plant['dt']:g} s "
+                          f'is {steps} steps, about {need / 1e9:.1f} GB in memory (more than '
+                          f'{limit / 1e9:.1f} GB, half of this machine\'s): shorten the run or raise dt')
+    return need
+
+
 def load_config(path: str | Path, overrides: Sequence[str] = ()) -> Config:
     """Read and validate a config file; errors name the file and the key.
 
@@ -241,11 +355,10 @@ def load_config(path: str | Path, overrides: Sequence[str] = ()) -> Config:
         text = path.read_text()
     except OSError as exc:
         raise ConfigError(f'{path}: cannot read the config: {exc.strerror}') from None
-    try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f'{path}: not valid YAML: {exc}') from None
-    raw = raw or {}
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f'{path}: not a config: not UTF-8 text (byte {exc.start} is '
+                          f'0x{exc.object[exc.start]:02x}; a binary file?)') from None
+    raw = parse_yaml(text, str(path)) or {}
     if overrides and not isinstance(raw, dict):
         return resolve(raw, str(path))  # which names the problem
     for item in overrides:
@@ -253,9 +366,6 @@ def load_config(path: str | Path, overrides: Sequence[str] = ()) -> Config:
         section, dot, key = name.rpartition('.')
         if not (sep and dot and section and key):
             raise ConfigError(f'--set {item!r}: expected SECTION.KEY=VALUE, e.g. controller.eta=2.0')
-        try:
-            parsed = yaml.safe_load(value)
-        except yaml.YAMLError as exc:
-            raise ConfigError(f'--set {item!r}: the value is not YAML: {exc}') from None
+        parsed = parse_yaml(value, f'--set {item!r}: the value')
         raw.setdefault(section, {'ros__parameters': {}}).setdefault('ros__parameters', {})[key] = parsed
     return resolve(raw, str(path) + ''.join(f' --set {o}' for o in overrides))

@@ -4,10 +4,22 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
 __all__ = ['main']
+
+
+def _duration(text: str) -> float:
+    """--duration: a finite number of seconds > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected seconds, got {text[:40]!r}') from None
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f'must be a finite number of seconds > 0, got {text[:40]!r}')
+    return value
 
 
 def _print_table(rows: list[dict]) -> None:
@@ -35,7 +47,7 @@ def _print_table(rows: list[dict]) -> None:
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     from uaman_tools.animate import animate_simulation
-    from uaman_config.config import load_config
+    from uaman_config.config import check_run_memory, load_config
     from uaman_tools.figures import plot_traces
     from uaman_tools.metrics import metrics
     from uaman_tools.simulate import simulate
@@ -44,6 +56,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.integrator:
         cfg = cfg.with_overrides('plant', integrator=args.integrator)
     duration = args.duration if args.duration is not None else cfg.run['duration']
+    check_run_memory(cfg, duration)
     tr = simulate(cfg, duration=duration, label=Path(args.config).stem)
     m = metrics(tr)
     m['config'] = str(args.config)
@@ -179,7 +192,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser('simulate', help='offline closed-loop run of a config file')
     p.add_argument('config', help='config YAML (a ROS 2 parameter file), e.g. config/acrobot.yaml')
     p.add_argument('--out', required=True, help='directory for metrics.json and figures')
-    p.add_argument('--duration', type=float, help='override the run duration (s)')
+    p.add_argument('--duration', type=_duration, help='override the run duration (s)')
     p.add_argument('--integrator', choices=('euler', 'rk4'), help="override the plant's integrator")
     _add_set(p)
     add_simulate_arguments(p)
@@ -192,7 +205,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser('run', help='run the plant, trajectory and controller nodes on a config')
     p.add_argument('config', help='config YAML, e.g. config/acrobot.yaml')
     p.add_argument('--mode', choices=('realtime', 'lockstep'), default='lockstep')
-    p.add_argument('--duration', type=float, help='override the run duration (s)')
+    p.add_argument('--duration', type=_duration, help='override the run duration (s)')
     p.add_argument('--composed', action='store_true',
                    help='all three nodes in one process on one executor (still over topics)')
     p.add_argument('--out', help='directory for logs and run.json; default runs/<config>-<time>')

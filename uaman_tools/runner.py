@@ -15,6 +15,7 @@ it is interrupted (Ctrl-C or SIGTERM).
 
 from __future__ import annotations
 
+import ctypes
 import json
 import math
 import os
@@ -22,13 +23,14 @@ import random
 import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import yaml
 
-from uaman_config.config import Config
+from uaman_config.config import GAIN_LAWS, Config, ConfigError, check_run_memory, law_from, reference_from
 
 __all__ = ['NODE_MODULES', 'RunPlan', 'RunReport', 'node_env', 'prepare', 'run', 'write_params']
 
@@ -107,20 +109,54 @@ def _cpu_seconds(pid: int) -> float | None:
         return None
 
 
-def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> int | None:
-    """SIGINT, then SIGTERM after ``timeout`` s, then SIGKILL."""
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with(parent: int):
+    """A preexec_fn: the node gets SIGINT when the runner dies (even by SIGKILL: the
+    recorder then closes its bag itself) and has a process group of its own (a Ctrl-C
+    on the terminal reaches the runner only, which stops the nodes in order)."""
+    def preexec() -> None:
+        os.setpgid(0, 0)
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGINT), 0, 0, 0)
+        if os.getppid() != parent:  # the runner died before prctl
+            os._exit(1)
+    return preexec
+
+
+def _wait(proc: subprocess.Popen, timeout: float, hurry: threading.Event | None) -> bool:
+    """Wait up to ``timeout`` s for proc to exit, less once ``hurry`` is set; True if it did."""
+    end = time.monotonic() + timeout
+    while proc.poll() is None:
+        if time.monotonic() > end or (hurry is not None and hurry.is_set()):
+            return False
+        time.sleep(0.02)
+    return True
+
+
+def _stop(proc: subprocess.Popen, timeout: float = 10.0, *,
+          hurry: threading.Event | None = None) -> int | None:
+    """SIGINT, then SIGTERM after ``timeout`` s, then SIGKILL; ``hurry`` set (a second
+    Ctrl-C) skips the waits (pass None for the recorder: it always gets its time to close)."""
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
+        if not _wait(proc, timeout, hurry):
             proc.terminate()
-            try:
-                proc.wait(3.0)
-            except subprocess.TimeoutExpired:
+            if not _wait(proc, 3.0, hurry):
                 proc.kill()
                 proc.wait()
     return proc.returncode
+
+
+def _reason(log: Path, limit: int = 300) -> str:
+    """The node's own words for why it stopped: its last 'error' line (or last line) of its log."""
+    try:
+        lines = [ln.strip() for ln in log.read_text(errors='replace').splitlines() if ln.strip()]
+    except OSError:
+        return ''
+    errors = [ln for ln in lines if 'error' in ln.lower()]
+    line = (errors or lines or [''])[-1]
+    return line if len(line) <= limit else line[:limit] + '...'
 
 
 @dataclass(frozen=True)
@@ -164,6 +200,10 @@ def prepare(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float |
         raise ValueError(f'{bag} exists already: a bag is never overwritten; choose another --bag')
     if storage not in ('mcap', 'sqlite3'):
         raise ValueError(f'storage must be mcap or sqlite3, got {storage!r}')
+    if not (math.isfinite(duration) and duration > 0.0):
+        raise ValueError(f'duration must be a finite number of seconds > 0, got {duration}')
+    check_run_memory(cfg, duration)
+    _check_nodes_accept(cfg, duration)
     out.mkdir(parents=True, exist_ok=True)
     stats_file = out / 'plant_stats.json'
     stats_file.unlink(missing_ok=True)
@@ -182,6 +222,20 @@ def prepare(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float |
         names = ('recorder',) + names  # first: the plant waits for it
     return RunPlan(names=names, params=params, duration=float(duration), bag=bag,
                    stats_file=stats_file, recorder_file=recorder_file)
+
+
+def _check_nodes_accept(cfg: Config, duration: float) -> None:
+    """Build what the trajectory node (and a controller without gains) builds at start, so that
+    a config they would refuse fails here, before any node starts (ConfigError with the reason)."""
+    length = max(float(duration), cfg.run['duration']) + 1.0  # as write_params
+    node = 'trajectory'
+    try:
+        reference_from(cfg.trajectory, duration=length)
+        if cfg.controller['law'] not in GAIN_LAWS:  # (gain laws: the same reference, checked)
+            node = 'controller'
+            law_from(cfg.controller, None, plant_integrator=cfg.plant['integrator'])
+    except (ValueError, RuntimeError) as exc:
+        raise ConfigError(f'{cfg.source}: the {node} node would refuse it at start: {exc}') from None
 
 
 def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | None = None,
@@ -218,7 +272,7 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
         logs[name] = open(out / f'{name}.log', 'w')
         procs[name] = subprocess.Popen(
             [sys.executable, '-m', module, '--ros-args', '--params-file', str(params)],
-            env=env, stdout=logs[name], stderr=subprocess.STDOUT)
+            env=env, stdout=logs[name], stderr=subprocess.STDOUT, preexec_fn=_die_with(os.getpid()))
     main = 'composed' if composed else ('plant' if 'plant' in procs else None)
     limit = startup_timeout + duration * (30.0 if mode == 'lockstep' else 3.0)
     if main is None:
@@ -239,7 +293,9 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
             if dead:
                 for n in dead:
                     report.failed.append(n)
-                    report.messages.append(f'{n} died during the run (exit code {procs[n].returncode})')
+                    why = _reason(out / f'{n}.log')
+                    report.messages.append(f'{n} died during the run (exit code {procs[n].returncode})'
+                                           + (f': {why}' if why else ''))
                 break
             if time.monotonic() - t0 > limit:
                 report.failed.append(main)
@@ -249,18 +305,19 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
         if main is not None:
             report.messages.append('interrupted')
     finally:
-        if old_term is not None:
-            signal.signal(signal.SIGTERM, old_term)
-    wall = time.monotonic() - t0
-    for n, p in procs.items():
-        c1 = _cpu_seconds(p.pid)
+        # from here a signal (a second Ctrl-C, SIGTERM) hurries the ordered stop, never skips it
+        hurry = threading.Event()
+        old = _signals_hurry(hurry, log)
+        wall = time.monotonic() - t0
+    try:
+        cpu1 = _stop_all(procs, logs, report, composed=composed, hurry=hurry)
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGINT, old[signal.SIGINT])
+            signal.signal(signal.SIGTERM, old_term if old_term is not None else old[signal.SIGTERM])
+    for n, c1 in cpu1.items():
         if c1 is not None and cpu0.get(n) is not None and wall > 0:
             report.cpu_percent[n] = 100.0 * (c1 - cpu0[n]) / wall
-    for n in (STOP_ORDER if not composed else ('composed',)) + ('recorder',):
-        if n in procs:
-            # the recorder last: it takes what is still in flight, then closes the bag
-            report.exit_codes[n] = _stop(procs[n], timeout=30.0 if n == 'recorder' else 10.0)
-            logs[n].close()
     for n, code in report.exit_codes.items():
         if code not in (0, None, -signal.SIGINT) and n not in report.failed:
             report.failed.append(n)
@@ -295,6 +352,35 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
         'only': list(only) if only is not None else None,
         'bag': str(bag) if bag else None, 'recorder': report.recorder}, indent=2))
     return report
+
+
+def _stop_all(procs: dict[str, subprocess.Popen], logs: dict, report: RunReport, *,
+              composed: bool, hurry: threading.Event) -> dict[str, float | None]:
+    """Stop the nodes in STOP_ORDER, the recorder last (it takes what is still in flight,
+    then closes the bag); returns each node's CPU seconds before the stop."""
+    cpu = {n: _cpu_seconds(p.pid) for n, p in procs.items()}
+    for n in (STOP_ORDER if not composed else ('composed',)) + ('recorder',):
+        if n in procs:
+            recorder = n == 'recorder'
+            report.exit_codes[n] = _stop(procs[n], timeout=30.0 if recorder else 10.0,
+                                         hurry=None if recorder else hurry)
+            logs[n].close()
+    for n in procs:  # (a subset of STOP_ORDER was not started)
+        if procs[n].poll() is None:
+            report.exit_codes[n] = _stop(procs[n], hurry=hurry)
+    return cpu
+
+
+def _signals_hurry(hurry: threading.Event, log) -> dict | None:
+    """SIGINT and SIGTERM set ``hurry`` (main thread only; returns the old handlers, else None)."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def handler(signum, frame):
+        if not hurry.is_set():
+            log('stopping faster: the nodes without waiting; the recorder still closes the bag')
+        hurry.set()
+    return {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
 
 
 def _term_as_interrupt():

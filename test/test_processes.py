@@ -1,0 +1,109 @@
+"""``uaman run`` as a process meeting signals: it never leaves its nodes behind (issue 17, item 7)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip('rclpy')
+
+from uaman_tools.bag import read_bag  # noqa: E402
+
+pytestmark = pytest.mark.nodes
+CONFIG = Path(__file__).resolve().parent.parent / 'config'
+
+
+def _nodes_of(params: Path) -> list[int]:
+    """PIDs of the processes started with this run's parameter file (its nodes)."""
+    pids = []
+    for d in Path('/proc').iterdir():
+        if d.name.isdigit():
+            try:
+                cmd = (d / 'cmdline').read_bytes().split(b'\0')
+            except OSError:
+                continue
+            if str(params).encode() in cmd:
+                pids.append(int(d.name))
+    return pids
+
+
+def _alive(pids: list[int]) -> list[int]:
+    out = []
+    for pid in pids:
+        try:
+            state = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0]
+        except OSError:
+            continue
+        if state != 'Z':
+            out.append(pid)
+    return out
+
+
+def _start(tmp_path: Path, domain: int) -> tuple[subprocess.Popen, Path]:
+    """A real-time run of 60 s, waited for until its plant is running."""
+    out = tmp_path / 'run'
+    proc = subprocess.Popen([sys.executable, '-m', 'uaman_tools.cli', 'run', str(CONFIG / 'acrobot.yaml'),
+                             '--mode', 'realtime', '--duration', '60', '--domain', str(domain),
+                             '--out', str(out)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline:
+        log = out / 'plant.log'
+        if log.exists() and 'starting' in log.read_text() and len(_nodes_of(out / 'params.yaml')) == 4:
+            break
+        assert proc.poll() is None, proc.stdout.read().decode()
+        time.sleep(0.2)
+    time.sleep(2.0)  # the plant steps, the recorder writes
+    return proc, out
+
+
+def _cleanup(pids: list[int]) -> None:
+    for pid in _alive(pids):
+        os.kill(pid, signal.SIGKILL)
+
+
+def _wait_gone(pids: list[int], timeout: float) -> list[int]:
+    end = time.monotonic() + timeout
+    while _alive(pids) and time.monotonic() < end:
+        time.sleep(0.1)
+    return _alive(pids)
+
+
+def test_kill_9_of_the_runner_takes_its_nodes_and_the_bag_is_closed(domain, tmp_path):
+    proc, out = _start(tmp_path, domain)
+    pids = _nodes_of(out / 'params.yaml')
+    try:
+        assert len(pids) == 4
+        proc.kill()
+        proc.wait()
+        left = _wait_gone(pids, 30.0)
+        assert not left, f'nodes left running after kill -9 of uaman run: {left}'
+        # the recorder got SIGINT (parent-death signal) and closed its bag itself
+        assert (out / 'bag' / 'metadata.yaml').exists()
+        rec = read_bag(out / 'bag')
+        assert rec.counts['/state'] > 0
+    finally:
+        _cleanup(pids)
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['INT-INT', 'TERM-TERM'])
+def test_a_second_signal_hurries_the_stop_and_the_recorder_still_closes_the_bag(domain, tmp_path, sig):
+    proc, out = _start(tmp_path, domain)
+    pids = _nodes_of(out / 'params.yaml')
+    try:
+        assert len(pids) == 4
+        proc.send_signal(sig)
+        time.sleep(0.3)
+        proc.send_signal(sig)
+        text = proc.communicate(timeout=60)[0].decode()
+        assert not _wait_gone(pids, 10.0), text
+        assert (out / 'bag' / 'metadata.yaml').exists(), text
+        assert read_bag(out / 'bag').counts['/state'] > 0
+        assert 'interrupted' in text
+    finally:
+        _cleanup(pids)
