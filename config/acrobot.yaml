@@ -6,6 +6,7 @@
   ros__parameters:
     model: acrobot            # eq. 31, default parameters: eq. 32 with a3 = 0.00338
     dt: 0.001                 # s
+    duration: 10.0            # s: the run's length, read by every node
 plant:
   ros__parameters:
     integrator: euler
@@ -23,6 +24,3 @@ controller:
     gamma: 30.0
     alpha: 15.0
     eta: 1.0                  # the paper gives no eta; uaman uses 1
-run:
-  ros__parameters:
-    duration: 10.0

@@ -9,6 +9,7 @@
   ros__parameters:
     model: acrobot
     dt: 0.001
+    duration: 10.0            # s: the run's length, read by every node
     # shared: the trajectory node streams this reference, the controller's tvlqr
     # computes its gains along its own copy of it for the plant's integrator
     integrator: euler
@@ -30,5 +31,4 @@ controller:
     discretisation: auto                # euler plant -> I + dt A
 run:
   ros__parameters:
-    duration: 10.0
     divergence_bound: 10.0              # rad; the transient passes 1 rad

@@ -5,6 +5,7 @@
   ros__parameters:
     model: planar
     dt: 0.001
+    duration: 10.0            # s: the run's length, read by every node
 plant:
   ros__parameters:
     integrator: euler
@@ -24,6 +25,3 @@ controller:
     gamma: 7.0
     alpha: 25.0
     eta: 1.0                  # the paper gives no eta; uaman uses 1
-run:
-  ros__parameters:
-    duration: 10.0

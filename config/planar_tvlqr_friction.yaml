@@ -8,6 +8,7 @@
   ros__parameters:
     model: planar
     dt: 0.001
+    duration: 10.0            # s: the run's length, read by every node
     # shared: the trajectory node streams this reference, the controller's tvlqr
     # computes its gains along its own copy of it for the plant's integrator
     integrator: euler
@@ -27,6 +28,3 @@ controller:
     beta: 0.0
     horizon_extension: 1.0
     discretisation: auto
-run:
-  ros__parameters:
-    duration: 10.0

@@ -2,8 +2,9 @@
 
 A config holds one ``ros__parameters`` section per node (plant, trajectory,
 controller), an optional ``/**`` section for the keys every node shares
-(model, model_parameters, allow_unphysical, dt) and a ``run`` section
-(duration). The same file is passed to the nodes with
+(model, model_parameters, allow_unphysical, dt, duration: the run's length,
+which every node reads) and a ``run`` section (divergence_bound; its duration
+is the ``/**`` one). The same file is passed to the nodes with
 ``--ros-args --params-file``.
 """
 
@@ -28,14 +29,15 @@ from uaman_traj.reference import Reference
 
 __all__ = ['GAIN_LAWS', 'GAIN_REFERENCE_KEYS',
            'Config', 'ConfigError', 'actuator_from', 'gain_reference_from',
-           'law_from', 'load_config', 'model_from', 'plant_from', 'reference_from', 'sensor_from']
+           'law_from', 'load_config', 'model_from', 'plant_from', 'reference_from', 'reference_length',
+           'sensor_from']
 
 SECTIONS = ('/**', 'plant', 'trajectory', 'controller', 'run', 'markers')
 GAIN_LAWS = ('tvlqr', 'tvlqr_smc')
 """Laws whose gains are computed along the whole reference before the run."""
 _SHARED_REFERENCE = ('model', 'model_parameters', 'allow_unphysical', 'dt', 'kind', 'q1_0', 'phi',
                      'waypoints', 'times')
-GAIN_REFERENCE_KEYS = _SHARED_REFERENCE + ('law', 'horizon_extension', 'reference_duration')
+GAIN_REFERENCE_KEYS = _SHARED_REFERENCE + ('law', 'horizon_extension', 'duration')
 """The controller keys that ``gain_reference_from`` depends on."""
 
 
@@ -77,6 +79,16 @@ def actuator_from(p: dict[str, Any]) -> Actuator | None:
     return a if a.active else None
 
 
+UNBOUNDED_LENGTH = 10.0
+"""Length (s) a reference is first sampled for when the run's duration is 0 (until stopped)."""
+
+
+def reference_length(duration: float) -> float:
+    """Length (s) of the reference for a run of ``duration`` s: 1 s more (a last torque's
+    lookup, as offline), UNBOUNDED_LENGTH + 1 s for a run until stopped."""
+    return (duration if duration > 0 else UNBOUNDED_LENGTH) + 1.0
+
+
 def reference_from(p: dict[str, Any], *, duration: float) -> Reference:
     """The trajectory section's reference, sampled on [0, duration] (transfers from
     the plans kept in reference_cache_dir())."""
@@ -98,7 +110,8 @@ def gain_reference_from(p: dict[str, Any]) -> Reference | None:
     """
     if p['law'] not in GAIN_LAWS:
         return None
-    duration = p['reference_duration'] + _gain_extension(p['law'], p['kind'], p['horizon_extension'])
+    extension = _gain_extension(p['law'], p['kind'], p['horizon_extension'])
+    duration = reference_length(p['duration']) + extension
     return reference_from(p | {'model_error': []}, duration=duration)
 
 
@@ -136,8 +149,9 @@ class Config:
     def make_reference(self) -> Reference:
         if 'reference' not in self._cache:
             p, c = self.trajectory, self.controller
-            extra = 1.0 + _gain_extension(c['law'], p['kind'], c['horizon_extension'])
-            self._cache['reference'] = reference_from(p, duration=self.run['duration'] + extra)
+            extra = _gain_extension(c['law'], p['kind'], c['horizon_extension'])
+            self._cache['reference'] = reference_from(
+                p, duration=reference_length(self.run['duration']) + extra)
         return self._cache['reference']
 
     def make_law(self, reference: Reference | None = None) -> Law:
@@ -156,6 +170,9 @@ class Config:
             if key not in table:
                 raise ConfigError(f'{node} has no parameter {key!r}')
             sections[node][key] = check_value(table[key], value)
+            if key == 'duration':  # one run length for every node
+                for other in sections.values():
+                    other['duration'] = sections[node][key]
         check_combinations(node, sections[node])
         return Config(**sections, source=self.source)
 
@@ -185,7 +202,20 @@ def resolve(raw: dict[str, Any], source: str = '<dict>') -> Config:
         except ParamError as exc:
             raise ConfigError(f'{source}: markers: {exc}') from None
     # /** reaches every node that declares the key, as in ROS
-    shared = sections.get('/**', {})
+    shared = dict(sections.get('/**', {}))
+    # one run length for every node: /** duration (an older file's run.duration is taken too)
+    for name, body in sections.items():
+        if name not in ('/**', 'run') and 'duration' in body:
+            raise ConfigError(f'{source}: {name}: duration is the run\'s length, the same for every '
+                              'node: give it under /** (the nodes of a run never disagree on it)')
+    run_duration = sections.get('run', {}).get('duration')
+    if 'duration' in shared and run_duration is not None and run_duration != shared['duration']:
+        raise ConfigError(f"{source}: run: duration = {run_duration!r} differs from /**: "
+                          f"duration = {shared['duration']!r}; give it once, under /**")
+    if 'duration' not in shared and run_duration is not None:
+        shared['duration'] = run_duration
+    if 'duration' in shared:
+        sections['run'] = {**sections.get('run', {}), 'duration': shared['duration']}
     declared = {p.name for node in ('plant', 'trajectory', 'controller') for p in NODES[node]}
     for key in shared:
         if key not in declared:

@@ -98,6 +98,10 @@ SHARED = (
     Param('allow_unphysical', False, 'accept parameters whose inertia matrix is not positive '
           'definite (Property 1), such as the printed Acrobot a3 = 0.0338', read_only=True),
     Param('dt', 0.001, 'control and integration period (s)', range=(1e-5, 0.1), read_only=True),
+    Param('duration', 10.0, 'length of the run (s), one value for every node (give it under /**): '
+          'the plant stops after it, the trajectory samples its reference for it and 1 s more, '
+          'the tvlqr laws compute their gains along that; 0: until stopped', range=(0.0, 1.0e6),
+          read_only=True),
 )
 
 PLANT = (
@@ -131,8 +135,6 @@ PLANT_NODE = (
     Param('mode', 'realtime', 'clock mode: realtime (1 kHz on the wall clock, late steps still '
           'integrated) or lockstep (publishes /clock, one step per received torque)',
           choices=('realtime', 'lockstep'), read_only=True),
-    Param('duration', 0.0, 'stop integrating after this simulated time (s); 0: run until stopped',
-          range=(0.0, 1.0e6), read_only=True),
     Param('stats_file', '', 'write loop statistics (JSON) here at shutdown; empty: none',
           read_only=True),
     Param('wait_for', '', 'comma-separated names of nodes (such as a recorder) that must subscribe '
@@ -197,8 +199,6 @@ CONTROLLER = (
 )
 
 TRAJECTORY_NODE = (
-    Param('duration', 11.0, 'length of the sampled reference (s); after it the last sample is held',
-          range=(0.001, 1.0e6), read_only=True),
     Param('lookahead', 500, 'samples published ahead of the plant (at most 1000, the QoS depth)',
           range=(1, 1000), read_only=True),
 )
@@ -207,14 +207,12 @@ GAIN_REFERENCE = tuple(
     replace(p, description='laws with precomputed gains (tvlqr, tvlqr_smc) build the reference the '
             'trajectory node streams, so these must equal its values (give them under /**): '
             + p.description)
-    for p in TRAJECTORY + PLANT[:1]) + (
-    Param('reference_duration', 11.0, 'tvlqr laws: length of the reference their gains are computed '
-          "along (s), the trajectory node's duration", range=(0.001, 1.0e6), read_only=True),
-)
+    for p in TRAJECTORY + PLANT[:1])
 """The controller's copy of the reference (and the plant's integrator) for gains."""
 
 RUN = (
-    Param('duration', 10.0, 'length of the run (s)', range=(0.0, 3600.0)),
+    Param('duration', 10.0, 'length of the run (s): the /** duration (give it there)',
+          range=(0.0, 3600.0)),
     Param('divergence_bound', 1.0, 'a run stops as diverged once a joint\'s |error| exceeds this '
           '(rad)', range=(0.01, 1.0e6)),
 )

@@ -8,15 +8,33 @@ parameters, changeable at run time.
 
 Laws with precomputed gains (tvlqr, tvlqr_smc) build their own copy of the
 streamed reference from the reference keys (kind, q1_0, ..., integrator,
-reference_duration) before the run and compute the gains along it, never in
-the loop; every streamed sample is checked against that copy.
+duration) before the run and compute the gains along it, never in the loop;
+every streamed sample is checked against that copy. The gains cover the run's
+``duration`` and 1 s more (orbit: plus horizon_extension); the controller says
+at start what it does past them (the last gain and feedforward are held) and,
+once, when a run outlasts them.
+
+A run-time change never stalls the loop: a change of a gain law's key is
+checked at once (refused with a reason, or accepted), its gains are computed
+in a worker process at low priority (off the executor and off the interpreter
+lock) while the old law keeps running, and the new law takes over at a step
+boundary, logged with that step. With use_sim_time (lockstep) the controller
+holds the state that arrives meanwhile until the new law is ready (simulated
+time waits), so the step at which a change takes effect is the first state
+after it and the run stays deterministic. Each change that took effect is
+listed on /diagnostics (``law_changes``: ``step:name=value,...`` items), which
+the bag keeps and ``uaman analyze`` reports.
 """
 
 from __future__ import annotations
 
 import math
+import multiprocessing
+import os
 import sys
+import tempfile
 import time
+from concurrent.futures import Future, ProcessPoolExecutor
 
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
@@ -24,6 +42,8 @@ from std_msgs.msg import Float64
 
 from uaman_control import LAW_KEYS
 from uaman_config.config import GAIN_LAWS, GAIN_REFERENCE_KEYS, gain_reference_from, law_from
+from uaman_control.tvlqr import CACHE_ENV
+from uaman_traj.reference import Reference
 from uaman_ros.messages import Diagnostics, Rejections, Throttle
 from uaman_config.params import check_combinations
 from uaman_config.params import NODES
@@ -36,16 +56,42 @@ REFERENCE_TOLERANCE = 1e-6
 """Largest difference (rad, rad/s) between a streamed sample and the gains' reference."""
 
 
+def _worker_init() -> None:
+    """The gains' worker yields the CPU to the loop: normal policy (not a node's SCHED_FIFO), nice 19."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass
+    os.nice(19)
+
+
+def _compute_gains(p: dict) -> float:
+    """Worker process: build the law of ``p`` (its gains land in the gain cache); seconds taken."""
+    t0 = time.monotonic()
+    law_from(p, gain_reference_from(p), plant_integrator=p['integrator'])
+    return time.monotonic() - t0
+
+
 class ControllerNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__('controller', **kwargs)
         self._references: dict[tuple, object] = {}
         self._candidate = None
+        self._workers: ProcessPoolExecutor | None = None
+        self._job: tuple[Future, dict, list[str], float] | None = None  # gains being computed
+        self._poll = None  # timer that takes the job's law over once it is ready
+        self._queued: list[str] = []  # accepted changes whose gains are still to be computed
+        self._took_over: list[str] | None = None  # changes whose law starts at the next step
+        self._took_over_note = ''
+        self.law = None
+        self.law_changes: list[str] = []  # 'step:name=value,...' of every change that took effect
+        self.gains_outlasted = ''
         self.params = ParameterSet(self, NODES['controller'], on_change=self._on_change,
                                    check=self._check)
         p = self.params.values
         self.dt_ns = int(round(p['dt'] * 1e9))
         self.law = self._candidate
+        self.lockstep = bool(self.get_parameter('use_sim_time').value)
         self.refs: dict[int, list[float]] = {}
         self.pending: tuple[int, list[float]] | None = None
         self.names = JOINT_NAMES[p['model']]
@@ -58,8 +104,10 @@ class ControllerNode(Node):
         self.rejected = Rejections(self)
         self._log = Throttle()
         self.diagnostics = Diagnostics(self, values=lambda: {'law': self.params.values['law'],
-                                                             **self.counts},
-                                       rejections=self.rejected)
+                                                             **self.counts,
+                                                             'law_changes': ' '.join(self.law_changes),
+                                                             'computing_gains': self.computing},
+                                       rejections=self.rejected, warn=lambda: self.gains_outlasted)
         self.pub = self.create_publisher(Float64, 'torque', QOS_STREAM)
         self.pub_switch = self.create_publisher(Float64, 'switch_torque', QOS_STREAM)
         self.create_subscription(JointState, 'reference', self.on_reference, QOS_REFERENCE)
@@ -68,17 +116,13 @@ class ControllerNode(Node):
         self._state_sub = None
         self.get_logger().info(f"law {p['law']}: " + ', '.join(
             f'{k} = {p[k]}' for k in LAW_KEYS[p['law']]))
+        self._say_coverage()
 
     # -- parameters ---------------------------------------------------------------
     def _make_law(self, p: dict):
         """The law of the parameters; for gain laws, gains along the reference (seconds)."""
         t0 = time.monotonic()
-        reference = None
-        if p['law'] in GAIN_LAWS:
-            key = tuple(repr(p[k]) for k in GAIN_REFERENCE_KEYS)
-            if key not in self._references:
-                self._references = {key: gain_reference_from(p)}
-            reference = self._references[key]
+        reference = self._gain_reference(p) if p['law'] in GAIN_LAWS else None
         law = law_from(p, reference, plant_integrator=p['integrator'])
         if reference is not None:
             self.get_logger().info(f"{p['law']}: gains along {reference.description} "
@@ -87,11 +131,83 @@ class ControllerNode(Node):
 
     def _check(self, values: dict) -> None:
         check_combinations('controller', values)  # these raise ValueError with the reason
-        self._candidate = self._make_law(values)
+        if self.law is None or values['law'] not in GAIN_LAWS:
+            self._candidate = self._make_law(values)  # at start, or a law without gains (instant)
+            return
+        # a gain law at run time: every check of the law on a two-sample copy of its reference
+        # (instant); the gains themselves are computed off the loop (_on_change)
+        ref = self._gain_reference(values)
+        law_from(values | {'horizon_extension': 0.0},
+                 Reference(model=ref.model, dt=ref.dt, q=ref.q[:2], dq=ref.dq[:2], ddq=ref.ddq[:2]),
+                 plant_integrator=values['integrator'])
+        self._candidate = None
+
+    def _gain_reference(self, p: dict) -> Reference:
+        key = tuple(repr(p[k]) for k in GAIN_REFERENCE_KEYS)
+        if key not in self._references:
+            self._references = {key: gain_reference_from(p)}
+        return self._references[key]
+
+    @property
+    def computing(self) -> bool:
+        """An accepted change waits for its gains (the old law runs; in lockstep the state waits)."""
+        return self._job is not None or bool(self._queued)
 
     def _on_change(self, name: str, value) -> None:
-        self.law = self._candidate
-        self.get_logger().info(f'{name} = {value}: applies from the next control step')
+        if self._candidate is not None:  # built already: it takes over at the next step
+            self._job, self._queued = None, []  # a computation still running is outdated
+            self._take_over(self._candidate, [f'{name}={value}'])
+            return
+        # started from the timer, once the whole request (maybe several keys) is in
+        self._queued.append(f'{name}={value}')
+        if self._poll is None:
+            self._poll = self.create_timer(0.005, self._poll_job)
+
+    def _start_job(self, p: dict, changed: list[str]) -> None:
+        """Compute the gains of ``p`` in the worker process; the old law runs meanwhile."""
+        if self._workers is None:
+            if not os.environ.get(CACHE_ENV):  # the worker hands the gains over through this cache
+                os.environ[CACHE_ENV] = tempfile.mkdtemp(prefix='uaman-gains-')
+            self._workers = ProcessPoolExecutor(max_workers=1, initializer=_worker_init,
+                                                mp_context=multiprocessing.get_context('spawn'))
+        self._job = (self._workers.submit(_compute_gains, p), p, changed, time.monotonic())
+        self.get_logger().info(f"{', '.join(changed)}: computing the new gains off the loop; law "
+                               f"{self.law.name} with the old values runs until they are ready"
+                               + (' (use_sim_time: the next state waits for them)' if self.lockstep else ''))
+
+    def _poll_job(self) -> None:
+        if self._job is not None:
+            fut, p, changed, t0 = self._job
+            if not fut.done():
+                return
+            self._job = None
+            if self._queued:  # changed again meanwhile: compute the latest values instead
+                self._queued = changed + self._queued
+            else:
+                try:
+                    fut.result()
+                    t1 = time.monotonic()
+                    law = self._make_law(p)  # from the gain cache the worker filled
+                except Exception as exc:  # say so, keep the old law
+                    self.get_logger().error(f"{', '.join(changed)}: the new gains failed ({exc}); "
+                                            f'law {self.law.name} keeps its old values')
+                else:
+                    self._take_over(law, changed, f'; gains computed off the loop in {t1 - t0:.2f} s, '
+                                    f'taken over in {1e3 * (time.monotonic() - t1):.0f} ms')
+        if self._queued:
+            self._start_job(dict(self.params.values), self._queued)
+            self._queued = []
+        elif self._job is None:
+            self._poll.cancel()
+            self._poll = None
+            if self.pending is not None and self.pending[0] in self.refs:
+                self._control(*self.pending)  # lockstep: the state held meanwhile
+
+    def _take_over(self, law, changed: list[str], note: str = '') -> None:
+        self.law = law
+        self._took_over = changed
+        self._took_over_note = note
+        self._say_coverage()
 
     # -- messages -------------------------------------------------------------------
     def on_reference(self, msg: JointState) -> None:
@@ -116,8 +232,19 @@ class ControllerNode(Node):
         self.refs[k] = row
         if self._state_sub is None:
             self._state_sub = self.create_subscription(JointState, 'state', self.on_state, QOS_STREAM)
-        if self.pending is not None and self.pending[0] == k:
+        if self.pending is not None and self.pending[0] == k and not (self.lockstep and self.computing):
             self._control(*self.pending)
+
+    def _say_coverage(self) -> None:
+        """Log what a gain law covers and what it does past it."""
+        own = getattr(self.law, 'reference', None)
+        if own is None:
+            return
+        d = self.params.values['duration']
+        run = f'the run\'s duration {d:g} s' if d > 0 else 'duration 0 (a run until stopped)'
+        self.get_logger().info(f'{self.law.name}: gains cover t <= {own.duration:.3f} s ({run}); past '
+                               'that the last gain and feedforward are held (tracking then degrades: '
+                               'give the run\'s duration under /** for every node)')
 
     def on_state(self, msg: JointState) -> None:
         got = self.rejected.take('state', msg, names=self.names, dt_ns=self.dt_ns, last=self.last_k)
@@ -132,7 +259,7 @@ class ControllerNode(Node):
                 self._publish(*self._last_out)
             return
         x = row[:4]
-        if k in self.refs:
+        if k in self.refs and not (self.lockstep and self.computing):
             self._control(k, x)
         else:
             self.counts['waited_for_reference'] += 1
@@ -140,6 +267,11 @@ class ControllerNode(Node):
 
     def _control(self, k: int, x: list[float]) -> None:
         self.pending = None
+        if self._took_over is not None:
+            self._log_take_over(k)
+        own = getattr(self.law, 'reference', None)
+        if own is not None and not self.gains_outlasted and k >= len(own):
+            self._outlasted(k, own)
         u = self.law.torque(k, x, self.refs[k])
         self.last_k = k
         while self._low < k:
@@ -157,6 +289,21 @@ class ControllerNode(Node):
         self._publish(*self._last_out)
         self.counts['torques'] += 1
 
+    def _log_take_over(self, k: int) -> None:
+        changed, self._took_over = self._took_over, None
+        self.law_changes.append(f"{k}:{','.join(changed)}")
+        self.get_logger().info(f"{', '.join(changed)}: law {self.law.name} in use from step {k} "
+                               f'(t = {k * self.dt_ns / 1e9:.3f} s){self._took_over_note}')
+        self.diagnostics.publish()  # the bag keeps the step
+
+    def _outlasted(self, k: int, own) -> None:
+        self.gains_outlasted = (f'the run (a state at t = {k * self.dt_ns / 1e9:.3f} s) outlasts the '
+                                f'gains, which cover t <= {own.duration:.3f} s (duration '
+                                f"{self.params.values['duration']:g} s): holding the last gain and "
+                                "feedforward; give the run's duration under /** for every node")
+        self.get_logger().warn(self.gains_outlasted)
+        self.diagnostics.publish()
+
     def _publish(self, u: float, switch: float) -> None:
         msg = Float64()
         msg.data = u
@@ -166,6 +313,8 @@ class ControllerNode(Node):
         self.pub_switch.publish(msg)
 
     def close(self) -> None:
+        if self._workers is not None:
+            self._workers.shutdown(wait=False, cancel_futures=True)
         self.diagnostics.publish()
         counts = {**self.counts, 'rejected': self.rejected.total(), **self.rejected.counts}
         self.get_logger().info(', '.join(f'{k} {v}' for k, v in counts.items()))

@@ -1,9 +1,13 @@
 """Declare a node's ROS parameters from the table in uaman_config.params.
 
 Every parameter gets a descriptor (description, floating-point range,
-read-only flag); every change, from a params file, ``-p`` or the parameter
-services, is validated with the same check as config files and refused with
-a reason, keeping the old value.
+read-only flag) and a value (an empty list for an empty array: rclpy's
+get_parameters service answers nothing at all for a request naming an
+uninitialised parameter, so ``ros2 param dump`` would show none); every change,
+from a params file, ``-p`` or the parameter services, is validated with the
+same check as config files and refused with a reason, keeping the old value.
+An integer where a double is expected (``eta: 5``, ``ros2 param set /controller
+eta 5``) is taken as that double; a value of another kind is refused.
 """
 
 from __future__ import annotations
@@ -15,7 +19,7 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from uaman_config.params import Param, ParamError, check_value
+from uaman_config.params import Param, check_value
 
 __all__ = ['ParameterSet']
 
@@ -39,6 +43,7 @@ class ParameterSet:
         self.values: dict[str, Any] = {}
         self._declaring = True
         node.add_on_set_parameters_callback(self._validate)
+        node.add_pre_set_parameters_callback(self._as_declared)
         for p in table:
             desc = ParameterDescriptor(description=p.description, read_only=p.read_only)
             if p.kind is float and p.range:
@@ -50,8 +55,20 @@ class ParameterSet:
             if p.choices:
                 desc.additional_constraints = 'one of: ' + ', '.join(p.choices)
             default = p.default
+            # rclpy takes an override's type as given: 5 for a double would be refused
+            # (no public API reaches the overrides before the declaration)
+            override = node._parameter_overrides.get(p.name)
+            if override is not None:
+                node._parameter_overrides[p.name] = self._as_declared([override])[0]
             if p.kind is list and not default:
                 param = node.declare_parameter(p.name, Parameter.Type.DOUBLE_ARRAY, desc)
+                if param.type_ == Parameter.Type.NOT_SET:
+                    # an empty list is a value, but rclpy infers no DOUBLE_ARRAY from []: set it
+                    # as a declaration does (descriptor given, so read-only does not refuse it)
+                    node._set_parameters_atomically_common(
+                        [Parameter(p.name, Parameter.Type.DOUBLE_ARRAY, [])],
+                        {p.name: node.describe_parameter(p.name)})
+                    param = node.get_parameter(p.name)
             else:
                 param = node.declare_parameter(p.name, default, desc)
             value = param.value
@@ -60,6 +77,18 @@ class ParameterSet:
         self._declaring = False
         if check is not None:
             check(dict(self.values))
+
+    def _as_declared(self, params: list[Parameter]) -> list[Parameter]:
+        """The parameters with an integer (or integer list) for a double (list) made that double."""
+        out = []
+        for prm in params:
+            p = self._table.get(prm.name)
+            if p is not None and p.kind is float and prm.type_ == Parameter.Type.INTEGER:
+                prm = Parameter(prm.name, Parameter.Type.DOUBLE, float(prm.value))
+            elif p is not None and p.kind is list and prm.type_ == Parameter.Type.INTEGER_ARRAY:
+                prm = Parameter(prm.name, Parameter.Type.DOUBLE_ARRAY, [float(v) for v in prm.value])
+            out.append(prm)
+        return out
 
     def _validate(self, params: list[Parameter]) -> SetParametersResult:
         new = dict(self.values)
@@ -71,9 +100,6 @@ class ParameterSet:
                 value = prm.value
                 if p.kind is list and value is not None:
                     value = list(value)
-                if p.kind is float and prm.type_ == Parameter.Type.INTEGER:
-                    raise ParamError(f'{p.name} must be a floating-point number (write '
-                                     f'{value}.0), got the integer {value}')
                 new[p.name] = check_value(p, value if value is not None else p.default)
             if self._check is not None and not self._declaring:
                 self._check(new)

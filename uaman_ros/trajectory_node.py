@@ -4,6 +4,13 @@ Publishes ``reference`` (sensor_msgs/JointState: position q_r, velocity q_r',
 effort q_r'' in rad/s^2, stamp = the sample's time k dt), one message per
 sample, ``lookahead`` samples ahead of the latest ``state`` it has seen.
 A malformed state is rejected and counted (uaman_ros.messages).
+
+The reference covers the run's ``duration`` (the ``/**`` key every node reads)
+and 1 s more. Should the run outlast it (a plant given a longer duration by
+hand, or duration 0: until stopped), the reference stays feasible: the
+Acrobot's periodic orbit is continued ahead of the plant, a transfer sequence
+holds its last goal at rest; the node says so once, in the log and on
+/diagnostics.
 """
 
 from __future__ import annotations
@@ -13,13 +20,18 @@ import sys
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from uaman_config.config import reference_from
+from uaman_config.config import reference_from, reference_length
+from uaman_traj.acrobot_orbit import continue_orbit
 from uaman_ros.messages import Diagnostics, Rejections
 from uaman_config.params import NODES
 from uaman_ros.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, joint_state, run_nodes
 from uaman_ros.ros_params import ParameterSet
 
-__all__ = ['MAX_JUMP', 'TrajectoryNode', 'main']
+__all__ = ['EXTEND', 'MAX_JUMP', 'TrajectoryNode', 'main']
+
+EXTEND = 2.0
+"""The orbit is continued by this many seconds (about 50 ms of work) once the samples left
+ahead of the plant are fewer than lookahead + EXTEND / dt."""
 
 MAX_JUMP = 1000
 """A state more than this many steps ahead of the last one is rejected (a stray stamp)."""
@@ -30,7 +42,8 @@ class TrajectoryNode(Node):
         super().__init__('trajectory', **kwargs)
         self.params = ParameterSet(self, NODES['trajectory'])
         p = self.params.values
-        self.reference = reference_from(p, duration=p['duration'])
+        self.reference = reference_from(p, duration=reference_length(p['duration']))
+        self.outlasted = ''  # what the node does past its duration, once the run gets there
         self.names = JOINT_NAMES[self.reference.model.name]
         self.dt_ns = int(round(p['dt'] * 1e9))
         self.lookahead = p['lookahead']
@@ -38,8 +51,10 @@ class TrajectoryNode(Node):
         self.last_state_k = -1
         self.rejected = Rejections(self)
         self.diagnostics = Diagnostics(self, values=lambda: {'published': self.next_k,
-                                                             'latest_state': self.last_state_k},
-                                       rejections=self.rejected)
+                                                             'latest_state': self.last_state_k,
+                                                             'duration': p['duration'],
+                                                             'reference_length': self.reference.duration},
+                                       rejections=self.rejected, warn=lambda: self.outlasted)
         self.pub = self.create_publisher(JointState, 'reference', QOS_REFERENCE)
         self.create_subscription(JointState, 'state', self.on_state, QOS_STREAM)
         self.get_logger().info(f'{self.reference.description}, {len(self.reference)} samples; '
@@ -47,7 +62,10 @@ class TrajectoryNode(Node):
         self.publish_until(self.lookahead)
 
     def publish_until(self, k_end: int) -> None:
-        """Publish samples next_k..k_end - 1 (held after the reference's end)."""
+        """Publish samples next_k..k_end - 1 (the orbit continued, a transfer's goal held at rest)."""
+        ext = int(round(EXTEND / self.reference.dt))
+        if self.reference.info.get('kind') == 'acrobot_orbit' and k_end + ext > len(self.reference):
+            self.reference = continue_orbit(self.reference, EXTEND)
         while self.next_k < k_end:
             r = self.reference.sample(self.next_k)
             self.pub.publish(joint_state(self.names, self.next_k * self.dt_ns, r[0:2], r[2:4], r[4:6]))
@@ -60,6 +78,15 @@ class TrajectoryNode(Node):
             return
         k, _ = got
         self.last_state_k = k
+        duration = self.params.values['duration']
+        if not self.outlasted and duration > 0 and k * self.dt_ns > duration * 1e9 + 0.5 * self.dt_ns:
+            what = ('the periodic orbit continues' if self.reference.info.get('kind') == 'acrobot_orbit'
+                    else 'the last goal is held at rest')
+            self.outlasted = (f'the run (a state at t = {k * self.dt_ns / 1e9:.3f} s) outlasts this '
+                              f'node\'s duration {duration:g} s: {what}; give the run\'s duration '
+                              'under /** for every node')
+            self.get_logger().warn(self.outlasted)
+            self.diagnostics.publish()
         # a first state far ahead (a restarted trajectory node): stream from there
         self.next_k = max(self.next_k, k - self.lookahead)
         self.publish_until(k + 1 + self.lookahead)

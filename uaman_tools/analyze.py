@@ -118,8 +118,9 @@ def config_of(rec: Recording, *, fallback: Config | None = None) -> Config:
     raw: dict[str, Any] = {}
     for node in _NODES:
         names = {p.name for p in NODES[node]}
+        # duration: the run section's (older bags hold a plant duration and a longer reference)
         raw[node] = {'ros__parameters': {k: v for k, v in nodes[node].items()
-                                         if k in names and v is not None and v != []}}
+                                         if k in names and v is not None and v != [] and k != 'duration'}}
     names = {p.name for p in NODES['run']}
     raw['run'] = {'ros__parameters': {k: v for k, v in (doc.get('run') or {}).items() if k in names}}
     try:

@@ -81,14 +81,14 @@ def write_params(cfg: Config, path: Path, *, mode: str, duration: float,
         return {k: v for k, v in values.items() if not (isinstance(v, list) and not v)}
 
     sim = mode == 'lockstep'
+    # one run length for every node: the plant stops after it, the trajectory's reference and
+    # the tvlqr gains cover it and 1 s more, as offline (Config.make_reference); a run cut
+    # shorter than the config's keeps the config's reference and gains (uaman simulate --duration)
     plant = clean(cfg.plant) | {'mode': mode, 'duration': float(duration),
                                 'stats_file': str(stats_file or ''), 'use_sim_time': False}
-    # the reference covers the config's run and 1 s more, as offline (Config.make_reference)
-    length = max(float(duration), cfg.run['duration']) + 1.0
+    length = max(float(duration), cfg.run['duration'])
     trajectory = clean(cfg.trajectory) | {'duration': length, 'use_sim_time': sim}
-    # laws with precomputed gains build the reference the trajectory node streams
-    controller = clean(cfg.controller) | {'reference_duration': length,
-                                          'use_sim_time': sim}
+    controller = clean(cfg.controller) | {'duration': length, 'use_sim_time': sim}
     sections = [('plant', plant), ('trajectory', trajectory), ('controller', controller)]
     if recorder is not None:
         waits = [w.strip() for w in str(plant.get('wait_for', '')).split(',') if w.strip()]

@@ -19,7 +19,7 @@ from scipy.integrate import solve_ivp
 from uaman_sim.model import Acrobot, Model
 from uaman_traj.reference import Reference
 
-__all__ = ['acrobot_orbit', 'u_bar', 'zero_dynamics_accel']
+__all__ = ['acrobot_orbit', 'continue_orbit', 'u_bar', 'zero_dynamics_accel']
 
 
 def zero_dynamics_accel(model: Acrobot, q1: np.ndarray | float, phi: float = math.pi):
@@ -65,3 +65,24 @@ def acrobot_orbit(model: Acrobot, *, duration: float, dt: float = 1e-3,
     return Reference(model=model, dt=dt, q=q, dq=dq, ddq=ddq,
                      description=f'acrobot inverted periodic motion, q1(0) = {q1_0}, phi = {phi:.6f}',
                      info={'kind': 'acrobot_orbit', 'q1_0': q1_0, 'dq1_0': dq1_0, 'phi': phi})
+
+
+def continue_orbit(reference: Reference, extra: float) -> Reference:
+    """The orbit ``reference`` (from ``acrobot_orbit``) continued by ``extra`` s.
+
+    The zero dynamics are integrated on from the last sample (q1, q1'), so the
+    motion goes on periodically for as long as it is asked to; every sample
+    keeps its feasibility residual (~1e-15 N m). Shapes grow by
+    round(extra / dt) samples.
+    """
+    info = reference.info
+    if info.get('kind') != 'acrobot_orbit':
+        raise ValueError('only the inverted periodic motion is continued')
+    q1, dq1 = float(reference.q[-1, 0]), float(reference.dq[-1, 0])
+    more = acrobot_orbit(reference.model, duration=extra, dt=reference.dt, q1_0=q1, dq1_0=dq1,
+                         phi=info['phi'])
+    return Reference(model=reference.model, dt=reference.dt,
+                     q=np.vstack([reference.q, more.q[1:]]), dq=np.vstack([reference.dq, more.dq[1:]]),
+                     ddq=np.vstack([reference.ddq, more.ddq[1:]]),
+                     u_ff=np.concatenate([reference.u_ff, more.u_ff[1:]]),
+                     description=reference.description, info=dict(info))
