@@ -5,8 +5,9 @@ mode (lockstep or realtime), only (a comma-separated subset of plant,
 trajectory, controller, recorder: the others run on other hosts), record
 (true: the recorder writes the bag `bag`, default out/bag; the plant waits for
 it), storage (mcap or sqlite3), out (the run directory: params.yaml, stats;
-default runs/<config>-<time>-launch) and markers (true: the markers node for
-RViz/Foxglove). The parameters are those `uaman run` writes
+default runs/<config>-<time>-launch), markers (true: the markers node for
+RViz/Foxglove) and priority (realtime: SCHED_FIFO priority of the nodes, 0 off;
+default '': the config's, 50). The parameters are those `uaman run` writes
 (uaman_tools.launch_plan); when the plant has run the config's duration
 (or any node exits) the others are stopped in uaman run's order, the
 recorder last, and the launch ends. Like `uaman run`, set ROS_DOMAIN_ID and
@@ -36,7 +37,8 @@ def _nodes(context):
     specs, out = launch_plan(config=arg('config'), mode=arg('mode'), only=arg('only'),
                              record=arg('record').lower() == 'true', bag=arg('bag'),
                              storage=arg('storage'), out=arg('out'),
-                             markers=arg('markers').lower() == 'true')
+                             markers=arg('markers').lower() == 'true',
+                             priority=int(arg('priority')) if arg('priority') else None)
     nodes = {}
     for spec in specs:
         # the recorder drains and closes the bag: give it uaman run's 30 s before SIGTERM
@@ -65,5 +67,7 @@ def generate_launch_description():
         DeclareLaunchArgument('storage', default_value='mcap'),
         DeclareLaunchArgument('out', default_value=''),
         DeclareLaunchArgument('markers', default_value='false'),
+        DeclareLaunchArgument('priority', default_value='',
+                              description="realtime: SCHED_FIFO priority 1..99, 0 off; '': the config's"),
         OpaqueFunction(function=_nodes),
     ])

@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass, replace
 from typing import Any
 
-__all__ = ['GAIN_REFERENCE', 'NODES', 'SHARED', 'Param', 'ParamError', 'check_combinations',
+__all__ = ['GAIN_REFERENCE', 'NODES', 'REALTIME', 'SHARED', 'Param', 'ParamError', 'check_combinations',
            'check_value']
 
 
@@ -219,6 +219,14 @@ RUN = (
           '(rad)', range=(0.01, 1.0e6)),
 )
 
+REALTIME = (
+    Param('priority', 50, 'real time: SCHED_FIFO priority (1..99) of every thread of the node\'s process, '
+          'memory locked, as ros2_control does; where not permitted one warning names the fix and the '
+          'node runs on; 0: the default scheduler. Not in lockstep (mode lockstep or use_sim_time)',
+          range=(0, 99), read_only=True),
+)
+"""The loop's nodes (plant, controller, trajectory; the recorder has its own copy)."""
+
 MARKERS = (
     Param('display_rate', 30.0, 'markers published per second at most, on the wall clock (Hz)',
           range=(0.1, 1000.0), read_only=True),
@@ -232,9 +240,9 @@ MARKERS = (
 """The markers node's own parameters (beyond the shared keys of /**)."""
 
 NODES: dict[str, tuple[Param, ...]] = {
-    'plant': SHARED + PLANT + IMPERFECTIONS + PLANT_NODE,
-    'trajectory': SHARED + TRAJECTORY + TRAJECTORY_NODE,
-    'controller': SHARED + CONTROLLER + GAIN_REFERENCE,
+    'plant': SHARED + PLANT + IMPERFECTIONS + PLANT_NODE + REALTIME,
+    'trajectory': SHARED + TRAJECTORY + TRAJECTORY_NODE + REALTIME,
+    'controller': SHARED + CONTROLLER + GAIN_REFERENCE + REALTIME,
     'run': RUN,
 }
 

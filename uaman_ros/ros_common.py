@@ -20,8 +20,11 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
+from uaman_ros import realtime
+
 __all__ = ['JOINT_NAMES', 'QOS_CLOCK', 'QOS_REFERENCE', 'QOS_STREAM', 'STREAM_DEPTH', 'deliver',
-           'joint_state', 'make_executor', 'run_nodes', 'stamp_ns', 'stop_signals']
+           'go_realtime', 'joint_state', 'make_executor', 'rt_priority', 'run_nodes', 'stamp_ns',
+           'stop_signals']
 
 JOINT_NAMES = {'acrobot': ('q1', 'q2'), 'planar': ('q_a', 'q_u')}
 
@@ -106,6 +109,7 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
         executor = make_executor()
         for n in nodes:
             executor.add_node(n)
+        go_realtime(nodes[0], max(rt_priority(n) for n in nodes))
         while rclpy.ok() and not stops and not any(getattr(n, 'done', False) for n in nodes):
             executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -125,6 +129,29 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
         if rclpy.ok():
             rclpy.shutdown()
     return 0
+
+
+def rt_priority(node: Node) -> int:
+    """The node's ``priority`` parameter, 0 in lockstep (mode lockstep or use_sim_time)."""
+    if not node.has_parameter('priority'):
+        return 0
+    lockstep = ((node.has_parameter('mode') and node.get_parameter('mode').value == 'lockstep')
+                or node.get_parameter('use_sim_time').value)
+    return 0 if lockstep else int(node.get_parameter('priority').value)
+
+
+def go_realtime(node: Node, priority: int) -> realtime.Result:
+    """Once the nodes exist (their middleware threads started): SCHED_FIFO at ``priority`` for
+    every thread and memory locked (uaman_ros.realtime), logged by ``node``, one warning
+    where not permitted; then the start-up objects frozen out of the collector."""
+    res = realtime.enable(priority)
+    if res.warning:
+        node.get_logger().warn(res.warning)
+    elif priority > 0:
+        node.get_logger().info(f'real time: SCHED_FIFO priority {priority} for {res.threads} threads, '
+                               'memory locked')
+    realtime.keep_gc_out_of_the_loop()
+    return res
 
 
 def params_files(args: list[str] | None) -> list[str]:

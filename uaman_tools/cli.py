@@ -106,7 +106,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     bag = None if args.no_bag else (Path(args.bag) if args.bag else out / 'bag')
     rep = run(cfg, out=out, mode=args.mode, duration=args.duration, composed=args.composed,
               domain=args.domain, discovery=args.discovery, record=not args.no_bag, bag=bag,
-              storage=args.storage, only=args.only.split(',') if args.only else None)
+              storage=args.storage, only=args.only.split(',') if args.only else None,
+              priority=args.priority)
     s = rep.stats
     if s:
         print(f"plant: {s['steps']} steps, {s['sim_time_s']:.3f} s simulated in {s['wall_time_s']:.3f} s "
@@ -205,6 +206,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--only', metavar='NODES', help='start only these nodes here, comma-separated from '
                    'plant,trajectory,controller,recorder (the others run on other hosts of the domain; '
                    'without the plant: until Ctrl-C or SIGTERM)')
+    p.add_argument('--priority', type=int, metavar='N',
+                   help='realtime: SCHED_FIFO priority 1..99 of every node process, memory locked '
+                   "(default: the config's priority, 50); 0: the default scheduler. Where not "
+                   'permitted each node warns once with the fix and runs on (docs/realtime.md)')
     p.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap',
                    help='storage of the bag (default mcap, as ROS 2 Jazzy)')
     _add_set(p)

@@ -47,7 +47,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 
 from uaman_tools.bag import CONFIG_TOPIC, STORAGES, TOPICS, BagWriter
-from uaman_ros.ros_common import check_sections, init, make_executor, params_files, stop_signals
+from uaman_ros.ros_common import (check_sections, go_realtime, init, make_executor, params_files,
+                                  rt_priority, stop_signals)
 
 __all__ = ['CONFIG_QOS', 'RecorderNode', 'main', 'subscription_qos', 'versions']
 
@@ -142,6 +143,8 @@ _PARAMS = (
     ('stats_file', '', 'write the message count per topic (JSON) here at close; empty: none'),
     ('flush_period', 1.0, 'seconds between flushes of the bag to its file (what a SIGKILL can lose)'),
     ('config_timeout', 30.0, 'seconds to wait for the parameters of the nodes before recording anyway'),
+    ('priority', 0, 'SCHED_FIFO priority 1..99 of the process, memory locked (uaman run gives the '
+     "loop's priority - 1 in realtime); 0: the default scheduler"),
 )
 
 
@@ -159,6 +162,8 @@ class RecorderNode(Node):
             raise ValueError(f"storage must be one of {list(STORAGES)}, got {p['storage']!r}")
         if p['flush_period'] < 0 or p['config_timeout'] < 0:
             raise ValueError('flush_period and config_timeout must be >= 0')
+        if not 0 <= p['priority'] <= 99:
+            raise ValueError(f"priority must be in 0..99 (0: off), got {p['priority']}")
         try:
             self.run_section = json.loads(p['run']) if p['run'] else {}
         except json.JSONDecodeError as exc:
@@ -269,6 +274,7 @@ def main(args: list[str] | None = None) -> int:
             return 2
         executor = make_executor()
         executor.add_node(node)
+        go_realtime(node, rt_priority(node))
         while rclpy.ok() and not stops:
             executor.spin_once(timeout_sec=0.1)
         deadline = time.monotonic() + 5.0

@@ -70,11 +70,14 @@ def node_env(domain: int, discovery: str = 'LOCALHOST') -> dict[str, str]:
 
 
 def write_params(cfg: Config, path: Path, *, mode: str, duration: float,
-                 stats_file: Path | None = None, recorder: dict | None = None) -> Path:
+                 stats_file: Path | None = None, recorder: dict | None = None,
+                 priority: int | None = None) -> Path:
     """One ROS 2 parameter file with a section per node, defaults resolved.
 
     With ``recorder`` (its parameters) the file has a recorder section and the
-    plant waits for the recorder before it starts.
+    plant waits for the recorder before it starts. ``priority``: the SCHED_FIFO
+    priority of every node in realtime (None: the config's, default 50); 0 in
+    lockstep, which needs none.
     """
     def clean(values: dict) -> dict:
         # the rcl parser cannot read empty arrays: leave them to the defaults
@@ -89,11 +92,15 @@ def write_params(cfg: Config, path: Path, *, mode: str, duration: float,
     # laws with precomputed gains build the reference the trajectory node streams
     controller = clean(cfg.controller) | {'reference_duration': length,
                                           'use_sim_time': sim}
+    for values in (plant, trajectory, controller):
+        values['priority'] = 0 if sim else int(values['priority'] if priority is None else priority)
     sections = [('plant', plant), ('trajectory', trajectory), ('controller', controller)]
     if recorder is not None:
         waits = [w.strip() for w in str(plant.get('wait_for', '')).split(',') if w.strip()]
         plant['wait_for'] = ','.join(waits + ['recorder'] if 'recorder' not in waits else waits)
-        sections.append(('recorder', dict(recorder)))
+        # the recorder one below the loop's priority: its bag flushes never hold up a step
+        below = max(plant['priority'] - 1, 1) if plant['priority'] else 0
+        sections.append(('recorder', dict(recorder) | {'priority': below}))
     doc = {name: {'ros__parameters': values} for name, values in sections}
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
     return path
@@ -146,7 +153,7 @@ class RunPlan:
 def prepare(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | None = None,
             composed: bool = False, record: bool = True, bag: Path | None = None,
             storage: str = 'mcap', only: list[str] | None = None,
-            startup_timeout: float = 60.0) -> RunPlan:
+            startup_timeout: float = 60.0, priority: int | None = None) -> RunPlan:
     """Check the run's options and write out/params.yaml (see ``run`` for the options)."""
     if mode not in ('lockstep', 'realtime'):
         raise ValueError(f'mode must be lockstep or realtime, got {mode!r}')
@@ -164,6 +171,8 @@ def prepare(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float |
         raise ValueError(f'{bag} exists already: a bag is never overwritten; choose another --bag')
     if storage not in ('mcap', 'sqlite3'):
         raise ValueError(f'storage must be mcap or sqlite3, got {storage!r}')
+    if priority is not None and not 0 <= priority <= 99:
+        raise ValueError(f'priority must be a SCHED_FIFO priority in 1..99 or 0 (off), got {priority}')
     out.mkdir(parents=True, exist_ok=True)
     stats_file = out / 'plant_stats.json'
     stats_file.unlink(missing_ok=True)
@@ -174,7 +183,7 @@ def prepare(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float |
         'config_timeout': float(startup_timeout),  # the nodes' parameters: they start within it
         'run': json.dumps(cfg.run)}
     params = write_params(cfg, out / 'params.yaml', mode=mode, duration=duration,
-                          stats_file=stats_file, recorder=recorder)
+                          stats_file=stats_file, recorder=recorder, priority=priority)
     names = ('composed',) if composed else START_ORDER
     if only is not None:
         names = tuple(n for n in START_ORDER if n in only)
@@ -187,20 +196,23 @@ def prepare(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float |
 def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | None = None,
         composed: bool = False, domain: int | None = None, discovery: str = 'LOCALHOST',
         startup_timeout: float = 60.0, record: bool = True, bag: Path | None = None,
-        storage: str = 'mcap', only: list[str] | None = None, log=print) -> RunReport:
+        storage: str = 'mcap', only: list[str] | None = None, priority: int | None = None,
+        log=print) -> RunReport:
     """Run the three nodes on a config and return what happened.
 
     With ``record`` (the default) a recorder process writes every message to
     the rosbag2 bag ``bag`` (default ``out/bag``; it must not exist) in
     ``storage`` (mcap or sqlite3). ``only``: the subset of plant, trajectory,
     controller and recorder to start here (record then only when it holds the
-    plant or the recorder).
+    plant or the recorder). ``priority``: SCHED_FIFO priority of the nodes in
+    realtime (None: the config's ``priority``, default 50; 0: off).
     """
     if domain is not None and not 0 <= domain <= 232:
         raise ValueError(f'domain must be a ROS_DOMAIN_ID in 0..232 (0..101 on Linux to be safe), '
                          f'got {domain}')
     plan = prepare(cfg, out=out, mode=mode, duration=duration, composed=composed, record=record,
-                   bag=bag, storage=storage, only=only, startup_timeout=startup_timeout)
+                   bag=bag, storage=storage, only=only, startup_timeout=startup_timeout,
+                   priority=priority)
     names, params, duration, bag = plan.names, plan.params, plan.duration, plan.bag
     stats_file, recorder_file = plan.stats_file, plan.recorder_file
     domain = random.randint(1, 100) if domain is None else domain
