@@ -72,11 +72,14 @@ def node_env(domain: int, discovery: str = 'LOCALHOST') -> dict[str, str]:
 
 
 def write_params(cfg: Config, path: Path, *, mode: str, duration: float,
-                 stats_file: Path | None = None, recorder: dict | None = None) -> Path:
+                 stats_file: Path | None = None, recorder: dict | None = None,
+                 priority: int | None = None) -> Path:
     """One ROS 2 parameter file with a section per node, defaults resolved.
 
     With ``recorder`` (its parameters) the file has a recorder section and the
-    plant waits for the recorder before it starts.
+    plant waits for the recorder before it starts. ``priority``: the SCHED_FIFO
+    priority of every node in realtime (None: the config's, default 50); 0 in
+    lockstep, which needs none.
     """
     def clean(values: dict) -> dict:
         # the rcl parser cannot read empty arrays: leave them to the defaults
@@ -91,11 +94,15 @@ def write_params(cfg: Config, path: Path, *, mode: str, duration: float,
     length = max(float(duration), cfg.run['duration'])
     trajectory = clean(cfg.trajectory) | {'duration': length, 'use_sim_time': sim}
     controller = clean(cfg.controller) | {'duration': length, 'use_sim_time': sim}
+    for values in (plant, trajectory, controller):
+        values['priority'] = 0 if sim else int(values['priority'] if priority is None else priority)
     sections = [('plant', plant), ('trajectory', trajectory), ('controller', controller)]
     if recorder is not None:
         waits = [w.strip() for w in str(plant.get('wait_for', '')).split(',') if w.strip()]
         plant['wait_for'] = ','.join(waits + ['recorder'] if 'recorder' not in waits else waits)
-        sections.append(('recorder', dict(recorder)))
+        # the recorder one below the loop's priority: its bag flushes never hold up a step
+        below = max(plant['priority'] - 1, 1) if plant['priority'] else 0
+        sections.append(('recorder', dict(recorder) | {'priority': below}))
     doc = {name: {'ros__parameters': values} for name, values in sections}
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
     return path
@@ -182,7 +189,7 @@ class RunPlan:
 def prepare(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | None = None,
             composed: bool = False, record: bool = True, bag: Path | None = None,
             storage: str = 'mcap', only: list[str] | None = None,
-            startup_timeout: float = 60.0) -> RunPlan:
+            startup_timeout: float = 60.0, priority: int | None = None) -> RunPlan:
     """Check the run's options and write out/params.yaml (see ``run`` for the options)."""
     if mode not in ('lockstep', 'realtime'):
         raise ValueError(f'mode must be lockstep or realtime, got {mode!r}')
@@ -202,6 +209,8 @@ def prepare(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float |
         raise ValueError(f'storage must be mcap or sqlite3, got {storage!r}')
     if not (math.isfinite(duration) and duration > 0.0):
         raise ValueError(f'duration must be a finite number of seconds > 0, got {duration}')
+    if priority is not None and not 0 <= priority <= 99:
+        raise ValueError(f'priority must be a SCHED_FIFO priority in 1..99 or 0 (off), got {priority}')
     check_run_memory(cfg, duration)
     _check_nodes_accept(cfg, duration)
     out.mkdir(parents=True, exist_ok=True)
@@ -214,7 +223,7 @@ def prepare(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float |
         'config_timeout': float(startup_timeout),  # the nodes' parameters: they start within it
         'run': json.dumps(cfg.run)}
     params = write_params(cfg, out / 'params.yaml', mode=mode, duration=duration,
-                          stats_file=stats_file, recorder=recorder)
+                          stats_file=stats_file, recorder=recorder, priority=priority)
     names = ('composed',) if composed else START_ORDER
     if only is not None:
         names = tuple(n for n in START_ORDER if n in only)
@@ -227,7 +236,7 @@ def prepare(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float |
 def _check_nodes_accept(cfg: Config, duration: float) -> None:
     """Build what the trajectory node (and a controller without gains) builds at start, so that
     a config they would refuse fails here, before any node starts (ConfigError with the reason)."""
-    length = max(float(duration), cfg.run['duration']) + 1.0  # as write_params
+    length = max(float(duration), cfg.run['duration'])  # as write_params
     node = 'trajectory'
     try:
         reference_from(cfg.trajectory, duration=length)
@@ -241,20 +250,23 @@ def _check_nodes_accept(cfg: Config, duration: float) -> None:
 def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | None = None,
         composed: bool = False, domain: int | None = None, discovery: str = 'LOCALHOST',
         startup_timeout: float = 60.0, record: bool = True, bag: Path | None = None,
-        storage: str = 'mcap', only: list[str] | None = None, log=print) -> RunReport:
+        storage: str = 'mcap', only: list[str] | None = None, priority: int | None = None,
+        log=print) -> RunReport:
     """Run the three nodes on a config and return what happened.
 
     With ``record`` (the default) a recorder process writes every message to
     the rosbag2 bag ``bag`` (default ``out/bag``; it must not exist) in
     ``storage`` (mcap or sqlite3). ``only``: the subset of plant, trajectory,
     controller and recorder to start here (record then only when it holds the
-    plant or the recorder).
+    plant or the recorder). ``priority``: SCHED_FIFO priority of the nodes in
+    realtime (None: the config's ``priority``, default 50; 0: off).
     """
     if domain is not None and not 0 <= domain <= 232:
         raise ValueError(f'domain must be a ROS_DOMAIN_ID in 0..232 (0..101 on Linux to be safe), '
                          f'got {domain}')
     plan = prepare(cfg, out=out, mode=mode, duration=duration, composed=composed, record=record,
-                   bag=bag, storage=storage, only=only, startup_timeout=startup_timeout)
+                   bag=bag, storage=storage, only=only, startup_timeout=startup_timeout,
+                   priority=priority)
     names, params, duration, bag = plan.names, plan.params, plan.duration, plan.bag
     stats_file, recorder_file = plan.stats_file, plan.recorder_file
     domain = random.randint(1, 100) if domain is None else domain
