@@ -54,14 +54,27 @@ class _Sink:
         self.sent.append(msg)
 
 
+def _owners(ctx):
+    """Nodes named as the owners of state and reference, each with its publisher: the streams'
+    pins (messages.StreamPin) take messages only while their owner's endpoint is in the graph."""
+    from uaman_ros.ros_common import QOS_REFERENCE, QOS_STREAM
+    plant, traj = rclpy.create_node('plant', context=ctx), rclpy.create_node('trajectory', context=ctx)
+    pubs = [plant.create_publisher(JointState, 'state', QOS_STREAM),
+            traj.create_publisher(JointState, 'reference', QOS_REFERENCE)]
+    return [plant, traj], pubs
+
+
 @pytest.fixture
 def controller(ros):
     ctx, _ = ros(['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml')])
+    owners, _pubs = _owners(ctx)
     ctl = ControllerNode(context=ctx)
     ctl.pub = _Sink()
     ctl.pub_switch = _Sink()
     yield ctl
     ctl.destroy_node()
+    for n in owners:
+        n.destroy_node()
 
 
 @pytest.mark.parametrize('reason', sorted(BAD) + ['stamp_backwards'])
@@ -114,20 +127,21 @@ def test_controller_never_sends_a_non_finite_torque(controller):
 
 def test_diagnostics_are_published(ros):
     ctx, ex = ros(['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml')])
+    owners = _owners(ctx)  # noqa: F841 (kept alive)
     ctl = ControllerNode(context=ctx)
     probe = rclpy.create_node('probe', context=ctx)
     got = []
     probe.create_subscription(DiagnosticArray, '/diagnostics', got.append, 10)
     ex.add_node(ctl)
     ex.add_node(probe)
-    ctl.on_state(BAD['non_finite'])
+    ctl.on_reference(BAD['non_finite'])
     t0 = time.monotonic()
     while not got and time.monotonic() - t0 < 5.0:
         ex.spin_once(timeout_sec=0.05)
     assert got, 'no DiagnosticArray within 5 s'
     status = got[-1].status[0]
     assert status.name == 'uaman/controller' and status.level == DiagnosticStatus.WARN
-    assert {v.key: v.value for v in status.values}['rejected_state_non_finite'] == '1'
+    assert {v.key: v.value for v in status.values}['rejected_reference_non_finite'] == '1'
     ctl.destroy_node()
     probe.destroy_node()
 
@@ -157,6 +171,7 @@ def test_parameter_combination_refused_at_run_time(ros):
 def test_trajectory_rejects_bad_states_and_stray_stamps(ros):
     ctx, _ = ros(['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml'),
                   '-p', 'trajectory:duration:=2.0', '-p', 'trajectory:lookahead:=10'])
+    owners = _owners(ctx)  # noqa: F841 (kept alive)
     traj = TrajectoryNode(context=ctx)
     traj.pub = _Sink()
     traj.on_state(_msg(k=5))
@@ -193,6 +208,7 @@ def joint_states(draw):
 def test_handlers_survive_random_messages(ros):
     ctx, _ = ros(['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml'),
                   '-p', 'trajectory:duration:=5.0', '-p', 'trajectory:lookahead:=20'])
+    owners = _owners(ctx)  # noqa: F841 (kept alive)
     ctl = ControllerNode(context=ctx)
     traj = TrajectoryNode(context=ctx)
     ctl.pub, ctl.pub_switch, traj.pub = _Sink(), _Sink(), _Sink()

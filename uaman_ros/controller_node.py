@@ -10,6 +10,10 @@ Laws with precomputed gains (tvlqr, tvlqr_smc) build their own copy of the
 streamed reference from the reference keys (kind, q1_0, ..., integrator,
 reference_duration) before the run and compute the gains along it, never in
 the loop; every streamed sample is checked against that copy.
+
+Each stream is taken from its owner's endpoint only (``state``: the plant's,
+``reference``: the trajectory node's; messages.StreamPin): while another
+endpoint publishes on it, every message is refused and counted (``unpinned``).
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ from std_msgs.msg import Float64
 
 from uaman_control import LAW_KEYS
 from uaman_config.config import GAIN_LAWS, GAIN_REFERENCE_KEYS, gain_reference_from, law_from
-from uaman_ros.messages import Diagnostics, Rejections, Throttle
+from uaman_ros.messages import MAX_JUMP, Diagnostics, Rejections, StreamPin, Throttle
 from uaman_config.params import check_combinations
 from uaman_config.params import NODES
 from uaman_ros.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, run_nodes
@@ -62,7 +66,8 @@ class ControllerNode(Node):
                                        rejections=self.rejected)
         self.pub = self.create_publisher(Float64, 'torque', QOS_STREAM)
         self.pub_switch = self.create_publisher(Float64, 'switch_torque', QOS_STREAM)
-        self.create_subscription(JointState, 'reference', self.on_reference, QOS_REFERENCE)
+        self._ref_sub = self.create_subscription(JointState, 'reference', self.on_reference, QOS_REFERENCE)
+        self.pins = {'reference': StreamPin(self, self._ref_sub, owner='trajectory')}
         # subscribed once the first reference sample is in: the plant starts the
         # run when it sees a node that publishes torque and subscribes to state
         self._state_sub = None
@@ -94,8 +99,19 @@ class ControllerNode(Node):
         self.get_logger().info(f'{name} = {value}: applies from the next control step')
 
     # -- messages -------------------------------------------------------------------
+    def _pinned(self, stream: str) -> bool:
+        """The message just received on ``stream`` may be taken (no stray publishes there)."""
+        pin = self.pins.get(stream)
+        if pin is not None and pin.admit():
+            return True
+        self.rejected(stream, 'unpinned', f'publishers {pin.describe() if pin else "none"}')
+        return False
+
     def on_reference(self, msg: JointState) -> None:
-        got = self.rejected.take('reference', msg, names=self.names, dt_ns=self.dt_ns, last=self.last_ref_k)
+        if not self._pinned('reference'):
+            return
+        got = self.rejected.take('reference', msg, names=self.names, dt_ns=self.dt_ns, last=self.last_ref_k,
+                                 max_jump=MAX_JUMP)
         if got is None:
             return
         k, row = got
@@ -116,11 +132,15 @@ class ControllerNode(Node):
         self.refs[k] = row
         if self._state_sub is None:
             self._state_sub = self.create_subscription(JointState, 'state', self.on_state, QOS_STREAM)
+            self.pins['state'] = StreamPin(self, self._state_sub, owner='plant')
         if self.pending is not None and self.pending[0] == k:
             self._control(*self.pending)
 
     def on_state(self, msg: JointState) -> None:
-        got = self.rejected.take('state', msg, names=self.names, dt_ns=self.dt_ns, last=self.last_k)
+        if not self._pinned('state'):
+            return
+        got = self.rejected.take('state', msg, names=self.names, dt_ns=self.dt_ns, last=self.last_k,
+                                 max_jump=MAX_JUMP)
         if got is None:
             return
         k, row = got

@@ -6,6 +6,12 @@ efforts, all finite, and a stamp that does not go backwards; a torque that is
 finite. Anything else is rejected with a reason, counted and logged
 (throttled), and the node keeps running on the last good data. The counts go
 out as diagnostic_msgs/DiagnosticArray on /diagnostics once a second.
+
+A stream is taken only from the endpoint that owns it (``StreamPin``): while
+any other endpoint publishes on it every message is refused. A stamp far
+ahead of the last one is refused without moving the receiver's notion of the
+latest, unless the next message continues from it (the sender really jumped:
+a stopped plant that resumed), which resynchronises on the sender's clock.
 """
 
 from __future__ import annotations
@@ -21,12 +27,21 @@ from sensor_msgs.msg import JointState
 
 from uaman_ros.ros_common import stamp_ns
 
-__all__ = ['DIAGNOSTICS_TOPIC', 'REASONS', 'Diagnostics', 'Rejections', 'Throttle', 'joint_state_row']
+__all__ = ['DIAGNOSTICS_TOPIC', 'MAX_JUMP', 'QUARANTINE', 'REASONS', 'Diagnostics', 'Rejections', 'StreamPin',
+           'Throttle', 'joint_state_row']
 
-REASONS = ('wrong_size', 'unknown_names', 'non_finite', 'stamp_backwards', 'stamp_jump')
+REASONS = ('wrong_size', 'unknown_names', 'non_finite', 'stamp_backwards', 'stamp_jump', 'unpinned')
 """Why a message is rejected (keys of the counts)."""
 
 DIAGNOSTICS_TOPIC = '/diagnostics'
+
+MAX_JUMP = 1000
+"""A stamp more than this many steps after the last one is refused unless the next continues from it."""
+
+QUARANTINE = 0.5
+"""A stream stays refused this long (s) after a stray publisher has gone (its last messages may
+still be queued); a new endpoint with the owner's name is the restarted owner only if the stream
+had been silent this long when it appeared."""
 
 
 def joint_state_row(msg: JointState, names: Sequence[str], n_effort: int
@@ -69,6 +84,8 @@ class Rejections:
     def __init__(self, node: Node) -> None:
         self._node = node
         self.counts: Counter[str] = Counter()
+        self.resynced: Counter[str] = Counter()  # stream -> jumps taken as the sender's real gap
+        self._ahead: dict[str, int] = {}  # stream -> a refused step far ahead, kept until the next message
         self._log = Throttle()
 
     def __call__(self, stream: str, reason: str, detail: str = '') -> None:
@@ -88,7 +105,13 @@ class Rejections:
     def take(self, stream: str, msg: JointState, *, names: Sequence[str], dt_ns: int, last: int,
              max_jump: int | None = None) -> tuple[int, list[float]] | None:
         """(k, row) of a well-formed JointState whose step k = stamp / dt is not before ``last``
-        (nor more than ``max_jump`` steps after it, when given and last >= 0); else count and None."""
+        (nor more than ``max_jump`` steps after it, when given and last >= 0); else count and None.
+
+        A step far ahead is refused and never becomes ``last`` (the caller's notion of the
+        latest); but when the next message is at or after that refused step and within
+        ``max_jump`` of it, the sender's clock really jumped (a plant stopped for a while):
+        that message is taken, counted in ``resynced`` and logged.
+        """
         row, reason = joint_state_row(msg, names, 2)
         if row is None:
             self(stream, reason)
@@ -97,10 +120,111 @@ class Rejections:
         if k < last:
             self(stream, 'stamp_backwards', f'step {k} after {last}')
             return None
+        ahead = self._ahead.pop(stream, None)
         if max_jump is not None and last >= 0 and k - last > max_jump:
+            if ahead is not None and ahead <= k <= ahead + max_jump:
+                self.resynced[stream] += 1
+                self._node.get_logger().warn(
+                    f'{stream}: stamps jumped from step {last} to {k} '
+                    f'({(k - last) * dt_ns * 1e-9:.3f} s) and went on from there: resynchronised on '
+                    f"the sender's clock ({self.resynced[stream]} gaps so far)")
+                return k, row
+            self._ahead[stream] = k
             self(stream, 'stamp_jump', f'step {k} after {last}')
             return None
         return k, row
+
+
+class StreamPin:
+    """Who may publish on the topic of ``sub``: the owner's publisher endpoints, pinned by GID.
+
+    rclpy 7.1 here cannot say who sent a message: its MessageInfo (standard
+    executors) holds no publisher GID, and the EventsExecutor the nodes use
+    fails on a two-argument callback. The graph can: every endpoint has a GID.
+    An endpoint of the node named ``owner`` is pinned when it appears while the
+    stream is silent (at the start; or a restarted owner, the stream silent for
+    ``quarantine`` s when it appeared; an endpoint pinned before stays pinned
+    until it leaves the graph, as a killed node's does at the end of its lease).
+    Every other endpoint, whatever its node name, is a stray: while one is in
+    the graph or matched, and for ``quarantine`` s after the last has gone,
+    ``admit`` is False for every message. A stray thus stops the stream, never
+    drives it. Cost per message: one matched-publisher count (about 2 us); the
+    graph (about 150 us) only when that count changes and every ``period`` s.
+    """
+
+    def __init__(self, node: Node, sub, *, owner: str, quarantine: float = QUARANTINE,
+                 period: float = 0.2) -> None:
+        self._node = node
+        self.sub = sub
+        self.topic = sub.topic_name
+        self.owner = owner
+        self.quarantine = quarantine
+        self.period = period
+        self.pinned: set[bytes] = set()  # every endpoint ever pinned (GIDs)
+        self.strays: dict[bytes, str] = {}  # GID -> node name, in the graph now
+        self.live = 0  # pinned endpoints in the graph now
+        self.ok = False
+        self.refused = 0
+        self._silent_when_seen: dict[bytes, bool] = {}
+        self._matched = -1
+        self._last_msg = -math.inf
+        self._next_check = 0.0
+        self._quarantine_until = 0.0
+
+    @property
+    def stray_names(self) -> set[str]:
+        return set(self.strays.values())
+
+    def check(self, now: float | None = None) -> None:
+        """Read the graph: pin the owner's new endpoint, name the strays."""
+        now = time.monotonic() if now is None else now
+        self._next_check = now + self.period
+        self._matched = self.sub.get_publisher_count()
+        infos = self._node.get_publishers_info_by_topic(self.topic)
+        seen = {bytes(i.endpoint_gid): i.node_name for i in infos}
+        silent = now - self._last_msg >= self.quarantine
+        for gid in seen.keys() - self._silent_when_seen.keys():
+            self._silent_when_seen[gid] = silent
+        for gid in self._silent_when_seen.keys() - seen.keys():
+            del self._silent_when_seen[gid]
+        # the owner's endpoint that appeared on a silent stream (one only: two are a stray and a copy)
+        new = [g for g, n in seen.items() if n == self.owner and g not in self.pinned
+               and self._silent_when_seen[g]]
+        if len(new) == 1:
+            self.pinned.add(new[0])
+            if self.live:
+                self._node.get_logger().warn(
+                    f'{self.topic}: a new endpoint of {self.owner!r} appeared after {self.quarantine:g} s '
+                    'of silence: taken as the restarted owner')
+        strays = {g: n for g, n in seen.items() if g not in self.pinned}
+        for g in strays.keys() - self.strays.keys():
+            who = 'a node not identified yet' if 'UNKNOWN' in strays[g] else f'node {strays[g]!r}'
+            self._node.get_logger().error(
+                f'{who} (endpoint {g.hex()[:12]}) publishes on {self.topic} too: refusing every message '
+                f'while it does (only the endpoint of {self.owner!r} pinned at the start may)')
+        if self.strays and not strays:
+            self._quarantine_until = now + self.quarantine
+            self._node.get_logger().info(f'{self.topic}: no stray publisher left; messages taken again in '
+                                         f'{self.quarantine:g} s')
+        self.strays = strays
+        self.live = sum(g in self.pinned for g in seen)
+        # a publisher matched but not in the graph yet is a stray too
+        self.ok = self.live > 0 and not strays and self._matched <= self.live
+
+    def admit(self, now: float | None = None) -> bool:
+        """May the message just received be taken? (Call once per message.)"""
+        now = time.monotonic() if now is None else now
+        if now >= self._next_check or self.sub.get_publisher_count() != self._matched:
+            self.check(now)
+        self._last_msg = now
+        if self.ok and now >= self._quarantine_until:
+            return True
+        self.refused += 1
+        return False
+
+    def describe(self) -> str:
+        """The publishers for a refusal's log line."""
+        return ', '.join(sorted({self.owner} | self.stray_names))
 
 
 class Diagnostics:
@@ -131,7 +255,11 @@ class Diagnostics:
         warn = self._warn() if self._warn is not None else ''
         if self._rejections.total():
             warn = '; '.join(w for w in (warn, f'{self._rejections.total()} messages rejected') if w)
-        values = {**self._values(), **self._rejections.counts}
+        gaps = sum(self._rejections.resynced.values())
+        if gaps:
+            warn = '; '.join(w for w in (warn, f'{gaps} stamp gaps resynchronised') if w)
+        values = {**self._values(), **self._rejections.counts,
+                  **{f'resynced_{k}': v for k, v in self._rejections.resynced.items()}}
         if err:
             st.level, st.message = DiagnosticStatus.ERROR, err
         elif warn:

@@ -10,10 +10,13 @@ Safety, as on a lab rig: a non-finite torque is rejected; in real time a
 torque watchdog applies ``safe_torque`` while the last torque is older than
 ``torque_timeout``; the actuator saturates at ``actuator_torque_limit``
 (counted); a state out of ``position_bound``/``velocity_bound`` or not finite
-stops the run as diverged. Only the torque of one node is applied (the
-``torque_source``): rclpy does not say which publisher sent a message, so while
-any other node publishes torque every torque is refused and the stray is named.
-Counts go out on /diagnostics.
+stops the run as diverged. Only the torque of one endpoint is applied (that of
+the ``torque_source`` node, pinned by its GID at the start; messages.StreamPin):
+rclpy does not say which publisher sent a message, so while any other endpoint
+publishes torque, whatever its node name, every torque is refused and the stray
+is named. A real-time gap (the plant's process stopped or starved for more than
+``torque_timeout``) is counted and reported; the states go on from the plant's
+clock. Counts go out on /diagnostics.
 """
 
 from __future__ import annotations
@@ -33,15 +36,12 @@ from std_msgs.msg import Float64
 
 from uaman_sim.safety import StateBounds, Watchdog
 from uaman_config.config import actuator_from, plant_from, sensor_from
-from uaman_ros.messages import Diagnostics, Rejections, Throttle
+from uaman_ros.messages import QUARANTINE, Diagnostics, Rejections, StreamPin, Throttle
 from uaman_config.params import NODES
 from uaman_ros.ros_common import JOINT_NAMES, QOS_CLOCK, QOS_STREAM, joint_state, run_nodes
 from uaman_ros.ros_params import ParameterSet
 
 __all__ = ['PlantNode', 'QUARANTINE', 'main']
-
-QUARANTINE = 0.5
-"""Torque stays refused this long (s) after a stray publisher has gone."""
 
 
 def _percentiles(values, scale: float = 1.0) -> dict | None:
@@ -100,11 +100,11 @@ class PlantNode(Node):
         self.diverged: dict | None = None
         self.stalled: dict | None = None  # lockstep: no torque answered the state for stall_timeout
         self.stall_timeout = p['stall_timeout']
-        self.source = p['torque_source']  # pinned once the run starts
-        self.strays: set[str] = set()
-        self.source_ok = False
-        self.source_endpoints = 0
-        self._quarantine_until = 0.0
+        self.source = p['torque_source']  # its endpoint is pinned once the run starts
+        self.pin: StreamPin | None = None
+        self.gaps = 0  # real time: the loop stopped for more than torque_timeout (a stopped process)
+        self.gap_steps = 0
+        self.longest_gap = 0.0  # s
         self.rejected = Rejections(self)
         self.diagnostics = Diagnostics(self, values=self._diagnostic_values, rejections=self.rejected,
                                        error=lambda: (self.diverged or self.stalled or {}).get('reason', ''),
@@ -142,28 +142,14 @@ class PlantNode(Node):
         return True
 
     def _check_sources(self) -> None:
-        """Torque is taken only while the pinned node is its one publisher (graph check)."""
-        if not self.source:
-            return
-        infos = self.get_publishers_info_by_topic(self.resolve_topic_name('torque'))
-        names = [i.node_name for i in infos]
-        strays = set(names) - {self.source}
-        for n in strays - self.strays:
-            who = 'a node not identified yet' if 'UNKNOWN' in n else f'node {n!r}'
-            self.get_logger().error(f'{who} publishes torque too: refusing every torque while it '
-                                    f'does (only {self.source!r} may drive the arm)')
-        for n in self.strays - strays:
-            self.get_logger().info(f"{'the unidentified node' if 'UNKNOWN' in n else repr(n)} no longer "
-                                   f'publishes torque; torque taken again in {QUARANTINE:g} s')
-        if self.strays and not strays:
-            # its last messages may still wait in our queue behind the graph's news
-            self._quarantine_until = time.monotonic() + QUARANTINE
-        self.strays = strays
-        # endpoints of the pinned name: a killed controller's stay matched until its lease ends,
-        # besides the restarted one's
-        self.source_endpoints = names.count(self.source)
-        self.source_ok = (not strays and self.source_endpoints > 0
-                          and time.monotonic() >= self._quarantine_until)
+        """Torque is taken only from the pinned endpoint (graph check, messages.StreamPin)."""
+        if self.pin is not None:
+            self.pin.check()
+
+    @property
+    def strays(self) -> set[str]:
+        """Node names of the endpoints that publish torque besides the pinned one."""
+        return self.pin.stray_names if self.pin is not None else set()
 
     def _wait_for_controller(self) -> None:
         if self.started or not self._controller_ready():
@@ -177,6 +163,8 @@ class PlantNode(Node):
         if self.started:
             return
         self.started = True
+        self.pin = StreamPin(self, self.torque_sub, owner=self.source, quarantine=QUARANTINE)
+        self.pin.check()
         self.t_start = time.monotonic()
         self.cpu_start = time.process_time()
         self.get_logger().info(f'controller {self.source!r} found; starting (its torque only)')
@@ -287,14 +275,10 @@ class PlantNode(Node):
         if not math.isfinite(u):
             self.rejected('torque', 'non_finite', f'{u}; keeping {self.u}')
             return
-        if self.started and not (self.source_ok
-                                 and self.torque_sub.get_publisher_count() <= self.source_endpoints):
+        if self.pin is not None and not self.pin.admit(now):
             # a message cannot be traced to its publisher: refuse all while a stray exists
-            # (a publisher matched since the last graph check is one)
-            self._check_sources()
-            if not (self.source_ok and self.torque_sub.get_publisher_count() <= self.source_endpoints):
-                self.rejected('torque', 'unpinned', f'publishers {sorted(self.strays | {self.source})}')
-                return
+            self.rejected('torque', 'unpinned', f'publishers {self.pin.describe()}')
+            return
         if sent is not None:
             latency = now - sent
             self.latencies.append(latency)
@@ -327,6 +311,15 @@ class PlantNode(Node):
         if n <= 0:
             return
         self.late_steps += n - 1
+        if 0.0 < self.watchdog.timeout < (n - 1) * self.dt:
+            # the loop did not run for longer than torque_timeout (a stopped or starved process):
+            # the slots are integrated now (the watchdog's safe torque), the states go on from here
+            self.gaps += 1
+            self.gap_steps += n - 1
+            self.longest_gap = max(self.longest_gap, (n - 1) * self.dt)
+            self.get_logger().warn(f'the loop stopped for {(n - 1) * self.dt:.3f} s at t = '
+                                   f'{self.k * self.dt:.3f} s (more than torque_timeout): {n - 1} steps '
+                                   f'integrated at once; {self.gaps} gaps so far')
         for _ in range(n):
             self._advance(now)
             if self.finished:
@@ -355,7 +348,8 @@ class PlantNode(Node):
         return {'steps': self.k, 'late_steps': self.late_steps, 'torques': self.torque_count,
                 'torque_source': self.source, 'stray_torque_publishers': ','.join(sorted(self.strays)),
                 'watchdog_tripped': self.watchdog.tripped, 'watchdog_trips': self.watchdog.trips,
-                'late_torques': self.late_torques,
+                'late_torques': self.late_torques, 'gaps': self.gaps, 'gap_steps': self.gap_steps,
+                'watchdog_steps': self.watchdog.tripped_steps,
                 'saturated_steps': self.actuator.saturated_steps if self.actuator else 0}
 
     @property
@@ -385,8 +379,10 @@ class PlantNode(Node):
             'diverged': self.diverged, 'stalled': self.stalled,
             'watchdog': {'timeout_s': self.watchdog.timeout, 'trips': self.watchdog.trips,
                          'steps': self.watchdog.tripped_steps},
+            'gaps': {'count': self.gaps, 'steps': self.gap_steps, 'longest_s': self.longest_gap},
             'saturated_steps': self.actuator.saturated_steps if self.actuator else 0,
-            'torque_source': self.source, 'rejected': dict(self.rejected.counts),
+            'torque_source': self.source, 'stray_torque_publishers': sorted(self.strays),
+            'rejected': dict(self.rejected.counts),
         }
 
     def close(self) -> None:

@@ -3,7 +3,8 @@
 Publishes ``reference`` (sensor_msgs/JointState: position q_r, velocity q_r',
 effort q_r'' in rad/s^2, stamp = the sample's time k dt), one message per
 sample, ``lookahead`` samples ahead of the latest ``state`` it has seen.
-A malformed state is rejected and counted (uaman_ros.messages).
+A malformed state is rejected and counted (uaman_ros.messages); states are
+taken from the plant's endpoint only (messages.StreamPin).
 """
 
 from __future__ import annotations
@@ -14,15 +15,12 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from uaman_config.config import reference_from
-from uaman_ros.messages import Diagnostics, Rejections
+from uaman_ros.messages import MAX_JUMP, Diagnostics, Rejections, StreamPin
 from uaman_config.params import NODES
 from uaman_ros.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, joint_state, run_nodes
 from uaman_ros.ros_params import ParameterSet
 
 __all__ = ['MAX_JUMP', 'TrajectoryNode', 'main']
-
-MAX_JUMP = 1000
-"""A state more than this many steps ahead of the last one is rejected (a stray stamp)."""
 
 
 class TrajectoryNode(Node):
@@ -41,7 +39,8 @@ class TrajectoryNode(Node):
                                                              'latest_state': self.last_state_k},
                                        rejections=self.rejected)
         self.pub = self.create_publisher(JointState, 'reference', QOS_REFERENCE)
-        self.create_subscription(JointState, 'state', self.on_state, QOS_STREAM)
+        self.pin = StreamPin(self, self.create_subscription(JointState, 'state', self.on_state, QOS_STREAM),
+                             owner='plant')
         self.get_logger().info(f'{self.reference.description}, {len(self.reference)} samples; '
                                f'max feasibility residual {abs(self.reference.residual()).max():.1e} N m')
         self.publish_until(self.lookahead)
@@ -54,6 +53,9 @@ class TrajectoryNode(Node):
             self.next_k += 1
 
     def on_state(self, msg: JointState) -> None:
+        if not self.pin.admit():
+            self.rejected('state', 'unpinned', f'publishers {self.pin.describe()}')
+            return
         got = self.rejected.take('state', msg, names=self.names, dt_ns=self.dt_ns, last=self.last_state_k,
                                  max_jump=MAX_JUMP)
         if got is None:
