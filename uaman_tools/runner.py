@@ -6,7 +6,10 @@ this machine, waits for the plant to finish the run, stops the others in order
 (the recorder last, so it drains), reports which node failed and checks that
 the bag holds every state the plant published. A node that dies mid-run ends
 the run (the others are stopped cleanly, the bag closed); a plant that leaves
-its state bounds ends it as diverged, which is a result, not a failure.
+its state bounds ends it as diverged, which is a result, not a failure. A run
+in which the arm was not controlled for longer than the plant's torque_timeout
+(its watchdog held the safe torque: no controller, a stopped plant, a stray on
+a stream) fails ("control"), whatever else it says.
 
 With ``only`` it starts a subset (the other nodes run on other hosts of the
 same ROS domain): with the plant it ends when the plant does, without it when
@@ -282,6 +285,7 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
         elif steps != expected and not report.failed:
             report.failed.append('plant')
             report.messages.append(f'the plant took {steps} steps, expected {expected}')
+        _check_control(report, cfg.plant['dt'])
     elif main is not None and 'plant' not in report.failed and main not in report.failed:
         report.failed.append(main)
         report.messages.append('the plant wrote no statistics')
@@ -326,9 +330,40 @@ def _check_recording(report: RunReport, stats_file: Path, *, lockstep: bool) -> 
     expect = {'/state': s['states_published']}
     if lockstep:
         expect['/clock'] = s['states_published'] - s.get('resent_states', 0)
-    lost = {t: n - counts.get(t, 0) for t, n in expect.items() if counts.get(t, 0) != n}
+    lost = {t: n - counts.get(t, 0) for t, n in expect.items() if counts.get(t, 0) < n}
+    extra = {t: counts.get(t, 0) - n for t, n in expect.items() if counts.get(t, 0) > n}
     report.recorder['expected'] = expect
+    if extra:
+        # another node published there too (the bag holds every message on the topic): the
+        # count cannot tell the plant's from the others', so a loss would hide behind them
+        report.messages.append('the bag holds more messages than the plant published (another node '
+                               'published on the topic): ' + ', '.join(
+                                   f'{n} more than {expect[t]} on {t}' for t, n in extra.items()))
     if lost and 'recorder' not in report.failed:
         report.failed.append('recorder')
         report.messages.append('the bag misses ' + ', '.join(
             f'{n} of {expect[t]} {t} messages' for t, n in lost.items()))
+
+
+def _check_control(report: RunReport, dt: float) -> None:
+    """Fail the run ("control") if the plant's watchdog held the safe torque at any time: the
+    arm was then not controlled for longer than torque_timeout. Also say why, where known:
+    the plant's loop stopped (a gap), torque refused while a stray published (unpinned)."""
+    s = report.stats
+    wd = s.get('watchdog') or {}
+    if not wd.get('trips'):
+        return
+    why = []
+    gaps = s.get('gaps') or {}
+    if gaps.get('count'):
+        why.append(f"the plant's loop stopped {gaps['count']} times (longest {gaps['longest_s']:.3f} s)")
+    refused = (s.get('rejected') or {}).get('rejected_torque_unpinned', 0)
+    if refused:
+        strays = ', '.join(s.get('stray_torque_publishers') or []) or 'a stray'
+        why.append(f'{refused} torques refused while another endpoint published torque ({strays})')
+    if 'control' not in report.failed:
+        report.failed.append('control')
+    report.messages.append(
+        f"the arm was not controlled for {wd['steps'] * dt:.3f} s in all: no torque for more than "
+        f"torque_timeout ({wd['timeout_s']:g} s) {wd['trips']} times, the safe torque held meanwhile"
+        + (f" ({'; '.join(why)})" if why else ''))

@@ -1,0 +1,244 @@
+"""Strays on the run's domain: a stream is taken from its owner's endpoint only (issue 17, items 1-4, 6).
+
+Lockstep where the cause must be exact (the plant's states equal the offline
+run's although a stray talked), real time where the watchdog matters.
+"""
+
+import json
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import Float64  # noqa: E402
+
+from uaman_config.config import load_config  # noqa: E402
+from uaman_ros.messages import MAX_JUMP  # noqa: E402
+from uaman_ros.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, joint_state, stamp_ns  # noqa: E402
+from uaman_tools.bag import read_bag  # noqa: E402
+from uaman_tools.runner import NODE_MODULES, RunReport, _check_recording, run  # noqa: E402
+from uaman_tools.simulate import simulate  # noqa: E402
+
+pytestmark = pytest.mark.nodes
+CONFIG = Path(__file__).resolve().parents[1] / 'config'
+NAMES = JOINT_NAMES['acrobot']
+
+
+def _wait_for(cond, timeout: float) -> bool:
+    t0 = time.monotonic()
+    while not cond() and time.monotonic() - t0 < timeout:
+        time.sleep(0.02)
+    return cond()
+
+
+def _started(log: Path) -> bool:
+    return log.exists() and 'found; starting' in log.read_text()
+
+
+def _run_in_thread(**kw):
+    box = {}
+    th = threading.Thread(target=lambda: box.setdefault('report', run(**kw)))
+    th.start()
+    return th, box
+
+
+def _pid_of(module: str, marker: Path) -> int | None:
+    for d in Path('/proc').iterdir():
+        if d.name.isdigit():
+            try:
+                cmd = (d / 'cmdline').read_bytes().split(b'\0')
+            except OSError:
+                continue
+            if module.encode() in cmd and any(str(marker).encode() in c for c in cmd):
+                return int(d.name)
+    return None
+
+
+def _stray_run(domain, tmp_path, *, name: str, topic: str, make, subscribers: int, duration: float = 4.0):
+    """A lockstep acrobot_tvlqr run during which node ``name`` publishes ``make(latest state)`` on
+    ``topic`` for 1 s at about 1 kHz; returns the run's report and the stray's message count."""
+    cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml')
+    th, box = _run_in_thread(cfg=cfg, out=tmp_path, mode='lockstep', duration=duration, domain=domain,
+                             log=lambda *a: None)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    sent = 0
+    try:
+        assert _wait_for(lambda: _started(tmp_path / 'plant.log'), 60.0)
+        stray = rclpy.create_node(name, context=ctx)
+        latest = []
+        stray.create_subscription(JointState, 'state', lambda m: latest.append(m), QOS_STREAM)
+        msg_type = Float64 if topic == 'torque' else JointState
+        pub = stray.create_publisher(msg_type, topic, QOS_REFERENCE if topic == 'reference' else QOS_STREAM)
+        ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
+        ex.add_node(stray)
+        t0 = time.monotonic()
+        while (pub.get_subscription_count() < subscribers or not latest) and time.monotonic() - t0 < 20.0:
+            ex.spin_once(timeout_sec=0.01)
+        assert pub.get_subscription_count() >= subscribers
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 1.0 and th.is_alive():
+            ex.spin_once(timeout_sec=0.0)
+            pub.publish(make(latest[-1]))
+            sent += 1
+            time.sleep(0.001)
+        stray.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
+    th.join(120.0)
+    return cfg, box['report'], sent
+
+
+def _assert_as_offline(cfg, rep, duration: float = 4.0):
+    """The plant's own run equals the offline closed loop: the stray drove nothing."""
+    offline = simulate(cfg, duration=duration)
+    n = int(round(duration / cfg.plant['dt']))
+    assert rep.stats['steps'] == n and rep.stats['diverged'] is None
+    assert np.abs(np.array(rep.stats['final_state']) - offline.x[n]).max() <= 1e-12
+
+
+def test_a_stray_state_publisher_cannot_drive_the_arm(domain, tmp_path):
+    # well-formed states one step ahead of the plant's, 0.3 rad off: on main the controller took
+    # them as the newest and the plant's own k + 1 as a repeat (the arm left the offline run)
+    def make(last):
+        k = stamp_ns(last) // 1_000_000 + 1
+        return joint_state(NAMES, k * 1_000_000, [last.position[0] + 0.3, last.position[1]],
+                           list(last.velocity), list(last.effort))
+    cfg, rep, sent = _stray_run(domain, tmp_path, name='stray', topic='state', make=make, subscribers=3)
+    assert sent > 100
+    _assert_as_offline(cfg, rep)
+    assert rep.ok, rep.messages  # lockstep: the plant sent the unanswered state again, no watchdog
+    assert any('more messages than the plant published' in m for m in rep.messages)
+    assert not any('misses -' in m for m in rep.messages)  # item 6: never a negative count
+    for node in ('controller', 'trajectory'):
+        assert 'publishes on /state too' in (tmp_path / f'{node}.log').read_text()
+
+
+def test_a_stray_named_controller_cannot_drive_the_arm(domain, tmp_path):
+    # on main the torque pin compared node names: a stray called `controller` drove the arm
+    cfg, rep, sent = _stray_run(domain, tmp_path, name='controller', topic='torque',
+                                make=lambda last: Float64(data=2.0), subscribers=2)
+    assert sent > 100
+    _assert_as_offline(cfg, rep)
+    assert rep.stats['rejected'].get('rejected_torque_unpinned', 0) > 0
+    assert rep.stats['torque_source'] == 'controller'
+    applied = read_bag(rep.bag).streams['state'].values[:, 4 + 1]  # effort of q2, the actuated joint
+    assert not np.any(applied == 2.0)
+
+
+def test_a_stray_trajectory_with_a_far_future_stamp_cannot_end_control(domain, tmp_path):
+    # one far-future sample (1e6 s) from a node named as the trajectory node: on main every later
+    # real sample was `stamp_backwards`, the arm uncontrolled
+    far = joint_state(NAMES, 10**15, [0.0, 0.0], [0.0, 0.0], [0.0, 0.0])
+    cfg, rep, sent = _stray_run(domain, tmp_path, name='trajectory', topic='reference',
+                                make=lambda last: far, subscribers=2)
+    assert sent > 10
+    _assert_as_offline(cfg, rep)
+    assert rep.ok, rep.messages
+
+
+@pytest.fixture
+def owners(ros):
+    """A context with nodes named as the owners of state and reference (their endpoints pinned)."""
+    ctx, ex = ros(['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml'),
+                   '-p', 'trajectory:duration:=5.0', '-p', 'trajectory:lookahead:=10'])
+    plant, traj = rclpy.create_node('plant', context=ctx), rclpy.create_node('trajectory', context=ctx)
+    pubs = [plant.create_publisher(JointState, 'state', QOS_STREAM),
+            traj.create_publisher(JointState, 'reference', QOS_REFERENCE)]
+    yield ctx, ex
+    del pubs
+    plant.destroy_node()
+    traj.destroy_node()
+
+
+def _msg(k: int):
+    return joint_state(NAMES, k * 1_000_000, [0.3, 2.5], [0.0, 0.0], [0.0, 0.0])
+
+
+class _Sink:
+    def __init__(self):
+        self.sent = []
+
+    def publish(self, msg):
+        self.sent.append(msg)
+
+
+def test_a_far_future_reference_does_not_move_the_latest(owners):
+    from uaman_ros.controller_node import ControllerNode
+    ctx, _ = owners
+    ctl = ControllerNode(context=ctx)
+    ctl.pub, ctl.pub_switch = _Sink(), _Sink()
+    for k in range(3):
+        ctl.on_reference(_msg(k))
+    ctl.on_reference(_msg(10**9))  # 1e6 s ahead
+    assert ctl.last_ref_k == 2 and ctl.rejected.counts['rejected_reference_stamp_jump'] == 1
+    ctl.on_reference(_msg(3))  # the real next sample is taken
+    ctl.on_state(_msg(3))
+    assert ctl.last_ref_k == 3 and len(ctl.pub.sent) == 1
+    ctl.destroy_node()
+
+
+def test_a_real_gap_in_the_plants_clock_is_resynchronised(owners):
+    from uaman_ros.trajectory_node import TrajectoryNode
+    ctx, _ = owners
+    traj = TrajectoryNode(context=ctx)
+    traj.pub = _Sink()
+    traj.on_state(_msg(5))
+    k = 5 + MAX_JUMP + 500  # the plant stopped for 1.5 s and went on
+    traj.on_state(_msg(k))
+    assert traj.last_state_k == 5 and traj.rejected.counts['rejected_state_stamp_jump'] == 1
+    traj.on_state(_msg(k + 1))  # continues from the jump: the plant's clock, resynchronised
+    assert traj.last_state_k == k + 1 and traj.rejected.resynced['state'] == 1
+    assert traj.next_k == k + 2 + traj.lookahead
+    values = {v.key: v.value for v in traj.diagnostics.status().values}
+    assert values['resynced_state'] == '1'
+    traj.destroy_node()
+
+
+def test_a_stopped_plant_is_resynchronised_and_the_run_does_not_say_ok(domain, tmp_path):
+    # real time: the plant SIGSTOPped for 1.5 s. On main the trajectory node refused every later
+    # state (stamp jump), the arm ran uncontrolled to the end, and the run said "run ok"
+    cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml')
+    cfg = cfg.with_overrides('plant', position_bound=0.0, velocity_bound=0.0)
+    th, box = _run_in_thread(cfg=cfg, out=tmp_path, mode='realtime', duration=6.0, domain=domain,
+                             log=lambda *a: None)
+    assert _wait_for(lambda: _started(tmp_path / 'plant.log'), 60.0)
+    time.sleep(1.0)
+    pid = _pid_of(NODE_MODULES['plant'], tmp_path)
+    assert pid is not None
+    os.kill(pid, signal.SIGSTOP)
+    time.sleep(1.5)
+    os.kill(pid, signal.SIGCONT)
+    th.join(120.0)
+    rep = box['report']
+    assert not rep.ok and 'control' in rep.failed
+    assert any('not controlled for' in m and 'loop stopped' in m for m in rep.messages), rep.messages
+    assert rep.stats['gaps']['count'] >= 1 and rep.stats['gaps']['longest_s'] >= 1.0
+    plant_log = (tmp_path / 'plant.log').read_text()
+    assert 'torque resumed' in plant_log.split('the loop stopped')[-1]  # controlled again after the gap
+    traj = read_bag(rep.bag).diagnostics['uaman/trajectory']['values']
+    assert int(traj['resynced_state']) >= 1
+    assert int(traj['latest_state']) >= 5000  # it followed the plant to the end
+
+
+def test_extra_state_messages_never_give_a_negative_miss_count(tmp_path):
+    stats = tmp_path / 'recorder.json'
+    stats.write_text(json.dumps({'counts': {'/state': 6541, '/clock': 5189}}))
+    rep = RunReport(ok=True, out=tmp_path, mode='lockstep',
+                    stats={'states_published': 5189, 'resent_states': 0})
+    _check_recording(rep, stats, lockstep=True)
+    assert 'recorder' not in rep.failed
+    assert not any('-' in m.split('misses')[-1] for m in rep.messages if 'misses' in m)
+    assert any('1352 more than 5189 on /state' in m for m in rep.messages)
+    stats.write_text(json.dumps({'counts': {'/state': 5000, '/clock': 5000}}))  # a real loss still fails
+    rep = RunReport(ok=True, out=tmp_path, mode='lockstep',
+                    stats={'states_published': 5189, 'resent_states': 0})
+    _check_recording(rep, stats, lockstep=True)
+    assert 'recorder' in rep.failed and any('misses 189 of 5189 /state' in m for m in rep.messages)
