@@ -24,6 +24,10 @@ time waits), so the step at which a change takes effect is the first state
 after it and the run stays deterministic. Each change that took effect is
 listed on /diagnostics (``law_changes``: ``step:name=value,...`` items), which
 the bag keeps and ``uaman analyze`` reports.
+
+Each stream is taken from its owner's endpoint only (``state``: the plant's,
+``reference``: the trajectory node's; messages.StreamPin): while another
+endpoint publishes on it, every message is refused and counted (``unpinned``).
 """
 
 from __future__ import annotations
@@ -44,7 +48,7 @@ from uaman_control import LAW_KEYS
 from uaman_config.config import GAIN_LAWS, GAIN_REFERENCE_KEYS, gain_reference_from, law_from
 from uaman_control.tvlqr import CACHE_ENV
 from uaman_traj.reference import Reference
-from uaman_ros.messages import Diagnostics, Rejections, Throttle
+from uaman_ros.messages import MAX_JUMP, Diagnostics, Rejections, StreamPin, Throttle
 from uaman_config.params import check_combinations
 from uaman_config.params import NODES
 from uaman_ros.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, run_nodes
@@ -110,7 +114,8 @@ class ControllerNode(Node):
                                        rejections=self.rejected, warn=lambda: self.gains_outlasted)
         self.pub = self.create_publisher(Float64, 'torque', QOS_STREAM)
         self.pub_switch = self.create_publisher(Float64, 'switch_torque', QOS_STREAM)
-        self.create_subscription(JointState, 'reference', self.on_reference, QOS_REFERENCE)
+        self._ref_sub = self.create_subscription(JointState, 'reference', self.on_reference, QOS_REFERENCE)
+        self.pins = {'reference': StreamPin(self, self._ref_sub, owner='trajectory')}
         # subscribed once the first reference sample is in: the plant starts the
         # run when it sees a node that publishes torque and subscribes to state
         self._state_sub = None
@@ -210,8 +215,19 @@ class ControllerNode(Node):
         self._say_coverage()
 
     # -- messages -------------------------------------------------------------------
+    def _pinned(self, stream: str) -> bool:
+        """The message just received on ``stream`` may be taken (no stray publishes there)."""
+        pin = self.pins.get(stream)
+        if pin is not None and pin.admit():
+            return True
+        self.rejected(stream, 'unpinned', f'publishers {pin.describe() if pin else "none"}')
+        return False
+
     def on_reference(self, msg: JointState) -> None:
-        got = self.rejected.take('reference', msg, names=self.names, dt_ns=self.dt_ns, last=self.last_ref_k)
+        if not self._pinned('reference'):
+            return
+        got = self.rejected.take('reference', msg, names=self.names, dt_ns=self.dt_ns, last=self.last_ref_k,
+                                 max_jump=MAX_JUMP)
         if got is None:
             return
         k, row = got
@@ -232,6 +248,7 @@ class ControllerNode(Node):
         self.refs[k] = row
         if self._state_sub is None:
             self._state_sub = self.create_subscription(JointState, 'state', self.on_state, QOS_STREAM)
+            self.pins['state'] = StreamPin(self, self._state_sub, owner='plant')
         if self.pending is not None and self.pending[0] == k and not (self.lockstep and self.computing):
             self._control(*self.pending)
 
@@ -247,7 +264,10 @@ class ControllerNode(Node):
                                'give the run\'s duration under /** for every node)')
 
     def on_state(self, msg: JointState) -> None:
-        got = self.rejected.take('state', msg, names=self.names, dt_ns=self.dt_ns, last=self.last_k)
+        if not self._pinned('state'):
+            return
+        got = self.rejected.take('state', msg, names=self.names, dt_ns=self.dt_ns, last=self.last_k,
+                                 max_jump=MAX_JUMP)
         if got is None:
             return
         k, row = got
