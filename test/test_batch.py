@@ -30,7 +30,7 @@ LAWS = {
 }
 # imperfections on: angle noise, filtered velocities, and per run a seed, a drift,
 # a controller model error, an actuator delay and an actuator torque limit
-IMPERFECT = ['plant.position_noise_std=0.001', 'plant.velocity_filter=50.0', 'run.duration=1.5',
+IMPERFECT = ['plant.position_noise_std=0.001', 'plant.velocity_filter=50.0', '/**.duration=1.5',
              'controller.horizon_extension=1.0', 'run.divergence_bound=5.0']
 DRIFTS = [(0.02, 0.04, 0.0, 0.1), (0.05, 0.1, 0.0, 0.0), (0.2, 0.4, -0.3, 0.0), (0.6, 1.2, 0.0, 0.0)]
 SEEDS = [1, 2, 3, 12345]
@@ -100,7 +100,7 @@ def test_some_runs_diverge_and_the_others_go_on():
 
 
 def test_planar_paper_law_with_friction_batch_equals_single():
-    cfg = load_config(CONFIG / 'planar.yaml', ['run.duration=1.0', 'plant.delay_steps=2'])
+    cfg = load_config(CONFIG / 'planar.yaml', ['/**.duration=1.0', 'plant.delay_steps=2'])
     q0 = cfg.make_reference().sample(0)
     starts = [[q0[0] + a, q0[1] + b, 0.0, 0.0] for a, b in ((0.1, 0.1), (-0.05, 0.2), (0.3, -0.3))]
     err = [[0.0, 0.0, 0.0], [0.05, -0.05, 0.0], [0.0, 0.0, 0.03]]
