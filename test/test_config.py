@@ -118,3 +118,16 @@ def test_overrides_are_validated_as_the_file_is(tmp_path):
     # a gain law's reference keys must still agree with the trajectory's
     with pytest.raises(ConfigError, match='q1_0'):
         load_config(CONFIG / 'acrobot_tvlqr.yaml', ['trajectory.q1_0=0.2'])
+
+
+def test_the_parameter_table_derives_from_the_one_list_of_laws():
+    from uaman_config.params import NODES
+    from uaman_control import GAIN_LAWS, LAW_KEYS, LAWS
+
+    law = next(p for p in NODES['controller'] if p.name == 'law')
+    assert law.choices == tuple(LAWS) == tuple(LAW_KEYS)
+    assert GAIN_LAWS == ('tvlqr', 'tvlqr_smc')
+    declared = {p.name for p in NODES['controller']}
+    for name, spec in LAWS.items():
+        assert set(spec.keys) <= declared, name  # every key a law takes is a controller parameter
+        assert set(spec.options) <= set(spec.keys), name

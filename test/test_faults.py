@@ -147,9 +147,9 @@ def test_diagnostics_are_published(ros):
 
 
 @pytest.mark.parametrize('section,values,match', [
-    ('controller', {'law': 'tvlqr', 'boundary_layer': 0.1}, "boundary_layer = 0.1 applies only to the paper"),
+    ('controller', {'law': 'tvlqr', 'boundary_layer': 0.1}, 'boundary_layer = 0.1 applies only to paper,'),
     ('controller', {'law': 'paper', 'smc_boundary_layer': 0.1}, 'applies only to tvlqr_smc'),
-    ('controller', {'law': 'paper', 'integral_weight': 1.0}, 'applies only to the tvlqr laws'),
+    ('controller', {'law': 'paper', 'integral_weight': 1.0}, 'applies only to tvlqr or tvlqr_smc,'),
 ])
 def test_parameter_combinations_are_refused(section, values, match):
     with pytest.raises(ConfigError, match=match):
@@ -161,7 +161,7 @@ def test_parameter_combination_refused_at_run_time(ros):
     ctl = ControllerNode(context=ctx)
     res = ctl.set_parameters_atomically([Parameter('law', value='tvlqr'),
                                          Parameter('boundary_layer', value=0.2)])
-    assert not res.successful and 'applies only to the paper' in res.reason
+    assert not res.successful and 'applies only to paper,' in res.reason
     assert ctl.get_parameter('law').value == 'paper' and ctl.law.boundary_layer == 0.0
     res = ctl.set_parameters_atomically([Parameter('boundary_layer', value=0.2)])
     assert res.successful and ctl.law.boundary_layer == 0.2  # valid with the paper's law

@@ -20,7 +20,7 @@ from typing import Any
 
 import yaml
 
-from uaman_control import LAW_KEYS, make_law
+from uaman_control import GAIN_LAWS, LAW_KEYS, make_law
 from uaman_control.law import Law
 from uaman_sim.imperfections import Actuator, Sensor
 from uaman_sim.model import DEFAULTS, Model, make_model
@@ -36,8 +36,6 @@ __all__ = ['GAIN_LAWS', 'GAIN_REFERENCE_KEYS',
            'sensor_from']
 
 SECTIONS = ('/**', 'plant', 'trajectory', 'controller', 'run', 'markers')
-GAIN_LAWS = ('tvlqr', 'tvlqr_smc')
-"""Laws whose gains are computed along the whole reference before the run."""
 _SHARED_REFERENCE = ('model', 'model_parameters', 'allow_unphysical', 'dt', 'kind', 'q1_0', 'phi',
                      'waypoints', 'times', 'alphas')
 GAIN_REFERENCE_KEYS = _SHARED_REFERENCE + ('law', 'horizon_extension', 'duration')

@@ -11,6 +11,8 @@ import math
 from dataclasses import dataclass, replace
 from typing import Any
 
+from uaman_control.registry import LAWS, laws_with_option
+
 __all__ = ['GAIN_REFERENCE', 'NODES', 'REALTIME', 'SHARED', 'Param', 'ParamError', 'check_combinations',
            'check_value']
 
@@ -171,9 +173,8 @@ TRAJECTORY = (
 )
 
 CONTROLLER = (
-    Param('law', 'paper', 'control law: paper (eqs. 4-15), tvlqr (time-varying LQR about the '
-          'reference) or tvlqr_smc (TVLQR plus switching on s = K e)',
-          choices=('paper', 'tvlqr', 'tvlqr_smc')),
+    Param('law', 'paper', 'control law: ' + ', '.join(f'{n} ({spec.summary})' for n, spec in LAWS.items()),
+          choices=tuple(LAWS)),
     Param('gamma', 30.0, 'paper law: error gain gamma in s = e\' + gamma e (1/s)', range=(0.0, _BIG)),
     Param('alpha', 15.0, 'paper law: surface gain alpha (1/s)', range=(0.0, _BIG)),
     Param('eta', 1.0, 'paper law: switching gain eta (rad/s^2)', range=(0.0, _BIG)),
@@ -248,11 +249,9 @@ NODES: dict[str, tuple[Param, ...]] = {
 }
 
 
-_ONLY_WITH = (
-    ('boundary_layer', ('paper',), "the paper's discontinuous law"),
-    ('smc_boundary_layer', ('tvlqr_smc',), 'tvlqr_smc'),
-    ('integral_weight', ('tvlqr', 'tvlqr_smc'), 'the tvlqr laws'),
-)
+_ONLY_WITH = tuple((key, laws_with_option(key)) for key in dict.fromkeys(
+    k for spec in LAWS.values() for k in spec.options))
+"""Options off at 0 and the laws that use them (uaman_control.registry)."""
 
 
 def check_combinations(node: str, values: dict[str, Any]) -> None:
@@ -260,7 +259,7 @@ def check_combinations(node: str, values: dict[str, Any]) -> None:
     if node != 'controller':
         return
     law = values['law']
-    for key, laws, what in _ONLY_WITH:
+    for key, laws in _ONLY_WITH:
         if values[key] > 0.0 and law not in laws:
-            raise ParamError(f'{key} = {values[key]} applies only to {what}, not to law {law!r}: '
-                             f'set it to 0.0 or choose law {laws[0]!r}')
+            raise ParamError(f"{key} = {values[key]} applies only to {' or '.join(laws)}, "
+                             f'not to law {law!r}: set it to 0.0 or choose law {laws[0]!r}')
