@@ -91,16 +91,29 @@ def test_riccati_on_a_static_reference_is_the_dare_gain(acrobot, method, beta):
 def test_gains_are_cached_in_memory_and_on_disk(acrobot, tmp_path):
     ref = _static(acrobot, (0.0, math.pi), 1.0)
     kw = dict(q_weights=ACRO_Q, r_weight=100.0, beta=1.0, horizon_extension=0.5)
-    a = TVLQR(acrobot, ref, cache_dir=tmp_path, **kw)
-    assert TVLQR(acrobot, ref, **kw).gains is a.gains
+    cache = tv.GainCache(tmp_path)
+    a = TVLQR(acrobot, ref, cache=cache, **kw)
+    assert TVLQR(acrobot, ref, cache=cache, **kw).gains is a.gains  # from memory
     files = list(tmp_path.glob('tvlqr-*.npz'))
     assert len(files) == 1
-    tv._MEMORY.clear()
-    b = TVLQR(acrobot, ref, cache_dir=tmp_path, **kw)
+    b = TVLQR(acrobot, ref, cache=tv.GainCache(tmp_path), **kw)  # another process: from disk
+    assert b.gains is not a.gains
     np.testing.assert_array_equal(b.gains, a.gains)
     assert len(a.gains) == len(ref) + 500  # the held extension
-    c = TVLQR(acrobot, ref, cache_dir=tmp_path, **dict(kw, beta=1.5))
+    c = TVLQR(acrobot, ref, cache=cache, **dict(kw, beta=1.5))
     assert len(list(tmp_path.glob('tvlqr-*.npz'))) == 2 and not np.array_equal(c.gains, a.gains)
+    d = TVLQR(acrobot, ref, cache=tv.GainCache(), **kw)  # memory only: nothing written
+    np.testing.assert_array_equal(d.gains, a.gains)
+    assert len(list(tmp_path.glob('tvlqr-*.npz'))) == 2
+
+
+def test_the_config_layer_chooses_the_gain_cache(tmp_path, monkeypatch):
+    """$UAMAN_GAIN_CACHE is read where the law is configured, never inside the mathematics."""
+    from uaman_config.config import gain_cache
+    monkeypatch.delenv(tv.CACHE_ENV, raising=False)
+    assert gain_cache() is tv.MEMORY
+    monkeypatch.setenv(tv.CACHE_ENV, str(tmp_path))
+    assert gain_cache().directory == tmp_path and gain_cache() is gain_cache()
 
 
 def test_per_step_torque_is_the_matrix_form(acrobot):

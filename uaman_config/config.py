@@ -21,6 +21,7 @@ from typing import Any
 import yaml
 
 from uaman_control import GAIN_LAWS, LAW_KEYS, make_law
+from uaman_control.tvlqr import CACHE_ENV, MEMORY, GainCache
 from uaman_control.law import Law
 from uaman_sim.imperfections import Actuator, Sensor
 from uaman_sim.model import DEFAULTS, Model, make_model
@@ -186,11 +187,23 @@ def gain_reference_from(p: dict[str, Any]) -> Reference | None:
     return reference_from(p | {'model_error': []}, duration=duration)
 
 
+_GAIN_CACHES: dict[str, GainCache] = {}
+
+
+def gain_cache() -> GainCache:
+    """The gain cache of this process: on disk in $UAMAN_GAIN_CACHE where it is set, else in memory."""
+    directory = os.environ.get(CACHE_ENV, '')
+    if directory not in _GAIN_CACHES:
+        _GAIN_CACHES[directory] = GainCache(directory or None) if directory else MEMORY
+    return _GAIN_CACHES[directory]
+
+
 def law_from(p: dict[str, Any], reference: Reference | None = None, *,
              plant_integrator: str = 'euler') -> Law:
-    """The controller section's law with its own keys (LAW_KEYS)."""
+    """The controller section's law with its own keys (LAW_KEYS); gains kept in gain_cache()."""
+    extra = {'cache': gain_cache()} if p['law'] in GAIN_LAWS else {}
     return make_law(model_from(p), reference, law=p['law'], plant_integrator=plant_integrator,
-                    **{k: p[k] for k in LAW_KEYS[p['law']]})
+                    **{k: p[k] for k in LAW_KEYS[p['law']]}, **extra)
 
 
 @dataclass

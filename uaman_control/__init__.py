@@ -23,7 +23,7 @@ def make_law(model: Model, reference: Reference | None = None, *, law: str,
     spec = LAWS.get(law)
     if spec is None:
         raise ValueError(f'unknown law {law!r}; choose one of {list(LAWS)}')
-    keys = set(spec.keys) | ({'cache_dir'} if spec.gains else set())
+    keys = set(spec.keys) | ({'cache'} if spec.gains else set())
     unknown = set(params) - keys
     if unknown:
         raise ValueError(f'law {law} has no parameters {sorted(unknown)}; it takes {sorted(keys)}')

@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import hashlib
 import math
-import os
 from pathlib import Path
 from typing import Sequence
 
@@ -49,17 +48,56 @@ from uaman_sim.model import Model
 from uaman_traj.cache import write_atomically
 from uaman_traj.reference import Reference, feedforward
 
-__all__ = ['DISCRETISATIONS', 'TVLQR', 'TVLQRSMC', 'discretise', 'linearise',
+__all__ = ['DISCRETISATIONS', 'GainCache', 'MEMORY', 'TVLQR', 'TVLQRSMC', 'discretise', 'linearise',
            'riccati_gains', 'tracking_gains']
 
 DISCRETISATIONS = ('euler', 'zoh')
 """'euler' matches an explicit-Euler plant, 'zoh' (exact zero-order hold) an RK4 plant."""
 
-_MEMORY: dict[str, dict[str, np.ndarray]] = {}
-"""In-memory gain cache, keyed by a hash of the reference arrays and the options."""
-
 CACHE_ENV = 'UAMAN_GAIN_CACHE'
-"""Environment variable naming a directory for the on-disk gain cache (optional)."""
+"""Environment variable naming a directory for the on-disk gain cache (read by uaman_config)."""
+
+
+class GainCache:
+    """Gains kept in memory and, with a ``directory``, on disk (one ``tvlqr-<key>.npz`` each).
+
+    Keys hash the model, the reference arrays and the options (``_hash``), so a
+    kept entry is only ever the gains of the same inputs.
+    """
+
+    def __init__(self, directory: str | Path | None = None) -> None:
+        self.directory = Path(directory) if directory else None
+        self._memory: dict[str, dict[str, np.ndarray]] = {}
+
+    def get(self, key: str) -> dict[str, np.ndarray] | None:
+        """The gains kept under ``key`` ('u_ff' (N,), 'K' (N, 4|5)), or None."""
+        if key in self._memory:
+            return self._memory[key]
+        path = self._path(key)
+        if path is None or not path.exists():
+            return None
+        with np.load(path) as data:
+            out = {'u_ff': data['u_ff'], 'K': data['K']}
+        self._memory[key] = out
+        return out
+
+    def put(self, key: str, gains: dict[str, np.ndarray]) -> None:
+        """Keep ``gains`` under ``key`` (written atomically where there is a directory)."""
+        self._memory[key] = gains
+        path = self._path(key)
+        if path is not None:
+            write_atomically(path, lambda tmp: np.savez(tmp, **gains))
+
+    def clear(self) -> None:
+        """Forget what is kept in memory (the directory stays)."""
+        self._memory.clear()
+
+    def _path(self, key: str) -> Path | None:
+        return None if self.directory is None else self.directory / f'tvlqr-{key}.npz'
+
+
+MEMORY = GainCache()
+"""The process's gain cache in memory, used when no other is given."""
 
 
 # -- linearisation -------------------------------------------------------------
@@ -175,8 +213,8 @@ def _hash(model: Model, reference: Reference, options: dict) -> str:
 def tracking_gains(model: Model, reference: Reference, *, q_weights: Sequence[float],
                    r_weight: float, beta: float = 0.0, horizon_extension: float = 0.0,
                    discretisation: str = 'euler', integral_weight: float = 0.0,
-                   cache_dir: str | Path | None = None) -> dict[str, np.ndarray]:
-    """Feedforward and TVLQR gains along a reference (computed once, cached).
+                   cache: GainCache = MEMORY) -> dict[str, np.ndarray]:
+    """Feedforward and TVLQR gains along a reference (computed once, kept in ``cache``).
 
     The cost is Q = diag(q_weights[, integral_weight]) dt, R = r_weight dt.
     The grid covers every sample of the reference plus round(horizon_extension
@@ -191,15 +229,9 @@ def tracking_gains(model: Model, reference: Reference, *, q_weights: Sequence[fl
                'beta': float(beta), 'n_ext': n_ext, 'discretisation': discretisation,
                'integral_weight': float(integral_weight)}
     key = _hash(model, reference, options)
-    if key in _MEMORY:
-        return _MEMORY[key]
-    cache_dir = cache_dir if cache_dir is not None else os.environ.get(CACHE_ENV) or None
-    path = Path(cache_dir) / f'tvlqr-{key}.npz' if cache_dir else None
-    if path is not None and path.exists():
-        with np.load(path) as data:
-            out = {'u_ff': data['u_ff'], 'K': data['K']}
-        _MEMORY[key] = out
-        return out
+    kept = cache.get(key)
+    if kept is not None:
+        return kept
 
     n_ref = len(reference)
     idx = np.minimum(np.arange(n_ref + n_ext), n_ref - 1)
@@ -228,9 +260,7 @@ def tracking_gains(model: Model, reference: Reference, *, q_weights: Sequence[fl
         qw.append(float(integral_weight))
     gains = riccati_gains(ad, bd, np.diag(qw) * dt, float(r_weight) * dt)
     out = {'u_ff': u_ff, 'K': gains}
-    _MEMORY[key] = out
-    if path is not None:
-        write_atomically(path, lambda tmp: np.savez(tmp, **out))
+    cache.put(key, out)
     return out
 
 
@@ -259,7 +289,7 @@ class TVLQR:
         integral_weight: weight of z = integral of the actuated joint's error
             (rad s); 0 turns integral action off.
         torque_limit: saturate u to +-limit (N m); 0: no limit.
-        cache_dir: directory of the on-disk gain cache (default: $UAMAN_GAIN_CACHE).
+        cache: where the gains are kept (default: the process's memory, MEMORY).
     """
 
     name = 'tvlqr'
@@ -268,7 +298,7 @@ class TVLQR:
                  q_weights: Sequence[float] = (1.0, 1.0, 0.01, 0.01), r_weight: float = 100.0,
                  beta: float = 0.0, horizon_extension: float = 5.0, discretisation: str = 'euler',
                  integral_weight: float = 0.0, torque_limit: float = 0.0,
-                 cache_dir: str | Path | None = None) -> None:
+                 cache: GainCache = MEMORY) -> None:
         if reference is None:
             raise ValueError(f'law {self.name} computes its gains along the reference: pass one')
         if isinstance(q_weights, (str, bytes)) or len(q_weights) != 4:
@@ -292,7 +322,7 @@ class TVLQR:
         g = tracking_gains(model, reference, q_weights=qw, r_weight=self.r_weight, beta=self.beta,
                            horizon_extension=self.horizon_extension,
                            discretisation=discretisation, integral_weight=self.integral_weight,
-                           cache_dir=cache_dir)
+                           cache=cache)
         self.gains = g['K']
         self.u_ff = g['u_ff']
         # plain floats for the 1 kHz loop
