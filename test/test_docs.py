@@ -29,3 +29,10 @@ def test_the_readme_maps_every_doc():
     readme = (ROOT / 'README.md').read_text()
     missing = [p.name for p in DOCS[1:] if f'(docs/{p.name})' not in readme]
     assert not missing, f'README.md does not link {missing}'
+
+
+def test_the_parameter_doc_is_the_parameter_table():
+    from uaman_config.params import PARAMETERS_DOC_HEAD, markdown_table
+    doc = (ROOT / 'docs' / 'parameters.md').read_text()
+    assert doc == PARAMETERS_DOC_HEAD + markdown_table(), \
+        'docs/parameters.md is stale: python -m uaman_config.params > docs/parameters.md'

@@ -263,3 +263,43 @@ def check_combinations(node: str, values: dict[str, Any]) -> None:
         if values[key] > 0.0 and law not in laws:
             raise ParamError(f"{key} = {values[key]} applies only to {' or '.join(laws)}, "
                              f'not to law {law!r}: set it to 0.0 or choose law {laws[0]!r}')
+
+
+def _cell(v: Any) -> str:
+    text = repr(v) if isinstance(v, str) else str(v).replace("'", '')
+    return text.replace('|', '\\|')
+
+
+def markdown_table() -> str:
+    """The parameter table as Markdown: one row per parameter and description, the nodes declaring it.
+
+    docs/parameters.md holds this output (test/test_docs.py checks it):
+    ``python -m uaman_config.params > docs/parameters.md`` after a change.
+    """
+    rows: dict[tuple[str, str], tuple[Param, list[str]]] = {}
+    for node, params in NODES.items():
+        for p in params:
+            rows.setdefault((p.name, p.description), (p, []))[1].append(node)
+    lines = ['| parameter | nodes | default | range or choices | description |', '|---|---|---|---|---|']
+    for p, nodes in rows.values():
+        limits = (f'[{p.range[0]:g}, {p.range[1]:g}]' if p.range
+                  else ', '.join(p.choices) if p.choices else '')
+        flags = ' (read-only at run time)' if p.read_only else ''
+        lines.append(f'| `{p.name}` | {", ".join(nodes)} | `{_cell(p.default)}` | {limits} | '
+                     f"{p.description.replace('|', chr(92) + '|')}{flags} |")
+    return '\n'.join(lines) + '\n'
+
+
+PARAMETERS_DOC_HEAD = """# Parameters
+
+Every parameter of every node, generated from the one parameter table
+(`uaman_config/params.py`; regenerate with `python -m uaman_config.params > docs/parameters.md`,
+`test/test_docs.py` checks it). The `run` rows are the config's `run` section, read by
+`uaman run`, `uaman simulate` and the recorder. A config file gives shared keys under `/**`
+and a node's own keys under its name; [configuration](configuration.md) says how, and
+[nodes](nodes.md) which parameters change at run time.
+
+"""
+
+if __name__ == '__main__':
+    print(PARAMETERS_DOC_HEAD + markdown_table(), end='')
