@@ -109,11 +109,11 @@ class PaperLaw:
         which makes e'' = phi + D omega + delta (eq. 18) exact.
         """
         m = self.model
-        x = np.asarray(x, dtype=float)
-        r = np.asarray(r, dtype=float)
-        q, dq = x[:2], x[2:4]
-        e, de = q - r[:2], dq - r[2:4]
-        ddq_r = r[4:6]
+        xa = np.asarray(x, dtype=float)
+        ra = np.asarray(r, dtype=float)
+        q, dq = xa[:2], xa[2:4]
+        e, de = q - ra[:2], dq - ra[2:4]
+        ddq_r = ra[4:6]
         M = m.inertia(q)
         h = m.bias(q, dq)
         B = m.B[:, None]

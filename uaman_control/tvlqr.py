@@ -86,7 +86,7 @@ class GainCache:
         self._memory[key] = gains
         path = self._path(key)
         if path is not None:
-            write_atomically(path, lambda tmp: np.savez(tmp, **gains))
+            write_atomically(path, lambda tmp: np.savez(tmp, u_ff=gains['u_ff'], K=gains['K']))
 
     def clear(self) -> None:
         """Forget what is kept in memory (the directory stays)."""
@@ -101,7 +101,7 @@ MEMORY = GainCache()
 
 
 # -- linearisation -------------------------------------------------------------
-def linearise(model: Model, x: Sequence[float], u: float) -> tuple[np.ndarray, np.ndarray]:
+def linearise(model: Model, x: Sequence[float] | np.ndarray, u: float) -> tuple[np.ndarray, np.ndarray]:
     """Analytic Jacobians of f(x, u) = (q', M^-1 (B u - h)) at (x, u).
 
     With q'' = M^-1 (B u - h):
@@ -116,8 +116,8 @@ def linearise(model: Model, x: Sequence[float], u: float) -> tuple[np.ndarray, n
     Returns:
         A, shape (4, 4) (1/s, 1/s^2), and B, shape (4,) (1/(kg m^2)).
     """
-    x = np.asarray(x, dtype=float)
-    q, dq = x[:2], x[2:4]
+    xa = np.asarray(x, dtype=float)
+    q, dq = xa[:2], xa[2:4]
     m = model.inertia(q)
     minv = np.linalg.inv(m)
     ddq = minv @ (model.B * u - model.bias(q, dq))
@@ -246,7 +246,7 @@ def tracking_gains(model: Model, reference: Reference, *, q_weights: Sequence[fl
     a[n_ref:] = a[n_ref - 1]
     b[n_ref:] = b[n_ref - 1]
     ad, bd = discretise(a, b, dt, discretisation, beta)
-    qw = list(options['q_weights'])
+    qw = [float(w) for w in q_weights]
     if integral_weight > 0.0:
         # z_k+1 = z_k + dt e_actuated,k, scaled by exp(beta dt) like the rest
         g = math.exp(beta * dt)

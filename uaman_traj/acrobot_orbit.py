@@ -36,7 +36,7 @@ def u_bar(model: Model, q: np.ndarray, dq: np.ndarray) -> float:
     return float((e @ minv_h) / (e @ minv_b))
 
 
-def acrobot_orbit(model: Acrobot, *, duration: float, dt: float = 1e-3,
+def acrobot_orbit(model: Acrobot | Model, *, duration: float, dt: float = 1e-3,
                   q1_0: float = 0.3, dq1_0: float = 0.0, phi: float = math.pi,
                   rtol: float = 1e-12, atol: float = 1e-13) -> Reference:
     """Sample the inverted periodic motion on [0, duration] with period dt.

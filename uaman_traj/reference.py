@@ -55,7 +55,7 @@ class Reference:
     q: np.ndarray
     dq: np.ndarray
     ddq: np.ndarray
-    u_ff: np.ndarray = field(default=None)  # type: ignore[assignment]
+    u_ff: np.ndarray = field(default=None)  # type: ignore[assignment,arg-type]
     description: str = ''
     info: dict = field(default_factory=dict)
 
