@@ -12,8 +12,8 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.mark.linter
 def test_flake8():
     pytest.importorskip('flake8')
-    dirs = ['uaman_sim', 'uaman_traj', 'uaman_control', 'uaman_tools', 'test', 'bench', 'launch',
-            'setup.py']
+    packages = [p.parent.name for p in sorted(ROOT.glob('uaman_*/__init__.py'))]
+    dirs = packages + ['test', 'bench', 'launch', 'setup.py']
     res = subprocess.run([sys.executable, '-m', 'flake8', *[d for d in dirs if (ROOT / d).exists()]],
                          cwd=ROOT, capture_output=True, text=True)
     assert res.returncode == 0, res.stdout + res.stderr
