@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from uaman_control.law import Law, PaperLaw, clip
 from uaman_control.registry import GAIN_LAWS, LAW_KEYS, LAWS, LawSpec
 from uaman_control.tvlqr import TVLQR, TVLQRSMC
@@ -13,7 +15,7 @@ __all__ = ['GAIN_LAWS', 'LAWS', 'LAW_KEYS', 'Law', 'LawSpec', 'PaperLaw', 'TVLQR
 
 
 def make_law(model: Model, reference: Reference | None = None, *, law: str,
-             plant_integrator: str = 'euler', **params) -> Law:
+             plant_integrator: str = 'euler', **params: Any) -> Law:
     """Build a law by name from plain parameters (config files, ROS parameters).
 
     ``reference`` is the reference the law will track (laws with gains

@@ -38,7 +38,7 @@ from __future__ import annotations
 import hashlib
 import math
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 import scipy.linalg
@@ -265,7 +265,7 @@ def tracking_gains(model: Model, reference: Reference, *, q_weights: Sequence[fl
 
 
 # -- laws ----------------------------------------------------------------------
-def _check(name: str, value, *, positive: bool = False) -> float:
+def _check(name: str, value: Any, *, positive: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         raise ValueError(f'{name} must be a finite number, got {value!r}')
     if positive and not value > 0.0:
@@ -366,7 +366,7 @@ class TVLQRSMC(TVLQR):
     name = 'tvlqr_smc'
 
     def __init__(self, model: Model, reference: Reference, *, smc_eta: float = 0.1,
-                 smc_boundary_layer: float = 0.0, **kwargs) -> None:
+                 smc_boundary_layer: float = 0.0, **kwargs: Any) -> None:
         self.smc_eta = _check('smc_eta', smc_eta)
         self.smc_boundary_layer = _check('smc_boundary_layer', smc_boundary_layer)
         super().__init__(model, reference, **kwargs)

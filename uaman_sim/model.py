@@ -249,7 +249,7 @@ class Acrobot(Model):
                            [-2.0 * a3 * s2 * dq[0], 0.0]])
         return dh_dq, dh_ddq
 
-    def det_inertia(self, q2):
+    def det_inertia(self, q2: np.ndarray | float) -> np.ndarray | float:
         return self.a1 * self.a2 - self.a3 ** 2 * np.cos(q2) ** 2
 
 
@@ -299,7 +299,7 @@ class Planar(Model):
                            [2.0 * a2 * s * dq[0], 0.0]])
         return dh_dq, dh_ddq
 
-    def det_inertia(self, q2):
+    def det_inertia(self, q2: np.ndarray | float) -> np.ndarray | float:
         c = np.cos(q2)
         return (self.a1 + 2 * self.a2 * c) * self.a3 - (self.a3 + self.a2 * c) ** 2
 

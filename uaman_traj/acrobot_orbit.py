@@ -22,7 +22,8 @@ from uaman_traj.reference import Reference
 __all__ = ['acrobot_orbit', 'continue_orbit', 'u_bar', 'zero_dynamics_accel']
 
 
-def zero_dynamics_accel(model: Acrobot, q1: np.ndarray | float, phi: float = math.pi):
+def zero_dynamics_accel(model: Acrobot, q1: np.ndarray | float,
+                        phi: float = math.pi) -> np.ndarray | float:
     """q1'' on the virtual constraint (corrected eq. 36)."""
     return (model.a4 * np.sin(q1) - model.a5 * np.sin(phi - q1)) / (model.a1 - model.a2)
 
@@ -36,7 +37,7 @@ def u_bar(model: Model, q: np.ndarray, dq: np.ndarray) -> float:
     return float((e @ minv_h) / (e @ minv_b))
 
 
-def acrobot_orbit(model: Acrobot | Model, *, duration: float, dt: float = 1e-3,
+def acrobot_orbit(model: Acrobot, *, duration: float, dt: float = 1e-3,
                   q1_0: float = 0.3, dq1_0: float = 0.0, phi: float = math.pi,
                   rtol: float = 1e-12, atol: float = 1e-13) -> Reference:
     """Sample the inverted periodic motion on [0, duration] with period dt.
@@ -50,7 +51,7 @@ def acrobot_orbit(model: Acrobot | Model, *, duration: float, dt: float = 1e-3,
     n = int(round(duration / dt)) + 1
     t = np.arange(n) * dt
 
-    def f(_t, y):
+    def f(_t: float, y: np.ndarray) -> list:
         return [y[1], zero_dynamics_accel(model, y[0], phi)]
 
     sol = solve_ivp(f, (0.0, t[-1]), [q1_0, dq1_0], method='DOP853', t_eval=t,
@@ -76,7 +77,7 @@ def continue_orbit(reference: Reference, extra: float) -> Reference:
     round(extra / dt) samples.
     """
     info = reference.info
-    if info.get('kind') != 'acrobot_orbit':
+    if info.get('kind') != 'acrobot_orbit' or not isinstance(reference.model, Acrobot):
         raise ValueError('only the inverted periodic motion is continued')
     q1, dq1 = float(reference.q[-1, 0]), float(reference.dq[-1, 0])
     more = acrobot_orbit(reference.model, duration=extra, dt=reference.dt, q1_0=q1, dq1_0=dq1,
