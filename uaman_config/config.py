@@ -134,6 +134,7 @@ def model_from(p: dict[str, Any]) -> Model:
 
 
 def plant_from(p: dict[str, Any]) -> Plant:
+    """The plant section's plant: model, integrator, friction and initial state."""
     return Plant(model_from(p), integrator=p['integrator'], dt=p['dt'], friction=p['friction'],
                  state=list(p['initial_position']) + list(p['initial_velocity']))
 

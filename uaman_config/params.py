@@ -23,6 +23,8 @@ class ParamError(ValueError):
 
 @dataclass(frozen=True)
 class Param:
+    """One parameter: name, default (its type is the parameter's), description, limits."""
+
     name: str
     default: Any
     description: str

@@ -19,6 +19,8 @@ __all__ = ['Law', 'PaperLaw', 'clip']
 
 
 class Law(Protocol):
+    """What every control law offers the loop: u_k = torque(k, x_k, r_k) (N m)."""
+
     name: ClassVar[str]
     switch_torque: float
     """Torque contribution of the discontinuous term at the last step (N m)."""

@@ -77,6 +77,8 @@ def _compute_gains(p: dict) -> float:
 
 
 class ControllerNode(Node):
+    """Closes the loop: one torque per state; see the module docstring."""
+
     def __init__(self, **kwargs) -> None:
         super().__init__('controller', **kwargs)
         self._references: dict[tuple, object] = {}
@@ -341,6 +343,7 @@ class ControllerNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
+    """Run the controller node until Ctrl-C or SIGTERM; the exit code."""
     return run_nodes([ControllerNode], args)
 
 

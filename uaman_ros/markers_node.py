@@ -254,6 +254,7 @@ class MarkersNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
+    """Run the markers node until Ctrl-C or SIGTERM; the exit code."""
     return run_nodes([MarkersNode], args)
 
 

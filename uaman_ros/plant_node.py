@@ -394,6 +394,7 @@ class PlantNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
+    """Run the plant node until its duration, Ctrl-C or SIGTERM; the exit code."""
     return run_nodes([PlantNode], args)
 
 

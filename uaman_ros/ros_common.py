@@ -58,6 +58,7 @@ def stamp_ns(msg) -> int:
 
 def joint_state(names: Sequence[str], t_ns: int, position: Sequence[float],
                 velocity: Sequence[float], effort: Sequence[float]) -> JointState:
+    """A JointState stamped t_ns (ns of simulated time) with the given joints (rad, rad/s, N m)."""
     msg = JointState()
     msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t_ns, 1_000_000_000)
     msg.name = list(names)

@@ -37,6 +37,8 @@ ahead of the plant are fewer than lookahead + EXTEND / dt."""
 
 
 class TrajectoryNode(Node):
+    """Streams the feasible reference ahead of the plant; see the module docstring."""
+
     def __init__(self, **kwargs) -> None:
         super().__init__('trajectory', **kwargs)
         self.params = ParameterSet(self, NODES['trajectory'])
@@ -103,6 +105,7 @@ class TrajectoryNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
+    """Run the trajectory node until Ctrl-C, SIGTERM or the end of the run; the exit code."""
     return run_nodes([TrajectoryNode], args)
 
 

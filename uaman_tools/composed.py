@@ -11,6 +11,7 @@ from uaman_ros.trajectory_node import TrajectoryNode
 
 
 def main(args: list[str] | None = None) -> int:
+    """Run trajectory, controller and plant in one process on one executor; the exit code."""
     return run_nodes([TrajectoryNode, ControllerNode, PlantNode], args)
 
 

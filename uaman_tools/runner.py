@@ -50,6 +50,8 @@ STOP_ORDER = ('plant', 'controller', 'trajectory')
 
 @dataclass
 class RunReport:
+    """What a run did: success, output directory, messages, statistics, divergence."""
+
     ok: bool
     out: Path
     mode: str
@@ -64,6 +66,7 @@ class RunReport:
 
 
 def node_env(domain: int, discovery: str = 'LOCALHOST') -> dict[str, str]:
+    """This process's environment with the run's ROS domain and discovery range."""
     env = dict(os.environ)
     env['ROS_DOMAIN_ID'] = str(domain)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = discovery

@@ -145,6 +145,7 @@ def _vertices(spec: dict, source: str) -> dict[str, dict]:
 
 
 def load_study(path: str | Path) -> Study:
+    """Read a study file (laws x scenarios); StudyError names the file and key of a bad one."""
     path = Path(path)
     try:
         data = yaml.safe_load(path.read_text())
