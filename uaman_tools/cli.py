@@ -1,4 +1,4 @@
-"""The ``uaman`` command: simulate, plan, study, run, analyze, repair, animate."""
+"""The ``uaman`` command: simulate, plan, study, reproduce, run, analyze, repair, animate."""
 
 from __future__ import annotations
 
@@ -97,6 +97,20 @@ def cmd_study(args: argparse.Namespace) -> int:
     print(f"wrote {Path(args.out) / 'study.md'}, study.json and study.png "
           f"({len(report['cases'])} cases)")
     return 0
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from uaman_tools.reproduce import reproduce
+
+    rep = reproduce(args.out, duration=args.duration, nodes=args.nodes, domain=args.domain,
+                    etas=tuple(args.etas))
+    print((Path(args.out) / 'reproduction.md').read_text(), end='')
+    print(f"wrote {Path(args.out) / 'reproduction.md'}, reproduction.json and {', '.join(rep['figures'])}")
+    bad = [c for c, r in rep['nodes'].items() if not r['equal_1e-12']]
+    if bad:
+        print(f"uaman reproduce: the nodes' samples differ from the offline run's for {', '.join(bad)}",
+              file=sys.stderr)
+    return 1 if bad else 0
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -244,6 +258,17 @@ def build_parser() -> argparse.ArgumentParser:
                    'residual they leave; default: solve them')
     p.add_argument('--json', action='store_true', help='print JSON')
     p.set_defaults(func=cmd_plan)
+
+    p = sub.add_parser('reproduce', help="both of the paper's studies: one row per claim (reproduction.md), "
+                       'figures like Figs. 3 and 4, an eta sweep, both readings of Table 1')
+    p.add_argument('--out', required=True, help='directory for reproduction.md, reproduction.json, figures')
+    p.add_argument('--duration', type=float, help='shorten every run (s); default the configs\' 10 s')
+    p.add_argument('--etas', type=float, nargs='+', default=[0.0, 1.0, 10.0, 50.0],
+                   help='switching gains of the sweep (default 0 1 10 50; 1 is always run)')
+    p.add_argument('--nodes', action='store_true', help='also run the eta = 1 case of each study through '
+                   'the three nodes in lockstep and compare them with the offline runs (1e-12)')
+    p.add_argument('--domain', type=int, help='ROS_DOMAIN_ID for --nodes; default a random one in 1..100')
+    p.set_defaults(func=cmd_reproduce)
 
     p = sub.add_parser('study', help='offline robustness study of laws x scenarios (a study YAML)')
     p.add_argument('config', help='study YAML, e.g. config/study_acrobot.yaml')
