@@ -3,7 +3,10 @@
 # controller). The friction on the unactuated joint is an unmatched
 # disturbance: no law tracks both joints to small errors. This robust TVLQR
 # tuning, Q = diag(11.1, 100, 100, 100) dt, R = dt, keeps the errors bounded
-# (tenths of a radian), it does NOT track.
+# (tenths of a radian), it does NOT track. With the printed profile of eq. 38
+# the Riccati horizon ends with the reference (horizon_extension 0): max |e|
+# over [0.5, 10] s 0.556 / 0.251 rad, peak torque 1.71 N m (1 s past it:
+# 0.554 / 0.279 rad, 1.65 N m).
 /**:
   ros__parameters:
     model: planar
@@ -25,7 +28,7 @@ controller:
     q_weights: [11.1, 100.0, 100.0, 100.0]
     r_weight: 1.0
     beta: 0.0
-    horizon_extension: 1.0
+    horizon_extension: 0.0
     discretisation: auto
 run:
   ros__parameters:

@@ -300,12 +300,12 @@ def test_planar_with_friction_nothing_tracks_robust_tvlqr_stays_bounded(planar_c
     assert ep[1] > 1.0 and er[1] < 0.5 * ep[1]      # the paper's law (eta = 0) loses q_u by > 1 rad
 
 
-@pytest.mark.xfail(strict=True, reason='not reached by this implementation: the robust tuning gives '
-                   'max|e| over [0.5, 10] s = 0.578 / 0.293 rad, peak torque 1.961 N m (horizon 1 s past '
-                   'the reference); shorter horizons trade q_u for torque (0.557 / 0.266, 2.03 N m), none '
-                   'meets 0.62 / 0.26 and 1.9 N m together')
 def test_planar_friction_robust_tuning_target(planar_cfgs):
+    """Spec section 4's target for the bounded (not tracking) tuning: with the printed profile of
+    eq. 38 and the Riccati horizon ending with the reference it is met (0.556 / 0.251 rad,
+    1.71 N m; the old profile's 0.578 / 0.293 rad, 1.96 N m missed it)."""
     robust, _ = _friction_runs(planar_cfgs)
+    assert planar_cfgs[1].controller['horizon_extension'] == 0.0
     e = late_max(robust, 0.5)
     assert e[0] <= 0.62 and e[1] <= 0.26 and metrics(robust)['peak_torque'] <= 1.9
 
