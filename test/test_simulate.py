@@ -109,3 +109,16 @@ def test_plan_command_runs_given_alphas(capsys, planar):
     end = tr.end_error(planar)
     assert [out['end_residual']['q_u(tf) - q_uf'], out['end_residual']["q_u'(tf)"]] == list(end)
     assert abs(end[0]) > 1e-3
+
+
+def test_metrics_json_reports_the_printed_alphas_end_residual(tmp_path, planar, capsys):
+    from uaman_traj.transfer import TABLE1, Transfer
+    args = ['simulate', str(CONFIG / 'planar_table1.yaml'), '--out', str(tmp_path), '--duration', '0.2']
+    assert main(args) == 0
+    ref = json.loads((tmp_path / 'metrics.json').read_text())['reference']
+    assert ref['alphas_source'] == 'given' and ref['roots'] == ['given', 'given']
+    for case, got in zip(('T1', 'T2'), ref['end_residuals']):
+        c = TABLE1[case]
+        tr = Transfer(start=c['start'], goal=c['goal'], t0=c['t0'], tf=c['tf'], alpha=c['alpha'])
+        end = tr.end_error(planar)
+        assert got == pytest.approx(list(end), rel=1e-12) and abs(end[0]) > 3e-3
