@@ -250,6 +250,8 @@ def _figure(case: str, tr: Trace, cfg: Config, path: Path, *, bound: float) -> P
     axes[2].legend(loc='best', fontsize=8)
     c = cfg.controller
     mark = f', |e| > {bound:g} rad at {t1:.3f} s (dashed)' if t1 is not None else ''
+    if tr.divergence_time is not None:
+        mark += f', the run ends at {tr.divergence_time:.3f} s ({tr.divergence_reason}, solid)'
     fig.suptitle(f'{CASES[case][1]}\ngamma = {c["gamma"]:g}, alpha = {c["alpha"]:g}; eta = {c["eta"]:g} '
                  f'(uaman; the paper gives no eta){mark}', fontsize=9)
     fig.tight_layout()
