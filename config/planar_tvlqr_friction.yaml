@@ -3,10 +3,10 @@
 # controller). The friction on the unactuated joint is an unmatched
 # disturbance: no law tracks both joints to small errors. This robust TVLQR
 # tuning, Q = diag(11.1, 100, 100, 100) dt, R = dt, keeps the errors bounded
-# (tenths of a radian), it does NOT track. With the printed profile of eq. 38
-# the Riccati horizon ends with the reference (horizon_extension 0): max |e|
-# over [0.5, 10] s 0.556 / 0.251 rad, peak torque 1.71 N m (1 s past it:
-# 0.554 / 0.279 rad, 1.65 N m).
+# (tenths of a radian), it does NOT track. With the printed profile of eq. 38:
+# max |e| over [0.5, 10] s 0.554 / 0.279 rad, peak torque 1.65 N m (the spec's
+# target 0.62 / 0.26 rad and 1.9 N m is missed on q_u; a strict xfail in
+# test/test_tvlqr.py says so).
 /**:
   ros__parameters:
     model: planar
@@ -29,5 +29,5 @@ controller:
     q_weights: [11.1, 100.0, 100.0, 100.0]
     r_weight: 1.0
     beta: 0.0
-    horizon_extension: 0.0
+    horizon_extension: 1.0
     discretisation: auto
