@@ -1,4 +1,4 @@
-"""The ``uaman`` command: simulate, plan, study, run, analyze, repair, animate."""
+"""The ``uaman`` command: simulate, plan, study, basin, run, analyze, repair, animate."""
 
 from __future__ import annotations
 
@@ -87,11 +87,37 @@ def cmd_study(args: argparse.Namespace) -> int:
     from uaman_tools.study import load_study, run_study
 
     study = load_study(args.config)
-    report = run_study(study, args.out, workers=args.workers)
+    report = run_study(study, args.out, workers=args.workers, scheduler=args.scheduler)
     print((Path(args.out) / 'study.md').read_text(), end='')
     print(f"wrote {Path(args.out) / 'study.md'}, study.json and study.png "
           f"({len(report['cases'])} cases)")
     return 0
+
+
+def cmd_basin(args: argparse.Namespace) -> int:
+    from uaman_tools.basin import basin_map, load_target, write
+
+    study = load_target(args.config)
+    out = Path(args.out)
+    report = basin_map(study, grid=(args.grid[0], args.grid[-1]), span=(args.span[0], args.span[-1]),
+                       laws=args.laws.split(',') if args.laws else None, duration=args.duration,
+                       chunk=args.chunk, scheduler=args.scheduler, workers=args.workers,
+                       cache_dir=out / 'gain_cache')
+    files = write(report, out)
+    for law, m in report['maps'].items():
+        c = m['counts']
+        print(f"{law}: {c['settles']} settle, {c['bounded']} bounded, {c['diverges']} diverge")
+    print(f"{len(report['e1']) * len(report['e2']) * len(report['maps'])} runs of "
+          f"{report['duration_s']:g} s in {report['wall_s']:.1f} s on {report['ran_on']}; "
+          f"wrote {', '.join(str(f) for f in files)}")
+    return 0
+
+
+def _add_scheduler(p: argparse.ArgumentParser) -> None:
+    p.add_argument('--scheduler', default='auto', metavar='auto|processes|local|ADDRESS',
+                   help='where the chunks run: auto (a Dask LocalCluster for 16 chunks or more, else '
+                   'a process pool here), processes, local (a Dask LocalCluster), or the address of a '
+                   'running Dask scheduler, e.g. tcp://host:8786')
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -241,7 +267,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('config', help='study YAML, e.g. config/study_acrobot.yaml')
     p.add_argument('--out', required=True, help='directory for study.md, study.json, study.png')
     p.add_argument('--workers', type=int, default=None, help='worker processes; default: all cores')
+    _add_scheduler(p)
     p.set_defaults(func=cmd_study)
+
+    p = sub.add_parser('basin', help='maps of the initial errors (e1, e2) from which each law settles, '
+                       'stays bounded or diverges (batch simulator)')
+    p.add_argument('config', help='study YAML (its laws and base config) or a config YAML (its law), '
+                   'e.g. config/study_acrobot.yaml')
+    p.add_argument('--out', required=True, help='directory for basin.json and basin.png')
+    p.add_argument('--grid', type=int, nargs='+', default=[41], metavar='N',
+                   help='points per axis: N, or N1 N2 for e1 and e2 (default 41)')
+    p.add_argument('--span', type=float, nargs='+', default=[0.6, 1.2], metavar='S',
+                   help='half-widths of the e1 and e2 axes (rad), S or S1 S2 (default 0.6 1.2)')
+    p.add_argument('--laws', help='comma-separated laws of the study (default all)')
+    p.add_argument('--duration', type=float, help="s per run (default the study's basin duration)")
+    p.add_argument('--chunk', type=int, default=256, help='runs per chunk (default 256)')
+    p.add_argument('--workers', type=int, default=None, help='worker processes; default: all cores')
+    _add_scheduler(p)
+    p.set_defaults(func=cmd_basin)
     return ap
 
 

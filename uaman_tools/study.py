@@ -25,7 +25,6 @@ import math
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
@@ -241,11 +240,12 @@ def basin_search(study: Study, law: str) -> dict[str, Any]:
 
 # -- the study ------------------------------------------------------------------------------------
 def run_study(study: Study, out: str | Path, *, workers: int | None = None,
-              progress: Any = True) -> dict[str, Any]:
-    """Run every case and basin search in a process pool; write the tables and the figure.
+              progress: Any = True, scheduler: str = 'auto') -> dict[str, Any]:
+    """Run every case and basin search in a process pool or on Dask; write the tables and
+    the figure.
 
-    progress: True writes a progress line on stderr, a file object writes it there,
-    False or None writes none.
+    progress: True writes a progress bar on stderr, a file object writes it there,
+    False or None writes none. scheduler: see uaman_tools.chunks.run_chunks.
     """
     if progress is True:
         progress = sys.stderr
@@ -257,36 +257,24 @@ def run_study(study: Study, out: str | Path, *, workers: int | None = None,
     if env_before is None:  # share TVLQR gains between the worker processes
         os.environ['UAMAN_GAIN_CACHE'] = str(out / 'gain_cache')
     try:
-        return _run(study, out, workers, progress)
+        return _run(study, out, workers, progress, scheduler)
     finally:
         if env_before is None:
             os.environ.pop('UAMAN_GAIN_CACHE', None)
 
 
-def _run(study: Study, out: Path, workers: int | None, progress) -> dict[str, Any]:
+def _run(study: Study, out: Path, workers: int | None, progress, scheduler: str) -> dict[str, Any]:
     cases = [study.case(law, s) for law in study.laws for s in study.scenarios]
     n_basin = len(study.laws) if study.basin else 0
-    total = len(cases) + n_basin
-    results: list[dict] = []
-    basins: list[dict] = []
     t0 = time.perf_counter()
     workers = workers or study.workers or os.cpu_count() or 1
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = {}
-        if study.basin:  # the longest jobs first
-            for law in study.laws:
-                futures[pool.submit(basin_search, study, law)] = 'basin'
-        for c in cases:
-            futures[pool.submit(run_case, c)] = 'case'
-        done = 0
-        for fut in as_completed(futures):
-            (basins if futures[fut] == 'basin' else results).append(fut.result())
-            done += 1
-            if progress is not None:
-                progress.write(f'\ruaman study: {done}/{total} done, {time.perf_counter() - t0:.0f} s')
-                progress.flush()
-    if progress is not None:
-        progress.write('\n')
+    from uaman_tools.chunks import apply, run_chunks
+
+    calls = [(basin_search, study, law) for law in (study.laws if study.basin else ())]
+    calls += [(run_case, c) for c in cases]  # the basin searches, the longest jobs, first
+    done, where = run_chunks(apply, calls, scheduler=scheduler, workers=workers,
+                             progress=progress or False, label='uaman study')
+    basins, results = done[:n_basin], done[n_basin:]
     order = {(c['law'], c['scenario']): i for i, c in enumerate(cases)}
     results.sort(key=lambda r: order[(r['law'], r['scenario'])])
     basins.sort(key=lambda b: list(study.laws).index(b['law']))
@@ -294,7 +282,7 @@ def _run(study: Study, out: Path, workers: int | None, progress) -> dict[str, An
               'after_s': study.after, 'convergence': {'threshold_rad': study.threshold,
                                                       'window_s': study.window},
               'laws': study.laws, 'scenarios': study.scenarios, 'cases': results, 'basin': basins,
-              'wall_s': time.perf_counter() - t0, 'workers': workers}
+              'wall_s': time.perf_counter() - t0, 'workers': workers, 'ran_on': where}
     (out / 'study.json').write_text(json.dumps(_clean(report), indent=2) + '\n')
     (out / 'study.md').write_text(markdown(report))
     figure(report, out / 'study.png')
