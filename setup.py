@@ -18,7 +18,8 @@ setup(
     ],
     # ROS 2 packages (rclpy, sensor_msgs, ...) come from the ROS installation or
     # from the ros-jazzy-* wheels (requirements.txt); see package.xml.
-    install_requires=['setuptools', 'numpy', 'scipy', 'matplotlib', 'pyyaml', 'rosbags>=0.11.9,<0.12'],
+    install_requires=['setuptools', 'numpy', 'scipy', 'matplotlib', 'pyyaml', 'rosbags>=0.11.9,<0.12',
+                      'dask[distributed]'],
     zip_safe=True,
     maintainer='uaman developers',
     maintainer_email='dev@uaman.invalid',

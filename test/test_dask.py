@@ -1,0 +1,59 @@
+"""Study and basin chunks on Dask (a LocalCluster of 2 worker processes) give the in-process results."""
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from uaman_tools.basin import basin_map
+from uaman_tools.study import load_study, run_study
+
+pytest.importorskip('dask.distributed')
+
+CONFIG = Path(__file__).resolve().parents[1] / 'config'
+
+
+def _study(tmp_path):
+    data = {'base': str(CONFIG / 'acrobot_tvlqr.yaml'), 'duration': 1.5, 'after': 1.0,
+            'convergence': {'threshold': 0.05, 'window': 0.5},
+            'laws': {'paper': {'law': 'paper', 'gamma': 30.0, 'alpha': 15.0, 'eta': 1.0},
+                     'tvlqr_smc': {'law': 'tvlqr_smc', 'smc_eta': 0.05, 'reference_duration': 2.0}},
+            'scenarios': {'nominal': {}, 'noise': {'plant': {'position_noise_std': 0.001,
+                                                             'noise_seed': 3}}},
+            'basin': {'direction': [1.0, 2.0], 'max': 0.4, 'tolerance': 0.2, 'duration': 1.5}}
+    f = tmp_path / 'study.yaml'
+    f.write_text(yaml.safe_dump(data))
+    return load_study(f)
+
+
+def _strip(v):
+    if isinstance(v, dict):
+        return {k: _strip(x) for k, x in v.items() if k not in ('wall_s', 'ran_on')}
+    if isinstance(v, list):
+        return [_strip(x) for x in v]
+    return v
+
+
+def test_study_on_a_local_cluster_equals_the_process_pool(tmp_path):
+    study = _study(tmp_path)
+    here = run_study(study, tmp_path / 'here', scheduler='processes', workers=2, progress=False)
+    dask = run_study(study, tmp_path / 'dask', scheduler='local', workers=2, progress=False)
+    assert dask['ran_on'].startswith('Dask LocalCluster of 2 workers')
+    assert _strip(dask['cases']) == _strip(here['cases']) and len(here['cases']) == 4
+    assert _strip(dask['basin']) == _strip(here['basin'])
+
+
+def test_basin_on_a_local_cluster_equals_in_process(tmp_path):
+    study = _study(tmp_path)
+    kw = dict(grid=(5, 4), span=(0.3, 0.6), duration=1.0, chunk=7, progress=False,
+              cache_dir=tmp_path / 'gains')
+    here = basin_map(study, scheduler='processes', workers=1, **kw)
+    dask = basin_map(study, scheduler='local', workers=2, **kw)
+    assert dask['chunks'] == 6 and dask['ran_on'].startswith('Dask')
+    assert _strip(dask) == _strip(here)
+
+
+def test_an_unreachable_scheduler_is_a_clear_error(tmp_path):
+    study = _study(tmp_path)
+    with pytest.raises(RuntimeError, match='cannot reach the Dask scheduler'):
+        basin_map(study, grid=(2, 2), duration=0.1, scheduler='tcp://127.0.0.1:9', progress=False)
