@@ -40,7 +40,9 @@ class StudyError(ValueError):
 
 _STUDY_KEYS = {'base', 'duration', 'after', 'convergence', 'laws', 'scenarios',
                'model_error_vertices', 'basin', 'workers'}
-_SCENARIO_KEYS = {'drift', 'plant', 'controller', 'run'}
+_SCENARIO_KEYS = {'drift', 'plant', 'controller', 'run', 'samples', 'seed', 'draw'}
+ROBUST_CHUNK = 25
+"""Samples per chunk of a drawn scenario (uaman_tools.robustness)."""
 
 
 class Study:
@@ -89,6 +91,12 @@ class Study:
             if bad:
                 raise StudyError(f'{source}: scenario {name!r}: unknown keys {sorted(bad)}; '
                                  f'known: {sorted(_SCENARIO_KEYS)}')
+            if 'samples' in s or 'draw' in s:  # drawn over N samples: uaman_tools.robustness
+                from uaman_tools.robustness import check_draw
+                try:
+                    check_draw(s.get('draw'), samples=s.get('samples'), where=f'scenario {name!r}')
+                except ValueError as exc:
+                    raise StudyError(f'{source}: {exc}') from None
             self.scenarios[str(name)] = s
         for spec in data.get('model_error_vertices') or []:
             self.scenarios.update(_vertices(spec, source))
@@ -238,6 +246,41 @@ def basin_search(study: Study, law: str) -> dict[str, Any]:
     return {'law': law, 'direction': d, 'c': lo, 'c_fails': hi, 'at_least': False, 'runs': runs}
 
 
+def _robust_calls(study: Study, drawn: list[str]) -> list[tuple[tuple[str, str], tuple]]:
+    """((law, scenario), chunk call) of every drawn scenario, ROBUST_CHUNK samples a chunk."""
+    from uaman_tools.robustness import draw_samples, robustness_chunk
+
+    out = []
+    for scenario in drawn:
+        spec = study.scenarios[scenario]
+        n = spec['samples']
+        for law in study.laws:
+            case = study.case(law, scenario)
+            n_params = len(_config(case).model('controller').params)
+            draws = draw_samples(spec['draw'], samples=n, seed=int(spec.get('seed', 0)),
+                                 n_params=n_params)
+            for i in range(0, n, ROBUST_CHUNK):
+                part = {k: v[i:i + ROBUST_CHUNK] for k, v in draws.items()}
+                out.append(((law, scenario), (robustness_chunk, case, part)))
+    return out
+
+
+def _robust_report(calls: list, results: list) -> list[dict[str, Any]]:
+    from uaman_tools.robustness import wilson
+
+    merged: dict[tuple[str, str], dict[str, list]] = {}
+    for (key, _), res in zip(calls, results):
+        m = merged.setdefault(key, {'converged': [], 'diverged': []})
+        m['converged'] += res['converged']
+        m['diverged'] += res['diverged']
+    out = []
+    for (law, scenario), m in merged.items():
+        n, k = len(m['converged']), sum(m['converged'])
+        out.append({'law': law, 'scenario': scenario, 'samples': n, 'successes': k, 'rate': k / n,
+                    'ci95': list(wilson(k, n)), 'diverged': sum(m['diverged'])})
+    return out
+
+
 # -- the study ------------------------------------------------------------------------------------
 def run_study(study: Study, out: str | Path, *, workers: int | None = None,
               progress: Any = True, scheduler: str = 'auto') -> dict[str, Any]:
@@ -264,7 +307,8 @@ def run_study(study: Study, out: str | Path, *, workers: int | None = None,
 
 
 def _run(study: Study, out: Path, workers: int | None, progress, scheduler: str) -> dict[str, Any]:
-    cases = [study.case(law, s) for law in study.laws for s in study.scenarios]
+    drawn = [s for s, v in study.scenarios.items() if 'samples' in v]
+    cases = [study.case(law, s) for law in study.laws for s in study.scenarios if s not in drawn]
     n_basin = len(study.laws) if study.basin else 0
     t0 = time.perf_counter()
     workers = workers or study.workers or os.cpu_count() or 1
@@ -272,9 +316,12 @@ def _run(study: Study, out: Path, workers: int | None, progress, scheduler: str)
 
     calls = [(basin_search, study, law) for law in (study.laws if study.basin else ())]
     calls += [(run_case, c) for c in cases]  # the basin searches, the longest jobs, first
+    robust, n_case = _robust_calls(study, drawn), len(calls)
+    calls += [c for _, c in robust]
     done, where = run_chunks(apply, calls, scheduler=scheduler, workers=workers,
                              progress=progress or False, label='uaman study')
-    basins, results = done[:n_basin], done[n_basin:]
+    basins, results = done[:n_basin], done[n_basin:n_case]
+    robustness = _robust_report(robust, done[n_case:])
     order = {(c['law'], c['scenario']): i for i, c in enumerate(cases)}
     results.sort(key=lambda r: order[(r['law'], r['scenario'])])
     basins.sort(key=lambda b: list(study.laws).index(b['law']))
@@ -282,6 +329,7 @@ def _run(study: Study, out: Path, workers: int | None, progress, scheduler: str)
               'after_s': study.after, 'convergence': {'threshold_rad': study.threshold,
                                                       'window_s': study.window},
               'laws': study.laws, 'scenarios': study.scenarios, 'cases': results, 'basin': basins,
+              'robustness': robustness,
               'wall_s': time.perf_counter() - t0, 'workers': workers, 'ran_on': where}
     (out / 'study.json').write_text(json.dumps(_clean(report), indent=2) + '\n')
     (out / 'study.md').write_text(markdown(report))
@@ -364,6 +412,13 @@ def markdown(report: dict) -> str:
         lines.append(f"| {r['law']} | {r['scenario']} | {_status(r)} | {_pair(r['max_abs_error_late'])} | "
                      f"{_pair(r['final_max_error'])} | {'-' if st is None else f'{st:.3f}'} | "
                      f"{'-' if pk is None else f'{pk:.3f}'} | {'-' if not sw else f'{sw:.0f}'} |")
+    if report.get('robustness'):
+        lines += ['', '## Robustness over drawn parameters', '',
+                  '| law | scenario | samples | converged | success rate | 95 % CI (Wilson) | diverged |',
+                  '|---|---|---|---|---|---|---|']
+        for r in report['robustness']:
+            lines.append(f"| {r['law']} | {r['scenario']} | {r['samples']} | {r['successes']} | "
+                         f"{r['rate']:.3f} | {r['ci95'][0]:.3f} - {r['ci95'][1]:.3f} | {r['diverged']} |")
     if report['basin']:
         lines += ['', '## Basin along the drift direction', '',
                   '| law | direction | largest converging c (rad) | first failing c | runs |',
@@ -386,7 +441,7 @@ def figure(report: dict, path: Path) -> Path:
     import matplotlib.pyplot as plt
 
     laws = list(report['laws'])
-    scen = list(report['scenarios'])
+    scen = list(dict.fromkeys(r['scenario'] for r in report['cases']))
     by = {(r['law'], r['scenario']): r for r in report['cases']}
     fig, ax = plt.subplots(figsize=(max(8, 0.9 * len(scen) + 2), 4.5))
     width = 0.8 / len(laws)
