@@ -140,6 +140,7 @@ class BatchTVLQR:
 
     def reset(self) -> None:
         self._z = np.zeros(self.n)
+        self._no_switch = np.zeros(self.n)  # tvlqr has no switching term
 
     def torque(self, k: int, x: Arrays, r: Sequence[float],
                terms: Terms | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -159,7 +160,7 @@ class BatchTVLQR:
             ia = self._ia
             self._z = self._z + self.dt * (x[ia] - r[ia])
         if not self.smc:
-            return batch_clip(uff - s, self.torque_limit), np.zeros(self.n)
+            return batch_clip(uff - s, self.torque_limit), self._no_switch
         phi, eta = self.smc_boundary_layer, self.smc_eta
         if phi > 0.0:
             y = s / phi

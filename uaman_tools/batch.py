@@ -17,6 +17,7 @@ go on (its arrays keep stepping on a harmless state until the batch ends).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -27,7 +28,6 @@ from uaman_control.batch import BatchPaperLaw, BatchTVLQR
 from uaman_control.tvlqr import TVLQR
 from uaman_sim.batch import BatchActuator, BatchModel, BatchPlant, BatchSensor, check_property1
 from uaman_sim.model import DEFAULTS
-from uaman_tools.metrics import _round
 from uaman_tools.trace import Trace
 from uaman_traj.reference import Reference
 
@@ -137,24 +137,25 @@ class _Stats:
     def running(self) -> np.ndarray:
         return self.end < 0
 
-    def add(self, k0: int, xs: list, us: list, laws: list, sws: list, rows: list) -> np.ndarray:
-        """Take the samples k0.. of a chunk (lists of arrays of shape (N,)); returns the
+    def add(self, k0: int, xs: np.ndarray, us: np.ndarray, laws: np.ndarray, sws: np.ndarray,
+            rows: list) -> np.ndarray:
+        """Take the samples k0.. of a chunk: states xs (4, m, N), torques us and the law's
+        torques laws (mu, N) with mu = m or m - 1, switch torques sws (mu, N); returns the
         runs that stopped in it."""
-        m = len(xs[0])
+        m = xs.shape[1]
         mu = len(us)                                      # samples with a torque (m or m - 1)
         ks = np.arange(k0, k0 + m)
         cols = np.flatnonzero(self.running)               # the runs still counting
         full = len(cols) == self.n
 
-        def take(items):
-            a = np.stack(items) if items else np.empty((0, self.n))
-            return a if full else a[:, cols]
-        q = [take(c) for c in xs]
+        def take(a):
+            return a if full else a[..., cols]
+        q = take(xs)
         u, u_law, sw = take(us), take(laws), take(sws)
         if self.chunks is not None:
-            self.chunks.append((k0, np.stack([np.stack(c) for c in xs], axis=-1), np.array(rows),
-                                np.stack(us + [np.full(self.n, np.nan)] * (m - mu)),
-                                np.stack(sws + [np.full(self.n, np.nan)] * (m - mu))))
+            pad = np.full((m - mu, self.n), np.nan)
+            self.chunks.append((k0, np.moveaxis(xs, 0, -1).copy(), np.array(rows),
+                                np.concatenate([us, pad]), np.concatenate([sws, pad])))
         r = np.array(rows)
         e1 = q[0] - r[:, 0:1]
         e2 = q[1] - r[:, 1:2]
@@ -281,27 +282,31 @@ class _Stats:
             settle[thr] = np.where(diverged | (lo + 1 >= samples), np.nan, st)
         wmax = {name: np.where(self.wcount[name][None, :] > 0, v, np.nan).T
                 for name, v in self.wmax.items()}
+        # plain floats, None for non-finite values (as metrics' _round), built column-wise
+        emax, rmsl = _floats(self.emax.T), _floats(rms.T)
+        late, late_n = _floats(self.wmax['after_0_5s'].T), self.wcount['after_0_5s'].tolist()
+        s01, s05 = _floats(settle[0.01]), _floats(settle[0.05])
+        peak, urmsl, ucount = _floats(self.upeak), _floats(urms), self.ucount.tolist()
+        ends, changes, div = end.tolist(), self.changes.tolist(), diverged.tolist()
         out = []
         for i in range(self.n):
-            duration = float(end[i]) * dt
-            d = {
+            duration = float(ends[i]) * dt
+            out.append({
                 'label': labels[i],
-                'samples': int(samples[i]),
+                'samples': ends[i] + 1,
                 'duration_s': duration,
-                'max_abs_error': self.emax[:, i].tolist(),
-                'max_abs_error_after_0_5s': (self.wmax['after_0_5s'][:, i].tolist()
-                                             if self.wcount['after_0_5s'][i] else [None, None]),
-                'rms_error': rms[:, i].tolist(),
-                'settling_time_0_01': _nan_none(settle[0.01][i]),
-                'settling_time_0_05': _nan_none(settle[0.05][i]),
-                'diverged': bool(diverged[i]),
-                'divergence_time': float(end[i] * dt) if diverged[i] else None,
+                'max_abs_error': emax[i],
+                'max_abs_error_after_0_5s': late[i] if late_n[i] else [None, None],
+                'rms_error': rmsl[i],
+                'settling_time_0_01': s01[i],
+                'settling_time_0_05': s05[i],
+                'diverged': div[i],
+                'divergence_time': float(ends[i] * dt) if div[i] else None,
                 'divergence_reason': self.reason[i] or None,
-                'peak_torque': float(self.upeak[i]) if self.ucount[i] else None,
-                'rms_torque': float(urms[i]) if self.ucount[i] else None,
-                'switches_per_second': float(self.changes[i] / duration) if duration > 0 else 0.0,
-            }
-            out.append({k: _round(v) for k, v in d.items()})
+                'peak_torque': peak[i] if ucount[i] else None,
+                'rms_torque': urmsl[i] if ucount[i] else None,
+                'switches_per_second': _finite(changes[i] / duration) if duration > 0 else 0.0,
+            })
         res = BatchResult(metrics=out, end=end.copy(), diverged=diverged, window_max=wmax,
                           settle=settle, steps=self.steps, wall_s=wall_s)
         if self.chunks is not None:
@@ -326,8 +331,15 @@ class _Stats:
         return traces
 
 
-def _nan_none(v: float) -> float | None:
-    return None if not np.isfinite(v) else float(v)
+def _finite(v: float) -> float | None:
+    return v if math.isfinite(v) else None
+
+
+def _floats(a: np.ndarray) -> list:
+    """a.tolist() with None for every non-finite value (shape (N,) or (N, 2))."""
+    if a.ndim == 1:
+        return [v if math.isfinite(v) else None for v in a.tolist()]
+    return [[v if math.isfinite(v) else None for v in row] for row in a.tolist()]
 
 
 def batch_loop(plant: BatchPlant, reference: Reference, law: BatchPaperLaw | BatchTVLQR,
@@ -362,32 +374,35 @@ def batch_loop(plant: BatchPlant, reference: Reference, law: BatchPaperLaw | Bat
     share = (sensor is None and isinstance(law, BatchPaperLaw) and law.model is plant.model)
     terms_of = plant.model.terms
     x = tuple(np.ascontiguousarray(x0[:, i]) for i in range(4))
+    xb = np.empty((4, chunk, n))            # a chunk's states, torques and switch torques
+    ulb = np.empty((chunk, n))
+    ub = np.empty((chunk, n)) if actuator is not None else ulb
+    swb = np.empty((chunk, n))
     t0, c0 = time.perf_counter(), time.process_time()
     with np.errstate(all='ignore'):  # diverged runs may overflow until the chunk ends
         for k0 in range(0, steps + 1, chunk):
             k1 = min(k0 + chunk, steps + 1)
             if sensor is not None:
                 sensor.draw(k1 - k0)
-            xs: list = [[], [], [], []]
-            us: list = []
-            uls: list = []
-            sws: list = []
-            for k in range(k0, k1):
-                xs[0].append(x[0])
-                xs[1].append(x[1])
-                xs[2].append(x[2])
-                xs[3].append(x[3])
+            mu = 0
+            for j, k in enumerate(range(k0, k1)):
+                xb[0, j] = x[0]
+                xb[1, j] = x[1]
+                xb[2, j] = x[2]
+                xb[3, j] = x[3]
                 if k == steps:
                     break
                 terms = terms_of(*x) if share else None
                 u, sw = law.torque(k, x if sensor is None else sensor.measure(x), rows[k], terms)
-                uls.append(u)
+                ulb[j] = u
                 if actuator is not None:
                     u = actuator.apply(k, u)
-                us.append(u)
-                sws.append(sw)
+                    ub[j] = u
+                swb[j] = sw
                 x = plant.step(x, u, terms)
-            stats.add(k0, xs, us, uls, sws, rows[k0:k1])
+                mu = j + 1
+            m = k1 - k0
+            stats.add(k0, xb[:, :m], ub[:mu], ulb[:mu], swb[:mu], rows[k0:k1])
             running = stats.running
             if not running.any():
                 break

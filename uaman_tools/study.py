@@ -41,7 +41,7 @@ class StudyError(ValueError):
 _STUDY_KEYS = {'base', 'duration', 'after', 'convergence', 'laws', 'scenarios',
                'model_error_vertices', 'basin', 'workers'}
 _SCENARIO_KEYS = {'drift', 'plant', 'controller', 'run', 'samples', 'seed', 'draw'}
-ROBUST_CHUNK = 25
+ROBUST_CHUNK = 10
 """Samples per chunk of a drawn scenario (uaman_tools.robustness)."""
 
 
