@@ -72,7 +72,7 @@ def run_chunks(fn: Callable, calls: Sequence[tuple], *, scheduler: str = 'auto',
     if scheduler == 'auto':
         scheduler = 'local' if len(calls) >= AUTO_DASK_CHUNKS and _has_dask() else 'processes'
     if scheduler == 'processes':
-        return _processes(fn, calls, workers, bar), f'{workers} processes'
+        return _processes(fn, calls, workers, bar), f"{workers} process{'es' if workers > 1 else ''}"
     if scheduler == 'local' or '://' in scheduler or ':' in scheduler:
         return _dask(fn, calls, scheduler, workers, bar)
     raise ValueError(f"scheduler must be 'auto', 'processes', 'local' or a Dask scheduler address "
