@@ -17,7 +17,7 @@ def _study(tmp_path):
     data = {'base': str(CONFIG / 'acrobot_tvlqr.yaml'), 'duration': 1.5, 'after': 1.0,
             'convergence': {'threshold': 0.05, 'window': 0.5},
             'laws': {'paper': {'law': 'paper', 'gamma': 30.0, 'alpha': 15.0, 'eta': 1.0},
-                     'tvlqr_smc': {'law': 'tvlqr_smc', 'smc_eta': 0.05, 'reference_duration': 2.0}},
+                     'tvlqr_smc': {'law': 'tvlqr_smc', 'smc_eta': 0.05}},
             'scenarios': {'nominal': {}, 'noise': {'plant': {'position_noise_std': 0.001,
                                                              'noise_seed': 3}}},
             'basin': {'direction': [1.0, 2.0], 'max': 0.4, 'tolerance': 0.2, 'duration': 1.5}}
