@@ -343,6 +343,19 @@ def test_a_lockstep_run_is_recorded_completely(rclpy, domain, tmp_path, storage)
     assert got['timing']['state_to_torque_latency_ms']['p50'] > 0
 
 
+def test_a_bag_of_three_topics_is_analysed_with_the_config_file(tmp_path, capsys):
+    # what `ros2 bag record /state /reference /torque` makes of a run: no configuration
+    cfg = load_config(CONFIG / 'acrobot.yaml')
+    path = write_offline_bag(tmp_path / 'bag', cfg, simulate(cfg, duration=0.2), with_config=False,
+                             with_switch=False)
+    assert sorted(read_bag(path).counts) == ['/reference', '/state', '/torque']
+    assert uaman(['analyze', str(path), '--out', str(tmp_path / 'no'), '--quiet']) == 2
+    assert 'give the config file with --config' in capsys.readouterr().err
+    assert uaman(['analyze', str(path), '--config', str(CONFIG / 'acrobot.yaml'), '--out',
+                  str(tmp_path / 'an'), '--quiet']) == 0
+    assert json.loads((tmp_path / 'an' / 'metrics.json').read_text())['switches_per_second'] is None
+
+
 @pytest.mark.nodes
 def test_a_parameter_change_is_in_the_bag_and_the_analysis(rclpy, domain, tmp_path):
     from rclpy.parameter import Parameter

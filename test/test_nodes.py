@@ -143,7 +143,9 @@ def test_parameters_from_yaml_override_and_run_time(ros, tmp_path):
     res = call([Parameter('gamma', value='fast')])
     assert not res[0].successful
     res = call([Parameter('alpha', value=7)])
-    assert not res[0].successful and 'DOUBLE' in res[0].reason  # rclpy's own type check
+    assert res[0].successful and ctl.law.alpha == 7.0  # an integer for a double: that double
+    res = call([Parameter('alpha', value=12.5)])
+    assert res[0].successful
     res = call([Parameter('model', value='planar')])
     assert not res[0].successful  # read-only
     assert ctl.get_parameter('eta').value == 2.5 and ctl.law.eta == 2.5

@@ -34,8 +34,9 @@ import os
 import sys
 import tempfile
 import time
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
@@ -78,6 +79,7 @@ class ControllerNode(Node):
         self._references: dict[tuple, object] = {}
         self._candidate = None
         self._workers: ProcessPoolExecutor | None = None
+        self._builder: ThreadPoolExecutor | None = None
         self._job: tuple[Future, dict, list[str], float] | None = None  # gains being computed
         self._poll = None  # timer that takes the job's law over once it is ready
         self._queued: list[str] = []  # accepted changes whose gains are still to be computed
@@ -161,7 +163,9 @@ class ControllerNode(Node):
         # started from the timer, once the whole request (maybe several keys) is in
         self._queued.append(f'{name}={value}')
         if self._poll is None:
-            self._poll = self.create_timer(0.005, self._poll_job)
+            # on the wall clock: with use_sim_time, /clock waits for this very law
+            self._poll = self.create_timer(0.005, self._poll_job,
+                                           clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def _start_job(self, p: dict, changed: list[str]) -> None:
         """Compute the gains of ``p`` in the worker process; the old law runs meanwhile."""
@@ -170,10 +174,17 @@ class ControllerNode(Node):
                 os.environ[CACHE_ENV] = tempfile.mkdtemp(prefix='uaman-gains-')
             self._workers = ProcessPoolExecutor(max_workers=1, initializer=_worker_init,
                                                 mp_context=multiprocessing.get_context('spawn'))
-        self._job = (self._workers.submit(_compute_gains, p), p, changed, time.monotonic())
+            self._builder = ThreadPoolExecutor(max_workers=1)
+        self._job = (self._builder.submit(self._build_law, p), p, changed, time.monotonic())
         self.get_logger().info(f"{', '.join(changed)}: computing the new gains off the loop; law "
                                f"{self.law.name} with the old values runs until they are ready"
                                + (' (use_sim_time: the next state waits for them)' if self.lockstep else ''))
+
+    def _build_law(self, p: dict):
+        """Thread: the gains from the worker process, then the law from the gain cache it filled
+        (tens of ms of Python, interleaved with the executor instead of blocking it); (law, s)."""
+        seconds = self._workers.submit(_compute_gains, p).result()
+        return self._make_law(p), seconds
 
     def _poll_job(self) -> None:
         if self._job is not None:
@@ -185,15 +196,13 @@ class ControllerNode(Node):
                 self._queued = changed + self._queued
             else:
                 try:
-                    fut.result()
-                    t1 = time.monotonic()
-                    law = self._make_law(p)  # from the gain cache the worker filled
+                    law, seconds = fut.result()
                 except Exception as exc:  # say so, keep the old law
                     self.get_logger().error(f"{', '.join(changed)}: the new gains failed ({exc}); "
                                             f'law {self.law.name} keeps its old values')
                 else:
-                    self._take_over(law, changed, f'; gains computed off the loop in {t1 - t0:.2f} s, '
-                                    f'taken over in {1e3 * (time.monotonic() - t1):.0f} ms')
+                    self._take_over(law, changed, f'; gains computed off the loop in {seconds:.2f} s '
+                                    f'({time.monotonic() - t0:.2f} s after the change)')
         if self._queued:
             self._start_job(dict(self.params.values), self._queued)
             self._queued = []
@@ -315,6 +324,7 @@ class ControllerNode(Node):
     def close(self) -> None:
         if self._workers is not None:
             self._workers.shutdown(wait=False, cancel_futures=True)
+            self._builder.shutdown(wait=False, cancel_futures=True)
         self.diagnostics.publish()
         counts = {**self.counts, 'rejected': self.rejected.total(), **self.rejected.counts}
         self.get_logger().info(', '.join(f'{k} {v}' for k, v in counts.items()))

@@ -42,7 +42,10 @@ class TrajectoryNode(Node):
         super().__init__('trajectory', **kwargs)
         self.params = ParameterSet(self, NODES['trajectory'])
         p = self.params.values
-        self.reference = reference_from(p, duration=reference_length(p['duration']))
+        length = reference_length(p['duration'])
+        if p['kind'] == 'transfers':  # past the last transfer's end: its goal at rest, held
+            length = max(length, p['times'][-1] + 1.0)
+        self.reference = reference_from(p, duration=length)
         self.outlasted = ''  # what the node does past its duration, once the run gets there
         self.names = JOINT_NAMES[self.reference.model.name]
         self.dt_ns = int(round(p['dt'] * 1e9))
@@ -80,8 +83,9 @@ class TrajectoryNode(Node):
         self.last_state_k = k
         duration = self.params.values['duration']
         if not self.outlasted and duration > 0 and k * self.dt_ns > duration * 1e9 + 0.5 * self.dt_ns:
-            what = ('the periodic orbit continues' if self.reference.info.get('kind') == 'acrobot_orbit'
-                    else 'the last goal is held at rest')
+            info = self.reference.info
+            what = ('the periodic orbit continues' if info.get('kind') == 'acrobot_orbit' else
+                    f"the transfers end at t = {info['times'][-1]:g} s, then hold the last goal at rest")
             self.outlasted = (f'the run (a state at t = {k * self.dt_ns / 1e9:.3f} s) outlasts this '
                               f'node\'s duration {duration:g} s: {what}; give the run\'s duration '
                               'under /** for every node')

@@ -24,8 +24,9 @@ real-time factor, gaps in the stamps (missing samples), repeated states, the
 receive period and the state-to-torque latency (receive time of the i-th
 torque minus that of the i-th state, so it includes the recorder's own
 delivery jitter). Parameter changes (``/parameter_events``) are listed with
-the sample time from which they apply (the first state received after the
-event) and marked on the figures.
+the sample time from which they apply (for the controller the step at which
+the new law took effect, from its /diagnostics ``law_changes``; else the first
+state received after the event) and marked on the figures.
 """
 
 from __future__ import annotations
@@ -224,9 +225,14 @@ def trace_of(rec: Recording, cfg: Config, *, label: str | None = None) -> tuple[
         'state_to_torque_latency_ms': _percentiles(latency),
         'torques': len(cmd) if cmd is not None else 0,
     }
+    changes = law_changes(rec.diagnostics, dt)
     for ev in rec.parameter_events:
         i = int(np.searchsorted(recv, ev['log_ns']))
         ev['t'] = float(ks[min(i, n - 1)] * dt)
+        # a controller change: the step at which it took effect (the controller's diagnostics)
+        for ch in changes:
+            if ev['node'].lstrip('/') == 'controller' and f"{ev['name']}={ev['value']}" in ch['changed']:
+                ev['t'] = ch['t']
         tr.events.append((ev['t'], f"{ev['node'].lstrip('/')} {ev['name']} = {ev['value']}"))
     return tr, timing, latency
 
@@ -265,6 +271,7 @@ def analyze_bag(path: str | Path, *, label: str | None = None, fallback: Config 
     m['timing'] = timing
     m['parameter_changes'] = [{k: ev[k] for k in ('t', 'node', 'name', 'value')}
                               for ev in rec.parameter_events]
+    m['law_changes'] = law_changes(rec.diagnostics, cfg.plant['dt'])
     m['diagnostics'] = rec.diagnostics  # each node's last status: level, message, counts
     m['rejected_messages'] = rejected_messages(rec.diagnostics)
     doc = rec.config or {}
@@ -344,6 +351,17 @@ def _json(v):
     if isinstance(v, np.ndarray):
         return v.tolist()
     return str(v)
+
+
+def law_changes(diagnostics: dict[str, dict], dt: float) -> list[dict]:
+    """The controller's run-time changes as they took effect: [{step, t, changed}], from its
+    last diagnostics (``law_changes``: ``step:name=value,...`` items)."""
+    text = (diagnostics.get('uaman/controller') or {}).get('values', {}).get('law_changes', '')
+    out = []
+    for item in text.split():
+        step, _, changed = item.partition(':')
+        out.append({'step': int(step), 't': int(step) * dt, 'changed': changed.split(',')})
+    return out
 
 
 def rejected_messages(diagnostics: dict[str, dict]) -> dict[str, int]:
