@@ -190,12 +190,13 @@ def test_a_lockstep_change_is_deterministic(ros, domain):
         runs.append(_lockstep_in_process(_fresh(domain), change_at=500))
     a, b = runs
     assert a['changes'] == b['changes'] == ['500:beta=3.0']
-    assert len(a['torques']) == len(b['torques']) >= 1400
-    assert np.abs(np.array(a['torques']) - np.array(b['torques'])).max() <= 1e-12
+    n = min(len(a['torques']), len(b['torques']))  # the last one may still be on its way
+    assert n >= 1499
+    assert np.abs(np.array(a['torques'][:n]) - np.array(b['torques'][:n])).max() <= 1e-12
     assert np.abs(np.array(a['x']) - np.array(b['x'])).max() <= 1e-12
     # and the change did change the run
     c = _lockstep_in_process(_fresh(domain), change_at=None)
-    assert np.abs(np.array(a['torques'][600:1500]) - np.array(c['torques'][600:1500])).max() > 1e-6
+    assert np.abs(np.array(a['torques'][600:1499]) - np.array(c['torques'][600:1499])).max() > 1e-6
     assert np.abs(np.array(a['torques'][:500]) - np.array(c['torques'][:500])).max() <= 1e-12
 
 

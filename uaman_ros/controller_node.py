@@ -16,8 +16,8 @@ once, when a run outlasts them.
 
 A run-time change never stalls the loop: a change of a gain law's key is
 checked at once (refused with a reason, or accepted), its gains are computed
-in a worker process at low priority (off the executor and off the interpreter
-lock) while the old law keeps running, and the new law takes over at a step
+in a worker process (off the executor and off the interpreter lock; in real
+time at nice WORKER_NICE) while the old law keeps running, and the new law takes over at a step
 boundary, logged with that step. With use_sim_time (lockstep) the controller
 holds the state that arrives meanwhile until the new law is ready (simulated
 time waits), so the step at which a change takes effect is the first state
@@ -53,17 +53,39 @@ from uaman_ros.ros_params import ParameterSet
 
 __all__ = ['ControllerNode', 'main']
 
+HELD_COPIES = 1.0
+"""Lockstep: copies of a held state that arrive this long (wall s) after its answer are the
+plant's resends (every 2 s without a torque) that crossed the answer: not answered again."""
+
 REFERENCE_TOLERANCE = 1e-6
 """Largest difference (rad, rad/s) between a streamed sample and the gains' reference."""
 
 
-def _worker_init() -> None:
-    """The gains' worker yields the CPU to the loop: normal policy (not a node's SCHED_FIFO), nice 19."""
+_GAIN_KEYS = ('q_weights', 'r_weight', 'beta', 'horizon_extension', 'discretisation', 'integral_weight')
+"""tvlqr keys the gains depend on (besides the reference's): a change of another key reuses them."""
+
+
+WORKER_NICE = 10
+"""Niceness of the gains' worker in real time (about a tenth of the CPU share of a normal
+process beside it; nice 19 starved it for tens of seconds on a loaded machine). In lockstep
+it runs at normal priority: the run waits for it."""
+
+
+def _yield_cpu(pid: int, nice: int) -> None:
+    """Give process ``pid`` the normal policy (not a node's SCHED_FIFO) and niceness ``nice``."""
     try:
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        os.sched_setscheduler(pid, os.SCHED_OTHER, os.sched_param(0))
     except (AttributeError, OSError):
         pass
-    os.nice(19)
+    try:
+        os.setpriority(os.PRIO_PROCESS, pid, nice)
+    except OSError:
+        pass
+
+
+def _worker_init(nice: int) -> None:
+    """The gains' worker yields the CPU to the loop (again, from inside)."""
+    _yield_cpu(0, nice)
 
 
 def _compute_gains(p: dict) -> float:
@@ -85,6 +107,7 @@ class ControllerNode(Node):
         self._queued: list[str] = []  # accepted changes whose gains are still to be computed
         self._took_over: list[str] | None = None  # changes whose law starts at the next step
         self._took_over_note = ''
+        self._held_answer: tuple[int, float] | None = None  # (step, wall time) of a held state's answer
         self.law = None
         self.law_changes: list[str] = []  # 'step:name=value,...' of every change that took effect
         self.gains_outlasted = ''
@@ -102,7 +125,8 @@ class ControllerNode(Node):
         self._last_out: tuple[float, float] | None = None
         self._low = 0
         self.counts = {'torques': 0, 'repeated_states': 0, 'repeated_references': 0,
-                       'waited_for_reference': 0, 'reference_mismatches': 0, 'non_finite_torques': 0}
+                       'waited_for_reference': 0, 'reference_mismatches': 0, 'non_finite_torques': 0,
+                       'held_copies': 0}
         self.rejected = Rejections(self)
         self._log = Throttle()
         self.diagnostics = Diagnostics(self, values=lambda: {'law': self.params.values['law'],
@@ -133,8 +157,12 @@ class ControllerNode(Node):
 
     def _check(self, values: dict) -> None:
         check_combinations('controller', values)  # these raise ValueError with the reason
-        if self.law is None or values['law'] not in GAIN_LAWS:
-            self._candidate = self._make_law(values)  # at start, or a law without gains (instant)
+        same_gains = (self.law is not None and not self.computing and values['law'] in GAIN_LAWS
+                      and self.params.values['law'] in GAIN_LAWS
+                      and all(values[k] == self.params.values[k] for k in _GAIN_KEYS))
+        if self.law is None or values['law'] not in GAIN_LAWS or same_gains:
+            # at start, a law without gains, or the gains in use (kept in memory): milliseconds
+            self._candidate = self._make_law(values)
             return
         # a gain law at run time: every check of the law on a two-sample copy of its reference
         # (instant); the gains themselves are computed off the loop (_on_change)
@@ -172,9 +200,13 @@ class ControllerNode(Node):
         if self._workers is None:
             if not os.environ.get(CACHE_ENV):  # the worker hands the gains over through this cache
                 os.environ[CACHE_ENV] = tempfile.mkdtemp(prefix='uaman-gains-')
-            self._workers = ProcessPoolExecutor(max_workers=1, initializer=_worker_init,
+            nice = 0 if self.lockstep else WORKER_NICE
+            self._workers = ProcessPoolExecutor(max_workers=1, initializer=_worker_init, initargs=(nice,),
                                                 mp_context=multiprocessing.get_context('spawn'))
             self._builder = ThreadPoolExecutor(max_workers=1)
+            self._workers.submit(os.getpid)  # starts the worker process now: yield its CPU from the
+            for proc in list(self._workers._processes.values()):  # start, before its imports
+                _yield_cpu(proc.pid, nice)
         self._job = (self._builder.submit(self._build_law, p), p, changed, time.monotonic())
         self.get_logger().info(f"{', '.join(changed)}: computing the new gains off the loop; law "
                                f"{self.law.name} with the old values runs until they are ready"
@@ -210,6 +242,7 @@ class ControllerNode(Node):
             self._poll.cancel()
             self._poll = None
             if self.pending is not None and self.pending[0] in self.refs:
+                self._held_answer = (self.pending[0], time.monotonic())
                 self._control(*self.pending)  # lockstep: the state held meanwhile
 
     def _take_over(self, law, changed: list[str], note: str = '') -> None:
@@ -260,6 +293,12 @@ class ControllerNode(Node):
         if got is None:
             return
         k, row = got
+        if k == self.last_k and self._held_answer is not None and (
+                k == self._held_answer[0] and time.monotonic() - self._held_answer[1] < HELD_COPIES):
+            # a copy the plant resent while the state was held, delivered after the answer: the
+            # plant took that answer already, a second one would step it twice
+            self.counts['held_copies'] += 1
+            return
         if k == self.last_k:
             # the plant resends a state whose torque it did not take (refused, or lost to a late
             # match): answer with the same torque again, without stepping the law twice
