@@ -152,7 +152,8 @@ def test_parameters_from_yaml_override_and_run_time(ros, tmp_path):
     assert ctl.get_parameter('gamma').value == 30.0 and ctl.law.gamma == 30.0
     # a law with precomputed gains: built along the node's own copy of the reference
     res = call([Parameter('law', value='tvlqr')])
-    assert res[0].successful and ctl.law.name == 'tvlqr'
+    assert res[0].successful  # its gains are computed off the loop, then it takes over
+    assert _spin_until(ex, lambda: ctl.law.name == 'tvlqr' and not ctl.computing, 120.0)
     assert ctl.law.reference.info['kind'] == 'acrobot_orbit' and ctl.law.gains.shape[1] == 4
     res = call([Parameter('q_weights', value=[0.0, 0.0, 0.0, 0.0])])
     assert not res[0].successful and 'positive entry' in res[0].reason
