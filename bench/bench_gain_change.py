@@ -5,8 +5,8 @@ Run: python bench/bench_gain_change.py [--config config/acrobot_tvlqr.yaml] [--s
 A Python loop on an absolute 1 ms grid (as the plant's timer; the work per
 slot is nothing) runs for ``--seconds`` while the gains of the config's law,
 with beta changed, are computed (1) nowhere (baseline), (2) in a thread of
-this process, (3) in a spawned worker process at nice 19 (what the controller
-does, uaman_ros.controller_node). Prints per case: slots missed, wake-up
+this process, (3) in a spawned worker process at nice 10 (what the controller
+does in real time, uaman_ros.controller_node.WORKER_NICE). Prints per case: slots missed, wake-up
 lateness p50 / p99 / max (ms), and the seconds the gains took. Asserts nothing.
 """
 
@@ -36,7 +36,7 @@ def _gains(p: dict) -> float:
 
 
 def _nice() -> None:
-    os.nice(19)
+    os.nice(10)
 
 
 def _loop(seconds: float, busy) -> dict:
@@ -86,7 +86,7 @@ def main() -> None:
     print(f'{args.config}, beta {p["beta"]}: a 1 ms loop for {args.seconds:g} s')
     print(f'{"gains computed":<22} {"missed":>7} {"p50 ms":>7} {"p99 ms":>7} {"max ms":>7} {"gains s":>8}')
     for name, busy in (('nowhere', nothing), ('in a thread', in_thread),
-                       ('in a process, nice 19', in_process)):
+                       ('in a process, nice 10', in_process)):
         r = _loop(args.seconds, busy)
         print(f"{name:<22} {r['missed']:>7} {r['p50']:>7.3f} {r['p99']:>7.3f} {r['max']:>7.1f} "
               f"{r['gains_s']:>8.2f}")
