@@ -122,7 +122,7 @@ class BatchTVLQR:
         self._integral = first._integral
         self._last = first._last
         self.torque_limit = first.torque_limit if torque_limit is None else torque_limit
-        if self.smc:
+        if isinstance(first, TVLQRSMC):  # self.smc: the attributes only TVLQRSMC has
             self.smc_eta = first.smc_eta
             self.smc_boundary_layer = first.smc_boundary_layer
         if len(laws) == 1:

@@ -203,7 +203,8 @@ class BatchSensor:
         for i in self._noisy:
             mt = random.Random(self.seeds[i]).getstate()[1]
             rs = np.random.RandomState()
-            rs.set_state(('MT19937', np.array(mt[:624], dtype=np.uint32), mt[624]))
+            # the legacy 3-tuple form: no cached Gaussian (has_gauss 0, gauss 0.0)
+            rs.set_state(('MT19937', np.array(mt[:624], dtype=np.uint32), int(mt[624]), 0, 0.0))
             self._rngs.append(rs)
         self._prev: tuple[np.ndarray, np.ndarray] | None = None
         self._v: tuple[np.ndarray, np.ndarray] | None = None
@@ -230,13 +231,16 @@ class BatchSensor:
         """The measured states of the exact states x (call once per step, after ``draw``)."""
         q1, q2 = x[0], x[1]
         if len(self._noisy):
+            noise = self._noise
+            if noise is None:
+                raise TypeError('measure needs draw first')
             j = self._row
-            q1 = q1 + self._noise[0][j]
-            q2 = q2 + self._noise[1][j]
+            q1 = q1 + noise[0][j]
+            q2 = q2 + noise[1][j]
             self._row = j + 1
         if not self._any_filter:
             return (q1, q2, x[2], x[3])
-        if self._prev is None:
+        if self._prev is None or self._v is None:  # set together: both None or neither
             v1, v2 = x[2], x[3]
         else:
             a, inv = self._a, 1.0 / self.dt

@@ -37,13 +37,15 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any, TypedDict, cast
 
 import numpy as np
 import scipy
 from scipy.integrate import solve_ivp
-from scipy.optimize import root
+from scipy.optimize import OptimizeResult, root
 
 from uaman_sim.model import Planar
 from uaman_traj import cache
@@ -52,7 +54,18 @@ from uaman_traj.reference import Reference
 __all__ = ['TABLE1', 'Transfer', 'TransferPlan', 'given_plan', 'plan_transfer', 'table1_case',
            'transfer_report', 'transfer_sequence']
 
-TABLE1 = {
+
+class _Table1Case(TypedDict):
+    """One case of Table 1 (rad, s)."""
+
+    start: tuple[float, float]
+    goal: tuple[float, float]
+    t0: float
+    tf: float
+    alpha: tuple[float, float]
+
+
+TABLE1: dict[str, _Table1Case] = {
     'T1': {'start': (-math.pi / 6, math.pi / 6), 'goal': (0.0, 0.0), 't0': 0.0, 'tf': 5.0,
            'alpha': (-0.3189, -0.3775)},
     'T2': {'start': (0.0, 0.0), 'goal': (0.0, math.pi / 2), 't0': 5.0, 'tf': 10.0,
@@ -96,7 +109,7 @@ class Transfer:
         return (8.0 / (tf - t0), 0.5 * (t0 + tf), 18.0 / (tm - t0), 9.0 * (t0 + tm) / (tm - t0),
                 18.0 / (tf - tm), 9.0 * (tm + tf) / (tf - tm))
 
-    def actuated(self, t):
+    def actuated(self, t: float | np.ndarray) -> tuple[Any, Any, Any]:
         """q_a, q_a', q_a'' (rad, rad/s, rad/s^2) at t (s; scalar or array): eqs. 38-40."""
         a4, a5, a6, a7, a8, a9 = self.constants()
         d = self.goal[0] - self.start[0]
@@ -115,7 +128,7 @@ class Transfer:
             ddq = ddq + amp * w * w * s * (tt * tt - s * s)
         return q, dq, ddq
 
-    def integrate(self, model: Planar, t_eval: np.ndarray | None = None):
+    def integrate(self, model: Planar, t_eval: np.ndarray | None = None) -> OptimizeResult:
         """Integrate eq. 41 from (q_u0, 0); returns the solve_ivp solution."""
         a2, a3 = model.a2, model.a3
         a4, a5, a6, a7, a8, a9 = self.constants()
@@ -123,7 +136,7 @@ class Transfer:
         b1, b2 = self.alpha[0], -self.alpha[1]
         tanh, cosh, cos, sin = math.tanh, math.cosh, math.cos, math.sin
 
-        def f(t, y):
+        def f(t: float, y: np.ndarray) -> list[float]:
             # eqs. 39-40 in scalar form (actuated() is the array form; tested equal)
             th = tanh(a4 * t - a4 * a5)
             x1, x2 = a6 * t - a7, a8 * t - a9
@@ -165,6 +178,11 @@ class TransferPlan:
     table1: str = ''
 
 
+def _pair(p: Sequence[float]) -> tuple[float, float]:
+    """tuple(p), typed as the pair it is (its items kept as they are)."""
+    return cast('tuple[float, float]', tuple(p))
+
+
 _STARTS = ((0.0, 0.0),)
 """Fixed shooting starts of a transfer outside Table 1, besides the best points of _scan."""
 
@@ -188,7 +206,7 @@ def given_plan(model: Planar, *, start: tuple[float, float], goal: tuple[float, 
     """The transfer with these alphas as they are (no shooting) and the end residual they leave."""
     if not isinstance(model, Planar):
         raise ValueError('class-II transfers are defined for the planar model')
-    base = Transfer(start=tuple(start), goal=tuple(goal), t0=t0, tf=tf, tm=tm)
+    base = Transfer(start=_pair(start), goal=_pair(goal), t0=t0, tf=tf, tm=tm)
     plan = _plan(model, base, alpha=alpha, iterations=0)
     return replace(plan, root='given', table1=table1_case(start=start, goal=goal, t0=t0, tf=tf, tm=tm))
 
@@ -214,7 +232,7 @@ def plan_transfer(model: Planar, *, start: tuple[float, float], goal: tuple[floa
     """
     if not isinstance(model, Planar):
         raise ValueError('class-II transfers are defined for the planar model')
-    base = Transfer(start=tuple(start), goal=tuple(goal), t0=t0, tf=tf, tm=tm)
+    base = Transfer(start=_pair(start), goal=_pair(goal), t0=t0, tf=tf, tm=tm)
     case = table1_case(start=base.start, goal=base.goal, t0=t0, tf=tf, tm=tm)
     if cache_dir is None:
         return _solve(model, base, guess=guess, case=case, tol=tol)
@@ -234,14 +252,18 @@ def plan_transfer(model: Planar, *, start: tuple[float, float], goal: tuple[floa
                'root': plan.root, 'table1': plan.table1,
                'start': list(tr.start), 'goal': list(tr.goal), 't0': tr.t0, 'tf': tr.tf, 'tm': tr.t_m,
                'method': _METHOD}
+
+        def write(tmp: Path) -> None:
+            tmp.write_text(json.dumps(doc, indent=1) + '\n')
+
         try:
-            cache.write_atomically(path, lambda tmp: tmp.write_text(json.dumps(doc, indent=1) + '\n'))
+            cache.write_atomically(path, write)
         except OSError:
             pass  # a cache that cannot be written only costs the next start-up its shooting
     return plan
 
 
-def _kept(model: Planar, base: Transfer, doc, *, tol: float) -> TransferPlan | None:
+def _kept(model: Planar, base: Transfer, doc: Any, *, tol: float) -> TransferPlan | None:
     """The plan of a cache file, if it still solves the transfer to tol (one integration)."""
     try:
         a1, a2 = (float(a) for a in doc['alpha'])
@@ -269,11 +291,11 @@ def _solve(model: Planar, base: Transfer, *, guess: tuple[float, float] | None, 
     """The shooting itself (the root rule of plan_transfer)."""
     start, goal, t0, tf, tm = base.start, base.goal, base.t0, base.tf, base.tm
 
-    def err(alpha):
+    def err(alpha: np.ndarray) -> np.ndarray:
         return np.array(Transfer(start=base.start, goal=base.goal, t0=t0, tf=tf, tm=tm,
                                  alpha=(float(alpha[0]), float(alpha[1]))).end_error(model))
 
-    def shoot(g):
+    def shoot(g: Sequence[float] | np.ndarray) -> tuple[OptimizeResult, np.ndarray] | None:
         sol = root(err, np.asarray(g, dtype=float), method='hybr', tol=1e-13, options={'factor': 0.1})
         r = err(sol.x)
         return (sol, r) if np.all(np.isfinite(r)) and np.abs(r).max() < tol else None
@@ -294,7 +316,8 @@ def _solve(model: Planar, base: Transfer, *, guess: tuple[float, float] | None, 
                   root_rule=f'smallest |alpha| of {len(found)} roots from {len(starts)} fixed starts')
 
 
-def _found(model: Planar, base: Transfer, got, *, root_rule: str, case: str) -> TransferPlan:
+def _found(model: Planar, base: Transfer, got: tuple[OptimizeResult, np.ndarray], *, root_rule: str,
+           case: str) -> TransferPlan:
     sol, r = got
     plan = _plan(model, base, alpha=(float(sol.x[0]), float(sol.x[1])), iterations=int(sol.nfev),
                  residual=(float(r[0]), float(r[1])))
@@ -313,7 +336,7 @@ def _scan(model: Planar, base: Transfer, *, span: float = 2.0, n: int = 17,
     h = (base.tf - base.t0) / steps
     a2, a3 = model.a2, model.a3
 
-    def f(t, qu, dqu):
+    def f(t: float, qu: np.ndarray, dqu: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         _, dqa0, ddqa0 = base.actuated(t)  # base has alpha = 0: the step alone
         x1, x2 = w1 * t - c1, w2 * t - c2
         s1, s2 = 1.0 / math.cosh(x1), 1.0 / math.cosh(x2)
@@ -374,11 +397,11 @@ def transfer_sequence(model: Planar, *, waypoints: list[tuple[float, float]],
     plans = []
     for i in range(len(waypoints) - 1):
         if alphas is None:
-            plan = plan_transfer(model, start=tuple(waypoints[i]), goal=tuple(waypoints[i + 1]),
+            plan = plan_transfer(model, start=_pair(waypoints[i]), goal=_pair(waypoints[i + 1]),
                                  t0=times[i], tf=times[i + 1], cache_dir=cache_dir)
         else:
-            plan = given_plan(model, start=tuple(waypoints[i]), goal=tuple(waypoints[i + 1]),
-                              t0=times[i], tf=times[i + 1], alpha=tuple(alphas[i]))
+            plan = given_plan(model, start=_pair(waypoints[i]), goal=_pair(waypoints[i + 1]),
+                              t0=times[i], tf=times[i + 1], alpha=_pair(alphas[i]))
         plans.append(plan)
         tr = plan.transfer
         last = i == len(waypoints) - 2
