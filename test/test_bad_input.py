@@ -41,8 +41,10 @@ CASES = {
     'no-waypoints-no-times': (_edit('planar.yaml', 'times: [0.0, 5.0, 10.0]', 'times: []').replace(
         'waypoints: [-0.5235987755982988, 0.5235987755982988, 0.0, 0.0, 0.0, 1.5707963267948966]',
         'waypoints: []'), 'times'),
-    'negative-times': (_edit('planar.yaml', 'times: [0.0, 5.0, 10.0]', 'times: [-10.0, -5.0, 0.0]'), 'times'),
-    'times-going-back': (_edit('planar.yaml', 'times: [0.0, 5.0, 10.0]', 'times: [0.0, -5.0, 10.0]'), 'times'),
+    'negative-times': (_edit('planar.yaml', 'times: [0.0, 5.0, 10.0]', 'times: [-10.0, -5.0, 0.0]'),
+                       'times'),
+    'times-going-back': (_edit('planar.yaml', 'times: [0.0, 5.0, 10.0]', 'times: [0.0, -5.0, 10.0]'),
+                         'times'),
     'alias-bomb': (_bomb(), 'alias'),
     'alias-bomb-in-a-gain': (_small_bomb(), 'gamma'),  # under the bound: quoted, and cut
     'alias-cycle': ('controller: &c\n  ros__parameters:\n    x: *c\n', 'alias'),
@@ -76,7 +78,8 @@ def test_a_duration_that_is_not_a_positive_time_is_refused(command, value, tmp_p
     with pytest.raises(SystemExit) as exc:
         main([command, str(CONFIG / 'acrobot.yaml'), '--out', str(out), '--duration', value])
     assert exc.value.code == 2
-    assert f'argument --duration: must be a finite number of seconds > 0, got {value!r}' in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert f'argument --duration: must be a finite number of seconds > 0, got {value!r}' in err
     assert not out.exists()
 
 

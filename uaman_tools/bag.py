@@ -26,6 +26,7 @@ from __future__ import annotations
 import json
 import sqlite3
 import struct
+import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from io import BytesIO
@@ -101,6 +102,16 @@ class _McapStorage(McapWriter):
                                      connection.ext.serialization_format, meta.getvalue()))
         self.channel_stats[connection.id] = 0
         write_channel(self.chunk.bio, self.channels[-1], self.schemas)
+
+    def close_chunk(self) -> None:
+        """rosbags' chunk with its uncompressed CRC-32 (rosbags writes 0: no check)."""
+        crc = zlib.crc32(self.chunk.bio.getvalue())
+        start = self.bio.tell()
+        super().close_chunk()
+        end = self.bio.tell()
+        self.bio.seek(start + 1 + 8 + 24)  # opcode, length, start/end time, uncompressed size
+        self.bio.write(crc.to_bytes(4, 'little'))
+        self.bio.seek(end)
 
     def flush(self) -> None:
         if self.chunk.msgs:
@@ -289,6 +300,9 @@ def read_bag(path: str | Path, *, progress: Callable[[int, int], None] | None = 
     """
     path = Path(path)
     _check(path)
+    for file in [path] if path.is_file() else bag_files(path):
+        if file.suffix == '.mcap':
+            _check_mcap(file, repairable=path.is_dir())
     ts = typestore()
     try:
         reader = Reader(path)
@@ -314,6 +328,9 @@ def read_bag(path: str | Path, *, progress: Callable[[int, int], None] | None = 
                 config = json.loads(custom['uaman.config'])
         except (ValueError, TypeError) as exc:
             raise BagError(f'{path}: the configuration in {CONFIG_TOPIC} is not JSON: {exc}') from None
+        except Exception as exc:  # rosbags' ReaderError, SerdeError: damage
+            raise BagError(f'{path}: the bag is damaged: its configuration cannot be read '
+                           f'({type(exc).__name__}: {str(exc)[:200]})') from None
         if config is not None and not isinstance(config, dict):
             raise BagError(f'{path}: the configuration in {CONFIG_TOPIC} is not a JSON object')
         names = _topic_names(config)
@@ -332,25 +349,45 @@ def read_bag(path: str | Path, *, progress: Callable[[int, int], None] | None = 
         role_of = {c.id: by_name[c.topic] for c in conns}
         f64 = struct.Struct('<d')
         done = 0
-        for conn, t, raw in reader.messages(connections=conns):
-            role = role_of[conn.id]
-            log[role].append(t)
-            if role in ('state', 'reference'):
-                msg = ts.deserialize_cdr(raw, TOPICS[role])
-                stamps[role].append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
-                values[role].append(_joint_rows(msg))
-            elif role in ('torque', 'switch_torque'):
-                values[role].append(f64.unpack_from(raw, 4)[0])  # CDR header, then the double
-            elif role == '/parameter_events':
-                events.extend(_changes(ts.deserialize_cdr(raw, TOPICS[role]), t))
-            elif role == '/diagnostics':
-                for st in ts.deserialize_cdr(raw, TOPICS[role]).status:
-                    diagnostics[st.name] = {'level': _LEVELS.get(int(st.level), str(st.level)),
-                                            'message': st.message,
-                                            'values': {kv.key: kv.value for kv in st.values}}
+        read = {c.id: 0 for c in conns}
+        messages = reader.messages(connections=conns)
+        while True:
+            try:
+                item = next(messages, None)
+                if item is None:
+                    break
+                conn, t, raw = item
+                role = role_of[conn.id]
+                if bytes(raw[:4]) != _CDR_LE:
+                    raise ValueError(f'not a CDR message (header {bytes(raw[:4]).hex()})')
+                if role in ('torque', 'switch_torque') and len(raw) != 12:
+                    raise ValueError(f'a Float64 of {len(raw)} bytes')
+                log[role].append(t)
+                if role in ('state', 'reference'):
+                    msg = ts.deserialize_cdr(raw, TOPICS[role])
+                    stamps[role].append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
+                    values[role].append(_joint_rows(msg))
+                elif role in ('torque', 'switch_torque'):
+                    values[role].append(f64.unpack_from(raw, 4)[0])  # CDR header, then the double
+                elif role == '/parameter_events':
+                    events.extend(_changes(ts.deserialize_cdr(raw, TOPICS[role]), t))
+                elif role == '/diagnostics':
+                    for st in ts.deserialize_cdr(raw, TOPICS[role]).status:
+                        diagnostics[st.name] = {'level': _LEVELS.get(int(st.level), str(st.level)),
+                                                'message': st.message,
+                                                'values': {kv.key: kv.value for kv in st.values}}
+            except Exception as exc:  # rosbags' ReaderError, SerdeError, struct.error ...: damage
+                raise BagError(f'{path}: the bag is damaged: message {done + 1} cannot be read '
+                               f'({type(exc).__name__}: {str(exc)[:200]}); its numbers cannot be trusted'
+                               ) from None
+            read[conn.id] += 1
             done += 1
             if progress is not None and done % 20000 == 0:
                 progress(done, total)
+        short = [f'{c.topic} {read[c.id]} of {c.msgcount}' for c in conns if read[c.id] != c.msgcount]
+        if short:
+            raise BagError(f'{path}: the bag does not hold the messages its metadata counts ('
+                           + ', '.join(short) + '): rows are missing or the bag is damaged')
         if progress is not None:
             progress(done, total)
     finally:
@@ -368,6 +405,37 @@ def read_bag(path: str | Path, *, progress: Callable[[int, int], None] | None = 
     return Recording(path=path, storage=storage, counts=counts, config=config, streams=streams,
                      parameter_events=events, diagnostics=diagnostics, custom_data=custom,
                      ros_distro=distro)
+
+
+_CDR_LE = b'\x00\x01\x00\x00'
+"""The encapsulation header of little-endian CDR, as the nodes publish."""
+
+
+def _check_mcap(file: Path, *, repairable: bool) -> None:
+    """An MCAP file is whole (starts and ends with the magic) and every chunk that has a
+    CRC matches it; BagError names the damaged byte range."""
+    data = file.read_bytes()
+    if not data.startswith(_MAGIC):
+        raise BagError(f'{file}: not an MCAP file ({len(data)} bytes, no MCAP magic at the start)')
+    if len(data) < 2 * len(_MAGIC) or not data.endswith(_MAGIC):
+        hint = f'; `uaman repair {file.parent}` rewrites what it holds' if repairable else ''
+        raise BagError(f'{file}: the MCAP file is truncated ({len(data)} bytes, no footer){hint}')
+    pos = len(_MAGIC)
+    for op, body in _mcap_records(memoryview(data)[len(_MAGIC):]):
+        start, pos = pos, pos + 9 + len(body)
+        if op != 0x06:
+            continue
+        try:
+            b = _Buf(body)
+            b.u64(), b.u64(), b.u64()
+            crc = b.u32()
+            compression = b.string()
+            records = b.take(b.u64())
+        except (EOFError, UnicodeDecodeError):
+            raise BagError(f'{file}: damaged: the chunk at bytes {start}..{pos} is malformed') from None
+        if crc and not compression and zlib.crc32(records) != crc:
+            raise BagError(f'{file}: damaged: the chunk at bytes {start}..{pos} fails its CRC '
+                           f'(stored {crc:08x}, computed {zlib.crc32(records):08x})')
 
 
 _PARAM_FIELDS = {1: 'bool_value', 2: 'integer_value', 3: 'double_value', 4: 'string_value',
@@ -475,10 +543,12 @@ def _salvage_mcap(file: Path):
     for op, body in _mcap_records(memoryview(data)[len(_MAGIC):]):
         try:
             visit(op, body)
-        except EOFError:
+        except (EOFError, UnicodeDecodeError):
             break
     topics = []
     for cid, ch in sorted(channels.items()):
+        if ch['schema'] not in schemas:
+            continue  # its schema record was lost
         name, msgdef = schemas[ch['schema']]
         topics.append((cid, ch['topic'], name, msgdef, ch['metadata'].get('topic_type_hash', ''),
                        ch['metadata'].get('offered_qos_profiles', '')))
@@ -487,6 +557,13 @@ def _salvage_mcap(file: Path):
 
 def _salvage_sqlite(file: Path):
     """Topics and the committed messages of a .db3 file."""
+    try:
+        return _sqlite_rows(file)
+    except sqlite3.DatabaseError as exc:  # a corrupt file, a dropped table ...
+        raise BagError(f'{file}: cannot be repaired: sqlite3 says "{exc}"') from None
+
+
+def _sqlite_rows(file: Path):
     con = sqlite3.connect(str(file))  # rolls back an interrupted transaction
     try:
         defs = {row[0]: row[1] for row in con.execute(
@@ -516,6 +593,10 @@ def repair(path: str | Path, *, out: str | Path | None = None) -> tuple[Path, di
     file = files[0]
     storage = 'sqlite3' if file.suffix == '.db3' else 'mcap'
     topics, messages = _salvage_sqlite(file) if storage == 'sqlite3' else _salvage_mcap(file)
+    known = {t[0] for t in topics}
+    if not any(tid in known for tid, _, _ in messages):
+        raise BagError(f'{file}: nothing to repair: it holds no complete message '
+                       f'({file.stat().st_size} bytes); no bag written')
     out = Path(out) if out is not None else path.with_name(path.name + '-repaired')
     writer = BagWriter(out, storage=storage, flush_period=0.0)
     try:
