@@ -11,7 +11,8 @@ from pathlib import Path
 
 import pytest
 
-pytest.importorskip('rclpy')
+rclpy = pytest.importorskip('rclpy')
+import rclpy.executors  # noqa: E402,F401  (the ros fixture's executors)
 
 from uaman_tools.bag import read_bag  # noqa: E402
 
@@ -107,3 +108,42 @@ def test_a_second_signal_hurries_the_stop_and_the_recorder_still_closes_the_bag(
         assert 'interrupted' in text
     finally:
         _cleanup(pids)
+
+
+# -- one run per domain (issue 17, item 8) -------------------------------------------
+
+def test_a_domain_with_another_runs_nodes_is_refused_before_anything_starts(ros, domain, tmp_path, capsys):
+    from uaman_tools.cli import main
+
+    ctx, _ = ros()
+    other = rclpy.create_node('plant', context=ctx)  # another run's plant
+    try:
+        out = tmp_path / 'run'
+        t0 = time.monotonic()
+        rc = main(['run', str(CONFIG / 'acrobot.yaml'), '--domain', str(domain), '--out', str(out),
+                   '--duration', '0.5'])
+        print(f'domain check with another run there: {time.monotonic() - t0:.2f} s')
+        err = capsys.readouterr().err
+        assert rc == 2
+        assert f'ROS_DOMAIN_ID={domain} is in use: nodes plant already run there' in err
+        assert not out.exists()
+    finally:
+        other.destroy_node()
+
+
+def test_a_free_domain_is_picked_and_costs_no_graph_wait(ros, domain):
+    from uaman_tools.runner import check_domain, domain_participants, pick_domain
+
+    assert domain_participants(domain) == 0
+    t0 = time.monotonic()
+    assert check_domain(domain, ('plant',)) == []
+    print(f'domain check of a free domain: {1e3 * (time.monotonic() - t0):.2f} ms')
+    ctx, _ = ros()
+    node = rclpy.create_node('observer', context=ctx)  # a participant on the domain
+    assert domain_participants(domain) >= 1
+    free = next(d for d in range(85, 102) if d != domain and not domain_participants(d))
+    assert pick_domain([domain, free]) == free
+    with pytest.raises(RuntimeError, match='no free ROS domain'):
+        pick_domain([domain])
+    assert check_domain(domain, ('plant',)) == ['observer']  # an observer: said, not refused
+    node.destroy_node()

@@ -209,7 +209,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--composed', action='store_true',
                    help='all three nodes in one process on one executor (still over topics)')
     p.add_argument('--out', help='directory for logs and run.json; default runs/<config>-<time>')
-    p.add_argument('--domain', type=int, help='ROS_DOMAIN_ID; default a random one in 1..100')
+    p.add_argument('--domain', type=int, help="ROS_DOMAIN_ID (refused when another run's nodes are "
+                   'on it); default a random one in 1..100 without participants on this host')
     p.add_argument('--discovery', default='LOCALHOST', choices=('LOCALHOST', 'SUBNET', 'OFF'),
                    help='ROS_AUTOMATIC_DISCOVERY_RANGE (default LOCALHOST: this machine only)')
     p.add_argument('--bag', help='record the run to this rosbag2 directory (must not exist); '

@@ -32,7 +32,8 @@ import yaml
 
 from uaman_config.config import GAIN_LAWS, Config, ConfigError, check_run_memory, law_from, reference_from
 
-__all__ = ['NODE_MODULES', 'RunPlan', 'RunReport', 'node_env', 'prepare', 'run', 'write_params']
+__all__ = ['NODE_MODULES', 'RunPlan', 'RunReport', 'check_domain', 'domain_participants', 'node_env',
+           'pick_domain', 'prepare', 'run', 'write_params']
 
 NODE_MODULES = {
     'recorder': 'uaman_tools.recorder_node',
@@ -69,6 +70,77 @@ def node_env(domain: int, discovery: str = 'LOCALHOST') -> dict[str, str]:
         env['AMENT_PREFIX_PATH'] = ':'.join(p for p in (prefix, env.get('AMENT_PREFIX_PATH')) if p)
     env.setdefault('PYTHONUNBUFFERED', '1')
     return env
+
+
+def domain_participants(domain: int) -> int:
+    """DDS participants of this host on a ROS domain: the metatraffic unicast ports bound of the
+    domain's RTPS port range (7400 + 250 domain + 10 + 2 i, RTPS 2.x 9.6.1.1). Costs < 1 ms; does not
+    see participants of other hosts."""
+    base = 7400 + 250 * domain
+    ports = set()
+    for table in ('/proc/net/udp', '/proc/net/udp6'):
+        try:
+            lines = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            ports.add(int(line.split()[1].rsplit(':', 1)[1], 16))
+    return sum(1 for p in ports if base + 10 <= p < base + 250 and (p - base - 10) % 2 == 0)
+
+
+def pick_domain(candidates: list[int] | None = None) -> int:
+    """A domain without any participant on this host, from ``candidates`` (default 1..100 shuffled)."""
+    if candidates is None:
+        candidates = random.sample(range(1, 101), 100)
+    for d in candidates:
+        if not domain_participants(d):
+            return d
+    raise RuntimeError(f'no free ROS domain among {len(candidates)}: every one has DDS participants '
+                       'on this host; give --domain')
+
+
+def check_domain(domain: int, names: tuple[str, ...], *, discovery: str = 'LOCALHOST',
+                 wait: float = 8.0) -> list[str]:
+    """Refuse (ValueError) a domain on which nodes of these names already run (another run);
+    returns the other nodes seen there (observers). Without participants on the domain it costs
+    < 1 ms; with some it waits for the graph (rclpy) until it lists their nodes, at most ``wait`` s."""
+    if not domain_participants(domain):
+        return []
+    import rclpy
+    from rclpy.context import Context
+
+    saved = os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE')
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = discovery
+    ctx = Context()
+    try:
+        rclpy.init(context=ctx, domain_id=domain)
+        node = rclpy.create_node(f'uaman_domain_check_{os.getpid()}', context=ctx, enable_rosout=False,
+                                 start_parameter_services=False)
+        seen: set[str] = set()
+        end = time.monotonic() + wait
+        settled = math.inf
+        while time.monotonic() < min(end, settled):
+            now = {n for n, _ in node.get_node_names_and_namespaces() if n != node.get_name()}
+            if now - seen:
+                settled = time.monotonic() + 0.5  # more may follow the first
+            seen |= now
+            if seen & set(names):
+                break
+            time.sleep(0.05)
+        node.destroy_node()
+    finally:
+        if ctx.ok():
+            rclpy.shutdown(context=ctx)
+        if saved is None:
+            os.environ.pop('ROS_AUTOMATIC_DISCOVERY_RANGE', None)
+        else:
+            os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = saved
+    clash = sorted(seen & set(names))
+    if clash:
+        raise ValueError(f'ROS_DOMAIN_ID={domain} is in use: nodes {", ".join(clash)} already run there '
+                         f'(another run?) and two runs on one domain wreck each other; choose another '
+                         f'--domain, or leave it out to get a free one')
+    return sorted(seen)
 
 
 def write_params(cfg: Config, path: Path, *, mode: str, duration: float,
@@ -253,11 +325,15 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
     if domain is not None and not 0 <= domain <= 232:
         raise ValueError(f'domain must be a ROS_DOMAIN_ID in 0..232 (0..101 on Linux to be safe), '
                          f'got {domain}')
+    if domain is None:  # a domain without participants on this host
+        domain = pick_domain()
+        others = []
+    else:  # another run's nodes there: refused; nodes of other names (observers): said
+        others = check_domain(domain, tuple(only) if only is not None else NODES, discovery=discovery)
     plan = prepare(cfg, out=out, mode=mode, duration=duration, composed=composed, record=record,
                    bag=bag, storage=storage, only=only, startup_timeout=startup_timeout)
     names, params, duration, bag = plan.names, plan.params, plan.duration, plan.bag
     stats_file, recorder_file = plan.stats_file, plan.recorder_file
-    domain = random.randint(1, 100) if domain is None else domain
     env = node_env(domain, discovery)
     report = RunReport(ok=False, out=out, mode=mode, bag=bag)
     procs: dict[str, subprocess.Popen] = {}
@@ -267,6 +343,8 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
     log(f'uaman run: {cfg.source}, {mode}, {duration} s, ROS_DOMAIN_ID={domain}, '
         f'discovery {discovery}, {layout}'
         f'{f", recorded to {bag} ({storage})" if bag else ""}; logs in {out}')
+    if others:
+        log(f'other nodes on ROS_DOMAIN_ID={domain}: {", ".join(others)}')
     for name in names:
         module = 'uaman_tools.composed' if name == 'composed' else NODE_MODULES[name]
         logs[name] = open(out / f'{name}.log', 'w')
