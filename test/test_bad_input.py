@@ -20,15 +20,9 @@ def _edit(name: str, old: str, new: str) -> str:
     return text.replace(old, new)
 
 
-def _bomb(levels: int = 6) -> str:
-    lines = ['/**:\n  ros__parameters:\n    a0: &a0 [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]\n']
-    lines += [f'    a{i}: &a{i} [' + ', '.join([f'*a{i - 1}'] * 9) + ']\n' for i in range(1, levels + 1)]
-    return ''.join(lines) + f'controller:\n  ros__parameters:\n    gamma: *a{levels}\n'
-
-
-def _small_bomb(levels: int = 3) -> str:
-    """A gain whose value is 9^levels numbers through aliases (under the bound): its refusal
-    would quote it whole."""
+def _bomb(levels: int) -> str:
+    """A gain whose value is 9^levels numbers through aliases: a refusal would quote it whole
+    (7 levels: 4.8 million numbers, a message of tens of MB)."""
     value = '&a0 [' + ', '.join(['1.0'] * 9) + ']'
     for i in range(1, levels):
         value = f'&a{i} [{value}, ' + ', '.join([f'*a{i - 1}'] * 8) + ']'
@@ -45,8 +39,8 @@ CASES = {
                        'times'),
     'times-going-back': (_edit('planar.yaml', 'times: [0.0, 5.0, 10.0]', 'times: [0.0, -5.0, 10.0]'),
                          'times'),
-    'alias-bomb': (_bomb(), 'alias'),
-    'alias-bomb-in-a-gain': (_small_bomb(), 'gamma'),  # under the bound: quoted, and cut
+    'alias-bomb': (_bomb(7), 'alias'),
+    'aliases-under-the-bound-in-a-gain': (_bomb(3), 'gamma'),  # 729 numbers: quoted, and cut
     'alias-cycle': ('controller: &c\n  ros__parameters:\n    x: *c\n', 'alias'),
     'binary-file': (bytes(range(256)) * 8, 'binary'),
     'nested-brackets': ('[' * 100_000 + ']' * 100_000, 'nested'),
