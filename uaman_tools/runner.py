@@ -196,11 +196,20 @@ def _die_with(parent: int):
     return preexec
 
 
+HURRIED_WAIT = 1.0
+"""Seconds a node is given per stop step once a second signal hurries the stop."""
+
+
 def _wait(proc: subprocess.Popen, timeout: float, hurry: threading.Event | None) -> bool:
-    """Wait up to ``timeout`` s for proc to exit, less once ``hurry`` is set; True if it did."""
+    """Wait up to ``timeout`` s for proc to exit, at most HURRIED_WAIT more once ``hurry``
+    is set; True if it did."""
     end = time.monotonic() + timeout
+    hurried = False
     while proc.poll() is None:
-        if time.monotonic() > end or (hurry is not None and hurry.is_set()):
+        now = time.monotonic()
+        if not hurried and hurry is not None and hurry.is_set():
+            hurried, end = True, min(end, now + HURRIED_WAIT)
+        if now > end:
             return False
         time.sleep(0.02)
     return True
@@ -209,7 +218,7 @@ def _wait(proc: subprocess.Popen, timeout: float, hurry: threading.Event | None)
 def _stop(proc: subprocess.Popen, timeout: float = 10.0, *,
           hurry: threading.Event | None = None) -> int | None:
     """SIGINT, then SIGTERM after ``timeout`` s, then SIGKILL; ``hurry`` set (a second
-    Ctrl-C) skips the waits (pass None for the recorder: it always gets its time to close)."""
+    Ctrl-C) cuts each wait to HURRIED_WAIT (None for the recorder: it always gets its time to close)."""
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)
         if not _wait(proc, timeout, hurry):
