@@ -30,7 +30,7 @@ from pathlib import Path
 
 import yaml
 
-from uaman_config.config import GAIN_LAWS, Config, ConfigError, check_run_memory, law_from, reference_from
+from uaman_config.config import Config, ConfigError, check_run_memory, reference_from
 
 __all__ = ['NODE_MODULES', 'RunPlan', 'RunReport', 'check_domain', 'domain_participants', 'node_env',
            'pick_domain', 'prepare', 'run', 'write_params']
@@ -306,17 +306,13 @@ def prepare(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float |
 
 
 def _check_nodes_accept(cfg: Config, duration: float) -> None:
-    """Build what the trajectory node (and a controller without gains) builds at start, so that
-    a config they would refuse fails here, before any node starts (ConfigError with the reason)."""
+    """Build the reference the trajectory node builds at start, so that a config it would
+    refuse fails here, before any node starts (ConfigError with the node's reason)."""
     length = max(float(duration), cfg.run['duration']) + 1.0  # as write_params
-    node = 'trajectory'
     try:
         reference_from(cfg.trajectory, duration=length)
-        if cfg.controller['law'] not in GAIN_LAWS:  # (gain laws: the same reference, checked)
-            node = 'controller'
-            law_from(cfg.controller, None, plant_integrator=cfg.plant['integrator'])
     except (ValueError, RuntimeError) as exc:
-        raise ConfigError(f'{cfg.source}: the {node} node would refuse it at start: {exc}') from None
+        raise ConfigError(f'{cfg.source}: the trajectory node would refuse it at start: {exc}') from None
 
 
 def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | None = None,
