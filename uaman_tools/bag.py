@@ -29,22 +29,20 @@ import struct
 import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from io import BytesIO
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
-from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.rosbag2 import Reader, StoragePlugin
 from rosbags.rosbag2.metadata import parse_qos
-from rosbags.rosbag2.storage_mcap import Channel, McapWriter, write_channel, write_string
-from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
 from rosbags.typesys import Stores, get_typestore
+
+from uaman_tools.rosbags_ext import ROS_DISTRO, Rosbag2Writer
 
 __all__ = ['BagError', 'BagWriter', 'CONFIG_TOPIC', 'ROS_DISTRO', 'Recording', 'STORAGES', 'TOPICS',
            'Stream', 'bag_files', 'qos', 'read_bag', 'repair']
 
-ROS_DISTRO = 'jazzy'
 STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
 SUFFIX = {'mcap': '.mcap', 'sqlite3': '.db3'}
 CONFIG_TOPIC = '/uaman/config'
@@ -89,66 +87,6 @@ def qos(*, reliable: bool = True, transient_local: bool = False, depth: int = 0,
 
 # -- writing ----------------------------------------------------------------------
 
-class _McapStorage(McapWriter):
-    """rosbags' MCAP writer with rosbag2's channel metadata and ros_distro."""
-
-    def add_connection(self, connection, offered_qos_profiles: str) -> None:
-        meta = BytesIO()
-        for key, value in (('offered_qos_profiles', offered_qos_profiles),
-                           ('topic_type_hash', connection.digest)):
-            write_string(meta, key)
-            write_string(meta, value)
-        self.channels.append(Channel(connection.id, connection.msgtype, connection.topic,
-                                     connection.ext.serialization_format, meta.getvalue()))
-        self.channel_stats[connection.id] = 0
-        write_channel(self.chunk.bio, self.channels[-1], self.schemas)
-
-    def close_chunk(self) -> None:
-        """rosbags' chunk with its uncompressed CRC-32 (rosbags writes 0: no check)."""
-        crc = zlib.crc32(self.chunk.bio.getvalue())
-        start = self.bio.tell()
-        super().close_chunk()
-        end = self.bio.tell()
-        self.bio.seek(start + 1 + 8 + 24)  # opcode, length, start/end time, uncompressed size
-        self.bio.write(crc.to_bytes(4, 'little'))
-        self.bio.seek(end)
-
-    def flush(self) -> None:
-        if self.chunk.msgs:
-            self.close_chunk()
-        self.bio.flush()
-
-    def close(self, version: int, metadata: str) -> None:
-        super().close(version, _distro(metadata))
-
-
-class _Sqlite3Storage(Sqlite3Writer):
-    """rosbags' sqlite3 writer with ros_distro and commits on flush."""
-
-    def __init__(self, path: Path, compression) -> None:
-        super().__init__(path, compression)
-        self.conn.execute('UPDATE schema SET ros_distro = ?', (ROS_DISTRO,))
-        self.conn.commit()
-
-    def flush(self) -> None:
-        self.conn.commit()
-
-    def close(self, version: int, metadata: str) -> None:
-        super().close(version, _distro(metadata))
-
-
-def _distro(text: str) -> str:
-    return text.replace('ros_distro: rosbags', f'ros_distro: {ROS_DISTRO}')
-
-
-class _Writer(Writer):
-    STORAGE_PLUGINS = {StoragePlugin.SQLITE3: _Sqlite3Storage, StoragePlugin.MCAP: _McapStorage}
-
-    def close(self) -> None:
-        super().close()
-        self.metapath.write_text(_distro(self.metapath.read_text()))
-
-
 class BagWriter:
     """A rosbag2 bag being written: topics added on first use, flushed periodically.
 
@@ -166,7 +104,7 @@ class BagWriter:
         if self.path.exists():
             raise BagError(f'{self.path} exists already; a bag is never overwritten')
         self.storage = storage
-        self._writer = _Writer(self.path, version=9, storage_plugin=STORAGES[storage])
+        self._writer = Rosbag2Writer(self.path, version=9, storage_plugin=STORAGES[storage])
         self._writer.open()
         self._connections: dict[str, Any] = {}
         self.counts: dict[str, int] = {}
