@@ -29,6 +29,7 @@ from uaman_config.params import check_combinations
 from uaman_config.params import NODES
 from uaman_ros.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, run_nodes
 from uaman_ros.ros_params import ParameterSet
+from uaman_ros.wire import float64
 
 __all__ = ['ControllerNode', 'main']
 
@@ -158,12 +159,8 @@ class ControllerNode(Node):
         self.counts['torques'] += 1
 
     def _publish(self, u: float, switch: float) -> None:
-        msg = Float64()
-        msg.data = u
-        self.pub.publish(msg)
-        msg = Float64()
-        msg.data = switch
-        self.pub_switch.publish(msg)
+        self.pub.publish(float64(u))  # serialized directly (uaman_ros.wire)
+        self.pub_switch.publish(float64(switch))
 
     def close(self) -> None:
         self.diagnostics.publish()

@@ -35,8 +35,9 @@ from uaman_sim.safety import StateBounds, Watchdog
 from uaman_config.config import actuator_from, plant_from, sensor_from
 from uaman_ros.messages import Diagnostics, Rejections, Throttle
 from uaman_config.params import NODES
-from uaman_ros.ros_common import JOINT_NAMES, QOS_CLOCK, QOS_STREAM, joint_state, run_nodes
+from uaman_ros.ros_common import JOINT_NAMES, QOS_CLOCK, QOS_STREAM, run_nodes
 from uaman_ros.ros_params import ParameterSet
+from uaman_ros.wire import JointStateWire
 
 __all__ = ['PlantNode', 'QUARANTINE', 'main']
 
@@ -73,7 +74,8 @@ class PlantNode(Node):
         self.u = 0.0  # latest commanded torque
         self.applied = 0.0  # torque applied over the last step (after the actuator)
         self._measure()
-        self._last_state: JointState | None = None
+        self._wire = JointStateWire(self.names)
+        self._last_state: bytes | None = None  # the latest state, serialized (uaman_ros.wire)
         self.started = False
         self.finished = False
         self.done = False
@@ -226,7 +228,7 @@ class PlantNode(Node):
             c.clock.sec, c.clock.nanosec = divmod(t_ns, 1_000_000_000)
             self.clock_pub.publish(c)
         self._sent.append(time.monotonic())
-        self._last_state = joint_state(self.names, t_ns, x[:2], x[2:], effort)
+        self._last_state = self._wire.pack(t_ns, x[:2], x[2:], effort)
         self.state_pub.publish(self._last_state)
         self.states_published += 1
 

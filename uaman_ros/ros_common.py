@@ -18,13 +18,14 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 from sensor_msgs.msg import JointState
 
 from uaman_ros import realtime
 
 __all__ = ['JOINT_NAMES', 'QOS_CLOCK', 'QOS_REFERENCE', 'QOS_STREAM', 'STREAM_DEPTH', 'deliver',
-           'go_realtime', 'joint_state', 'make_executor', 'rt_priority', 'run_nodes', 'stamp_ns',
-           'stop_signals']
+           'go_realtime', 'joint_state', 'make_executor', 'rt_priority', 'run_nodes', 'spin_until',
+           'stamp_ns', 'stop_signals']
 
 JOINT_NAMES = {'acrobot': ('q1', 'q2'), 'planar': ('q_a', 'q_u')}
 
@@ -110,8 +111,7 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
         for n in nodes:
             executor.add_node(n)
         go_realtime(nodes[0], max(rt_priority(n) for n in nodes))
-        while rclpy.ok() and not stops and not any(getattr(n, 'done', False) for n in nodes):
-            executor.spin_once(timeout_sec=0.1)
+        spin_until(executor, nodes[0], lambda: bool(stops) or any(getattr(n, 'done', False) for n in nodes))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -129,6 +129,21 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
         if rclpy.ok():
             rclpy.shutdown()
     return 0
+
+
+def spin_until(executor, node: Node, stop: Callable[[], bool], *, period: float = 0.1) -> None:
+    """Spin until ``stop()`` (checked every ``period`` s by a timer of ``node``) or shutdown.
+
+    One call into the executor for the whole run: a Python loop around
+    ``spin_once`` cost a fifth of the plant's CPU at 1 kHz (an iteration per event).
+    """
+    end = Future()
+    timer = node.create_timer(period, lambda: stop() and not end.done() and end.set_result(True))
+    try:
+        while rclpy.ok() and not end.done() and not stop():
+            executor.spin_until_future_complete(end, timeout_sec=1.0)
+    finally:
+        node.destroy_timer(timer)
 
 
 def rt_priority(node: Node) -> int:

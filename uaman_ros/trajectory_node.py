@@ -16,8 +16,9 @@ from sensor_msgs.msg import JointState
 from uaman_config.config import reference_from
 from uaman_ros.messages import Diagnostics, Rejections
 from uaman_config.params import NODES
-from uaman_ros.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, joint_state, run_nodes
+from uaman_ros.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, run_nodes
 from uaman_ros.ros_params import ParameterSet
+from uaman_ros.wire import JointStateWire
 
 __all__ = ['MAX_JUMP', 'TrajectoryNode', 'main']
 
@@ -32,6 +33,7 @@ class TrajectoryNode(Node):
         p = self.params.values
         self.reference = reference_from(p, duration=p['duration'])
         self.names = JOINT_NAMES[self.reference.model.name]
+        self._wire = JointStateWire(self.names)  # messages serialized directly
         self.dt_ns = int(round(p['dt'] * 1e9))
         self.lookahead = p['lookahead']
         self.next_k = 0
@@ -50,7 +52,7 @@ class TrajectoryNode(Node):
         """Publish samples next_k..k_end - 1 (held after the reference's end)."""
         while self.next_k < k_end:
             r = self.reference.sample(self.next_k)
-            self.pub.publish(joint_state(self.names, self.next_k * self.dt_ns, r[0:2], r[2:4], r[4:6]))
+            self.pub.publish(self._wire.pack(self.next_k * self.dt_ns, r[0:2], r[2:4], r[4:6]))
             self.next_k += 1
 
     def on_state(self, msg: JointState) -> None:

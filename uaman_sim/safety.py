@@ -7,9 +7,12 @@ the same logic runs in tests.
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Sequence
 
 __all__ = ['StateBounds', 'Watchdog']
+
+_FINITE = sys.float_info.max  # |x| <= it: x finite
 
 
 class Watchdog:
@@ -68,6 +71,9 @@ class StateBounds:
 
     def violation(self, x: Sequence[float]) -> str:
         """Why the state (q1, q2, q1', q2') is out of bounds ('' when it is not)."""
+        p, v = self.position or _FINITE, self.velocity or _FINITE
+        if abs(x[0]) <= p and abs(x[1]) <= p and abs(x[2]) <= v and abs(x[3]) <= v:
+            return ''  # every step: one comparison each (false for inf and nan)
         if not all(math.isfinite(v) for v in x):
             return 'the state is not finite'
         p, v = self.position, self.velocity

@@ -48,7 +48,7 @@ from std_msgs.msg import Float64, String
 
 from uaman_tools.bag import CONFIG_TOPIC, STORAGES, TOPICS, BagWriter
 from uaman_ros.ros_common import (check_sections, go_realtime, init, make_executor, params_files,
-                                  rt_priority, stop_signals)
+                                  rt_priority, spin_until, stop_signals)
 
 __all__ = ['CONFIG_QOS', 'RecorderNode', 'main', 'subscription_qos', 'versions']
 
@@ -275,8 +275,7 @@ def main(args: list[str] | None = None) -> int:
         executor = make_executor()
         executor.add_node(node)
         go_realtime(node, rt_priority(node))
-        while rclpy.ok() and not stops:
-            executor.spin_once(timeout_sec=0.1)
+        spin_until(executor, node, lambda: bool(stops))
         deadline = time.monotonic() + 5.0
         while (rclpy.ok() and len(stops) < 2 and time.monotonic() < deadline
                and time.monotonic() - node.last_message < 0.3):

@@ -1,0 +1,36 @@
+"""The loop's messages serialized directly (uaman_ros.wire) read back as rclpy's own."""
+
+import math
+import random
+
+import pytest
+
+pytest.importorskip('rclpy')
+
+from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import Float64  # noqa: E402
+
+from uaman_ros.ros_common import JOINT_NAMES, joint_state  # noqa: E402
+from uaman_ros.wire import JointStateWire, float64  # noqa: E402
+
+
+@pytest.mark.parametrize('model', sorted(JOINT_NAMES))
+def test_a_packed_joint_state_is_the_message_rclpy_reads(model):
+    names = JOINT_NAMES[model]
+    wire = JointStateWire(names)
+    rng = random.Random(7)
+    for t_ns in (0, 1_000_000, 999_999_999, 1_000_000_000, 12_345_678_901_234):
+        values = [rng.uniform(-1e3, 1e3) for _ in range(6)]
+        values[rng.randrange(6)] = rng.choice([math.inf, -0.0, 1e-310, 1e300])
+        raw = wire.pack(t_ns, values[0:2], values[2:4], values[4:6])
+        got = deserialize_message(raw, JointState)
+        want = joint_state(names, t_ns, values[0:2], values[2:4], values[4:6])
+        assert got == want
+        assert len(raw) == len(serialize_message(want))  # same layout, padding aside
+
+
+def test_a_packed_float64():
+    for v in (0.0, -1.5, 3.25e-7, math.inf):
+        assert deserialize_message(float64(v), Float64).data == v
+    assert math.isnan(deserialize_message(float64(math.nan), Float64).data)
