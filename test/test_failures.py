@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 rclpy = pytest.importorskip('rclpy')
 
@@ -100,15 +101,27 @@ def test_a_restarted_controller_is_picked_up(domain, tmp_path, mode):
     duration = 6.0
     stats = tmp_path / 'plant_stats.json'
     params = write_params(cfg, tmp_path / 'params.yaml', mode=mode, duration=duration, stats_file=stats)
+    if mode == 'realtime':
+        # the plant runs until stopped once the new controller's torque is in, however long a loaded
+        # machine takes to start it (its gains took more than the 5 s left of a 6 s run)
+        doc = yaml.safe_load(params.read_text())
+        doc['plant']['ros__parameters']['duration'] = 0.0
+        params.write_text(yaml.safe_dump(doc))
     env = node_env(domain)
+    plant_log = tmp_path / 'plant.log'
     procs = {n: _start(NODE_MODULES[n], params, env, tmp_path / f'{n}.log')
              for n in ('trajectory', 'controller', 'plant')}
     try:
-        assert _wait_for(lambda: _started(tmp_path / 'plant.log'), 60.0)
+        assert _wait_for(lambda: _started(plant_log), 60.0)
         time.sleep(0.5 if mode == 'lockstep' else 1.0)
         procs['controller'].kill()
         procs['controller'].wait()
         procs['controller'] = _start(NODE_MODULES['controller'], params, env, tmp_path / 'controller2.log')
+        if mode == 'realtime':
+            # safe torque while no controller was there, then its torque again
+            assert _wait_for(lambda: 'torque resumed' in plant_log.read_text(), 120.0), plant_log.read_text()
+            time.sleep(0.5)
+            procs['plant'].send_signal(signal.SIGINT)
         assert procs['plant'].wait(120.0) == 0
     finally:
         for p in procs.values():
@@ -116,13 +129,14 @@ def test_a_restarted_controller_is_picked_up(domain, tmp_path, mode):
                 p.send_signal(signal.SIGINT)
                 p.wait(20.0)
     s = json.loads(stats.read_text())
-    assert s['steps'] == int(duration * 1000) and s['diverged'] is None
+    assert s['diverged'] is None
     assert 'torques' in (tmp_path / 'controller2.log').read_text()  # the new one ran the loop
     if mode == 'lockstep':
+        assert s['steps'] == int(duration * 1000)
         assert s['resent_states'] >= 1  # the state left unanswered was sent again
     else:
-        assert s['watchdog']['trips'] >= 1  # safe torque while no controller was there ...
-        assert 'torque resumed' in (tmp_path / 'plant.log').read_text()  # ... then its torque again
+        assert s['watchdog']['trips'] >= 1 and not s['stalled']
+        assert s['torques_received'] > 0 and s['steps'] > 1000
 
 
 def test_a_diverging_arm_ends_the_run_as_diverged(domain, tmp_path):

@@ -252,6 +252,16 @@ def _spin(ex, cond, timeout=10.0):
     return cond()
 
 
+def _answer(ex, pub, value, cond, timeout=10.0):
+    """Publish torque ``value`` every ~2 ms, spinning, until ``cond()`` (a controller that answers)."""
+    from std_msgs.msg import Float64
+    t0 = time.monotonic()
+    while not cond() and time.monotonic() - t0 < timeout:
+        pub.publish(Float64(data=value))
+        ex.spin_once(timeout_sec=0.002)
+    return cond()
+
+
 def test_watchdog_applies_the_safe_torque_and_recovers(ros):
     from std_msgs.msg import Float64
     from uaman_ros.ros_common import QOS_STREAM
@@ -264,20 +274,17 @@ def test_watchdog_applies_the_safe_torque_and_recovers(ros):
     probe.create_subscription(JointState, 'state', lambda m: applied.append(m.effort[1]), QOS_STREAM)
     ex.add_node(probe)
     assert _spin(ex, lambda: plant.started)
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < 0.3:  # the controller answers ...
-        pub.publish(Float64(data=-0.5))
-        ex.spin_once(timeout_sec=0.002)
-    assert not plant.watchdog.tripped and applied[-1] == -0.5
-    assert _spin(ex, lambda: plant.watchdog.tripped, 2.0)  # ... then falls silent
-    assert _spin(ex, lambda: applied[-1] == 0.125, 2.0)
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < 0.2:  # and comes back
-        pub.publish(Float64(data=-0.25))
-        ex.spin_once(timeout_sec=0.002)
-    assert not plant.watchdog.tripped and plant.watchdog.trips == 1 and applied[-1] == -0.25
+    # while the controller answers, its torque is applied (a stall of this busy test process
+    # longer than the timeout may trip the watchdog meanwhile: it recovers with the next torque)
+    assert _answer(ex, pub, -0.5, lambda: applied and applied[-1] == -0.5 and not plant.watchdog.tripped)
+    trips = plant.watchdog.trips
+    assert _spin(ex, lambda: plant.watchdog.tripped, 2.0)  # ... then falls silent: tripped
+    assert _spin(ex, lambda: applied[-1] == 0.125, 2.0)  # safe torque
+    assert plant.watchdog.trips == trips + 1  # one trip for one silence
+    # and comes back: its torque again
+    assert _answer(ex, pub, -0.25, lambda: applied[-1] == -0.25 and not plant.watchdog.tripped)
     values = {v.key: v.value for v in plant.diagnostics.status().values}
-    assert values['watchdog_trips'] == '1'
+    assert values['watchdog_trips'] == str(plant.watchdog.trips)
     probe.destroy_node()
     plant.destroy_node()
 
@@ -315,13 +322,16 @@ def test_torques_resumed_after_an_outage_are_not_late(ros):
     assert _spin(ex, lambda: plant.torque_count > 100)
     answering[0] = False
     assert _spin(ex, lambda: plant.watchdog.tripped, 2.0)
-    _spin(ex, lambda: False, 0.3)
+    outage = 0.5  # s without torque after the trip
+    _spin(ex, lambda: False, outage)
     answering[0] = True
-    n = plant.torque_count
-    assert _spin(ex, lambda: plant.torque_count > n + 100)
-    assert plant.watchdog.trips == 1 and not plant.watchdog.tripped
-    # the states sent during the outage stay unanswered: no torque after it counts as late
-    assert plant.late_torques == 0
+    n, seen = plant.torque_count, len(plant.latencies)
+    assert _spin(ex, lambda: plant.torque_count > n + 100 and not plant.watchdog.tripped)
+    assert plant.watchdog.trips >= 1
+    # the states sent during the outage stay unanswered: each torque after it is matched to a state
+    # sent after the outage, so its latency is a round trip, never the outage's 0.5 s (a stall of
+    # this test process may make a round trip late, that is counted as it should be)
+    assert max(plant.latencies[seen:]) < outage
     probe.destroy_node()
     plant.destroy_node()
 

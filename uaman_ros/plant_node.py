@@ -87,6 +87,7 @@ class PlantNode(Node):
         self.states_published = 0  # by publish_state; the resent ones are counted apart
         # statistics
         self.t_start = 0.0
+        self.t_end: float | None = None
         self.torque_count = 0
         self.last_torque_wall = None
         self.late_steps = 0
@@ -268,6 +269,8 @@ class PlantNode(Node):
     def finish(self) -> None:
         if not self.finished:
             self.finished = True
+            self.t_end = time.monotonic()  # the run's wall time ends here, not when the node closes
+            self.cpu_end = time.process_time()
             if self._tick_timer is not None:
                 self._tick_timer.cancel()
             if not (self.diverged or self.stalled):
@@ -365,7 +368,7 @@ class PlantNode(Node):
         return self.rejected.total('torque')
 
     def stats(self) -> dict:
-        wall = (time.monotonic() - self.t_start) if self.started else 0.0
+        wall = ((self.t_end or time.monotonic()) - self.t_start) if self.started else 0.0
         ticks = np.diff(np.asarray(self.ticks)) if len(self.ticks) > 1 else []
         sim = self.k * self.dt
         return {
@@ -374,7 +377,8 @@ class PlantNode(Node):
             'step_rate_hz': self.k / wall if wall > 0 else None,
             'real_time_factor': sim / wall if wall > 0 else None,
             'late_steps': self.late_steps,
-            'cpu_percent': (100.0 * (time.process_time() - self.cpu_start) / wall) if wall > 0 else None,
+            'cpu_percent': (100.0 * ((self.cpu_end if self.t_end else time.process_time()) - self.cpu_start)
+                            / wall) if wall > 0 else None,
             'tick_period_ms': _percentiles(ticks, 1e3),
             'torque_age_ms': _percentiles(self.torque_ages, 1e3),
             'state_to_torque_latency_ms': _percentiles(self.latencies, 1e3),

@@ -131,7 +131,7 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
     return 0
 
 
-def spin_until(executor, node: Node, stop: Callable[[], bool], *, period: float = 0.1) -> None:
+def spin_until(executor, node: Node, stop: Callable[[], bool], *, period: float = 0.02) -> None:
     """Spin until ``stop()`` (checked every ``period`` s by a timer of ``node``) or shutdown.
 
     One call into the executor for the whole run: a Python loop around
