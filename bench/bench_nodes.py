@@ -11,6 +11,11 @@ against the same three processes on one host, with shared memory (Fast DDS's
 default) and with UDPv4 only; no recorder in these rows. --slow (with --hosts):
 realtime across hosts with the plant's delay_steps 0 to 20 and with a rate-limited link (tc tbf on the
 plant host), tracking error from the bag.
+
+--load N: realtime rows beside n = 0..N bounded busy loops (normal priority, each stops by itself
+after the row's time), with the nodes' SCHED_FIFO priority off (0) and on (50): late steps, watchdog
+trips, state-to-torque latency, divergence, and from the bag the settling time (0.01 rad) and the
+max error over [2, 10] s, next to the lockstep run of the same config; the machine's load with each.
 """
 
 from __future__ import annotations
@@ -40,8 +45,13 @@ def main() -> None:
     ap.add_argument('--domain', type=int, default=88)
     ap.add_argument('--hosts', action='store_true', help='cross-host rows (emulated hosts: needs root)')
     ap.add_argument('--slow', action='store_true', help='with --hosts: slow hosts and links, realtime')
+    ap.add_argument('--load', type=int, metavar='N', help='realtime rows beside 0..N busy loops, '
+                    'priority off and on (see above)')
     args = ap.parse_args()
     cfg = load_config(args.config)
+    if args.load is not None:
+        under_load(args, cfg)
+        return
     if args.hosts:
         cross_host(args, cfg)
         return
@@ -71,6 +81,72 @@ def main() -> None:
                       f"{s['step_rate_hz']:8.0f} {s['real_time_factor']:6.2f} {s['late_steps']:5d} "
                       f"{tick_s:>20} {age_s:>15} {lat_s:>20}  {cpu_s}", flush=True)
     os.environ.pop('UAMAN_EXECUTOR', None)
+
+
+BUSY = ('import sys, time\nend = time.monotonic() + float(sys.argv[1])\n'
+        'while time.monotonic() < end:\n    pass')
+"""A busy loop at normal priority that stops by itself after argv[1] seconds."""
+
+
+def _window(bag: Path, t0: float = 2.0, t1: float = 10.0) -> tuple[str, str, float | None]:
+    """(settling time 0.01 rad, max |e| over [t0, t1] s per joint, the larger max) of a run's bag."""
+    import numpy as np
+
+    from uaman_tools.analyze import config_of, trace_of
+    from uaman_tools.bag import read_bag
+    from uaman_tools.metrics import metrics
+    rec = read_bag(bag)
+    tr, _, _ = trace_of(rec, config_of(rec))
+    m = metrics(tr)
+    inside = (tr.t >= t0) & (tr.t <= t1)
+    if tr.diverged or not inside.any():
+        return '-', '-', None
+    e = np.abs(tr.error[inside]).max(axis=0)
+    settle = m['settling_time_0_01']
+    return ('-' if settle is None else f'{settle:.2f}'), f'{e[0]:.4f}/{e[1]:.4f}', float(e.max())
+
+
+def under_load(args, cfg) -> None:
+    """Realtime runs beside busy loops, priority off and on, against the lockstep run (item 4 of issue 14)."""
+    import subprocess
+    import sys
+    print(f"{'run':24} {'late':>6} {'late %':>6} {'wdog':>4} {'lat p50/p99/max ms':>20} {'diverged':>9} "
+          f"{'settle s':>8} {'max|e| [2,10] s':>16} {'vs lockstep':>11}  load (1 min)")
+    with tempfile.TemporaryDirectory() as tmp:
+        rep = run(cfg, out=Path(tmp) / 'r', mode='lockstep', duration=args.duration, domain=args.domain,
+                  log=lambda *a: None)
+        settle, err, ref = _window(rep.bag) if rep.ok else ('-', '-', None)
+    print(f"{'lockstep':24} {'':>6} {'':>6} {'':>4} {'':>20} {str(bool(rep.diverged)):>9} {settle:>8} "
+          f"{err:>16} {'1.00':>11}  {os.getloadavg()[0]:.1f}", flush=True)
+    for n in range(args.load + 1):
+        for priority in (0, 50):
+            label = f'realtime, {n} busy, prio {priority}'
+            # each loop stops by itself: start-up (gains) plus the run, with room
+            loops = [subprocess.Popen([sys.executable, '-c', BUSY, str(args.duration + 90.0)])
+                     for _ in range(n)]
+            try:
+                with tempfile.TemporaryDirectory() as tmp:
+                    rep = run(cfg, out=Path(tmp) / 'r', mode='realtime', duration=args.duration,
+                              domain=args.domain, priority=priority, log=lambda *a: None)
+                    load = os.getloadavg()[0]
+                    window = _window(rep.bag) if rep.ok and rep.bag else ('-', '-', None)
+            finally:
+                for p in loops:
+                    p.kill()
+                    p.wait()
+            s = rep.stats
+            if not s:
+                print(f'{label:24} FAILED: {rep.messages}', flush=True)
+                continue
+            lat = s['state_to_torque_latency_ms']
+            d = s.get('diverged')
+            ratio = f'{window[2] / ref:.2f}' if window[2] is not None and ref else '-'
+            diverged = f"{d['t']:.2f} s" if d else 'no'
+            print(f"{label:24} {s['late_steps']:6d} {100 * s['late_steps'] / max(s['steps'], 1):6.1f} "
+                  f"{s['watchdog']['trips']:4d} "
+                  f"{_p(lat, 'p50') + '/' + _p(lat, 'p99') + '/' + _p(lat, 'max'):>20} "
+                  f"{diverged:>9} {window[0]:>8} {window[1]:>16} {ratio:>11}"
+                  f"  {load:.1f}", flush=True)
 
 
 LAYOUT = {'sim': 'plant', 'ref': 'trajectory', 'target': 'controller'}
