@@ -45,9 +45,10 @@ class Result:
     def warning(self) -> str:
         if not self.errors:
             return ''
+        what = ('the loop runs with the default scheduler and can fall behind on a busy machine'
+                if not self.threads else 'memory not locked: a page fault can delay a step')
         return (f"real-time scheduling SCHED_FIFO priority {self.priority} not fully applied "
-                f"({'; '.join(self.errors)}): the loop runs with the default scheduler and can fall "
-                f'behind on a busy machine; {FIX}')
+                f"({'; '.join(self.errors)}): {what}; {FIX}")
 
 
 def _tids() -> list[int]:
