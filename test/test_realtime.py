@@ -89,6 +89,16 @@ def test_uaman_run_gives_every_node_its_priority_in_realtime_only(tmp_path):
                        'recorder': max(want - 1, 0)}, (mode, prio)
 
 
+def test_the_launch_passes_the_priority_on(tmp_path):
+    from uaman_tools.launch_plan import launch_plan
+    specs, _ = launch_plan(config=CONFIG, mode='realtime', priority=70, out=str(tmp_path / 'a'))
+    doc = yaml.safe_load(Path(specs[0].parameters[0]).read_text())
+    assert {n: doc[n]['ros__parameters']['priority'] for n in doc} == {
+        'plant': 70, 'trajectory': 70, 'controller': 70, 'recorder': 69}
+    with pytest.raises(ValueError, match='priority'):
+        launch_plan(config=CONFIG, mode='realtime', priority=100, out=str(tmp_path / 'b'))
+
+
 # -- a node process ---------------------------------------------------------------------
 
 def _plant(tmp_path: Path, domain: int, *, mode: str, priority: int, preexec=None):
