@@ -39,8 +39,9 @@ from uaman_sim.safety import StateBounds, Watchdog
 from uaman_config.config import actuator_from, plant_from, sensor_from
 from uaman_ros.messages import QUARANTINE, Diagnostics, Rejections, StreamPin, Throttle
 from uaman_config.params import NODES
-from uaman_ros.ros_common import JOINT_NAMES, QOS_CLOCK, QOS_STREAM, joint_state, run_nodes
+from uaman_ros.ros_common import JOINT_NAMES, QOS_CLOCK, QOS_STREAM, run_nodes
 from uaman_ros.ros_params import ParameterSet
+from uaman_ros.wire import JointStateWire
 
 __all__ = ['PlantNode', 'QUARANTINE', 'main']
 
@@ -75,7 +76,8 @@ class PlantNode(Node):
         self.lockstep = p['mode'] == 'lockstep'
         self.max_steps = int(round(p['duration'] / p['dt'])) if p['duration'] > 0 else None
         self.u = 0.0  # latest commanded torque
-        self._last_state: JointState | None = None
+        self._wire = JointStateWire(self.names)
+        self._last_state: bytes | None = None  # the latest state, serialized (uaman_ros.wire)
         self.started = False
         self.finished = False
         self.done = False
@@ -87,6 +89,7 @@ class PlantNode(Node):
         self.states_published = 0  # by publish_state; the resent ones are counted apart
         # statistics
         self.t_start = 0.0
+        self.t_end: float | None = None
         self.torque_count = 0
         self.last_torque_wall = None
         self.late_steps = 0
@@ -217,7 +220,7 @@ class PlantNode(Node):
             c.clock.sec, c.clock.nanosec = divmod(t_ns, 1_000_000_000)
             self.clock_pub.publish(c)
         self._sent.append(time.monotonic())
-        self._last_state = joint_state(self.names, t_ns, x[:2], x[2:], effort)
+        self._last_state = self._wire.pack(t_ns, x[:2], x[2:], effort)
         self.state_pub.publish(self._last_state)
         self.states_published += 1
 
@@ -251,6 +254,8 @@ class PlantNode(Node):
     def finish(self) -> None:
         if not self.finished:
             self.finished = True
+            self.t_end = time.monotonic()  # the run's wall time ends here, not when the node closes
+            self.cpu_end = time.process_time()
             if self._tick_timer is not None:
                 self._tick_timer.cancel()
             if not (self.diverged or self.stalled):
@@ -354,7 +359,7 @@ class PlantNode(Node):
         return self.rejected.total('torque')
 
     def stats(self) -> dict:
-        wall = (time.monotonic() - self.t_start) if self.started else 0.0
+        wall = ((self.t_end or time.monotonic()) - self.t_start) if self.started else 0.0
         ticks = np.diff(np.asarray(self.ticks)) if len(self.ticks) > 1 else []
         sim = self.k * self.dt
         return {
@@ -363,7 +368,8 @@ class PlantNode(Node):
             'step_rate_hz': self.k / wall if wall > 0 else None,
             'real_time_factor': sim / wall if wall > 0 else None,
             'late_steps': self.late_steps,
-            'cpu_percent': (100.0 * (time.process_time() - self.cpu_start) / wall) if wall > 0 else None,
+            'cpu_percent': (100.0 * ((self.cpu_end if self.t_end else time.process_time()) - self.cpu_start)
+                            / wall) if wall > 0 else None,
             'tick_period_ms': _percentiles(ticks, 1e3),
             'torque_age_ms': _percentiles(self.torque_ages, 1e3),
             'state_to_torque_latency_ms': _percentiles(self.latencies, 1e3),

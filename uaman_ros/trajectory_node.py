@@ -25,9 +25,10 @@ from uaman_config.config import reference_from, reference_length
 from uaman_traj.acrobot_orbit import continue_orbit
 from uaman_ros.messages import MAX_JUMP, Diagnostics, Rejections, StreamPin
 from uaman_config.params import NODES
-from uaman_ros.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, joint_state, run_nodes
+from uaman_ros.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, run_nodes
 from uaman_ros.ros_params import ParameterSet
 from uaman_traj.transfer import transfer_report
+from uaman_ros.wire import JointStateWire
 
 __all__ = ['EXTEND', 'MAX_JUMP', 'TrajectoryNode', 'main']
 
@@ -49,6 +50,7 @@ class TrajectoryNode(Node):
         self.reference = reference_from(p, duration=length)
         self.outlasted = ''  # what the node does past its duration, once the run gets there
         self.names = JOINT_NAMES[self.reference.model.name]
+        self._wire = JointStateWire(self.names)  # messages serialized directly
         self.dt_ns = int(round(p['dt'] * 1e9))
         self.lookahead = p['lookahead']
         self.next_k = 0
@@ -75,7 +77,7 @@ class TrajectoryNode(Node):
             self.reference = continue_orbit(self.reference, EXTEND)
         while self.next_k < k_end:
             r = self.reference.sample(self.next_k)
-            self.pub.publish(joint_state(self.names, self.next_k * self.dt_ns, r[0:2], r[2:4], r[4:6]))
+            self.pub.publish(self._wire.pack(self.next_k * self.dt_ns, r[0:2], r[2:4], r[4:6]))
             self.next_k += 1
 
     def on_state(self, msg: JointState) -> None:
