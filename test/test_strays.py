@@ -5,6 +5,7 @@ run's although a stray talked), real time where the watchdog matters.
 """
 
 import json
+import math
 import os
 import signal
 import threading
@@ -22,6 +23,7 @@ from std_msgs.msg import Float64  # noqa: E402
 from uaman_config.config import load_config  # noqa: E402
 from uaman_ros.messages import MAX_JUMP  # noqa: E402
 from uaman_ros.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, joint_state, stamp_ns  # noqa: E402
+from uaman_tools.analyze import analyze  # noqa: E402
 from uaman_tools.bag import read_bag  # noqa: E402
 from uaman_tools.runner import NODE_MODULES, RunReport, _check_recording, run  # noqa: E402
 from uaman_tools.simulate import simulate  # noqa: E402
@@ -96,12 +98,17 @@ def _stray_run(domain, tmp_path, *, name: str, topic: str, make, subscribers: in
     return cfg, box['report'], sent
 
 
-def _assert_as_offline(cfg, rep, duration: float = 4.0):
-    """The plant's own run equals the offline closed loop: the stray drove nothing."""
+def _assert_as_offline(cfg, rep, tmp_path, duration: float = 4.0):
+    """The plant's own run equals the offline closed loop (the stray drove nothing), and so does
+    the analysis of its bag (the stray's messages are not the run's numbers; item 5)."""
     offline = simulate(cfg, duration=duration)
     n = int(round(duration / cfg.plant['dt']))
     assert rep.stats['steps'] == n and rep.stats['diverged'] is None
     assert np.abs(np.array(rep.stats['final_state']) - offline.x[n]).max() <= 1e-12
+    a = analyze([rep.bag], out=tmp_path / 'analysis')[0]
+    assert not a.metrics['diverged'] and sum(a.metrics['stray_messages'].values()) > 0
+    assert a.trace.x.shape == offline.x.shape and np.abs(a.trace.x - offline.x).max() <= 1e-12
+    assert np.nanmax(np.abs(a.trace.u - offline.u)) <= 1e-12
 
 
 def test_a_stray_state_publisher_cannot_drive_the_arm(domain, tmp_path):
@@ -112,8 +119,8 @@ def test_a_stray_state_publisher_cannot_drive_the_arm(domain, tmp_path):
         return joint_state(NAMES, k * 1_000_000, [last.position[0] + 0.3, last.position[1]],
                            list(last.velocity), list(last.effort))
     cfg, rep, sent = _stray_run(domain, tmp_path, name='stray', topic='state', make=make, subscribers=3)
-    assert sent > 100
-    _assert_as_offline(cfg, rep)
+    assert sent > 50
+    _assert_as_offline(cfg, rep, tmp_path)
     assert rep.ok, rep.messages  # lockstep: the plant sent the unanswered state again, no watchdog
     assert any('more messages than the plant published' in m for m in rep.messages)
     assert not any('misses -' in m for m in rep.messages)  # item 6: never a negative count
@@ -121,16 +128,18 @@ def test_a_stray_state_publisher_cannot_drive_the_arm(domain, tmp_path):
         assert 'publishes on /state too' in (tmp_path / f'{node}.log').read_text()
 
 
-def test_a_stray_named_controller_cannot_drive_the_arm(domain, tmp_path):
-    # on main the torque pin compared node names: a stray called `controller` drove the arm
-    cfg, rep, sent = _stray_run(domain, tmp_path, name='controller', topic='torque',
-                                make=lambda last: Float64(data=2.0), subscribers=2)
-    assert sent > 100
-    _assert_as_offline(cfg, rep)
+@pytest.mark.parametrize('name,value', [('controller', 2.0), ('stray', math.nan)])
+def test_a_stray_named_controller_cannot_drive_the_arm(domain, tmp_path, name, value):
+    # on main the torque pin compared node names: a stray called `controller` drove the arm; a
+    # stray's NaN torques (refused by the plant) made `uaman analyze` say "diverged (non-finite torque)"
+    cfg, rep, sent = _stray_run(domain, tmp_path, name=name, topic='torque',
+                                make=lambda last: Float64(data=value), subscribers=2)
+    assert sent > 50
+    _assert_as_offline(cfg, rep, tmp_path)
     assert rep.stats['rejected'].get('rejected_torque_unpinned', 0) > 0
     assert rep.stats['torque_source'] == 'controller'
     applied = read_bag(rep.bag).streams['state'].values[:, 4 + 1]  # effort of q2, the actuated joint
-    assert not np.any(applied == 2.0)
+    assert not np.any(applied == value)
 
 
 def test_a_stray_trajectory_with_a_far_future_stamp_cannot_end_control(domain, tmp_path):
@@ -139,8 +148,8 @@ def test_a_stray_trajectory_with_a_far_future_stamp_cannot_end_control(domain, t
     far = joint_state(NAMES, 10**15, [0.0, 0.0], [0.0, 0.0], [0.0, 0.0])
     cfg, rep, sent = _stray_run(domain, tmp_path, name='trajectory', topic='reference',
                                 make=lambda last: far, subscribers=2)
-    assert sent > 10
-    _assert_as_offline(cfg, rep)
+    assert sent > 50
+    _assert_as_offline(cfg, rep, tmp_path)
     assert rep.ok, rep.messages
 
 

@@ -42,7 +42,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from uaman_control import LAW_KEYS
-from uaman_tools.bag import BagError, Recording, read_bag
+from uaman_tools.bag import STRAYS_KEY, BagError, Recording, Stream, read_bag
 from uaman_config.config import Config, ConfigError, resolve
 from uaman_tools.metrics import metrics
 from uaman_config.params import NODES
@@ -255,6 +255,7 @@ def analyze_bag(path: str | Path, *, label: str | None = None, fallback: Config 
             report(f'{prefix}{path}: read {done}/{total} messages ({100 * done // max(total, 1)} %)',
                    final=done == total)
     rec = read_bag(path, progress=on_read)
+    left_out = owners_only(rec)
     cfg = config_of(rec, fallback=fallback)
     tr, timing, latency = trace_of(rec, cfg, label=label)
     m = metrics(tr)
@@ -266,12 +267,40 @@ def analyze_bag(path: str | Path, *, label: str | None = None, fallback: Config 
                               for ev in rec.parameter_events]
     m['diagnostics'] = rec.diagnostics  # each node's last status: level, message, counts
     m['rejected_messages'] = rejected_messages(rec.diagnostics)
+    m['stray_messages'] = left_out
     doc = rec.config or {}
     m['bag'] = {'path': str(path), 'storage': rec.storage, 'ros_distro': rec.ros_distro,
                 'message_counts': rec.counts, 'samples': int(len(np.unique(rec.streams['state'].stamp_ns))),
                 'mode': cfg.plant.get('mode'), 'uaman_version': doc.get('uaman_version'),
                 'created': doc.get('created')}
     return Analysis(recording=rec, config=cfg, trace=tr, metrics=m, latency_ms=latency)
+
+
+def owners_only(rec: Recording) -> dict[str, int]:
+    """Leave out of ``rec.streams`` the messages the recorder took while another endpoint
+    published on their topic (custom_data ``uaman.strays``: spans of receive times per role),
+    so that a stray's messages never become the run's numbers; the count left out per role.
+
+    The owner's own messages of such a span go too: the bag cannot tell them apart (rclpy
+    gives no publisher per message); in lockstep the plant sends the unanswered state again.
+    """
+    try:
+        spans = json.loads(rec.custom_data.get(STRAYS_KEY, '{}'))
+    except ValueError:
+        raise BagError(f'{rec.path}: {STRAYS_KEY} in the metadata is not JSON') from None
+    left_out = {}
+    for role, stream in list(rec.streams.items()):
+        if not spans.get(role):
+            continue
+        s = np.asarray(spans[role], dtype=np.int64).reshape(-1, 2)
+        i = np.searchsorted(s[:, 0], stream.log_ns, side='right') - 1
+        stray = (i >= 0) & (stream.log_ns <= s[np.clip(i, 0, None), 1])
+        left_out[role] = int(stray.sum())
+        keep = ~stray
+        rec.streams[role] = Stream(log_ns=stream.log_ns[keep],
+                                   stamp_ns=None if stream.stamp_ns is None else stream.stamp_ns[keep],
+                                   values=None if stream.values is None else stream.values[keep])
+    return left_out
 
 
 def _labels(recs: Sequence[Analysis]) -> list[str]:

@@ -41,13 +41,16 @@ from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
 from rosbags.typesys import Stores, get_typestore
 
 __all__ = ['BagError', 'BagWriter', 'CONFIG_TOPIC', 'ROS_DISTRO', 'Recording', 'STORAGES', 'TOPICS',
-           'Stream', 'bag_files', 'qos', 'read_bag', 'repair']
+           'STRAYS_KEY', 'Stream', 'bag_files', 'qos', 'read_bag', 'repair']
 
 ROS_DISTRO = 'jazzy'
 STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
 SUFFIX = {'mcap': '.mcap', 'sqlite3': '.db3'}
 CONFIG_TOPIC = '/uaman/config'
 """std_msgs/String, one message: JSON of the run's configuration (see the recorder)."""
+STRAYS_KEY = 'uaman.strays'
+"""custom_data key: JSON {role: [[first_ns, last_ns], ...]}, the receive times of the spans of
+messages the recorder took while another endpoint published on the role's topic."""
 
 TOPICS: dict[str, str] = {
     'state': 'sensor_msgs/msg/JointState',

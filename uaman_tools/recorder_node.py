@@ -17,6 +17,14 @@ bag's metadata ``custom_data`` (``uaman.config``, ``uaman.version``). A plant
 with ``wait_for: [recorder]`` starts only once this node subscribes to
 ``state``, so no sample is missed.
 
+It writes every message, also a stray's, but knows whose it may be: each of
+``state``, ``reference``, ``torque`` and ``switch_torque`` is pinned to its
+owner's endpoint (plant, trajectory, the plant's torque_source or controller;
+uaman_ros.messages.StreamPin), and the receive times of the messages that came
+while another endpoint published there go, as spans per role, into the bag's
+metadata ``custom_data`` (``uaman.strays``, JSON {role: [[first_ns, last_ns],
+...]}) and their count into the statistics; ``uaman analyze`` leaves them out.
+
 SIGINT and SIGTERM stop it cleanly: it keeps taking messages until none has
 come for 0.3 s (at most 5 s; a second signal cuts that short), then closes
 the bag (summary, footer, metadata.yaml). See uaman_tools.bag for SIGKILL.
@@ -46,11 +54,14 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 
-from uaman_tools.bag import CONFIG_TOPIC, STORAGES, TOPICS, BagWriter
+from uaman_tools.bag import CONFIG_TOPIC, STORAGES, STRAYS_KEY, TOPICS, BagWriter
+from uaman_ros.messages import StreamPin
 from uaman_ros.ros_common import check_sections, init, make_executor, params_files, stop_signals
 
-__all__ = ['CONFIG_QOS', 'RecorderNode', 'main', 'subscription_qos', 'versions']
+__all__ = ['CONFIG_QOS', 'OWNERS', 'RecorderNode', 'main', 'subscription_qos', 'versions']
 
+OWNERS = {'state': 'plant', 'reference': 'trajectory', 'torque': 'controller', 'switch_torque': 'controller'}
+"""Role -> the node whose endpoint owns it (torque: the plant's torque_source when set)."""
 _CLASSES = {'sensor_msgs/msg/JointState': JointState, 'std_msgs/msg/Float64': Float64,
             'rosgraph_msgs/msg/Clock': Clock, 'rcl_interfaces/msg/ParameterEvent': ParameterEvent,
             'diagnostic_msgs/msg/DiagnosticArray': DiagnosticArray}
@@ -174,6 +185,10 @@ class RecorderNode(Node):
         self._fetch = [_Parameters(self, n) for n in p['nodes'] if n]
         self._config_pub = self.create_publisher(String, CONFIG_TOPIC, CONFIG_QOS)
         self._subs = {}
+        self._pins: dict[str, StreamPin] = {}
+        self.stray_spans: dict[str, list[list[int]]] = {}
+        self.stray_counts: dict[str, int] = {}
+        self._in_stray: dict[str, bool] = {}
         for role in TOPICS:
             if role != 'state':
                 self._subscribe(role)
@@ -195,6 +210,28 @@ class RecorderNode(Node):
             self.writer.add_topic(topic, TOPICS[role], offered_qos=offered)
         self.writer.write(topic, now, raw)
         self.last_message = time.monotonic()
+        if role in OWNERS:
+            self._mark(role, topic, now)
+
+    def _mark(self, role: str, topic: str, now: int) -> None:
+        """Extend the span of stray-time messages of ``role`` (receive time ``now``, ns) or close it."""
+        pin = self._pins.get(role)
+        if pin is None:
+            owner = OWNERS[role]
+            if role in ('torque', 'switch_torque'):
+                plant = (self.config or {}).get('nodes', {}).get('plant') or {}
+                owner = plant.get('torque_source') or owner
+            pin = self._pins[role] = StreamPin(self, self._subs[role], owner=owner)
+        if pin.admit(self.last_message):
+            self._in_stray[role] = False
+            return
+        spans = self.stray_spans.setdefault(role, [])
+        if self._in_stray.get(role):
+            spans[-1][1] = now
+        else:
+            spans.append([now, now])
+            self._in_stray[role] = True
+        self.stray_counts[topic] = self.stray_counts.get(topic, 0) + 1
 
     def _on_timer(self) -> None:
         if self.config is None:
@@ -235,6 +272,7 @@ class RecorderNode(Node):
         wall = time.monotonic() - self.t_start
         return {'bag': str(self.writer.path), 'storage': self.writer.storage,
                 'counts': dict(self.writer.counts), 'messages': sum(self.writer.counts.values()),
+                'stray_messages': dict(self.stray_counts),
                 'missing_nodes': (self.config or {}).get('missing_nodes'), 'wall_time_s': wall,
                 'cpu_percent': 100.0 * (time.process_time() - self.cpu_start) / wall if wall > 0 else None}
 
@@ -243,6 +281,10 @@ class RecorderNode(Node):
             return
         if self.config is None:
             self._write_config()
+        if self.stray_spans:
+            self.writer.set_custom_data(STRAYS_KEY, json.dumps(self.stray_spans))
+            self.get_logger().warn('messages taken while another endpoint published: ' + ', '.join(
+                f'{t} {n}' for t, n in self.stray_counts.items()) + ' (uaman analyze leaves them out)')
         self.writer.close()
         s = self.stats()
         if self.p['stats_file']:

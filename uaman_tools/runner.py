@@ -326,7 +326,9 @@ def _check_recording(report: RunReport, stats_file: Path, *, lockstep: bool) -> 
     s = report.stats
     if not s or 'states_published' not in s:
         return
-    counts = report.recorder.get('counts', {})
+    # the messages the recorder took while another endpoint published there are not the plant's
+    strays = report.recorder.get('stray_messages') or {}
+    counts = {t: n - strays.get(t, 0) for t, n in report.recorder.get('counts', {}).items()}
     expect = {'/state': s['states_published']}
     if lockstep:
         expect['/clock'] = s['states_published'] - s.get('resent_states', 0)
