@@ -159,7 +159,10 @@ def test_a_stray_torque_publisher_cannot_drive_the_arm(domain, tmp_path):
         rclpy.shutdown(context=ctx)
     th.join(60.0)
     rep = box['report']
-    assert rep.ok, rep.messages
+    # the watchdog held the safe torque while every torque was refused: the arm was not
+    # controlled, and the run says so (fails, "control"), naming the stray
+    assert not rep.ok and rep.failed == ['control'], rep.messages
+    assert any('not controlled for' in m and 'stray' in m for m in rep.messages), rep.messages
     assert rep.stats['rejected'].get('rejected_torque_unpinned', 0) > 0
     assert rep.stats['torque_source'] == 'controller'
     rec = read_bag(rep.bag)

@@ -31,7 +31,7 @@ from uaman_config.config import GAIN_LAWS, GAIN_REFERENCE_KEYS, gain_reference_f
 from uaman_ros.messages import MAX_JUMP, Diagnostics, Rejections, StreamPin, Throttle
 from uaman_config.params import check_combinations
 from uaman_config.params import NODES
-from uaman_ros.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, run_nodes
+from uaman_ros.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, run_nodes, stamp_ns
 from uaman_ros.ros_params import ParameterSet
 
 __all__ = ['ControllerNode', 'main']
@@ -109,6 +109,12 @@ class ControllerNode(Node):
 
     def on_reference(self, msg: JointState) -> None:
         if not self._pinned('reference'):
+            return
+        held = stamp_ns(msg) // self.dt_ns
+        if held in self.refs or 0 <= held <= self.last_k:
+            # a sample sent again (the trajectory node sends its window again when the plant
+            # resends a state: samples refused while a stray talked come that way)
+            self.counts['repeated_references'] += 1
             return
         got = self.rejected.take('reference', msg, names=self.names, dt_ns=self.dt_ns, last=self.last_ref_k,
                                  max_jump=MAX_JUMP)

@@ -34,9 +34,11 @@ class TrajectoryNode(Node):
         self.lookahead = p['lookahead']
         self.next_k = 0
         self.last_state_k = -1
+        self.republished = 0  # windows sent again for a resent state
         self.rejected = Rejections(self)
         self.diagnostics = Diagnostics(self, values=lambda: {'published': self.next_k,
-                                                             'latest_state': self.last_state_k},
+                                                             'latest_state': self.last_state_k,
+                                                             'republished': self.republished},
                                        rejections=self.rejected)
         self.pub = self.create_publisher(JointState, 'reference', QOS_REFERENCE)
         self.pin = StreamPin(self, self.create_subscription(JointState, 'state', self.on_state, QOS_STREAM),
@@ -48,9 +50,12 @@ class TrajectoryNode(Node):
     def publish_until(self, k_end: int) -> None:
         """Publish samples next_k..k_end - 1 (held after the reference's end)."""
         while self.next_k < k_end:
-            r = self.reference.sample(self.next_k)
-            self.pub.publish(joint_state(self.names, self.next_k * self.dt_ns, r[0:2], r[2:4], r[4:6]))
+            self._publish(self.next_k)
             self.next_k += 1
+
+    def _publish(self, k: int) -> None:
+        r = self.reference.sample(k)
+        self.pub.publish(joint_state(self.names, k * self.dt_ns, r[0:2], r[2:4], r[4:6]))
 
     def on_state(self, msg: JointState) -> None:
         if not self.pin.admit():
@@ -61,6 +66,12 @@ class TrajectoryNode(Node):
         if got is None:
             return
         k, _ = got
+        if k == self.last_state_k and self.next_k > k:
+            # the plant sent this state again (nothing answered it): a reader may have refused
+            # samples (a stray on the stream): send the window ahead again
+            self.republished += 1
+            for j in range(k, self.next_k):
+                self._publish(j)
         self.last_state_k = k
         # a first state far ahead (a restarted trajectory node): stream from there
         self.next_k = max(self.next_k, k - self.lookahead)

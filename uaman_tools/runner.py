@@ -326,9 +326,7 @@ def _check_recording(report: RunReport, stats_file: Path, *, lockstep: bool) -> 
     s = report.stats
     if not s or 'states_published' not in s:
         return
-    # the messages the recorder took while another endpoint published there are not the plant's
-    strays = report.recorder.get('stray_messages') or {}
-    counts = {t: n - strays.get(t, 0) for t, n in report.recorder.get('counts', {}).items()}
+    counts = report.recorder.get('counts', {})
     expect = {'/state': s['states_published']}
     if lockstep:
         expect['/clock'] = s['states_published'] - s.get('resent_states', 0)
@@ -337,10 +335,14 @@ def _check_recording(report: RunReport, stats_file: Path, *, lockstep: bool) -> 
     report.recorder['expected'] = expect
     if extra:
         # another node published there too (the bag holds every message on the topic): the
-        # count cannot tell the plant's from the others', so a loss would hide behind them
+        # count cannot tell the plant's from the others', so a loss could hide behind them
+        marked = report.recorder.get('stray_messages') or {}
         report.messages.append('the bag holds more messages than the plant published (another node '
                                'published on the topic): ' + ', '.join(
-                                   f'{n} more than {expect[t]} on {t}' for t, n in extra.items()))
+                                   f'{n} more than {expect[t]} on {t}'
+                                   + (f' ({marked[t]} taken while a stray published)'
+                                      if marked.get(t) else '')
+                                   for t, n in extra.items()))
     if lost and 'recorder' not in report.failed:
         report.failed.append('recorder')
         report.messages.append('the bag misses ' + ', '.join(
