@@ -143,7 +143,7 @@ class StreamPin:
     fails on a two-argument callback. The graph can: every endpoint has a GID.
     An endpoint of the node named ``owner`` is pinned when it appears while the
     stream is silent (at the start; or a restarted owner, the stream silent for
-    ``quarantine`` s when it appeared; an endpoint pinned before stays pinned
+    ``silence`` s, default ``quarantine``, when it appeared; an endpoint pinned before stays pinned
     until it leaves the graph, as a killed node's does at the end of its lease).
     Every other endpoint, whatever its node name, is a stray: while one is in
     the graph or matched, and for ``quarantine`` s after the last has gone,
@@ -153,12 +153,13 @@ class StreamPin:
     """
 
     def __init__(self, node: Node, sub, *, owner: str, quarantine: float = QUARANTINE,
-                 period: float = 0.2) -> None:
+                 silence: float | None = None, period: float = 0.2) -> None:
         self._node = node
         self.sub = sub
         self.topic = sub.topic_name
         self.owner = owner
         self.quarantine = quarantine
+        self.silence = quarantine if silence is None else silence
         self.period = period
         self.pinned: set[bytes] = set()  # every endpoint ever pinned (GIDs)
         self.strays: dict[bytes, str] = {}  # GID -> node name, in the graph now
@@ -170,6 +171,7 @@ class StreamPin:
         self._last_msg = -math.inf
         self._next_check = 0.0
         self._quarantine_until = 0.0
+        self._stray_seen = 0.0
 
     @property
     def stray_names(self) -> set[str]:
@@ -182,7 +184,7 @@ class StreamPin:
         self._matched = self.sub.get_publisher_count()
         infos = self._node.get_publishers_info_by_topic(self.topic)
         seen = {bytes(i.endpoint_gid): i.node_name for i in infos}
-        silent = now - self._last_msg >= self.quarantine
+        silent = now - self._last_msg >= self.silence
         for gid in seen.keys() - self._silent_when_seen.keys():
             self._silent_when_seen[gid] = silent
         for gid in self._silent_when_seen.keys() - seen.keys():
@@ -194,7 +196,7 @@ class StreamPin:
             self.pinned.add(new[0])
             if self.live:
                 self._node.get_logger().warn(
-                    f'{self.topic}: a new endpoint of {self.owner!r} appeared after {self.quarantine:g} s '
+                    f'{self.topic}: a new endpoint of {self.owner!r} appeared after {self.silence:g} s '
                     'of silence: taken as the restarted owner')
         strays = {g: n for g, n in seen.items() if g not in self.pinned}
         for g in strays.keys() - self.strays.keys():
@@ -202,8 +204,12 @@ class StreamPin:
             self._node.get_logger().error(
                 f'{who} (endpoint {g.hex()[:12]}) publishes on {self.topic} too: refusing every message '
                 f'while it does (only the endpoint of {self.owner!r} pinned at the start may)')
-        if self.strays and not strays:
-            self._quarantine_until = now + self.quarantine
+        if strays:
+            self._stray_seen = now
+        elif self.strays:
+            # its last messages may still be queued: refuse for quarantine s after it was last seen
+            # or a message last came, not after now (a silent stream is checked only when one comes)
+            self._quarantine_until = max(self._stray_seen, self._last_msg) + self.quarantine
             self._node.get_logger().info(f'{self.topic}: no stray publisher left; messages taken again in '
                                          f'{self.quarantine:g} s')
         self.strays = strays
