@@ -149,6 +149,9 @@ def cmd_analyze(args: argparse.Namespace) -> int:
                   f"the metrics end there, the bag holds {m['bag']['samples']} samples")
         for ch in m['parameter_changes']:
             print(f"{m['label']}: t = {ch['t']:.3f} s: {ch['node']} {ch['name']} = {ch['value']}")
+        if m.get('stray_messages'):
+            print(f"{m['label']}: left out, taken while another endpoint published there: "
+                  + ', '.join(f'{n} {role} messages' for role, n in m['stray_messages'].items()))
     files = results[0].metrics['files']
     print(f"wrote {out / 'metrics.json'} and {', '.join(Path(f).name for f in files)} in {out}")
     return 0
