@@ -102,11 +102,11 @@ def test_controller_rejects_a_malformed_reference(controller):
     ctl.on_reference(_msg(k=0, names=('q_a', 'q_u')))  # the planar arm's names on the Acrobot
     ctl.on_reference(_msg(k=1, effort=(math.inf, 0.0)))
     ctl.on_reference(_msg(k=5))
-    ctl.on_reference(_msg(k=4))
+    ctl.on_reference(_msg(k=4))  # after the last controlled step: taken in any order (a window sent again)
+    ctl.on_reference(_msg(k=5))  # held: a repeat
     assert ctl.rejected.counts == {'rejected_reference_unknown_names': 1,
-                                   'rejected_reference_non_finite': 1,
-                                   'rejected_reference_stamp_backwards': 1}
-    assert sorted(ctl.refs) == [5]
+                                   'rejected_reference_non_finite': 1}
+    assert sorted(ctl.refs) == [4, 5] and ctl.counts['repeated_references'] == 1
 
 
 def test_controller_never_sends_a_non_finite_torque(controller):

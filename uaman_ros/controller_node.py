@@ -112,19 +112,17 @@ class ControllerNode(Node):
             return
         held = stamp_ns(msg) // self.dt_ns
         if held in self.refs or 0 <= held <= self.last_k:
-            # a sample sent again (the trajectory node sends its window again when the plant
-            # resends a state: samples refused while a stray talked come that way)
+            # a sample held or for a step already controlled: sent again (the trajectory node sends
+            # its window again when the plant resends a state; a late joiner's history holds that)
             self.counts['repeated_references'] += 1
             return
-        got = self.rejected.take('reference', msg, names=self.names, dt_ns=self.dt_ns, last=self.last_ref_k,
+        # any sample after the last controlled step, in any order (a window sent again)
+        got = self.rejected.take('reference', msg, names=self.names, dt_ns=self.dt_ns, last=self.last_k + 1,
                                  max_jump=MAX_JUMP)
         if got is None:
             return
         k, row = got
-        if k == self.last_ref_k or k <= self.last_k:
-            self.counts['repeated_references'] += 1
-            return
-        self.last_ref_k = k
+        self.last_ref_k = max(self.last_ref_k, k)
         row.append(0.0)  # u_ff: laws that need it precompute their own
         own = getattr(self.law, 'reference', None)
         if own is not None and k < len(own):
