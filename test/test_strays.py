@@ -118,7 +118,8 @@ def test_a_stray_state_publisher_cannot_drive_the_arm(domain, tmp_path):
         k = stamp_ns(last) // 1_000_000 + 1
         return joint_state(NAMES, k * 1_000_000, [last.position[0] + 0.3, last.position[1]],
                            list(last.velocity), list(last.effort))
-    cfg, rep, sent = _stray_run(domain, tmp_path, name='stray', topic='state', make=make, subscribers=3)
+    # subscribers: controller, trajectory, recorder and the stray's own
+    cfg, rep, sent = _stray_run(domain, tmp_path, name='stray', topic='state', make=make, subscribers=4)
     assert sent > 50
     _assert_as_offline(cfg, rep, tmp_path)
     assert rep.ok, rep.messages  # lockstep: the plant sent the unanswered state again, no watchdog

@@ -27,8 +27,8 @@ from sensor_msgs.msg import JointState
 
 from uaman_ros.ros_common import stamp_ns
 
-__all__ = ['DIAGNOSTICS_TOPIC', 'MAX_JUMP', 'QUARANTINE', 'REASONS', 'Diagnostics', 'Rejections', 'StreamPin',
-           'Throttle', 'joint_state_row']
+__all__ = ['DIAGNOSTICS_TOPIC', 'MAX_JUMP', 'QUARANTINE', 'REASONS', 'RESTART_SILENCE', 'Diagnostics',
+           'Rejections', 'StreamPin', 'Throttle', 'joint_state_row']
 
 REASONS = ('wrong_size', 'unknown_names', 'non_finite', 'stamp_backwards', 'stamp_jump', 'unpinned')
 """Why a message is rejected (keys of the counts)."""
@@ -40,8 +40,13 @@ MAX_JUMP = 1000
 
 QUARANTINE = 0.5
 """A stream stays refused this long (s) after a stray publisher has gone (its last messages may
-still be queued); a new endpoint with the owner's name is the restarted owner only if the stream
-had been silent this long when it appeared."""
+still be queued)."""
+
+RESTART_SILENCE = 2.0
+"""A new endpoint with the owner's name is the restarted owner only if the stream had been silent
+this long (s) when it appeared. Silence is measured by the receiver: a receiver starved for 0.5 s
+on this machine's loaded 2 cores took a stray for the restarted owner; a restarted node takes
+longer than this to start."""
 
 
 def joint_state_row(msg: JointState, names: Sequence[str], n_effort: int
@@ -108,7 +113,7 @@ class Rejections:
         (nor more than ``max_jump`` steps after it, when given and last >= 0); else count and None.
 
         A step far ahead is refused and never becomes ``last`` (the caller's notion of the
-        latest); but when the next message is at or after that refused step and within
+        latest); but when the next message is after that refused step (a repeat of it is not) and within
         ``max_jump`` of it, the sender's clock really jumped (a plant stopped for a while):
         that message is taken, counted in ``resynced`` and logged.
         """
@@ -122,7 +127,7 @@ class Rejections:
             return None
         ahead = self._ahead.pop(stream, None)
         if max_jump is not None and last >= 0 and k - last > max_jump:
-            if ahead is not None and ahead <= k <= ahead + max_jump:
+            if ahead is not None and ahead < k <= ahead + max_jump:
                 self.resynced[stream] += 1
                 self._node.get_logger().warn(
                     f'{stream}: stamps jumped from step {last} to {k} '
@@ -143,7 +148,7 @@ class StreamPin:
     fails on a two-argument callback. The graph can: every endpoint has a GID.
     An endpoint of the node named ``owner`` is pinned when it appears while the
     stream is silent (at the start; or a restarted owner, the stream silent for
-    ``silence`` s, default ``quarantine``, when it appeared; an endpoint pinned before stays pinned
+    ``silence`` s when it appeared; an endpoint pinned before stays pinned
     until it leaves the graph, as a killed node's does at the end of its lease).
     Every other endpoint, whatever its node name, is a stray: while one is in
     the graph or matched, and for ``quarantine`` s after the last has gone,
@@ -153,13 +158,13 @@ class StreamPin:
     """
 
     def __init__(self, node: Node, sub, *, owner: str, quarantine: float = QUARANTINE,
-                 silence: float | None = None, period: float = 0.2) -> None:
+                 silence: float = RESTART_SILENCE, period: float = 0.2) -> None:
         self._node = node
         self.sub = sub
         self.topic = sub.topic_name
         self.owner = owner
         self.quarantine = quarantine
-        self.silence = quarantine if silence is None else silence
+        self.silence = silence
         self.period = period
         self.pinned: set[bytes] = set()  # every endpoint ever pinned (GIDs)
         self.strays: dict[bytes, str] = {}  # GID -> node name, in the graph now

@@ -60,10 +60,6 @@ from uaman_ros.ros_common import check_sections, init, make_executor, params_fil
 
 __all__ = ['CONFIG_QOS', 'OWNERS', 'RecorderNode', 'main', 'subscription_qos', 'versions']
 
-RESTART_SILENCE = 2.0
-"""s without a message on a stream before the recorder takes a new endpoint of its owner's name
-as the restarted owner (the nodes: messages.QUARANTINE)."""
-
 OWNERS = {'state': 'plant', 'reference': 'trajectory', 'torque': 'controller', 'switch_torque': 'controller'}
 """Role -> the node whose endpoint owns it (torque: the plant's torque_source when set)."""
 _CLASSES = {'sensor_msgs/msg/JointState': JointState, 'std_msgs/msg/Float64': Float64,
@@ -225,9 +221,7 @@ class RecorderNode(Node):
             if role in ('torque', 'switch_torque'):
                 plant = (self.config or {}).get('nodes', {}).get('plant') or {}
                 owner = plant.get('torque_source') or owner
-            # the recorder may lag (it drains what the others sent): a restarted owner only after
-            # RESTART_SILENCE s without a message, so that a lag is not taken for silence
-            pin = self._pins[role] = StreamPin(self, self._subs[role], owner=owner, silence=RESTART_SILENCE)
+            pin = self._pins[role] = StreamPin(self, self._subs[role], owner=owner)
         if pin.admit(self.last_message):
             self._in_stray[role] = False
             return
