@@ -42,6 +42,9 @@ QUARANTINE = 0.5
 """A stream stays refused this long (s) after a stray publisher has gone (its last messages may
 still be queued)."""
 
+NAME_WAIT = 0.2
+"""Longest wait (s), once per new endpoint, for the graph to learn its node's name."""
+
 RESTART_SILENCE = 2.0
 """A new endpoint with the owner's name is the restarted owner only if the stream had been silent
 this long (s) when it appeared. Silence is measured by the receiver: a receiver starved for 0.5 s
@@ -177,6 +180,11 @@ class StreamPin:
         self._next_check = 0.0
         self._quarantine_until = 0.0
         self._stray_seen = 0.0
+        self._waited: set[bytes] = set()  # endpoints whose node name was waited for
+
+    def _endpoints(self) -> dict[bytes, str]:
+        infos = self._node.get_publishers_info_by_topic(self.topic)
+        return {bytes(i.endpoint_gid): i.node_name for i in infos}
 
     @property
     def stray_names(self) -> set[str]:
@@ -187,8 +195,18 @@ class StreamPin:
         now = time.monotonic() if now is None else now
         self._next_check = now + self.period
         self._matched = self.sub.get_publisher_count()
-        infos = self._node.get_publishers_info_by_topic(self.topic)
-        seen = {bytes(i.endpoint_gid): i.node_name for i in infos}
+        seen = self._endpoints()
+        unknown = {g for g, n in seen.items() if 'UNKNOWN' in n} - self._waited
+        if unknown:
+            # an endpoint is discovered before its node's name (ros_discovery_info): wait for the
+            # name once per endpoint (a few ms), else the owner's first messages (the reference's
+            # TRANSIENT_LOCAL window, delivered once) would be refused as a stray's
+            self._waited |= unknown
+            deadline = time.monotonic() + NAME_WAIT
+            while time.monotonic() < deadline and any('UNKNOWN' in n for n in seen.values()):
+                time.sleep(0.002)
+                seen = self._endpoints()
+            now = time.monotonic()
         silent = now - self._last_msg >= self.silence
         for gid in seen.keys() - self._silent_when_seen.keys():
             self._silent_when_seen[gid] = silent
