@@ -52,7 +52,7 @@ from uaman_traj.reference import Reference
 from uaman_ros.messages import MAX_JUMP, Diagnostics, Rejections, StreamPin, Throttle
 from uaman_config.params import check_combinations
 from uaman_config.params import NODES
-from uaman_ros.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, run_nodes
+from uaman_ros.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, run_nodes, stamp_ns
 from uaman_ros.ros_params import ParameterSet
 from uaman_ros.wire import float64
 
@@ -271,15 +271,19 @@ class ControllerNode(Node):
     def on_reference(self, msg: JointState) -> None:
         if not self._pinned('reference'):
             return
-        got = self.rejected.take('reference', msg, names=self.names, dt_ns=self.dt_ns, last=self.last_ref_k,
+        held = stamp_ns(msg) // self.dt_ns
+        if held in self.refs or 0 <= held <= self.last_k:
+            # a sample held or for a step already controlled: sent again (the trajectory node sends
+            # its window again when the plant resends a state; a late joiner's history holds that)
+            self.counts['repeated_references'] += 1
+            return
+        # any sample after the last controlled step, in any order (a window sent again)
+        got = self.rejected.take('reference', msg, names=self.names, dt_ns=self.dt_ns, last=self.last_k + 1,
                                  max_jump=MAX_JUMP)
         if got is None:
             return
         k, row = got
-        if k == self.last_ref_k or k <= self.last_k:
-            self.counts['repeated_references'] += 1
-            return
-        self.last_ref_k = k
+        self.last_ref_k = max(self.last_ref_k, k)
         row.append(0.0)  # u_ff: laws that need it precompute their own
         own = getattr(self.law, 'reference', None)
         if own is not None and k < len(own):

@@ -27,8 +27,8 @@ from sensor_msgs.msg import JointState
 
 from uaman_ros.ros_common import stamp_ns
 
-__all__ = ['DIAGNOSTICS_TOPIC', 'MAX_JUMP', 'QUARANTINE', 'REASONS', 'Diagnostics', 'Rejections', 'StreamPin',
-           'Throttle', 'joint_state_row']
+__all__ = ['DIAGNOSTICS_TOPIC', 'MAX_JUMP', 'QUARANTINE', 'REASONS', 'RESTART_SILENCE', 'Diagnostics',
+           'Rejections', 'StreamPin', 'Throttle', 'joint_state_row']
 
 REASONS = ('wrong_size', 'unknown_names', 'non_finite', 'stamp_backwards', 'stamp_jump', 'unpinned')
 """Why a message is rejected (keys of the counts)."""
@@ -40,8 +40,16 @@ MAX_JUMP = 1000
 
 QUARANTINE = 0.5
 """A stream stays refused this long (s) after a stray publisher has gone (its last messages may
-still be queued); a new endpoint with the owner's name is the restarted owner only if the stream
-had been silent this long when it appeared."""
+still be queued)."""
+
+NAME_WAIT = 0.2
+"""Longest wait (s), once per new endpoint, for the graph to learn its node's name."""
+
+RESTART_SILENCE = 2.0
+"""A new endpoint with the owner's name is the restarted owner only if the stream had been silent
+this long (s) when it appeared. Silence is measured by the receiver: a receiver starved for 0.5 s
+on this machine's loaded 2 cores took a stray for the restarted owner; a restarted node takes
+longer than this to start."""
 
 
 def joint_state_row(msg: JointState, names: Sequence[str], n_effort: int
@@ -108,7 +116,7 @@ class Rejections:
         (nor more than ``max_jump`` steps after it, when given and last >= 0); else count and None.
 
         A step far ahead is refused and never becomes ``last`` (the caller's notion of the
-        latest); but when the next message is at or after that refused step and within
+        latest); but when the next message is after that refused step (a repeat of it is not) and within
         ``max_jump`` of it, the sender's clock really jumped (a plant stopped for a while):
         that message is taken, counted in ``resynced`` and logged.
         """
@@ -122,7 +130,7 @@ class Rejections:
             return None
         ahead = self._ahead.pop(stream, None)
         if max_jump is not None and last >= 0 and k - last > max_jump:
-            if ahead is not None and ahead <= k <= ahead + max_jump:
+            if ahead is not None and ahead < k <= ahead + max_jump:
                 self.resynced[stream] += 1
                 self._node.get_logger().warn(
                     f'{stream}: stamps jumped from step {last} to {k} '
@@ -143,7 +151,7 @@ class StreamPin:
     fails on a two-argument callback. The graph can: every endpoint has a GID.
     An endpoint of the node named ``owner`` is pinned when it appears while the
     stream is silent (at the start; or a restarted owner, the stream silent for
-    ``quarantine`` s when it appeared; an endpoint pinned before stays pinned
+    ``silence`` s when it appeared; an endpoint pinned before stays pinned
     until it leaves the graph, as a killed node's does at the end of its lease).
     Every other endpoint, whatever its node name, is a stray: while one is in
     the graph or matched, and for ``quarantine`` s after the last has gone,
@@ -153,12 +161,13 @@ class StreamPin:
     """
 
     def __init__(self, node: Node, sub, *, owner: str, quarantine: float = QUARANTINE,
-                 period: float = 0.2) -> None:
+                 silence: float = RESTART_SILENCE, period: float = 0.2) -> None:
         self._node = node
         self.sub = sub
         self.topic = sub.topic_name
         self.owner = owner
         self.quarantine = quarantine
+        self.silence = silence
         self.period = period
         self.pinned: set[bytes] = set()  # every endpoint ever pinned (GIDs)
         self.strays: dict[bytes, str] = {}  # GID -> node name, in the graph now
@@ -170,6 +179,12 @@ class StreamPin:
         self._last_msg = -math.inf
         self._next_check = 0.0
         self._quarantine_until = 0.0
+        self._stray_seen = 0.0
+        self._waited: set[bytes] = set()  # endpoints whose node name was waited for
+
+    def _endpoints(self) -> dict[bytes, str]:
+        infos = self._node.get_publishers_info_by_topic(self.topic)
+        return {bytes(i.endpoint_gid): i.node_name for i in infos}
 
     @property
     def stray_names(self) -> set[str]:
@@ -180,9 +195,19 @@ class StreamPin:
         now = time.monotonic() if now is None else now
         self._next_check = now + self.period
         self._matched = self.sub.get_publisher_count()
-        infos = self._node.get_publishers_info_by_topic(self.topic)
-        seen = {bytes(i.endpoint_gid): i.node_name for i in infos}
-        silent = now - self._last_msg >= self.quarantine
+        seen = self._endpoints()
+        unknown = {g for g, n in seen.items() if 'UNKNOWN' in n} - self._waited
+        if unknown:
+            # an endpoint is discovered before its node's name (ros_discovery_info): wait for the
+            # name once per endpoint (a few ms), else the owner's first messages (the reference's
+            # TRANSIENT_LOCAL window, delivered once) would be refused as a stray's
+            self._waited |= unknown
+            deadline = time.monotonic() + NAME_WAIT
+            while time.monotonic() < deadline and any('UNKNOWN' in n for n in seen.values()):
+                time.sleep(0.002)
+                seen = self._endpoints()
+            now = time.monotonic()
+        silent = now - self._last_msg >= self.silence
         for gid in seen.keys() - self._silent_when_seen.keys():
             self._silent_when_seen[gid] = silent
         for gid in self._silent_when_seen.keys() - seen.keys():
@@ -194,7 +219,7 @@ class StreamPin:
             self.pinned.add(new[0])
             if self.live:
                 self._node.get_logger().warn(
-                    f'{self.topic}: a new endpoint of {self.owner!r} appeared after {self.quarantine:g} s '
+                    f'{self.topic}: a new endpoint of {self.owner!r} appeared after {self.silence:g} s '
                     'of silence: taken as the restarted owner')
         strays = {g: n for g, n in seen.items() if g not in self.pinned}
         for g in strays.keys() - self.strays.keys():
@@ -202,8 +227,12 @@ class StreamPin:
             self._node.get_logger().error(
                 f'{who} (endpoint {g.hex()[:12]}) publishes on {self.topic} too: refusing every message '
                 f'while it does (only the endpoint of {self.owner!r} pinned at the start may)')
-        if self.strays and not strays:
-            self._quarantine_until = now + self.quarantine
+        if strays:
+            self._stray_seen = now
+        elif self.strays:
+            # its last messages may still be queued: refuse for quarantine s after it was last seen
+            # or a message last came, not after now (a silent stream is checked only when one comes)
+            self._quarantine_until = max(self._stray_seen, self._last_msg) + self.quarantine
             self._node.get_logger().info(f'{self.topic}: no stray publisher left; messages taken again in '
                                          f'{self.quarantine:g} s')
         self.strays = strays

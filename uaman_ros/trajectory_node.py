@@ -55,11 +55,13 @@ class TrajectoryNode(Node):
         self.lookahead = p['lookahead']
         self.next_k = 0
         self.last_state_k = -1
+        self.republished = 0  # windows sent again for a resent state
         self.rejected = Rejections(self)
         self.diagnostics = Diagnostics(self, values=lambda: {'published': self.next_k,
                                                              'latest_state': self.last_state_k,
                                                              'duration': p['duration'],
-                                                             'reference_length': self.reference.duration},
+                                                             'reference_length': self.reference.duration,
+                                                             'republished': self.republished},
                                        rejections=self.rejected, warn=lambda: self.outlasted)
         self.pub = self.create_publisher(JointState, 'reference', QOS_REFERENCE)
         self.pin = StreamPin(self, self.create_subscription(JointState, 'state', self.on_state, QOS_STREAM),
@@ -76,9 +78,12 @@ class TrajectoryNode(Node):
         if self.reference.info.get('kind') == 'acrobot_orbit' and k_end + ext > len(self.reference):
             self.reference = continue_orbit(self.reference, EXTEND)
         while self.next_k < k_end:
-            r = self.reference.sample(self.next_k)
-            self.pub.publish(self._wire.pack(self.next_k * self.dt_ns, r[0:2], r[2:4], r[4:6]))
+            self._publish(self.next_k)
             self.next_k += 1
+
+    def _publish(self, k: int) -> None:
+        r = self.reference.sample(k)
+        self.pub.publish(self._wire.pack(k * self.dt_ns, r[0:2], r[2:4], r[4:6]))
 
     def on_state(self, msg: JointState) -> None:
         if not self.pin.admit():
@@ -89,6 +94,12 @@ class TrajectoryNode(Node):
         if got is None:
             return
         k, _ = got
+        if k == self.last_state_k and self.next_k > k:
+            # the plant sent this state again (nothing answered it): a reader may have refused
+            # samples (a stray on the stream): send the window ahead again
+            self.republished += 1
+            for j in range(k, self.next_k):
+                self._publish(j)
         self.last_state_k = k
         duration = self.params.values['duration']
         if not self.outlasted and duration > 0 and k * self.dt_ns > duration * 1e9 + 0.5 * self.dt_ns:
