@@ -41,7 +41,6 @@ import time
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
@@ -49,10 +48,11 @@ from uaman_control import LAW_KEYS
 from uaman_config.config import GAIN_LAWS, GAIN_REFERENCE_KEYS, gain_reference_from, law_from
 from uaman_control.tvlqr import CACHE_ENV
 from uaman_traj.reference import Reference
-from uaman_ros.messages import MAX_JUMP, Diagnostics, Rejections, StreamPin, Throttle
+from uaman_ros.messages import MAX_JUMP, Diagnostics, StreamPin, Throttle
 from uaman_config.params import check_combinations
 from uaman_config.params import NODES
 from uaman_ros.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, run_nodes, stamp_ns
+from uaman_ros.node import UamanNode
 from uaman_ros.ros_params import ParameterSet
 from uaman_ros.wire import float64
 
@@ -100,7 +100,7 @@ def _compute_gains(p: dict) -> float:
     return time.monotonic() - t0
 
 
-class ControllerNode(Node):
+class ControllerNode(UamanNode):
     """Closes the loop: one torque per state; see the module docstring."""
 
     def __init__(self, **kwargs) -> None:
@@ -134,7 +134,6 @@ class ControllerNode(Node):
         self.counts = {'torques': 0, 'repeated_states': 0, 'repeated_references': 0,
                        'waited_for_reference': 0, 'reference_mismatches': 0, 'non_finite_torques': 0,
                        'held_copies': 0}
-        self.rejected = Rejections(self)
         self._log = Throttle()
         self.diagnostics = Diagnostics(self, values=lambda: {'law': self.params.values['law'],
                                                              **self.counts,

@@ -38,7 +38,6 @@ import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import ColorRGBA
@@ -46,9 +45,10 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from uaman_sim.kinematics import chain, link_lengths, to_world
 from uaman_sim.model import MODELS
-from uaman_ros.messages import Diagnostics, Rejections
+from uaman_ros.messages import Diagnostics
 from uaman_config.params import MARKERS, SHARED
 from uaman_ros.ros_common import JOINT_NAMES, QOS_REFERENCE, run_nodes, stamp_ns
+from uaman_ros.node import UamanNode
 from uaman_ros.ros_params import ParameterSet
 
 QOS_DISPLAY = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
@@ -153,7 +153,7 @@ def _check(values: dict[str, Any]) -> None:
         raise ValueError('frame_id must not be empty')
 
 
-class MarkersNode(Node):
+class MarkersNode(UamanNode):
     """See the module docstring. ``counts``: states, references, published arrays and
     arrays sent without a matching reference sample; ``rejected``: malformed messages
     (the checks of every node, uaman_ros.messages), both on /diagnostics."""
@@ -174,7 +174,6 @@ class MarkersNode(Node):
         self.counts: Counter[str] = Counter()
         self.dt_ns = int(round(p['dt'] * 1e9))
         self.last_k = {'state': -1, 'reference': -1}
-        self.rejected = Rejections(self)
         self.diagnostics = Diagnostics(self, values=lambda: dict(self.counts), rejections=self.rejected)
         self.pub = self.create_publisher(MarkerArray, 'markers', QOS_MARKERS)
         self.create_subscription(JointState, 'reference', self.on_reference, QOS_REFERENCE)

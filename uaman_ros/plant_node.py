@@ -29,7 +29,6 @@ from array import array
 from collections import deque
 
 import numpy as np
-from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
@@ -37,9 +36,10 @@ from std_msgs.msg import Float64
 from uaman_sim.rig import Rig
 from uaman_sim.safety import StateBounds, Watchdog
 from uaman_config.config import actuator_from, plant_from, sensor_from
-from uaman_ros.messages import QUARANTINE, Diagnostics, Rejections, StreamPin, Throttle
+from uaman_ros.messages import QUARANTINE, Diagnostics, StreamPin, Throttle
 from uaman_config.params import NODES
 from uaman_ros.ros_common import JOINT_NAMES, QOS_CLOCK, QOS_STREAM, run_nodes
+from uaman_ros.node import UamanNode
 from uaman_ros.ros_params import ParameterSet
 from uaman_ros.wire import JointStateWire
 
@@ -54,7 +54,7 @@ def _percentiles(values, scale: float = 1.0) -> dict | None:
             'max': float(a.max()), 'mean': float(a.mean())}
 
 
-class PlantNode(Node):
+class PlantNode(UamanNode):
     """Stands in for the robot; see the module docstring for topics."""
 
     def __init__(self, **kwargs) -> None:
@@ -80,7 +80,6 @@ class PlantNode(Node):
         self._last_state: bytes | None = None  # the latest state, serialized (uaman_ros.wire)
         self.started = False
         self.finished = False
-        self.done = False
         self.unexpected_torques = 0
         self.resent_states = 0
         self.late_torques = 0  # real time: arrived more than torque_timeout after their state
@@ -106,7 +105,6 @@ class PlantNode(Node):
         self.gaps = 0  # real time: the loop stopped for more than torque_timeout (a stopped process)
         self.gap_steps = 0
         self.longest_gap = 0.0  # s
-        self.rejected = Rejections(self)
         self.diagnostics = Diagnostics(self, values=self._diagnostic_values, rejections=self.rejected,
                                        error=lambda: (self.diverged or self.stalled or {}).get('reason', ''),
                                        warn=self._warning)

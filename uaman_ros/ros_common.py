@@ -9,7 +9,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import rclpy
 from rclpy.duration import Duration
@@ -22,6 +22,9 @@ from rclpy.task import Future
 from sensor_msgs.msg import JointState
 
 from uaman_ros import realtime
+
+if TYPE_CHECKING:
+    from uaman_ros.node import UamanNode
 
 __all__ = ['JOINT_NAMES', 'QOS_CLOCK', 'QOS_REFERENCE', 'QOS_STREAM', 'STREAM_DEPTH', 'deliver',
            'go_realtime', 'joint_state', 'make_executor', 'rt_priority', 'run_nodes', 'spin_until',
@@ -79,7 +82,7 @@ def make_executor():
     return EventsExecutor()
 
 
-def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = None) -> int:
+def run_nodes(factories: Sequence[Callable[[], UamanNode]], args: list[str] | None = None) -> int:
     """Start nodes on one executor and spin until Ctrl-C, SIGTERM or a node is done.
 
     A node that sets ``node.done = True`` ends the spin. SIGINT and SIGTERM
@@ -95,7 +98,7 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
         print(f'error: {exc}', file=sys.stderr)
         return 2
     stops = stop_signals()
-    nodes: list[Node] = []
+    nodes: list[UamanNode] = []
     try:
         try:
             for f in factories:
@@ -112,17 +115,15 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
         for n in nodes:
             executor.add_node(n)
         go_realtime(nodes[0], max(rt_priority(n) for n in nodes))
-        spin_until(executor, nodes[0], lambda: bool(stops) or any(getattr(n, 'done', False) for n in nodes))
+        spin_until(executor, nodes[0], lambda: bool(stops) or any(n.done for n in nodes))
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         for n in nodes:
-            close = getattr(n, 'close', None)
-            if close is not None:
-                try:
-                    close()
-                except Exception as exc:  # report, and still shut the others down
-                    print(f'error while closing {n.get_name()}: {exc}', file=sys.stderr)
+            try:
+                n.close()
+            except Exception as exc:  # report, and still shut the others down
+                print(f'error while closing {n.get_name()}: {exc}', file=sys.stderr)
         if rclpy.ok():
             deliver(nodes)
         for n in nodes:

@@ -18,14 +18,14 @@ from __future__ import annotations
 
 import sys
 
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from uaman_config.config import reference_from, reference_length
 from uaman_traj.acrobot_orbit import continue_orbit
-from uaman_ros.messages import MAX_JUMP, Diagnostics, Rejections, StreamPin
+from uaman_ros.messages import MAX_JUMP, Diagnostics, StreamPin
 from uaman_config.params import NODES
 from uaman_ros.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, run_nodes
+from uaman_ros.node import UamanNode
 from uaman_ros.ros_params import ParameterSet
 from uaman_traj.transfer import transfer_report
 from uaman_ros.wire import JointStateWire
@@ -37,7 +37,7 @@ EXTEND = 2.0
 ahead of the plant are fewer than lookahead + EXTEND / dt."""
 
 
-class TrajectoryNode(Node):
+class TrajectoryNode(UamanNode):
     """Streams the feasible reference ahead of the plant; see the module docstring."""
 
     def __init__(self, **kwargs) -> None:
@@ -56,7 +56,6 @@ class TrajectoryNode(Node):
         self.next_k = 0
         self.last_state_k = -1
         self.republished = 0  # windows sent again for a resent state
-        self.rejected = Rejections(self)
         self.diagnostics = Diagnostics(self, values=lambda: {'published': self.next_k,
                                                              'latest_state': self.last_state_k,
                                                              'duration': p['duration'],
