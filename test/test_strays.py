@@ -187,11 +187,12 @@ def test_a_far_future_reference_does_not_move_the_latest(owners):
     ctl.pub, ctl.pub_switch = _Sink(), _Sink()
     for k in range(3):
         ctl.on_reference(_msg(k))
+    ctl.on_state(_msg(0))  # control has begun (before it, a restarted controller's window: no jump check)
     ctl.on_reference(_msg(10**9))  # 1e6 s ahead
     assert ctl.last_ref_k == 2 and ctl.rejected.counts['rejected_reference_stamp_jump'] == 1
     ctl.on_reference(_msg(3))  # the real next sample is taken
     ctl.on_state(_msg(3))
-    assert ctl.last_ref_k == 3 and len(ctl.pub.sent) == 1
+    assert ctl.last_ref_k == 3 and len(ctl.pub.sent) == 2
     ctl.destroy_node()
 
 

@@ -117,8 +117,9 @@ class ControllerNode(Node):
             self.counts['repeated_references'] += 1
             return
         # any sample after the last controlled step, in any order (a window sent again)
-        got = self.rejected.take('reference', msg, names=self.names, dt_ns=self.dt_ns, last=self.last_k + 1,
-                                 max_jump=MAX_JUMP)
+        # (before the first control step, a restarted controller's window: no jump check)
+        got = self.rejected.take('reference', msg, names=self.names, dt_ns=self.dt_ns,
+                                 last=self.last_k + 1 if self.last_k >= 0 else -1, max_jump=MAX_JUMP)
         if got is None:
             return
         k, row = got

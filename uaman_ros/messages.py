@@ -213,8 +213,10 @@ class StreamPin:
         for gid in self._silent_when_seen.keys() - seen.keys():
             del self._silent_when_seen[gid]
         # the owner's endpoint that appeared on a silent stream (one only: two are a stray and a copy)
+        # (nothing pinned yet: the first owner endpoint, however busy the stream; the graph may
+        # show it only after its first messages came)
         new = [g for g, n in seen.items() if n == self.owner and g not in self.pinned
-               and self._silent_when_seen[g]]
+               and (self._silent_when_seen[g] or not self.pinned)]
         if len(new) == 1:
             self.pinned.add(new[0])
             if self.live:
