@@ -286,7 +286,8 @@ def test_a_run_longer_than_the_reference_stays_feasible(ros, config):
     traj = TrajectoryNode(context=ctx)
     if config == 'planar':
         traj_end = traj.reference.info['times'][-1]
-    probe = rclpy.create_node('probe', context=ctx)
+    # it stands in for the plant: the trajectory node takes states from the plant's endpoint only
+    probe = rclpy.create_node('plant', context=ctx)
     refs = []
     probe.create_subscription(JointState, 'reference', refs.append, QOS_REFERENCE)
     pub = probe.create_publisher(JointState, 'state', QOS_STREAM)
