@@ -82,7 +82,7 @@ def test_a_run_too_large_for_memory_is_refused_with_the_estimate(command, tmp_pa
     # 3600 s at dt = 1e-5: 3.6e8 steps, refused before anything is allocated or written
     out = tmp_path / 'out'
     argv = [command, str(CONFIG / 'acrobot.yaml'), '--out', str(out), '--set', '/**.dt=1e-5',
-            '--set', 'run.duration=3600']
+            '--set', '/**.duration=3600']
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert re.search(r'run: duration 3600 s at dt = 1e-05 s is 360000000 steps, about [0-9.]+ GB', err), err
