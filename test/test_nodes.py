@@ -34,13 +34,16 @@ def _spin_until(ex, cond, timeout=10.0):
 def test_controller_answers_a_state_with_the_laws_torque(ros):
     ctx, ex = ros(['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml')])
     ctl = ControllerNode(context=ctx)
-    probe = rclpy.create_node('probe', context=ctx)
+    # the streams' owners: the controller takes each stream from its owner's endpoint only
+    probe = rclpy.create_node('plant', context=ctx)
+    trajectory = rclpy.create_node('trajectory', context=ctx)
     got = []
     probe.create_subscription(Float64, 'torque', lambda m: got.append(m.data), QOS_STREAM)
-    ref_pub = probe.create_publisher(JointState, 'reference', QOS_REFERENCE)
+    ref_pub = trajectory.create_publisher(JointState, 'reference', QOS_REFERENCE)
     state_pub = probe.create_publisher(JointState, 'state', QOS_STREAM)
     ex.add_node(ctl)
     ex.add_node(probe)
+    ex.add_node(trajectory)
     assert _spin_until(ex, lambda: ref_pub.get_subscription_count() and probe.count_publishers('torque'))
     q, dq, e = np.array([0.3, math.pi - 0.6]), np.array([0.5, -0.7]), np.array([0.2, 0.4])
     ddq_r = [-4.4328, 8.8656]
@@ -63,6 +66,7 @@ def test_controller_answers_a_state_with_the_laws_torque(ros):
     assert ctl.counts['repeated_states'] == 1 and got == [got[0], got[0]] and ctl.counts['torques'] == 1
     ctl.destroy_node()
     probe.destroy_node()
+    trajectory.destroy_node()
 
 
 def test_plant_steps_once_per_torque_in_lockstep(ros):
@@ -99,7 +103,7 @@ def test_trajectory_streams_samples_ahead_of_the_state(ros):
                    '-p', 'trajectory:duration:=2.0', '-p', 'trajectory:lookahead:=50'])
     from uaman_ros.trajectory_node import TrajectoryNode
     traj = TrajectoryNode(context=ctx)
-    probe = rclpy.create_node('probe', context=ctx)
+    probe = rclpy.create_node('plant', context=ctx)  # the state's owner
     refs = []
     probe.create_subscription(JointState, 'reference', refs.append, QOS_REFERENCE)
     pub = probe.create_publisher(JointState, 'state', QOS_STREAM)
