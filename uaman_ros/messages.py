@@ -151,8 +151,9 @@ class StreamPin:
     fails on a two-argument callback. The graph can: every endpoint has a GID.
     An endpoint of the node named ``owner`` is pinned when it appears while the
     stream is silent (at the start; or a restarted owner, the stream silent for
-    ``silence`` s when it appeared; an endpoint pinned before stays pinned
-    until it leaves the graph, as a killed node's does at the end of its lease).
+    ``silence`` s when it appeared), or once every endpoint pinned before has
+    left the graph (a killed owner's does at the end of its lease) and it is the
+    owner's only new endpoint.
     Every other endpoint, whatever its node name, is a stray: while one is in
     the graph or matched, and for ``quarantine`` s after the last has gone,
     ``admit`` is False for every message. A stray thus stops the stream, never
@@ -215,8 +216,10 @@ class StreamPin:
         # the owner's endpoint that appeared on a silent stream (one only: two are a stray and a copy)
         # (nothing pinned yet: the first owner endpoint, however busy the stream; the graph may
         # show it only after its first messages came)
+        # (or every pinned endpoint has left the graph: a killed owner's, once its lease ended)
+        retired = not any(g in self.pinned for g in seen)
         new = [g for g, n in seen.items() if n == self.owner and g not in self.pinned
-               and (self._silent_when_seen[g] or not self.pinned)]
+               and (self._silent_when_seen[g] or not self.pinned or retired)]
         if len(new) == 1:
             self.pinned.add(new[0])
             if self.live:
