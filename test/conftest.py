@@ -52,8 +52,9 @@ atexit.register(shutil.rmtree, os.environ['UAMAN_REFERENCE_CACHE'], True)
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 # UAMAN_TEST_DOMAINS=A-B keeps concurrent suites on one machine apart (each its own range)
 _first, _, _last = os.environ.get('UAMAN_TEST_DOMAINS', '').partition('-')
+_start = 1 + (os.getpid() * 7) % 40  # each test its own domain, taken again after 101 tests
 _DOMAINS = (itertools.cycle(range(int(_first), int(_last) + 1)) if _last
-            else iter(range(1 + (os.getpid() * 7) % 40, 102)))
+            else itertools.cycle([*range(_start, 102), *range(1, _start)]))
 
 
 @pytest.fixture

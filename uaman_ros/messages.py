@@ -216,8 +216,9 @@ class StreamPin:
         # the owner's endpoint that appeared on a silent stream (one only: two are a stray and a copy)
         # (nothing pinned yet: the first owner endpoint, however busy the stream; the graph may
         # show it only after its first messages came)
-        # (or every pinned endpoint has left the graph: a killed owner's, once its lease ended)
-        retired = not any(g in self.pinned for g in seen)
+        # (or every pinned endpoint has left the graph, a killed owner's once its lease ended, and the
+        # stream has been silent for half of silence since: a stray that talks is never taken)
+        retired = not any(g in self.pinned for g in seen) and now - self._last_msg >= 0.5 * self.silence
         new = [g for g, n in seen.items() if n == self.owner and g not in self.pinned
                and (self._silent_when_seen[g] or not self.pinned or retired)]
         if len(new) == 1:
