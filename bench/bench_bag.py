@@ -142,7 +142,7 @@ def bench_run(config: str, duration: float, domain: int) -> None:
         from uaman_tools.analyze import config_of
         t = time.perf_counter()
         tr, _, _ = trace_of(rec, config_of(rec))
-        from uaman_tools.metrics import metrics
+        from uaman_sim.metrics import metrics
         metrics(tr)
         t_metrics = time.perf_counter() - t
         t = time.perf_counter()

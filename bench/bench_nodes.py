@@ -94,7 +94,7 @@ def _window(bag: Path, t0: float = 2.0, t1: float = 10.0) -> tuple[str, str, flo
 
     from uaman_tools.analyze import config_of, trace_of
     from uaman_tools.bag import read_bag
-    from uaman_tools.metrics import metrics
+    from uaman_sim.metrics import metrics
     rec = read_bag(bag)
     tr, _, _ = trace_of(rec, config_of(rec))
     m = metrics(tr)
@@ -185,7 +185,7 @@ def _across(cfg_file: Path, tmp: Path, mode: str, duration: float, domain: int, 
 def _tracking(bag: Path) -> str:
     from uaman_tools.analyze import config_of, trace_of
     from uaman_tools.bag import read_bag
-    from uaman_tools.metrics import metrics
+    from uaman_sim.metrics import metrics
     rec = read_bag(bag)
     tr, _, _ = trace_of(rec, config_of(rec))
     m = metrics(tr)

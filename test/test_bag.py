@@ -16,7 +16,7 @@ import yaml
 from uaman_tools.bag import CONFIG_TOPIC, ROS_DISTRO, BagError, BagWriter, qos, read_bag, repair, typestore
 from uaman_tools.cli import main as uaman
 from uaman_config.config import load_config
-from uaman_tools.metrics import metrics
+from uaman_sim.metrics import metrics
 from uaman_tools.simulate import simulate
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'

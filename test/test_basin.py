@@ -9,7 +9,7 @@ import yaml
 
 from uaman_tools.basin import basin_map, load_target
 from uaman_tools.cli import main
-from uaman_tools.metrics import metrics
+from uaman_sim.metrics import metrics
 from uaman_tools.simulate import simulate
 from uaman_tools.study import _config, basin_search, load_study
 

@@ -11,7 +11,7 @@ from uaman_sim.batch import BatchActuator, BatchSensor, check_property1
 from uaman_sim.imperfections import Actuator, Sensor
 from uaman_sim.model import UnphysicalModelError
 from uaman_tools.batch import Runs, simulate_batch
-from uaman_tools.metrics import metrics
+from uaman_sim.metrics import metrics
 from uaman_tools.simulate import simulate
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'

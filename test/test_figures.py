@@ -3,7 +3,7 @@ import pytest
 
 from uaman_tools.analyze import _differing
 from uaman_tools.figures import _distinct_references, plot_traces
-from uaman_tools.trace import Trace
+from uaman_sim.trace import Trace
 
 
 def _trace(n: int, *, phase: float = 0.0, label: str = 'run') -> Trace:

@@ -9,9 +9,9 @@ from uaman_control import PaperLaw
 from uaman_sim import Plant
 from uaman_tools.cli import main
 from uaman_config.config import load_config
-from uaman_tools.metrics import metrics, settling_time
+from uaman_sim.metrics import metrics, settling_time
 from uaman_tools.simulate import closed_loop, simulate
-from uaman_tools.trace import Trace
+from uaman_sim.trace import Trace
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 

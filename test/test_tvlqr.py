@@ -16,7 +16,7 @@ from uaman_control import tvlqr as tv
 from uaman_sim import Plant, make_model
 from uaman_sim.imperfections import Actuator
 from uaman_config.config import ConfigError, load_config, resolve
-from uaman_tools.metrics import metrics
+from uaman_sim.metrics import metrics
 from uaman_tools.simulate import closed_loop, simulate
 from uaman_traj import acrobot_orbit
 from uaman_traj.reference import Reference

@@ -1,7 +1,7 @@
 """``uaman analyze``: metrics, loop timing and figures of recorded runs, from their bags.
 
-A bag becomes the same Trace as an offline run (uaman_tools.trace) and goes
-through the same metrics (uaman_tools.metrics) and figures
+A bag becomes the same Trace as an offline run (uaman_sim.trace) and goes
+through the same metrics (uaman_sim.metrics) and figures
 (uaman_tools.figures), so a lockstep run and ``uaman simulate`` of its config
 give the same numbers:
 
@@ -45,9 +45,9 @@ import numpy as np
 from uaman_control import LAW_KEYS
 from uaman_tools.bag import STRAYS_KEY, BagError, Recording, Stream, read_bag
 from uaman_config.config import Config, ConfigError, resolve
-from uaman_tools.metrics import metrics
+from uaman_sim.metrics import metrics
 from uaman_config.params import NODES
-from uaman_tools.trace import Trace
+from uaman_sim.trace import Trace
 
 __all__ = ['Analysis', 'Progress', 'analyze', 'analyze_bag', 'config_of', 'summary_table', 'trace_of']
 

@@ -37,7 +37,7 @@ import numpy as np
 
 from uaman_sim.kinematics import PLANES, chain, link_lengths
 from uaman_sim.model import MODELS
-from uaman_tools.trace import Trace
+from uaman_sim.trace import Trace
 
 if TYPE_CHECKING:
     from uaman_config.config import Config

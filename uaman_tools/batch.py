@@ -10,7 +10,7 @@ at once, exactly as ``uaman_tools.simulate.closed_loop``:
 Each run of a batch equals the single-run simulator to the last bits (the
 tests check 1e-12 on every sample). The divergence rule (non-finite state,
 |error| > bound rad, non-finite torque) and the metrics of
-``uaman_tools.metrics.metrics`` are evaluated per run on chunks of steps; a
+``uaman_sim.metrics.metrics`` are evaluated per run on chunks of steps; a
 run that diverges stops counting at its divergence sample while the others
 go on (its arrays keep stepping on a harmless state until the batch ends).
 """
@@ -28,7 +28,7 @@ from uaman_control.batch import BatchPaperLaw, BatchTVLQR
 from uaman_control.tvlqr import TVLQR
 from uaman_sim.batch import BatchActuator, BatchModel, BatchPlant, BatchSensor, check_property1
 from uaman_sim.model import DEFAULTS
-from uaman_tools.trace import Trace
+from uaman_sim.trace import Trace
 from uaman_traj.reference import Reference
 
 __all__ = ['BatchResult', 'Runs', 'batch_loop', 'make_batch', 'simulate_batch']

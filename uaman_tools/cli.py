@@ -49,7 +49,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from uaman_tools.animate import animate_simulation
     from uaman_config.config import check_run_memory, load_config
     from uaman_tools.figures import plot_traces
-    from uaman_tools.metrics import metrics
+    from uaman_sim.metrics import metrics
     from uaman_tools.simulate import simulate
 
     cfg = load_config(args.config, args.set)

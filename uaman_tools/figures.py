@@ -10,7 +10,7 @@ import numpy as np
 matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402
 
-from uaman_tools.trace import Trace  # noqa: E402
+from uaman_sim.trace import Trace  # noqa: E402
 
 __all__ = ['plot_timing', 'plot_traces']
 

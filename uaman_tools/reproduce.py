@@ -35,9 +35,9 @@ from scipy.integrate import solve_ivp
 from uaman_config.config import Config, load_config
 from uaman_control.law import PaperLaw
 from uaman_sim.model import make_model
-from uaman_tools.metrics import metrics
+from uaman_sim.metrics import metrics
 from uaman_tools.simulate import simulate
-from uaman_tools.trace import Trace
+from uaman_sim.trace import Trace
 from uaman_traj.reference import Reference
 from uaman_traj.transfer import TABLE1, given_plan, plan_transfer
 

@@ -17,7 +17,7 @@ from uaman_sim.imperfections import Actuator, Sensor
 from uaman_sim.plant import Plant
 from uaman_sim.rig import Rig
 from uaman_config.config import Config
-from uaman_tools.trace import Trace
+from uaman_sim.trace import Trace
 from uaman_traj.reference import Reference
 
 __all__ = ['DIVERGENCE_ERROR', 'closed_loop', 'simulate']

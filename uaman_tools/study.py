@@ -191,11 +191,11 @@ def _reference_start(traj: dict) -> tuple[float, float]:
 def run_case(case: dict) -> dict[str, Any]:
     """Run one (law, scenario) case; a pure function of its plain-data description.
 
-    Returns the law and scenario names, the metrics of ``uaman_tools.metrics``,
+    Returns the law and scenario names, the metrics of ``uaman_sim.metrics``,
     max_abs_error_late (over [after, end], rad), final_max_error (over the
     last ``window`` s, rad), converged, and the wall time (s); or an 'error'.
     """
-    from uaman_tools.metrics import metrics
+    from uaman_sim.metrics import metrics
     from uaman_tools.simulate import simulate
 
     t0 = time.perf_counter()

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from uaman_tools.trace import Trace
+from uaman_sim.trace import Trace
 
 __all__ = ['metrics', 'settling_time']
 
