@@ -3,13 +3,79 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
 from uaman_sim.trace import Trace
 
-__all__ = ['metrics', 'settling_time']
+__all__ = ['DIVERGENCE_ERROR', 'DivergenceRule', 'metrics', 'percentiles', 'settling_time']
+
+DIVERGENCE_ERROR = 1.0
+"""A run has diverged once any joint's |error| exceeds this (rad), unless configured."""
+
+
+class DivergenceRule:
+    """When a run has diverged: the one rule of simulate, batch and analyze.
+
+    At sample k, in this order: the state is not finite; a joint's
+    |q - q_r| exceeds ``bound`` (rad; a missing, NaN reference never counts);
+    the torque computed at k is not finite. The run ends at the first such
+    sample, which has no applied torque. ``sample``/``torque`` are the rule
+    for one sample (plain floats, the single-run loop), ``first`` the same
+    rule over arrays of samples (a bag, a batch); a test holds them equal.
+    """
+
+    def __init__(self, bound: float = DIVERGENCE_ERROR) -> None:
+        self.bound = float(bound)
+        self.error_reason = f'|error| > {self.bound} rad'
+
+    def sample(self, x: Sequence[float], r: Sequence[float]) -> str:
+        """Return why state x (4,) against reference r (>= 2,) has diverged, '' if not."""
+        isfinite = math.isfinite
+        if not (isfinite(x[0]) and isfinite(x[1]) and isfinite(x[2]) and isfinite(x[3])):
+            return 'non-finite state'
+        if abs(x[0] - r[0]) > self.bound or abs(x[1] - r[1]) > self.bound:
+            return self.error_reason
+        return ''
+
+    @staticmethod
+    def torque(u: float) -> str:
+        """Return why the torque u (N m) computed at a sample ends the run, '' if it does not."""
+        return '' if math.isfinite(u) else 'non-finite torque'
+
+    def first(self, x: np.ndarray, r: np.ndarray, u: np.ndarray | None = None) -> tuple[int | None, str]:
+        """Return the first diverged sample and why, or (None, '').
+
+        Args:
+            x: states, shape (n, 4) (rad, rad/s).
+            r: references, shape (n, >= 2) (rad); NaN where none.
+            u: torques computed at samples 0..len(u) - 1, len(u) <= n (N m),
+                or None; samples past len(u) have none.
+        """
+        bad_state = ~np.isfinite(x).all(axis=1)
+        with np.errstate(invalid='ignore'):
+            bad_error = (np.abs(x[:, :2] - r[:, :2]) > self.bound).any(axis=1)
+        bad = bad_state | bad_error
+        if u is not None:
+            bad[:len(u)] |= ~np.isfinite(u)
+        hits = np.flatnonzero(bad)
+        if not hits.size:
+            return None, ''
+        k = int(hits[0])
+        return k, ('non-finite state' if bad_state[k] else self.error_reason if bad_error[k]
+                   else 'non-finite torque')
+
+
+def percentiles(values: Sequence[float] | np.ndarray, *, scale: float = 1.0) -> dict[str, float] | None:
+    """Return p50, p99, max and mean of the finite values times ``scale``, or None if none."""
+    a = np.asarray(values, dtype=float) * scale
+    a = a[np.isfinite(a)]
+    if a.size == 0:
+        return None
+    return {'p50': float(np.percentile(a, 50)), 'p99': float(np.percentile(a, 99)),
+            'max': float(a.max()), 'mean': float(a.mean())}
 
 
 def settling_time(t: np.ndarray, error: np.ndarray, threshold: float) -> float | None:

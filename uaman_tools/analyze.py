@@ -45,7 +45,7 @@ import numpy as np
 from uaman_control import LAW_KEYS
 from uaman_tools.bag import STRAYS_KEY, BagError, Recording, Stream, read_bag
 from uaman_config.config import Config, ConfigError, resolve
-from uaman_sim.metrics import metrics
+from uaman_sim.metrics import DivergenceRule, metrics, percentiles
 from uaman_config.params import NODES
 from uaman_sim.trace import Trace
 
@@ -137,14 +137,6 @@ def _first(stamps_ns: np.ndarray, dt_ns: int) -> tuple[np.ndarray, np.ndarray]:
     return np.unique(stamps_ns // dt_ns, return_index=True)
 
 
-def _percentiles(a: np.ndarray) -> dict | None:
-    a = a[np.isfinite(a)]
-    if a.size == 0:
-        return None
-    return {'p50': float(np.percentile(a, 50)), 'p99': float(np.percentile(a, 99)),
-            'max': float(a.max()), 'mean': float(a.mean())}
-
-
 def trace_of(rec: Recording, cfg: Config, *, label: str | None = None) -> tuple[Trace, dict, np.ndarray]:
     """The run's Trace, its loop timing and the state-to-torque latencies (ms)."""
     st = rec.streams['state']
@@ -179,21 +171,9 @@ def trace_of(rec: Recording, cfg: Config, *, label: str | None = None) -> tuple[
         switch = np.full(n, np.nan)
         m = min(len(sw_stream), n - 1)
         switch[:m] = sw_stream.values[:m]
-    # the offline divergence rule (uaman_tools.simulate.closed_loop)
-    bound = cfg.run['divergence_bound']
-    bad_state = ~np.isfinite(x).all(axis=1)
-    with np.errstate(invalid='ignore'):
-        bad_error = (np.abs(x[:, :2] - r[:, :2]) > bound).any(axis=1)
-    bad_torque = ~np.isfinite(commanded)
-    bad_torque[-1] = False
-    end, reason = n, ''
-    hits = np.flatnonzero(bad_state | bad_error)
-    if hits.size:
-        end = int(hits[0])
-        reason = 'non-finite state' if bad_state[end] else f'|error| > {bound} rad'
-    torque_hits = np.flatnonzero(bad_torque[:end])
-    if torque_hits.size:
-        end, reason = int(torque_hits[0]), 'non-finite torque'
+    # the offline divergence rule; the last sample's torque is not the run's
+    end, reason = DivergenceRule(cfg.run['divergence_bound']).first(x, r, commanded[:-1])
+    end = n if end is None else end
     keep = min(end + 1, n)
     u = u[:keep].copy()
     u[-1] = np.nan
@@ -221,8 +201,8 @@ def trace_of(rec: Recording, cfg: Config, *, label: str | None = None) -> tuple[
         'largest_gap_steps': int(gaps.max()) if gaps.size else 0,
         'repeated_states': int(len(st) - n),
         'missing_reference_samples': ref_gaps,
-        'receive_period_ms': _percentiles(np.diff(recv) / 1e6),
-        'state_to_torque_latency_ms': _percentiles(latency),
+        'receive_period_ms': percentiles(np.diff(recv) / 1e6),
+        'state_to_torque_latency_ms': percentiles(latency),
         'torques': len(cmd) if cmd is not None else 0,
     }
     changes = law_changes(rec.diagnostics, dt)

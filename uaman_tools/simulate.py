@@ -17,13 +17,11 @@ from uaman_sim.imperfections import Actuator, Sensor
 from uaman_sim.plant import Plant
 from uaman_sim.rig import Rig
 from uaman_config.config import Config
+from uaman_sim.metrics import DIVERGENCE_ERROR, DivergenceRule
 from uaman_sim.trace import Trace
 from uaman_traj.reference import Reference
 
 __all__ = ['DIVERGENCE_ERROR', 'closed_loop', 'simulate']
-
-DIVERGENCE_ERROR = 1.0
-"""A run has diverged once any joint's |error| exceeds this (rad)."""
 
 
 def closed_loop(plant: Plant, reference: Reference, law: Law, *, steps: int,
@@ -41,31 +39,30 @@ def closed_loop(plant: Plant, reference: Reference, law: Law, *, steps: int,
     rs: list = []
     us: list = []
     sw: list = []
-    isfinite = math.isfinite
+    rule = DivergenceRule(bound)
     diverged_at = None
     reason = ''
     k = 0
     for k in range(steps + 1):
         x = rig.state
         r = reference.sample(k)
-        if not (isfinite(x[0]) and isfinite(x[1]) and isfinite(x[2]) and isfinite(x[3])):
-            diverged_at, reason = k, 'non-finite state'
-        elif abs(x[0] - r[0]) > bound or abs(x[1] - r[1]) > bound:
-            diverged_at, reason = k, f'|error| > {bound} rad'
+        reason = rule.sample(x, r)
         xs.append(x)
         rs.append(r[:6])
-        if diverged_at is not None or k == steps:
+        if reason or k == steps:
             us.append(math.nan)
             sw.append(math.nan)
             break
         u = law.torque(k, rig.measured, r)
-        if not isfinite(u):
-            diverged_at, reason = k, 'non-finite torque'
+        reason = rule.torque(u)
+        if reason:
             us.append(math.nan)
             sw.append(math.nan)
             break
         us.append(rig.step(u))
         sw.append(law.switch_torque)
+    if reason:
+        diverged_at = k
     n = len(xs)
     t = np.arange(n) * plant.dt
     return Trace(t=t, x=np.array(xs), r=np.array(rs), u=np.array(us), switch=np.array(sw),
