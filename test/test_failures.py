@@ -5,7 +5,6 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -22,52 +21,21 @@ from uaman_tools.bag import read_bag  # noqa: E402
 from uaman_config.config import load_config  # noqa: E402
 from uaman_ros.ros_common import QOS_STREAM  # noqa: E402
 from uaman_tools.runner import NODE_MODULES, node_env, run, write_params  # noqa: E402
+from support.waiting import pid_of, run_in_thread, started, wait_for  # noqa: E402
 
 pytestmark = pytest.mark.nodes
 STRAY = 0.7654321  # N m, what a stray node publishes
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 
 
-def _pid_of(module: str, marker: Path) -> int | None:
-    """The process running ``python -m module`` with a parameter file under ``marker``."""
-    for d in Path('/proc').iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            cmd = (d / 'cmdline').read_bytes().split(b'\0')
-        except OSError:
-            continue
-        if module.encode() in cmd and any(str(marker).encode() in c for c in cmd):
-            return int(d.name)
-    return None
-
-
-def _wait_for(cond, timeout: float) -> bool:
-    t0 = time.monotonic()
-    while not cond() and time.monotonic() - t0 < timeout:
-        time.sleep(0.05)
-    return cond()
-
-
-def _started(log: Path) -> bool:
-    return log.exists() and 'found; starting' in log.read_text()
-
-
-def _run_in_thread(**kw):
-    box = {}
-    th = threading.Thread(target=lambda: box.setdefault('report', run(**kw)))
-    th.start()
-    return th, box
-
-
 @pytest.mark.parametrize('victim', ['controller', 'trajectory', 'recorder'])
 def test_a_node_killed_mid_run_ends_the_run_cleanly(domain, tmp_path, victim):
     cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml')
-    th, box = _run_in_thread(cfg=cfg, out=tmp_path, mode='realtime', duration=20.0, domain=domain,
-                             log=lambda *a: None)
-    assert _wait_for(lambda: _started(tmp_path / 'plant.log'), 60.0)
+    th, box = run_in_thread(cfg=cfg, out=tmp_path, mode='realtime', duration=20.0, domain=domain,
+                            log=lambda *a: None)
+    assert wait_for(lambda: started(tmp_path / 'plant.log'), 60.0)
     time.sleep(1.0)
-    pid = _pid_of(NODE_MODULES[victim], tmp_path)
+    pid = pid_of(NODE_MODULES[victim], tmp_path)
     assert pid is not None
     t_kill = time.monotonic()
     os.kill(pid, signal.SIGKILL)
@@ -112,14 +80,14 @@ def test_a_restarted_controller_is_picked_up(domain, tmp_path, mode):
     procs = {n: _start(NODE_MODULES[n], params, env, tmp_path / f'{n}.log')
              for n in ('trajectory', 'controller', 'plant')}
     try:
-        assert _wait_for(lambda: _started(plant_log), 60.0)
+        assert wait_for(lambda: started(plant_log), 60.0)
         time.sleep(0.5 if mode == 'lockstep' else 1.0)
         procs['controller'].kill()
         procs['controller'].wait()
         procs['controller'] = _start(NODE_MODULES['controller'], params, env, tmp_path / 'controller2.log')
         if mode == 'realtime':
             # safe torque while no controller was there, then its torque again
-            assert _wait_for(lambda: 'torque resumed' in plant_log.read_text(), 120.0), plant_log.read_text()
+            assert wait_for(lambda: 'torque resumed' in plant_log.read_text(), 120.0), plant_log.read_text()
             time.sleep(0.5)
             procs['plant'].send_signal(signal.SIGINT)
         assert procs['plant'].wait(120.0) == 0
@@ -154,16 +122,16 @@ def test_a_diverging_arm_ends_the_run_as_diverged(domain, tmp_path):
 
 def test_a_stray_torque_publisher_cannot_drive_the_arm(domain, tmp_path):
     cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml')
-    th, box = _run_in_thread(cfg=cfg, out=tmp_path, mode='realtime', duration=6.0, domain=domain,
-                             log=lambda *a: None)
+    th, box = run_in_thread(cfg=cfg, out=tmp_path, mode='realtime', duration=6.0, domain=domain,
+                            log=lambda *a: None)
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=domain)
     try:
-        assert _wait_for(lambda: _started(tmp_path / 'plant.log'), 60.0)
+        assert wait_for(lambda: started(tmp_path / 'plant.log'), 60.0)
         time.sleep(1.0)
         stray = rclpy.create_node('stray', context=ctx)
         pub = stray.create_publisher(Float64, 'torque', QOS_STREAM)
-        assert _wait_for(lambda: pub.get_subscription_count() >= 2, 20.0)  # plant and recorder matched
+        assert wait_for(lambda: pub.get_subscription_count() >= 2, 20.0)  # plant and recorder matched
         t0 = time.monotonic()
         while time.monotonic() - t0 < 0.3:
             pub.publish(Float64(data=STRAY))

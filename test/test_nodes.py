@@ -1,8 +1,6 @@
 """The nodes: in-process message handling and parameters, and runs of the three processes."""
 
 import math
-import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -19,16 +17,10 @@ from uaman_config.config import load_config, sensor_from  # noqa: E402
 from uaman_ros.ros_common import QOS_REFERENCE, QOS_STREAM, joint_state  # noqa: E402
 from uaman_tools.runner import run  # noqa: E402
 from uaman_tools.simulate import simulate  # noqa: E402
+from support.waiting import run_in_thread, spin_until  # noqa: E402
 
 pytestmark = pytest.mark.nodes
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
-
-
-def _spin_until(ex, cond, timeout=10.0):
-    t0 = time.monotonic()
-    while not cond() and time.monotonic() - t0 < timeout:
-        ex.spin_once(timeout_sec=0.01)
-    return cond()
 
 
 def test_controller_answers_a_state_with_the_laws_torque(ros):
@@ -44,25 +36,25 @@ def test_controller_answers_a_state_with_the_laws_torque(ros):
     ex.add_node(ctl)
     ex.add_node(probe)
     ex.add_node(trajectory)
-    assert _spin_until(ex, lambda: ref_pub.get_subscription_count() and probe.count_publishers('torque'))
+    assert spin_until(ex, lambda: ref_pub.get_subscription_count() and probe.count_publishers('torque'))
     q, dq, e = np.array([0.3, math.pi - 0.6]), np.array([0.5, -0.7]), np.array([0.2, 0.4])
     ddq_r = [-4.4328, 8.8656]
     names = ('q1', 'q2')
     # the controller subscribes to the state once it holds a reference
     assert state_pub.get_subscription_count() == 0
     ref_pub.publish(joint_state(names, 6_000_000, q - e, dq, ddq_r))
-    assert _spin_until(ex, lambda: state_pub.get_subscription_count())
+    assert spin_until(ex, lambda: state_pub.get_subscription_count())
     # state before its reference sample: the controller waits for the sample with the same stamp
     state_pub.publish(joint_state(names, 7_000_000, q, dq, [0.0, 0.0]))
-    _spin_until(ex, lambda: ctl.pending is not None, 2.0)
+    spin_until(ex, lambda: ctl.pending is not None, 2.0)
     assert not got
     ref_pub.publish(joint_state(names, 7_000_000, q - e, dq, ddq_r))
-    assert _spin_until(ex, lambda: got)
+    assert spin_until(ex, lambda: got)
     assert got[0] == pytest.approx(-1.6058191085, abs=1e-10)  # spec section 3 reference value
     # a repeated stamp (the plant resends a state whose torque it did not take) gets the same
     # torque again, and the law is not stepped twice
     state_pub.publish(joint_state(names, 7_000_000, [9.0, 9.0], dq, [0.0, 0.0]))
-    _spin_until(ex, lambda: len(got) == 2, 2.0)
+    spin_until(ex, lambda: len(got) == 2, 2.0)
     assert ctl.counts['repeated_states'] == 1 and got == [got[0], got[0]] and ctl.counts['torques'] == 1
     ctl.destroy_node()
     probe.destroy_node()
@@ -80,11 +72,11 @@ def test_plant_steps_once_per_torque_in_lockstep(ros):
     pub = probe.create_publisher(Float64, 'torque', QOS_STREAM)
     ex.add_node(plant)
     ex.add_node(probe)
-    assert _spin_until(ex, lambda: states)
+    assert spin_until(ex, lambda: states)
     x0 = [*states[0].position, *states[0].velocity]
     assert x0 == [0.5, math.pi - 0.2, 0.0, 0.0]
     pub.publish(Float64(data=0.25))
-    assert _spin_until(ex, lambda: len(states) == 2)
+    assert spin_until(ex, lambda: len(states) == 2)
     # one explicit Euler step of eq. 1 with u = 0.25
     m = plant.plant.model
     x0 = np.array(x0)
@@ -92,7 +84,7 @@ def test_plant_steps_once_per_torque_in_lockstep(ros):
     np.testing.assert_allclose([*states[1].position, *states[1].velocity], expect, rtol=1e-13)
     assert states[1].header.stamp.nanosec == 1_000_000 and list(states[1].effort) == [0.0, 0.25]
     pub.publish(Float64(data=math.nan))
-    _spin_until(ex, lambda: plant.rejected_torques, 2.0)
+    spin_until(ex, lambda: plant.rejected_torques, 2.0)
     assert plant.rejected_torques == 1 and plant.k == 1 and len(states) == 2
     plant.destroy_node()
     probe.destroy_node()
@@ -109,10 +101,10 @@ def test_trajectory_streams_samples_ahead_of_the_state(ros):
     pub = probe.create_publisher(JointState, 'state', QOS_STREAM)
     ex.add_node(traj)
     ex.add_node(probe)
-    assert _spin_until(ex, lambda: len(refs) == 50)  # transient local: the first window
-    assert _spin_until(ex, lambda: pub.get_subscription_count())
+    assert spin_until(ex, lambda: len(refs) == 50)  # transient local: the first window
+    assert spin_until(ex, lambda: pub.get_subscription_count())
     pub.publish(joint_state(('q1', 'q2'), 10_000_000, [0, 0], [0, 0], [0, 0]))
-    assert _spin_until(ex, lambda: len(refs) == 61)
+    assert spin_until(ex, lambda: len(refs) == 61)
     stamps = [r.header.stamp.nanosec for r in refs]
     assert stamps == [k * 1_000_000 for k in range(61)]
     for r, k in ((refs[0], 0), (refs[60], 60)):
@@ -133,11 +125,11 @@ def test_parameters_from_yaml_override_and_run_time(ros, tmp_path):
     client_node = rclpy.create_node('client', context=ctx)
     ex.add_node(client_node)
     client = AsyncParameterClient(client_node, 'controller')
-    assert _spin_until(ex, lambda: client.services_are_ready())
+    assert spin_until(ex, lambda: client.services_are_ready())
 
     def call(params):
         fut = client.set_parameters(params)
-        assert _spin_until(ex, fut.done)
+        assert spin_until(ex, fut.done)
         return fut.result().results
 
     res = call([Parameter('eta', value=2.5)])
@@ -157,7 +149,7 @@ def test_parameters_from_yaml_override_and_run_time(ros, tmp_path):
     # a law with precomputed gains: built along the node's own copy of the reference
     res = call([Parameter('law', value='tvlqr')])
     assert res[0].successful  # its gains are computed off the loop, then it takes over
-    assert _spin_until(ex, lambda: ctl.law.name == 'tvlqr' and not ctl.computing, 120.0)
+    assert spin_until(ex, lambda: ctl.law.name == 'tvlqr' and not ctl.computing, 120.0)
     assert ctl.law.reference.info['kind'] == 'acrobot_orbit' and ctl.law.gains.shape[1] == 4
     res = call([Parameter('q_weights', value=[0.0, 0.0, 0.0, 0.0])])
     assert not res[0].successful and 'positive entry' in res[0].reason
@@ -209,13 +201,6 @@ class Collector:
         rclpy.shutdown(context=self.ctx)
 
 
-def _run_in_thread(**kw):
-    box = {}
-    th = threading.Thread(target=lambda: box.setdefault('report', run(**kw)))
-    th.start()
-    return th, box
-
-
 IMPERFECT = {'position_noise_std': 1e-3, 'noise_seed': 7, 'velocity_filter': 50.0, 'delay_steps': 2,
              'actuator_torque_limit': 0.5}
 
@@ -232,8 +217,8 @@ def test_lockstep_run_matches_the_offline_simulation(domain, tmp_path, config, c
     duration = 1.5
     col = Collector(domain)
     try:
-        th, box = _run_in_thread(cfg=cfg, out=tmp_path, mode='lockstep', duration=duration,
-                                 composed=composed, domain=domain, log=lambda *a: None)
+        th, box = run_in_thread(cfg=cfg, out=tmp_path, mode='lockstep', duration=duration,
+                                composed=composed, domain=domain, log=lambda *a: None)
         col.spin_while(th)
     finally:
         col.close()

@@ -9,7 +9,6 @@ default QoS profile that ``ros2 topic echo`` and ``ros2 topic hz`` use.
 
 import json
 import math
-import threading
 import time
 from pathlib import Path
 
@@ -29,21 +28,14 @@ from uaman_config.params import NODES  # noqa: E402
 from uaman_ros.controller_node import ControllerNode  # noqa: E402
 from uaman_ros.ros_common import QOS_REFERENCE, QOS_STREAM, joint_state  # noqa: E402
 from uaman_traj.reference import unactuated_residual  # noqa: E402
-from uaman_tools.runner import run  # noqa: E402
+from support.waiting import run_in_thread, spin_until  # noqa: E402
 
 pytestmark = pytest.mark.nodes
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 
 
-def _spin_until(ex, cond, timeout=20.0):
-    t0 = time.monotonic()
-    while not cond() and time.monotonic() - t0 < timeout:
-        ex.spin_once(timeout_sec=0.01)
-    return cond()
-
-
 def _call(ex, future, timeout=20.0):
-    assert _spin_until(ex, future.done, timeout), 'no answer from the parameter service'
+    assert spin_until(ex, future.done, timeout), 'no answer from the parameter service'
     return future.result()
 
 
@@ -70,7 +62,7 @@ def test_all_parameters_have_values_descriptions_and_ranges(ros, name):
     ex.add_node(node)
     ex.add_node(probe)
     client = AsyncParameterClient(probe, name)
-    assert _spin_until(ex, client.services_are_ready)
+    assert spin_until(ex, client.services_are_ready)
     names = list(_call(ex, client.list_parameters()).result.names)
     assert {p.name for p in table} <= set(names)
     values = _call(ex, client.get_parameters(names)).values
@@ -123,7 +115,7 @@ def test_integers_for_every_double_of_the_controller_at_run_time(ros):
     ex.add_node(ctl)
     ex.add_node(probe)
     client = AsyncParameterClient(probe, 'controller')
-    assert _spin_until(ex, client.services_are_ready)
+    assert spin_until(ex, client.services_are_ready)
 
     def set_(**values):
         return _call(ex, client.set_parameters([Parameter(k, value=v) for k, v in values.items()])).results
@@ -140,7 +132,7 @@ def test_integers_for_every_double_of_the_controller_at_run_time(ros):
         [Parameter('law', value='tvlqr_smc')] + [Parameter(k, value=v) for k, v in gains.items()]))
     assert res.result.successful, res.result.reason
     # the gains are computed off the loop: the new law takes over once they are ready
-    assert _spin_until(ex, lambda: ctl.law.name == 'tvlqr_smc' and not ctl.computing, 120.0)
+    assert spin_until(ex, lambda: ctl.law.name == 'tvlqr_smc' and not ctl.computing, 120.0)
     for k, v in gains.items():
         assert getattr(ctl.law, k) == float(v)
     (r,) = set_(eta='fast')  # a string is not a number: refused, with the reason
@@ -237,10 +229,8 @@ def _realtime_run(domain, tmp_path, *, change_at: float | None):
     client = AsyncParameterClient(node, 'controller')
     ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
-    box = {}
-    th = threading.Thread(target=lambda: box.setdefault('report', run(
-        cfg, out=tmp_path, mode='realtime', duration=duration, domain=domain, log=lambda *a: None)))
-    th.start()
+    th, box = run_in_thread(cfg=cfg, out=tmp_path, mode='realtime', duration=duration, domain=domain,
+                            log=lambda *a: None)
     future = None
     try:
         while th.is_alive():
@@ -293,13 +283,13 @@ def test_a_run_longer_than_the_reference_stays_feasible(ros, config):
     pub = probe.create_publisher(JointState, 'state', QOS_STREAM)
     ex.add_node(traj)
     ex.add_node(probe)
-    assert _spin_until(ex, lambda: pub.get_subscription_count() and refs)
+    assert spin_until(ex, lambda: pub.get_subscription_count() and refs)
     names = traj.names
     end = 12_000 if config == 'planar' else 3_000
     for k in range(0, end + 1, 50):
         pub.publish(joint_state(names, k * 1_000_000, [0, 0], [0, 0], [0, 0]))
-        _spin_until(ex, lambda: len(refs) >= k + 101, 5.0)
-    assert _spin_until(ex, lambda: len(refs) == end + 101)
+        spin_until(ex, lambda: len(refs) >= k + 101, 5.0)
+    assert spin_until(ex, lambda: len(refs) == end + 101)
     stamps = [r.header.stamp.sec * 10 ** 9 + r.header.stamp.nanosec for r in refs]
     assert stamps == [k * 1_000_000 for k in range(end + 101)]
     q = np.array([r.position for r in refs])
@@ -349,10 +339,8 @@ def test_default_qos_subscribers_receive_state_reference_and_torque(domain, tmp_
         node.create_subscription(typ, topic, lambda m, t=topic: got.__setitem__(t, got[t] + 1), 10)
     ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
-    box = {}
-    th = threading.Thread(target=lambda: box.setdefault('report', run(
-        cfg, out=tmp_path, mode='realtime', duration=3.0, domain=domain, log=lambda *a: None)))
-    th.start()
+    th, box = run_in_thread(cfg=cfg, out=tmp_path, mode='realtime', duration=3.0, domain=domain,
+                            log=lambda *a: None)
     try:
         while th.is_alive():
             ex.spin_once(timeout_sec=0.01)
