@@ -67,7 +67,7 @@ class Sensor:
         self._v = (0.0, 0.0)
 
     def measure(self, x: Sequence[float]) -> tuple[float, float, float, float]:
-        """The measured state (q1, q2, q1', q2') of the exact state x (call once per step)."""
+        """Return the measured state (q1, q2, q1', q2') of the exact state x (call once per step)."""
         sd = self.position_noise_std
         if sd > 0.0:
             gauss = self._rng.gauss

@@ -52,8 +52,11 @@ def lengths_from(physical: PhysicalParams) -> tuple[float, float]:
 
 def link_lengths(model: str, *, lengths: Sequence[float] | None = None,
                  physical: PhysicalParams | None = None) -> tuple[float, float]:
-    """The (l1, l2) to draw (m): ``lengths`` if given (two positive numbers), else the
-    physical parameters' lengths, else the documented default of the model."""
+    """Return the (l1, l2) to draw (m).
+
+    ``lengths`` if given (two positive numbers), else the physical parameters' lengths, else
+    the documented default of the model.
+    """
     if model not in DEFAULT_LENGTHS:
         raise ValueError(f'unknown model {model!r}; choose one of {sorted(DEFAULT_LENGTHS)}')
     if lengths is not None and len(lengths) > 0:
@@ -99,14 +102,16 @@ def forward_kinematics(q: np.ndarray | Sequence[float], *, model: str,
 
 
 def chain(q: np.ndarray | Sequence[float], *, model: str, lengths: tuple[float, float]) -> np.ndarray:
-    """Base, elbow and tip in the arm's plane (m), shape (N, 3, 2) (or (3, 2) for one q)."""
+    """Return base, elbow and tip in the arm's plane (m), shape (N, 3, 2) (or (3, 2) for one q)."""
     elbow, tip = forward_kinematics(q, model=model, lengths=lengths)
     return np.stack([np.zeros_like(elbow), elbow, tip], axis=-2)
 
 
 def to_world(points: np.ndarray, *, model: str) -> np.ndarray:
-    """Plane coordinates (..., 2) as 3-D world points (..., 3) (m): the Acrobot's
-    (x, z) at y = 0, the planar arm's (x, y) at z = 0."""
+    """Map plane coordinates (..., 2) to 3-D world points (..., 3) (m).
+
+    The Acrobot's plane is (x, z) at y = 0, the planar arm's (x, y) at z = 0.
+    """
     p = np.asarray(points, dtype=float)
     zero = np.zeros(p.shape[:-1] + (1,))
     if model == 'acrobot':

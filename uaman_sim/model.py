@@ -39,8 +39,11 @@ class UnphysicalModelError(ValueError):
 
 @dataclass(frozen=True)
 class PhysicalParams:
-    """Masses (kg), lengths (m), centres of mass (m), inertias about the
-    centres of mass (kg m^2) and gravity (m/s^2) of a two-link arm."""
+    """Physical parameters of a two-link arm.
+
+    Masses (kg), lengths (m), centres of mass (m), inertias about the centres of mass
+    (kg m^2) and gravity (m/s^2).
+    """
 
     m1: float
     m2: float
@@ -108,12 +111,12 @@ class Model:
 
     def bias_terms(self, q1: float, q2: float, dq1: float,
                    dq2: float) -> tuple[float, float]:
-        """h = C q' + G, as two floats."""
+        """Return h = C q' + G, as two floats."""
         raise NotImplementedError
 
     def accel(self, q1: float, q2: float, dq1: float, dq2: float,
               tau1: float, tau2: float) -> tuple[float, float]:
-        """q'' = M^-1 (tau - h) for the generalised torque (tau1, tau2)."""
+        """Return q'' = M^-1 (tau - h) for the generalised torque (tau1, tau2)."""
         m11, m12, m22 = self.inertia_terms(q2)
         h1, h2 = self.bias_terms(q1, q2, dq1, dq2)
         r1 = tau1 - h1
@@ -151,16 +154,16 @@ class Model:
 
     def accel_matrix(self, q: np.ndarray, dq: np.ndarray,
                      tau: np.ndarray) -> np.ndarray:
-        """q'' from eq. 1 by a linear solve, shape (2,)."""
+        """Return q'' from eq. 1 by a linear solve, shape (2,)."""
         return np.linalg.solve(self.inertia(q), np.asarray(tau) - self.bias(q, dq))
 
     def energy(self, q: np.ndarray, dq: np.ndarray) -> float:
-        """Kinetic plus potential energy (J)."""
+        """Return the total energy, kinetic plus potential (J)."""
         dq = np.asarray(dq, dtype=float)
         return float(0.5 * dq @ self.inertia(q) @ dq + self.potential(q[0], q[1]))
 
     def det_inertia(self, q2: np.ndarray | float) -> np.ndarray | float:
-        """det M as a function of q2 (vectorised)."""
+        """Return det M as a function of q2 (vectorised)."""
         raise NotImplementedError
 
     def check_property1(self, samples: int = 3601) -> None:

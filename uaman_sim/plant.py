@@ -48,7 +48,7 @@ class Plant:
 
     def derivative(self, q1: float, q2: float, dq1: float, dq2: float,
                    u: float) -> State:
-        """x' = (q', q'') for the torque u on the actuated joint (N m)."""
+        """Return x' = (q', q'') for the torque u on the actuated joint (N m)."""
         tau1 = -self.friction[0] * dq1
         tau2 = -self.friction[1] * dq2
         if self.model.actuated == 0:
