@@ -69,7 +69,7 @@ def acrobot_orbit(model: Acrobot, *, duration: float, dt: float = 1e-3,
 
 
 def continue_orbit(reference: Reference, extra: float) -> Reference:
-    """The orbit ``reference`` (from ``acrobot_orbit``) continued by ``extra`` s.
+    """Return the orbit ``reference`` (from ``acrobot_orbit``) continued by ``extra`` s.
 
     The zero dynamics are integrated on from the last sample (q1, q1'), so the
     motion goes on periodically for as long as it is asked to; every sample

@@ -21,8 +21,11 @@ CACHE_ENV = 'UAMAN_REFERENCE_CACHE'
 
 
 def reference_cache_dir() -> Path | None:
-    """Where solved plans are kept: $UAMAN_REFERENCE_CACHE ('off' or empty: nowhere),
-    else $XDG_CACHE_HOME/uaman/transfers (default ~/.cache/uaman/transfers)."""
+    """Return where solved plans are kept (None: nowhere).
+
+    $UAMAN_REFERENCE_CACHE ('off' or empty: nowhere), else $XDG_CACHE_HOME/uaman/transfers
+    (default ~/.cache/uaman/transfers).
+    """
     v = os.environ.get(CACHE_ENV)
     if v is not None:
         return None if v.strip().lower() in ('', 'off', 'none', '0') else Path(v)
@@ -36,7 +39,7 @@ def key(*inputs: str | float) -> str:
 
 
 def read_json(path: Path) -> Any:
-    """The JSON document at path, or None when it is missing or unreadable."""
+    """Return the JSON document at path, or None when it is missing or unreadable."""
     try:
         return json.loads(path.read_text())
     except (OSError, ValueError):

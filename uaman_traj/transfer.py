@@ -104,7 +104,7 @@ class Transfer:
         return 0.5 * (self.t0 + self.tf) if self.tm is None else float(self.tm)
 
     def constants(self) -> tuple[float, float, float, float, float, float]:
-        """The profile's a4..a9 of eq. 38 (1/s, s, 1/s, -, 1/s, -)."""
+        """Return the profile's a4..a9 of eq. 38 (1/s, s, 1/s, -, 1/s, -)."""
         t0, tf, tm = self.t0, self.tf, self.t_m
         return (8.0 / (tf - t0), 0.5 * (t0 + tf), 18.0 / (tm - t0), 9.0 * (t0 + tm) / (tm - t0),
                 18.0 / (tf - tm), 9.0 * (tm + tf) / (tf - tm))
@@ -203,7 +203,7 @@ def table1_case(*, start: tuple[float, float], goal: tuple[float, float], t0: fl
 def given_plan(model: Planar, *, start: tuple[float, float], goal: tuple[float, float],
                t0: float, tf: float, alpha: tuple[float, float],
                tm: float | None = None) -> TransferPlan:
-    """The transfer with these alphas as they are (no shooting) and the end residual they leave."""
+    """Return the transfer with these alphas as they are (no shooting) and the end residual they leave."""
     if not isinstance(model, Planar):
         raise ValueError('class-II transfers are defined for the planar model')
     base = Transfer(start=_pair(start), goal=_pair(goal), t0=t0, tf=tf, tm=tm)
@@ -264,7 +264,7 @@ def plan_transfer(model: Planar, *, start: tuple[float, float], goal: tuple[floa
 
 
 def _kept(model: Planar, base: Transfer, doc: Any, *, tol: float) -> TransferPlan | None:
-    """The plan of a cache file, if it still solves the transfer to tol (one integration)."""
+    """Return the plan of a cache file, if it still solves the transfer to tol (one integration)."""
     try:
         a1, a2 = (float(a) for a in doc['alpha'])
         plan = _plan(model, base, alpha=(a1, a2), iterations=int(doc['iterations']))
@@ -276,7 +276,7 @@ def _kept(model: Planar, base: Transfer, doc: Any, *, tol: float) -> TransferPla
 
 def _plan(model: Planar, base: Transfer, *, alpha: tuple[float, float], iterations: int,
           residual: tuple[float, float] | None = None) -> TransferPlan:
-    """The plan of base with these alphas; ``residual`` integrated unless given."""
+    """Return the plan of base with these alphas; ``residual`` integrated unless given."""
     tr = Transfer(start=base.start, goal=base.goal, t0=base.t0, tf=base.tf, tm=base.tm,
                   alpha=(float(alpha[0]), float(alpha[1])))
     r = tr.end_error(model) if residual is None else residual
@@ -288,7 +288,7 @@ def _plan(model: Planar, base: Transfer, *, alpha: tuple[float, float], iteratio
 
 def _solve(model: Planar, base: Transfer, *, guess: tuple[float, float] | None, case: str,
            tol: float) -> TransferPlan:
-    """The shooting itself (the root rule of plan_transfer)."""
+    """Run the shooting itself (the root rule of plan_transfer)."""
     start, goal, t0, tf, tm = base.start, base.goal, base.t0, base.tf, base.tm
 
     def err(alpha: np.ndarray) -> np.ndarray:
@@ -326,9 +326,11 @@ def _found(model: Planar, base: Transfer, got: tuple[OptimizeResult, np.ndarray]
 
 def _scan(model: Planar, base: Transfer, *, span: float = 2.0, n: int = 17,
           keep: int = 3) -> list[np.ndarray]:
-    """Starting points for the shooting: the end errors of an n x n grid of
-    alphas in [-span, span]^2, integrated together with a coarse fixed-step
-    RK4; returns the ``keep`` grid points with the smallest end error."""
+    """Find starting points for the shooting on an n x n grid of alphas in [-span, span]^2.
+
+    The end errors of the grid are integrated together with a coarse fixed-step RK4; returns
+    the ``keep`` grid points with the smallest end error.
+    """
     a = np.linspace(-span, span, n)
     A1, A2 = (x.ravel() for x in np.meshgrid(a, a))
     _, _, w1, c1, w2, c2 = base.constants()
