@@ -57,5 +57,5 @@ GAIN_LAWS: tuple[str, ...] = tuple(name for name, s in LAWS.items() if s.gains)
 
 
 def laws_with_option(key: str) -> tuple[str, ...]:
-    """The laws that use a nonzero ``key`` (an option that is off at 0)."""
+    """Return the laws that use a nonzero ``key`` (an option that is off at 0)."""
     return tuple(name for name, s in LAWS.items() if key in s.options)

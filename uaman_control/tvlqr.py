@@ -70,7 +70,7 @@ class GainCache:
         self._memory: dict[str, dict[str, np.ndarray]] = {}
 
     def get(self, key: str) -> dict[str, np.ndarray] | None:
-        """The gains kept under ``key`` ('u_ff' (N,), 'K' (N, 4|5)), or None."""
+        """Return the gains kept under ``key`` ('u_ff' (N,), 'K' (N, 4|5)), or None."""
         if key in self._memory:
             return self._memory[key]
         path = self._path(key)
