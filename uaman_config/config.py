@@ -50,8 +50,10 @@ ALIAS_LIMIT = 10_000
 
 
 class ConfigError(ValueError):
-    """A config file is refused; the message names the file and the key (at most
-    MESSAGE_LIMIT characters: a longer one is cut, saying how long it was)."""
+    """A config file is refused; the message names the file and the key.
+
+    The message is at most MESSAGE_LIMIT characters: a longer one is cut, saying how long it was.
+    """
 
     def __init__(self, message: str) -> None:
         if len(message) > MESSAGE_LIMIT:
@@ -60,8 +62,10 @@ class ConfigError(ValueError):
 
 
 class _Loader(yaml.SafeLoader):
-    """YAML with the floats of YAML 1.2 (``1e3``, ``1.0e308``, as the ROS parameter
-    parser reads them) besides PyYAML's YAML 1.1 ones."""
+    """YAML with the floats of YAML 1.2 besides PyYAML's YAML 1.1 ones.
+
+    The YAML 1.2 floats are ``1e3``, ``1.0e308``, as the ROS parameter parser reads them.
+    """
 
 
 _Loader.add_implicit_resolver(
@@ -98,8 +102,11 @@ def _expanded_size(root: yaml.Node, limit: int) -> int | None:
 
 
 def parse_yaml(text: str, source: str) -> Any:
-    """A YAML document (YAML 1.2 floats), refused with a ConfigError naming ``source``
-    when it is not YAML, nests too deeply or expands its aliases past ALIAS_LIMIT nodes."""
+    """Parse a YAML document (YAML 1.2 floats).
+
+    Refused with a ConfigError naming ``source`` when it is not YAML, nests too deeply or
+    expands its aliases past ALIAS_LIMIT nodes.
+    """
     loader = _Loader(text)
     try:
         node = loader.get_single_node()
@@ -121,7 +128,7 @@ def parse_yaml(text: str, source: str) -> Any:
 #    a node's ROS parameters): the offline runs and the nodes build them alike
 
 def model_from(p: dict[str, Any]) -> Model:
-    """The model of the shared keys, with ``model_error`` applied where given."""
+    """Return the model of the shared keys, with ``model_error`` applied where given."""
     params = p['model_parameters'] or None
     err = p.get('model_error') or []
     if err:
@@ -134,20 +141,20 @@ def model_from(p: dict[str, Any]) -> Model:
 
 
 def plant_from(p: dict[str, Any]) -> Plant:
-    """The plant section's plant: model, integrator, friction and initial state."""
+    """Return the plant section's plant: model, integrator, friction and initial state."""
     return Plant(model_from(p), integrator=p['integrator'], dt=p['dt'], friction=p['friction'],
                  state=list(p['initial_position']) + list(p['initial_velocity']))
 
 
 def sensor_from(p: dict[str, Any]) -> Sensor | None:
-    """The plant's measurement imperfections, or None when all are off."""
+    """Return the plant's measurement imperfections, or None when all are off."""
     s = Sensor(p['dt'], position_noise_std=p['position_noise_std'],
                velocity_filter=p['velocity_filter'], seed=p['noise_seed'])
     return s if s.active else None
 
 
 def actuator_from(p: dict[str, Any]) -> Actuator | None:
-    """The plant's actuator delay and saturation, or None when both are off."""
+    """Return the plant's actuator delay and saturation, or None when both are off."""
     a = Actuator(delay_steps=p['delay_steps'], torque_limit=p['actuator_torque_limit'])
     return a if a.active else None
 
@@ -157,14 +164,19 @@ UNBOUNDED_LENGTH = 10.0
 
 
 def reference_length(duration: float) -> float:
-    """Length (s) of the reference for a run of ``duration`` s: 1 s more (a last torque's
-    lookup, as offline), UNBOUNDED_LENGTH + 1 s for a run until stopped."""
+    """Return the length (s) of the reference for a run of ``duration`` s.
+
+    That is 1 s more (a last torque's lookup, as offline), UNBOUNDED_LENGTH + 1 s for a run
+    until stopped.
+    """
     return (duration if duration > 0 else UNBOUNDED_LENGTH) + 1.0
 
 
 def reference_from(p: dict[str, Any], *, duration: float) -> Reference:
-    """The trajectory section's reference, sampled on [0, duration] (transfers from
-    the plans kept in reference_cache_dir())."""
+    """Return the trajectory section's reference, sampled on [0, duration].
+
+    Transfers come from the plans kept in reference_cache_dir().
+    """
     return make_reference(model_from(p), kind=p['kind'], dt=p['dt'], duration=duration,
                           q1_0=p['q1_0'], phi=p['phi'], waypoints=p['waypoints'], times=p['times'],
                           alphas=p['alphas'], cache_dir=reference_cache_dir())
@@ -176,7 +188,7 @@ def _gain_extension(law: str, kind: str, horizon_extension: float) -> float:
 
 
 def gain_reference_from(p: dict[str, Any]) -> Reference | None:
-    """The controller's own copy of the streamed reference, for laws with gains (else None).
+    """Return the controller's own copy of the streamed reference, for laws with gains (else None).
 
     Built from the controller's reference keys (GAIN_REFERENCE in params) on
     the nominal model (``model_error`` is the law's, not the reference's).
@@ -192,7 +204,7 @@ _GAIN_CACHES: dict[str, GainCache] = {}
 
 
 def gain_cache() -> GainCache:
-    """The gain cache of this process: on disk in $UAMAN_GAIN_CACHE where it is set, else in memory."""
+    """Return the gain cache of this process: on disk in $UAMAN_GAIN_CACHE where it is set, else in memory."""
     directory = os.environ.get(CACHE_ENV, '')
     if directory not in _GAIN_CACHES:
         _GAIN_CACHES[directory] = GainCache(directory or None) if directory else MEMORY
@@ -201,7 +213,7 @@ def gain_cache() -> GainCache:
 
 def law_from(p: dict[str, Any], reference: Reference | None = None, *,
              plant_integrator: str = 'euler') -> Law:
-    """The controller section's law with its own keys (LAW_KEYS); gains kept in gain_cache()."""
+    """Return the controller section's law with its own keys (LAW_KEYS); gains kept in gain_cache()."""
     extra = {'cache': gain_cache()} if p['law'] in GAIN_LAWS else {}
     return make_law(model_from(p), reference, law=p['law'], plant_integrator=plant_integrator,
                     **{k: p[k] for k in LAW_KEYS[p['law']]}, **extra)
@@ -219,7 +231,7 @@ class Config:
     _cache: dict = field(default_factory=dict, repr=False)
 
     def model(self, node: str = 'plant') -> Model:
-        """The node's model; the controller's with its ``model_error`` applied."""
+        """Return the node's model; the controller's with its ``model_error`` applied."""
         return model_from(getattr(self, node))
 
     def make_sensor(self) -> Sensor | None:
@@ -248,7 +260,7 @@ class Config:
                 'controller': self.controller, 'run': self.run}
 
     def with_overrides(self, node: str, **values: Any) -> 'Config':
-        """A copy with some parameters of one node changed (validated)."""
+        """Return a copy with some parameters of one node changed (validated)."""
         sections = {k: dict(v) for k, v in self.as_dict().items()}
         table = {p.name: p for p in NODES[node]}
         for key, value in values.items():

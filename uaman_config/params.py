@@ -273,7 +273,7 @@ def _cell(v: Any) -> str:
 
 
 def markdown_table() -> str:
-    """The parameter table as Markdown: one row per parameter and description, the nodes declaring it.
+    """Return the parameter table as Markdown: one row per parameter and description, the nodes declaring it.
 
     docs/parameters.md holds this output (test/test_docs.py checks it):
     ``python -m uaman_config.params > docs/parameters.md`` after a change.
