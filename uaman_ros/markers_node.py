@@ -109,7 +109,7 @@ def _pair(q: Sequence[float], *, ns: str, model: str, lengths: tuple[float, floa
 def arm_markers(q: Sequence[float], *, model: str, lengths: tuple[float, float], frame_id: str = 'world',
                 stamp: Time | None = None, q_ref: Sequence[float] | None = None, t: float | None = None,
                 u: float | None = None, ghost_alpha: float = 0.35) -> MarkerArray:
-    """The five markers of the arm at q and of the reference ghost at q_ref.
+    """Build the five markers of the arm at q and of the reference ghost at q_ref.
 
     Args:
         q: joint angles (rad), shape (2,).
@@ -154,9 +154,12 @@ def _check(values: dict[str, Any]) -> None:
 
 
 class MarkersNode(UamanNode):
-    """See the module docstring. ``counts``: states, references, published arrays and
-    arrays sent without a matching reference sample; ``rejected``: malformed messages
-    (the checks of every node, uaman_ros.messages), both on /diagnostics."""
+    """See the module docstring.
+
+    ``counts``: states, references, published arrays and arrays sent without a matching
+    reference sample; ``rejected``: malformed messages (the checks of every node,
+    uaman_ros.messages), both on /diagnostics.
+    """
 
     def __init__(self, **kwargs) -> None:
         super().__init__('markers', **kwargs)
@@ -187,8 +190,11 @@ class MarkersNode(UamanNode):
             f"{self.lengths[1]:g} m, markers at {p['display_rate']:g} Hz")
 
     def _take(self, stream: str, msg: JointState) -> list[float] | None:
-        """The joint angles of a well-formed message. A display outlives runs: a stamp that
-        goes backwards starts a new run (logged), it is not refused."""
+        """Return the joint angles of a well-formed message.
+
+        A display outlives runs: a stamp that goes backwards starts a new run (logged), it is
+        not refused.
+        """
         got = self.rejected.take(stream, msg, names=self.names, dt_ns=self.dt_ns, last=-1)
         if got is None:
             return None
@@ -228,7 +234,7 @@ class MarkersNode(UamanNode):
             del refs[first]
 
     def build(self) -> MarkerArray | None:
-        """The array for the latest state (None before the first one)."""
+        """Build the array for the latest state (None before the first one)."""
         if self.latest is None:
             return None
         t, q, u = self.latest

@@ -62,7 +62,7 @@ def stamp_ns(msg) -> int:
 
 def joint_state(names: Sequence[str], t_ns: int, position: Sequence[float],
                 velocity: Sequence[float], effort: Sequence[float]) -> JointState:
-    """A JointState stamped t_ns (ns of simulated time) with the given joints (rad, rad/s, N m)."""
+    """Build a JointState stamped t_ns (ns of simulated time) with the given joints (rad, rad/s, N m)."""
     msg = JointState()
     msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t_ns, 1_000_000_000)
     msg.name = list(names)
@@ -73,8 +73,10 @@ def joint_state(names: Sequence[str], t_ns: int, position: Sequence[float],
 
 
 def make_executor():
-    """The EventsExecutor (lower latency and CPU here than the default one);
-    UAMAN_EXECUTOR=single selects the SingleThreadedExecutor (benchmarks)."""
+    """Make the EventsExecutor (lower latency and CPU here than the default one).
+
+    UAMAN_EXECUTOR=single selects the SingleThreadedExecutor (benchmarks).
+    """
     if os.environ.get('UAMAN_EXECUTOR', 'events') == 'single':
         from rclpy.executors import SingleThreadedExecutor
         return SingleThreadedExecutor()
@@ -149,7 +151,7 @@ def spin_until(executor, node: Node, stop: Callable[[], bool], *, period: float 
 
 
 def rt_priority(node: Node) -> int:
-    """The node's ``priority`` parameter, 0 in lockstep (mode lockstep or use_sim_time)."""
+    """Return the node's ``priority`` parameter, 0 in lockstep (mode lockstep or use_sim_time)."""
     if not node.has_parameter('priority'):
         return 0
     lockstep = ((node.has_parameter('mode') and node.get_parameter('mode').value == 'lockstep')
@@ -158,9 +160,11 @@ def rt_priority(node: Node) -> int:
 
 
 def go_realtime(node: Node, priority: int) -> realtime.Result:
-    """Once the nodes exist (their middleware threads started): SCHED_FIFO at ``priority`` for
-    every thread and memory locked (uaman_ros.realtime), logged by ``node``, one warning
-    where not permitted; then the start-up objects frozen out of the collector."""
+    """Set SCHED_FIFO at ``priority`` for every thread and lock memory (uaman_ros.realtime).
+
+    Call once the nodes exist (their middleware threads started). Logged by ``node``, one
+    warning where not permitted; then the start-up objects are frozen out of the collector.
+    """
     res = realtime.enable(priority)
     if res.warning:
         node.get_logger().warn(res.warning)
@@ -172,7 +176,7 @@ def go_realtime(node: Node, priority: int) -> realtime.Result:
 
 
 def params_files(args: list[str] | None) -> list[str]:
-    """The files given with --params-file in the ROS arguments (sys.argv without args)."""
+    """Return the files given with --params-file in the ROS arguments (sys.argv without args)."""
     argv = list(sys.argv if args is None else args)
     return [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == '--params-file']
 
@@ -231,8 +235,10 @@ def _flat(params: dict, prefix: str = '') -> list[str]:
 
 
 def stop_signals() -> list[int]:
-    """Make SIGINT and SIGTERM append to the returned list instead of stopping
-    the process (main thread only; elsewhere the list stays empty)."""
+    """Make SIGINT and SIGTERM append to the returned list instead of stopping the process.
+
+    Main thread only; elsewhere the list stays empty.
+    """
     stops: list[int] = []
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -241,8 +247,9 @@ def stop_signals() -> list[int]:
 
 
 def deliver(nodes: Sequence[Node], *, timeout: float = 5.0) -> bool:
-    """Wait until every reliable reader acknowledged what the nodes' reliable
-    publishers sent (at most ``timeout`` s in all); True if all were acknowledged.
+    """Wait until every reliable reader acknowledged what the nodes' reliable publishers sent.
+
+    At most ``timeout`` s in all; True if all were acknowledged.
 
     A reader that fell behind (the recorder) gets the rest from the publisher's
     history, which is gone once the process exits: so a node waits for it

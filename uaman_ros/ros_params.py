@@ -79,7 +79,7 @@ class ParameterSet:
             check(dict(self.values))
 
     def _as_declared(self, params: list[Parameter]) -> list[Parameter]:
-        """The parameters with an integer (or integer list) for a double (list) made that double."""
+        """Return the parameters with an integer (or integer list) for a double (list) made that double."""
         out = []
         for prm in params:
             p = self._table.get(prm.name)
