@@ -60,7 +60,7 @@ def mp4_available() -> bool:
 
 
 def gif_fps(fps: float) -> float:
-    """The frame rate a GIF can play exactly (Hz): delays are whole centiseconds, at least 2."""
+    """Return the frame rate a GIF can play exactly (Hz): delays are whole centiseconds, at least 2."""
     return 100.0 / max(2, round(100.0 / fps))
 
 
@@ -252,7 +252,7 @@ def animate(trace: Trace, *, model_name: str, out: str | Path, speed: float = 1.
 # -- bags ---------------------------------------------------------------------------
 
 def trace_from_bag(path: str | Path, *, fallback: Config | None = None) -> tuple[Trace, Config]:
-    """A recorded run as a Trace (as ``uaman analyze`` reads it) and the run's Config.
+    """Read a recorded run as a Trace (as ``uaman analyze`` reads it) and the run's Config.
 
     Needs the ``state`` and ``reference`` topics and at least one reference
     sample with the stamp of a state (uaman_tools.bag.BagError otherwise).
@@ -294,7 +294,7 @@ def _options(parser: argparse.ArgumentParser) -> None:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The arguments of ``uaman animate BAG --out FILE``; sets func = cmd_animate."""
+    """Add the arguments of ``uaman animate BAG --out FILE``; set func = cmd_animate."""
     parser.add_argument('bag', help="a run's bag: rosbag2 directory, .mcap or .db3")
     parser.add_argument('--out', required=True, help='FILE.gif (always) or FILE.mp4 (needs ffmpeg)')
     parser.add_argument('--config', help='config file for a bag that holds no configuration '
@@ -338,8 +338,10 @@ def cmd_animate(args: argparse.Namespace) -> int:
 
 
 def animate_simulation(args: argparse.Namespace, trace: Trace, *, model: str, out: str | Path) -> Path | None:
-    """After ``uaman simulate``: write the animation ``--animate`` asks for (``out``/animation.gif
-    for a bare ``--animate``), or nothing without the option."""
+    """Write the animation ``--animate`` asks for, after ``uaman simulate``.
+
+    That is ``out``/animation.gif for a bare ``--animate``, or nothing without the option.
+    """
     target = getattr(args, 'animate', None)
     if target is None:
         return None

@@ -344,7 +344,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """The ``uaman`` command; the exit code (2 for a refused input)."""
+    """Run the ``uaman`` command; return the exit code (2 for a refused input)."""
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)

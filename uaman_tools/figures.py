@@ -31,7 +31,7 @@ def _marks(ax, traces: list[Trace], *, text: bool = False) -> None:
 
 
 def _distinct_references(traces: list[Trace]) -> list[int]:
-    """Indices of the traces whose references to draw: the longest of each distinct reference.
+    """Return the indices of the traces whose references to draw: the longest of each distinct reference.
 
     Two traces share a reference when their q_r agree (1e-9 rad) on the
     samples both hold, so a run that diverged early does not hide the

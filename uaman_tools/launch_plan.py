@@ -38,7 +38,7 @@ def _only(only: str) -> list[str] | None:
 def launch_plan(*, config: str | Path, mode: str = 'lockstep', only: str = '', record: bool = True,
                 bag: str = '', storage: str = 'mcap', out: str = '',
                 markers: bool = False, priority: int | None = None) -> tuple[list[NodeSpec], Path]:
-    """The nodes to launch for a config, and the run directory.
+    """Return the nodes to launch for a config, and the run directory.
 
     The parameter file is ``uaman run``'s (runner.prepare, written to
     out/params.yaml; default out: runs/<config>-<time>-launch): the plant

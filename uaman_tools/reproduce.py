@@ -60,7 +60,7 @@ _FIGURE_BOUND = 10.0  # rad: the figures' runs go on past the 1 rad rule to show
 
 
 def config_dir() -> Path:
-    """The shipped config directory: the source tree's, else the installed share/uaman/config."""
+    """Return the shipped config directory: the source tree's, else the installed share/uaman/config."""
     here = Path(__file__).resolve().parents[1] / 'config'
     if (here / 'acrobot.yaml').exists():
         return here
@@ -98,7 +98,7 @@ def _property1() -> dict:
 
 
 def _eq36() -> dict:
-    """The unactuated row of eq. 31 along the zero dynamics with the printed and the corrected sign."""
+    """Integrate the unactuated row of eq. 31 along the zero dynamics with the printed and corrected sign."""
     model = make_model('acrobot')
     a1, a2, a4, a5 = model.a1, model.a2, model.a4, model.a5
     out = {}
@@ -262,7 +262,7 @@ def _figure(case: str, tr: Trace, cfg: Config, path: Path, *, bound: float) -> P
 
 def _compare_nodes(case: str, cfg: Config, offline: Trace, out: Path, *, domain: int | None,
                    log: Callable[..., None]) -> dict:
-    """The case through the three nodes in lockstep (recorded), against the offline samples."""
+    """Run the case through the three nodes in lockstep (recorded), against the offline samples."""
     from uaman_tools.analyze import analyze_bag
     from uaman_tools.runner import run
 
@@ -330,7 +330,7 @@ def reproduce(out: str | Path, *, duration: float | None = None, etas: tuple[flo
 
 
 def _cell(text: str) -> str:
-    """A markdown table cell: norms and absolute values written without the column bar."""
+    """Make a markdown table cell: norms and absolute values written without the column bar."""
     return text.replace('||', '‖').replace('|', '\\|')
 
 

@@ -46,7 +46,7 @@ class _McapStorage(McapWriter):
         write_channel(self.chunk.bio, self.channels[-1], self.schemas)
 
     def close_chunk(self) -> None:
-        """rosbags' chunk with its uncompressed CRC-32 (rosbags writes 0: no check)."""
+        """Close rosbags' chunk with its uncompressed CRC-32 (rosbags writes 0: no check)."""
         crc = zlib.crc32(self.chunk.bio.getvalue())
         start = self.bio.tell()
         super().close_chunk()

@@ -67,7 +67,7 @@ class RunReport:
 
 
 def node_env(domain: int, discovery: str = 'LOCALHOST') -> dict[str, str]:
-    """This process's environment with the run's ROS domain and discovery range."""
+    """Return this process's environment with the run's ROS domain and discovery range."""
     env = dict(os.environ)
     env['ROS_DOMAIN_ID'] = str(domain)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = discovery
@@ -79,9 +79,11 @@ def node_env(domain: int, discovery: str = 'LOCALHOST') -> dict[str, str]:
 
 
 def domain_participants(domain: int) -> int:
-    """DDS participants of this host on a ROS domain: the metatraffic unicast ports bound of the
-    domain's RTPS port range (7400 + 250 domain + 10 + 2 i, RTPS 2.x 9.6.1.1). Costs < 1 ms; does not
-    see participants of other hosts."""
+    """Count the DDS participants of this host on a ROS domain.
+
+    They are the metatraffic unicast ports bound of the domain's RTPS port range (7400 + 250 domain
+    + 10 + 2 i, RTPS 2.x 9.6.1.1). Costs < 1 ms; does not see participants of other hosts.
+    """
     base = 7400 + 250 * domain
     ports = set()
     for table in ('/proc/net/udp', '/proc/net/udp6'):
@@ -95,7 +97,7 @@ def domain_participants(domain: int) -> int:
 
 
 def pick_domain(candidates: list[int] | None = None) -> int:
-    """A domain without any participant on this host, from ``candidates`` (default 1..100 shuffled)."""
+    """Pick a domain without any participant on this host, from ``candidates`` (default 1..100 shuffled)."""
     if candidates is None:
         candidates = random.sample(range(1, 101), 100)
     for d in candidates:
@@ -107,9 +109,11 @@ def pick_domain(candidates: list[int] | None = None) -> int:
 
 def check_domain(domain: int, names: tuple[str, ...], *, discovery: str = 'LOCALHOST',
                  wait: float = 8.0) -> list[str]:
-    """Refuse (ValueError) a domain on which nodes of these names already run (another run);
-    returns the other nodes seen there (observers). Without participants on the domain it costs
-    < 1 ms; with some it waits for the graph (rclpy) until it lists their nodes, at most ``wait`` s."""
+    """Refuse (ValueError) a domain on which nodes of these names already run (another run).
+
+    Returns the other nodes seen there (observers). Without participants on the domain it costs
+    < 1 ms; with some it waits for the graph (rclpy) until it lists their nodes, at most ``wait`` s.
+    """
     if not domain_participants(domain):
         return []
     import rclpy
@@ -198,9 +202,12 @@ _PR_SET_PDEATHSIG = 1
 
 
 def _die_with(parent: int):
-    """A preexec_fn: the node gets SIGINT when the runner dies (even by SIGKILL: the
-    recorder then closes its bag itself) and has a process group of its own (a Ctrl-C
-    on the terminal reaches the runner only, which stops the nodes in order)."""
+    """Return a preexec_fn: the node gets SIGINT when the runner dies, in a process group of its own.
+
+    SIGINT comes even when the runner dies by SIGKILL: the recorder then closes its bag itself.
+    With a process group of its own, a Ctrl-C on the terminal reaches the runner only, which
+    stops the nodes in order.
+    """
     def preexec() -> None:
         os.setpgid(0, 0)
         ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGINT), 0, 0, 0)
@@ -214,8 +221,10 @@ HURRIED_WAIT = 1.0
 
 
 def _wait(proc: subprocess.Popen, timeout: float, hurry: threading.Event | None) -> bool:
-    """Wait up to ``timeout`` s for proc to exit, at most HURRIED_WAIT more once ``hurry``
-    is set; True if it did."""
+    """Wait up to ``timeout`` s for proc to exit, at most HURRIED_WAIT more once ``hurry`` is set.
+
+    True if it did.
+    """
     end = time.monotonic() + timeout
     hurried = False
     while proc.poll() is None:
@@ -230,8 +239,11 @@ def _wait(proc: subprocess.Popen, timeout: float, hurry: threading.Event | None)
 
 def _stop(proc: subprocess.Popen, timeout: float = 10.0, *,
           hurry: threading.Event | None = None) -> int | None:
-    """SIGINT, then SIGTERM after ``timeout`` s, then SIGKILL; ``hurry`` set (a second
-    Ctrl-C) cuts each wait to HURRIED_WAIT (None for the recorder: it always gets its time to close)."""
+    """Stop proc: SIGINT, then SIGTERM after ``timeout`` s, then SIGKILL.
+
+    ``hurry`` set (a second Ctrl-C) cuts each wait to HURRIED_WAIT (None for the recorder: it
+    always gets its time to close).
+    """
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)
         if not _wait(proc, timeout, hurry):
@@ -243,7 +255,7 @@ def _stop(proc: subprocess.Popen, timeout: float = 10.0, *,
 
 
 def _reason(log: Path, limit: int = 300) -> str:
-    """The node's own words for why it stopped: its last 'error' line (or last line) of its log."""
+    """Return the node's own words for why it stopped: its last 'error' line (or last line) of its log."""
     try:
         lines = [ln.strip() for ln in log.read_text(errors='replace').splitlines() if ln.strip()]
     except OSError:
@@ -321,8 +333,11 @@ def prepare(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float |
 
 
 def _check_nodes_accept(cfg: Config, duration: float) -> None:
-    """Build the reference the trajectory node builds at start, so that a config it would
-    refuse fails here, before any node starts (ConfigError with the node's reason)."""
+    """Build the reference the trajectory node builds at start.
+
+    So a config it would refuse fails here, before any node starts (ConfigError with the
+    node's reason).
+    """
     length = reference_length(max(float(duration), cfg.run['duration']))  # as the trajectory node
     try:
         reference_from(cfg.trajectory, duration=length)
@@ -458,8 +473,11 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
 
 def _stop_all(procs: dict[str, subprocess.Popen], logs: dict, report: RunReport, *,
               composed: bool, hurry: threading.Event) -> dict[str, float | None]:
-    """Stop the nodes in STOP_ORDER, the recorder last (it takes what is still in flight,
-    then closes the bag); returns each node's CPU seconds before the stop."""
+    """Stop the nodes in STOP_ORDER, the recorder last.
+
+    The recorder takes what is still in flight, then closes the bag. Returns each node's CPU
+    seconds before the stop.
+    """
     cpu = {n: _cpu_seconds(p.pid) for n, p in procs.items()}
     for n in (STOP_ORDER if not composed else ('composed',)) + ('recorder',):
         if n in procs:
@@ -497,7 +515,7 @@ def _term_as_interrupt():
 
 
 def _check_recording(report: RunReport, stats_file: Path, *, lockstep: bool) -> None:
-    """The bag holds every state (and, in lockstep, every /clock) the plant published."""
+    """Check that the bag holds every state (and, in lockstep, every /clock) the plant published."""
     if not stats_file.exists():
         if 'recorder' not in report.failed:
             report.failed.append('recorder')
@@ -534,9 +552,11 @@ def _check_recording(report: RunReport, stats_file: Path, *, lockstep: bool) -> 
 
 
 def _check_control(report: RunReport, dt: float) -> None:
-    """Fail the run ("control") if the plant's watchdog held the safe torque at any time: the
-    arm was then not controlled for longer than torque_timeout. Also say why, where known:
-    the plant's loop stopped (a gap), torque refused while a stray published (unpinned)."""
+    """Fail the run ("control") if the plant's watchdog held the safe torque at any time.
+
+    The arm was then not controlled for longer than torque_timeout. Also say why, where known:
+    the plant's loop stopped (a gap), torque refused while a stray published (unpinned).
+    """
     s = report.stats
     wd = s.get('watchdog') or {}
     if not wd.get('trips'):
