@@ -79,7 +79,7 @@ def percentiles(values: Sequence[float] | np.ndarray, *, scale: float = 1.0) -> 
 
 
 def settling_time(t: np.ndarray, error: np.ndarray, threshold: float) -> float | None:
-    """The time after which every joint's |error| stays below threshold, or None."""
+    """Return the time after which every joint's |error| stays below threshold, or None."""
     over = np.any(~(np.abs(error) < threshold), axis=1)
     if not over.any():
         return float(t[0])

@@ -48,5 +48,5 @@ class Trace:
 
     @property
     def error(self) -> np.ndarray:
-        """e = q - q_r (rad), shape (N, 2)."""
+        """Return the tracking error e = q - q_r (rad), shape (N, 2)."""
         return self.x[:, :2] - self.r[:, :2]
