@@ -241,16 +241,43 @@ def test_reference_cache_dir_from_the_environment(monkeypatch, tmp_path):
     assert reference_cache_dir() == tmp_path / 'uaman' / 'transfers'
 
 
+def _segment(ref, i: int) -> Transfer:
+    """The i-th transfer of a sequence, rebuilt from what the reference says of itself."""
+    w, times = ref.info['waypoints'], ref.info['times']
+    return Transfer(start=tuple(w[i]), goal=tuple(w[i + 1]), t0=times[i], tf=times[i + 1],
+                    alpha=tuple(ref.info['alphas'][i]))
+
+
+def _assert_waypoints_hold_their_computed_tails(ref) -> None:
+    """At each waypoint: q_a, q_a' are eq. 38's own values (its tails), q_u the waypoint at rest.
+
+    Segment i owns [t_i, t_i+1) (the last one its end too) and starts from its
+    waypoint: q_u, q_u' exact there; at the end q_u meets the goal within the
+    plan's residual. q_a misses its waypoint by eq. 38's tails, no more than
+    3.36e-4 of the step plus 2.5e-4 of each alpha (test_shooting_other_transfers).
+    """
+    w, times = ref.info['waypoints'], ref.info['times']
+    for i, (t, wp) in enumerate(zip(times, w)):
+        k = int(round(t / ref.dt))
+        seg = _segment(ref, min(i, len(w) - 2))
+        qa, dqa, _ = seg.actuated(np.array([t]))
+        assert (ref.q[k][0], ref.dq[k][0]) == (qa[0], dqa[0])
+        step = abs(seg.goal[0] - seg.start[0])
+        assert abs(ref.q[k][0] - wp[0]) <= 3.36e-4 * step + 2.5e-4 * np.abs(seg.alpha).sum()
+        if i < len(w) - 1:
+            assert (ref.q[k][1], ref.dq[k][1]) == (wp[1], 0.0)
+        else:
+            residual = ref.info['end_residuals'][-1]
+            assert abs(ref.q[k][1] - wp[1]) <= abs(residual[0]) + 1e-12 < 1e-9
+            assert abs(ref.dq[k][1]) <= abs(residual[1]) + 1e-12 < 1e-9
+
+
 def test_sequence_is_feasible_and_static_at_the_waypoints(planar):
     ref = transfer_sequence(planar, waypoints=[(-math.pi / 6, math.pi / 6), (0, 0), (0, math.pi / 2)],
                             times=[0, 5, 10], dt=1e-3, duration=11.0)
     assert len(ref) == 11001
     assert np.abs(ref.residual()).max() < 1e-8
-    for k, (qa, qu) in ((0, (-math.pi / 6, math.pi / 6)), (5000, (0, 0)), (10000, (0, math.pi / 2))):
-        # q_a: the tails of eq. 38 (3.35e-4 of the step, 2.5e-4 of each alpha; q_a' up to
-        # 2 e^-9 a8 |alpha2| = 1.7e-3 rad/s at the end of T2)
-        np.testing.assert_allclose(ref.q[k], (qa, qu), atol=4e-4)
-        np.testing.assert_allclose(ref.dq[k], (0, 0), atol=2e-3)
+    _assert_waypoints_hold_their_computed_tails(ref)
     np.testing.assert_allclose(ref.q[-1], (0, math.pi / 2))
     assert len(ref.info['alphas']) == 2
     # held after the end
@@ -276,7 +303,8 @@ def test_printed_alphas_run_as_given_and_report_their_residual(planar):
         assert got == pytest.approx([qu - c['goal'][1], dqu], abs=1e-8)
         assert max(abs(got[0]), abs(got[1])) > 3e-3  # the printed alphas miss the goal at rest
     # each segment from its own start: T2 starts at (0, 0) at rest, whatever T1 left
-    assert tuple(ref.q[5000]) == pytest.approx((0.0, 0.0), abs=4e-4) and ref.dq[5000][1] == 0.0
+    t2 = _segment(ref, 1)
+    assert ref.q[5000][0] == t2.actuated(5.0)[0] and ref.q[5000][1] == 0.0 and ref.dq[5000][1] == 0.0
     assert np.abs(ref.residual()).max() < 1e-8  # still feasible within each segment
     with pytest.raises(ValueError, match='one .alpha1, alpha2. pair per transfer'):
         make_reference(planar, kind='transfers', dt=1e-3, duration=10.0, alphas=[0.1, 0.2])
