@@ -5,7 +5,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -18,6 +17,8 @@ from uaman_tools.cli import main as uaman
 from uaman_config.config import load_config
 from uaman_sim.metrics import metrics
 from uaman_tools.simulate import simulate
+
+from support.tuning import run_with_a_change
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 T0 = 1_700_000_000_000_000_000  # log times: ns since the epoch
@@ -358,42 +359,11 @@ def test_a_bag_of_three_topics_is_analysed_with_the_config_file(tmp_path, capsys
 
 @pytest.mark.nodes
 def test_a_parameter_change_is_in_the_bag_and_the_analysis(rclpy, domain, tmp_path):
-    from rclpy.parameter import Parameter
-    from rclpy.parameter_client import AsyncParameterClient
-    from sensor_msgs.msg import JointState
-
-    from uaman_ros.ros_common import QOS_STREAM
-    from uaman_tools.runner import run
-
     cfg = load_config(CONFIG / 'planar.yaml')
     duration = 4.0
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=domain)
-    node = rclpy.create_node('tuner', context=ctx)
-    latest = [0]
-
-    def on_state(m):
-        latest[0] = m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec
-    node.create_subscription(JointState, 'state', on_state, QOS_STREAM)
-    client = AsyncParameterClient(node, 'controller')
-    ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
-    box = {}
-    th = threading.Thread(target=lambda: box.setdefault('report', run(
-        cfg, out=tmp_path / 'run', mode='lockstep', duration=duration, domain=domain, log=lambda *a: None)))
-    th.start()
-    future = None
-    try:
-        while th.is_alive():
-            ex.spin_once(timeout_sec=0.005)
-            if future is None and latest[0] >= 1_000_000_000 and client.services_are_ready():
-                future = client.set_parameters([Parameter('eta', value=2.0)])
-        assert future is not None and future.done() and future.result().results[0].successful
-    finally:
-        th.join()
-        node.destroy_node()
-        rclpy.shutdown(context=ctx)
-    assert box['report'].ok, box['report'].messages
+    rep = run_with_a_change(cfg=cfg, out=tmp_path / 'run', mode='lockstep', duration=duration, domain=domain,
+                            name='eta', value=2.0, at=1.0)
+    assert rep.ok, rep.messages
     bag = tmp_path / 'run' / 'bag'
     rec = read_bag(bag)
     (change,) = [e for e in rec.parameter_events if e['name'] == 'eta']

@@ -28,6 +28,7 @@ from uaman_config.params import NODES  # noqa: E402
 from uaman_ros.controller_node import ControllerNode  # noqa: E402
 from uaman_ros.ros_common import QOS_REFERENCE, QOS_STREAM, joint_state  # noqa: E402
 from uaman_traj.reference import unactuated_residual  # noqa: E402
+from support.tuning import run_with_a_change  # noqa: E402
 from support.waiting import run_in_thread, spin_until  # noqa: E402
 
 pytestmark = pytest.mark.nodes
@@ -216,35 +217,8 @@ def _shutdown_contexts():
 
 def _realtime_run(domain, tmp_path, *, change_at: float | None):
     """A realtime acrobot_tvlqr run; beta = 3 (an integer) set through the service at change_at s."""
-    cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml')
-    duration = 10.0
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=domain)
-    node = rclpy.create_node('tuner', context=ctx)
-    latest = [0]
-
-    def on_state(m):
-        latest[0] = m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec
-    node.create_subscription(JointState, 'state', on_state, QOS_STREAM)
-    client = AsyncParameterClient(node, 'controller')
-    ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
-    th, box = run_in_thread(cfg=cfg, out=tmp_path, mode='realtime', duration=duration, domain=domain,
-                            log=lambda *a: None)
-    future = None
-    try:
-        while th.is_alive():
-            ex.spin_once(timeout_sec=0.005)
-            if (change_at is not None and future is None and latest[0] >= change_at * 1e9
-                    and client.services_are_ready()):
-                future = client.set_parameters([Parameter('beta', value=3)])
-        if change_at is not None:
-            assert future is not None and future.done() and future.result().results[0].successful
-    finally:
-        th.join()
-        node.destroy_node()
-        rclpy.shutdown(context=ctx)
-    return box['report']
+    return run_with_a_change(cfg=load_config(CONFIG / 'acrobot_tvlqr.yaml'), out=tmp_path, mode='realtime',
+                             duration=10.0, domain=domain, name='beta', value=3, at=change_at)
 
 
 def test_a_realtime_change_never_stalls_the_loop(domain, tmp_path):
