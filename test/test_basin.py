@@ -5,8 +5,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 
+from support.studies import PAPER, study_file
 from uaman_tools.basin import basin_map, load_target
 from uaman_tools.cli import main
 from uaman_sim.metrics import metrics
@@ -17,16 +17,9 @@ CONFIG = Path(__file__).resolve().parents[1] / 'config'
 
 
 def _study(tmp_path, **extra):
-    data = {'base': str(CONFIG / 'acrobot_tvlqr.yaml'), 'duration': 3.0, 'after': 2.0,
-            'convergence': {'threshold': 0.01, 'window': 0.5},
-            'laws': {'paper': {'law': 'paper', 'gamma': 30.0, 'alpha': 15.0, 'eta': 1.0},
-                     'tvlqr': {'law': 'tvlqr'}},
-            'scenarios': {'nominal': {}},
-            'basin': {'direction': [1.0, 2.0], 'max': 0.6, 'tolerance': 0.02, 'duration': 3.0}}
-    data.update(extra)
-    f = tmp_path / 'study.yaml'
-    f.write_text(yaml.safe_dump(data))
-    return f
+    sections = {'laws': {'paper': PAPER, 'tvlqr': {'law': 'tvlqr'}}, 'scenarios': {'nominal': {}},
+                'basin': {'direction': [1.0, 2.0], 'max': 0.6, 'tolerance': 0.02, 'duration': 3.0}}
+    return study_file(tmp_path, duration=3.0, after=2.0, threshold=0.01, **{**sections, **extra})
 
 
 def test_basin_command_writes_map_and_figure(tmp_path, capsys):

@@ -1,29 +1,20 @@
 """Study and basin chunks on Dask (a LocalCluster of 2 worker processes) give the in-process results."""
 
-from pathlib import Path
-
 import pytest
-import yaml
 
+from support.studies import PAPER, study_file
 from uaman_tools.basin import basin_map
 from uaman_tools.study import load_study, run_study
 
 pytest.importorskip('dask.distributed')
 
-CONFIG = Path(__file__).resolve().parents[1] / 'config'
-
 
 def _study(tmp_path):
-    data = {'base': str(CONFIG / 'acrobot_tvlqr.yaml'), 'duration': 1.5, 'after': 1.0,
-            'convergence': {'threshold': 0.05, 'window': 0.5},
-            'laws': {'paper': {'law': 'paper', 'gamma': 30.0, 'alpha': 15.0, 'eta': 1.0},
-                     'tvlqr_smc': {'law': 'tvlqr_smc', 'smc_eta': 0.05}},
-            'scenarios': {'nominal': {}, 'noise': {'plant': {'position_noise_std': 0.001,
-                                                             'noise_seed': 3}}},
-            'basin': {'direction': [1.0, 2.0], 'max': 0.4, 'tolerance': 0.2, 'duration': 1.5}}
-    f = tmp_path / 'study.yaml'
-    f.write_text(yaml.safe_dump(data))
-    return load_study(f)
+    return load_study(study_file(
+        tmp_path, duration=1.5, after=1.0, threshold=0.05,
+        laws={'paper': PAPER, 'tvlqr_smc': {'law': 'tvlqr_smc', 'smc_eta': 0.05}},
+        scenarios={'nominal': {}, 'noise': {'plant': {'position_noise_std': 0.001, 'noise_seed': 3}}},
+        basin={'direction': [1.0, 2.0], 'max': 0.4, 'tolerance': 0.2, 'duration': 1.5}))
 
 
 def _strip(v):

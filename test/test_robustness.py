@@ -1,28 +1,21 @@
 """Robustness as a probability: drawn scenarios, success rates and Wilson intervals."""
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 
+from support.studies import PAPER, study_file
 from uaman_tools.robustness import check_draw, draw_samples, robustness_chunk, wilson
 from uaman_tools.study import StudyError, _config, load_study, run_case, run_study
 
-CONFIG = Path(__file__).resolve().parents[1] / 'config'
 DRAW = {'model_error': {'uniform': 0.05}, 'noise_seed': {'integers': [0, 1000]},
         'delay_steps': {'choice': [0, 1, 2]}}
 
 
 def _study(tmp_path, scenarios):
-    data = {'base': str(CONFIG / 'acrobot_tvlqr.yaml'), 'duration': 1.5, 'after': 1.0,
-            'convergence': {'threshold': 0.05, 'window': 0.5},
-            'laws': {'paper': {'law': 'paper', 'gamma': 30.0, 'alpha': 15.0, 'eta': 1.0}},
-            'scenarios': scenarios}
-    f = tmp_path / 'study.yaml'
-    f.write_text(yaml.safe_dump(data))
-    return f
+    return study_file(tmp_path, duration=1.5, after=1.0, threshold=0.05, laws={'paper': PAPER},
+                      scenarios=scenarios)
 
 
 def test_wilson_interval_is_scipys_and_brackets_the_rate():

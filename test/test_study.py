@@ -4,8 +4,8 @@ import json
 from pathlib import Path
 
 import pytest
-import yaml
 
+from support.studies import PAPER, study_file
 from uaman_tools.cli import main
 from uaman_tools.study import StudyError, load_study, run_case
 
@@ -13,16 +13,10 @@ CONFIG = Path(__file__).resolve().parents[1] / 'config'
 
 
 def _study(tmp_path, **extra):
-    data = {'base': str(CONFIG / 'acrobot_tvlqr.yaml'), 'duration': 2.5, 'after': 2.0,
-            'convergence': {'threshold': 0.01, 'window': 0.5},
-            'laws': {'paper': {'law': 'paper', 'gamma': 30.0, 'alpha': 15.0, 'eta': 1.0},
-                     'tvlqr': {'law': 'tvlqr'}},
-            'scenarios': {'nominal': {}, 'delay': {'plant': {'delay_steps': 1}}},
-            'basin': {'direction': [1.0, 2.0], 'max': 0.4, 'tolerance': 0.1, 'duration': 2.5}}
-    data.update(extra)
-    f = tmp_path / 'study.yaml'
-    f.write_text(yaml.safe_dump(data))
-    return f
+    sections = {'laws': {'paper': PAPER, 'tvlqr': {'law': 'tvlqr'}},
+                'scenarios': {'nominal': {}, 'delay': {'plant': {'delay_steps': 1}}},
+                'basin': {'direction': [1.0, 2.0], 'max': 0.4, 'tolerance': 0.1, 'duration': 2.5}}
+    return study_file(tmp_path, duration=2.5, after=2.0, threshold=0.01, **{**sections, **extra})
 
 
 def test_study_command_writes_tables_figure_and_basin(tmp_path, capsys):
