@@ -62,13 +62,18 @@ def test_flipped_bytes_in_an_mcap_chunk_name_the_damaged_range(tmp_path, run, ca
     assert 'fails its CRC' in err
 
 
-def test_sqlite3_message_data_replaced_by_garbage_is_refused(tmp_path, run, capsys):
-    bag, file = _bag(tmp_path, run, 'sqlite3')
+def _execute(file, sql: str) -> None:
+    """Damage a sqlite3 bag file with one SQL statement."""
     con = sqlite3.connect(file)
-    con.execute("UPDATE messages SET data = randomblob(length(data)) WHERE id % 7 = 3 AND topic_id = "
-                "(SELECT id FROM topics WHERE name = '/state')")
+    con.execute(sql)
     con.commit()
     con.close()
+
+
+def test_sqlite3_message_data_replaced_by_garbage_is_refused(tmp_path, run, capsys):
+    bag, file = _bag(tmp_path, run, 'sqlite3')
+    _execute(file, "UPDATE messages SET data = randomblob(length(data)) WHERE id % 7 = 3 AND topic_id = "
+             "(SELECT id FROM topics WHERE name = '/state')")
     err = _one_line_error(capsys, ['analyze', str(bag), '--out', str(tmp_path / 'an'), '--quiet'])
     assert 'the bag is damaged' in err and "numbers cannot be trusted" in err
 
@@ -76,22 +81,16 @@ def test_sqlite3_message_data_replaced_by_garbage_is_refused(tmp_path, run, caps
 def test_garbage_torques_that_would_decode_are_refused(tmp_path, run):
     # a Float64 row of the right length with a wrong CDR header: refused, not read as a number
     bag, file = _bag(tmp_path, run, 'sqlite3')
-    con = sqlite3.connect(file)
-    con.execute("UPDATE messages SET data = X'FFFF0000000000000000F03F' WHERE id = (SELECT MIN(id) FROM "
-                "messages WHERE topic_id = (SELECT id FROM topics WHERE name = '/torque'))")
-    con.commit()
-    con.close()
+    _execute(file, "UPDATE messages SET data = X'FFFF0000000000000000F03F' WHERE id = (SELECT MIN(id) FROM "
+             "messages WHERE topic_id = (SELECT id FROM topics WHERE name = '/torque'))")
     with pytest.raises(BagError, match='not a CDR message'):
         read_bag(bag)
 
 
 def test_rows_missing_against_the_metadata_counts_are_reported(tmp_path, run, capsys):
     bag, file = _bag(tmp_path, run, 'sqlite3')
-    con = sqlite3.connect(file)
-    con.execute("DELETE FROM messages WHERE id % 10 = 0 AND topic_id = (SELECT id FROM topics "
-                "WHERE name = '/state')")
-    con.commit()
-    con.close()
+    _execute(file, "DELETE FROM messages WHERE id % 10 = 0 AND topic_id = (SELECT id FROM topics "
+             "WHERE name = '/state')")
     err = _one_line_error(capsys, ['analyze', str(bag), '--out', str(tmp_path / 'an'), '--quiet'])
     assert 'does not hold the messages its metadata counts (/state' in err
 
@@ -101,10 +100,7 @@ def test_repair_of_a_damaged_sqlite3_bag_says_why(tmp_path, run, capsys, damage)
     bag, file = _bag(tmp_path, run, 'sqlite3')
     (bag / 'metadata.yaml').unlink()  # as a killed recorder leaves it
     if damage == 'dropped-table':
-        con = sqlite3.connect(file)
-        con.execute('DROP TABLE messages')
-        con.commit()
-        con.close()
+        _execute(file, 'DROP TABLE messages')
     else:
         data = bytearray(file.read_bytes())
         data[0:100] = b'\xa5' * 100  # the sqlite3 header
