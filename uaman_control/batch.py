@@ -1,10 +1,13 @@
 """The laws for N runs at once (beyond the paper): paper, tvlqr and tvlqr_smc on arrays.
 
-``torque(k, x, r)`` takes the measured states x as four arrays of shape (N,),
-the shared reference sample r (a list of floats, as Reference.sample) and
-returns (u, switch torque), each shape (N,) in N m. The operations repeat
-those of ``PaperLaw.torque`` and ``TVLQR.torque`` in the same order, so that
-each run equals the single-run law (see uaman_sim.batch).
+``torque(k, x, r, u, switch)`` takes the measured states x, shape (4, N)
+(rows q1, q2, q1', q2'), the shared reference sample r as an array of shape
+(7, 1) ([q_r, q_r', q_r'', u_ff] of Reference.sample, one column) and writes
+the torque and the switching torque of each run into u and switch, each
+shape (N,) (N m). The operations repeat those of ``PaperLaw.torque`` and
+``TVLQR.torque`` in the same order, so that each run equals the single-run
+law (see uaman_sim.batch); each numpy call works on whole rows, into
+preallocated workspaces.
 """
 
 from __future__ import annotations
@@ -15,18 +18,19 @@ import numpy as np
 
 from uaman_control.law import PaperLaw
 from uaman_control.tvlqr import TVLQR, TVLQRSMC
-from uaman_sim.batch import Arrays, BatchModel, Param, Terms
+from uaman_sim.batch import BatchModel, Param, Terms, Trig
 
 __all__ = ['BatchPaperLaw', 'BatchTVLQR', 'batch_clip']
 
 
 def batch_clip(u: np.ndarray, limit: Param) -> np.ndarray:
-    """``law.clip`` per run: saturate u to +-limit where limit > 0."""
+    """``law.clip`` per run, in place: saturate u (N,) to +-limit where limit > 0 (N m)."""
     if isinstance(limit, np.ndarray):
         on = limit > 0.0
-        return np.where(on & (u > limit), limit, np.where(on & (u < -limit), -limit, u))
-    if limit > 0.0:
-        return np.where(u > limit, limit, np.where(u < -limit, -limit, u))
+        np.copyto(u, limit, where=on & (u > limit))
+        np.copyto(u, -limit, where=on & (u < -limit))
+    elif limit > 0.0:
+        np.clip(u, -limit, limit, out=u)   # NaN stays NaN, as clip's comparisons leave it
     return u
 
 
@@ -36,12 +40,13 @@ class BatchPaperLaw:
     Args:
         model: the controller's model (parameters float or shape (N,), e.g. per-run model errors).
         gamma, alpha, eta, boundary_layer: shared floats; torque_limit: float or shape (N,).
+        n: number of runs (the size of the workspaces).
     """
 
     name = 'paper'
 
     def __init__(self, model: BatchModel, *, gamma: float, alpha: float, eta: float,
-                 torque_limit: Param = 0.0, boundary_layer: float = 0.0) -> None:
+                 torque_limit: Param = 0.0, boundary_layer: float = 0.0, n: int = 1) -> None:
         PaperLaw(None, gamma=gamma, alpha=alpha, eta=eta,  # type: ignore[arg-type]
                  boundary_layer=boundary_layer)  # the same checks of the gains
         self.model = model
@@ -50,52 +55,88 @@ class BatchPaperLaw:
         self.eta = float(eta)
         self.torque_limit = torque_limit
         self.boundary_layer = float(boundary_layer)
-        a2 = model.params[1] if model.actuated == 1 else None
-        self._c2sq = None if a2 is None else a2 * a2  # acrobot: column 2 of M ends in M22 = a2
+        self.resize(n)
 
     @classmethod
-    def of(cls, law: PaperLaw, model: BatchModel | None = None) -> 'BatchPaperLaw':
+    def of(cls, law: PaperLaw, model: BatchModel | None = None, *, n: int = 1) -> 'BatchPaperLaw':
         return cls(model or BatchModel.of(law.model), gamma=law.gamma, alpha=law.alpha, eta=law.eta,
-                   torque_limit=law.torque_limit, boundary_layer=law.boundary_layer)
+                   torque_limit=law.torque_limit, boundary_layer=law.boundary_layer, n=n)
+
+    def resize(self, n: int) -> None:
+        """Workspaces for n runs."""
+        self.n = int(n)
+        self.trig, self.terms = self.model.workspaces(n)
+        self._e = np.empty((4, n))
+        self._s = np.empty((2, n))
+        self._p = np.empty((2, n))
+        self._t = np.empty((2, n))
+        self._o = np.empty((2, n))
+        self._sigma = np.empty(n)
+        self._ncol = np.empty(n)
+        self._scale = np.empty(n)
+        self._nz = np.empty(n)
+        self._mask = np.empty(n, dtype=bool)
 
     def reset(self) -> None:
         pass
 
-    def torque(self, k: int, x: Arrays, r: Sequence[float],
-               terms: Terms | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """(u, switch torque) of eq. 8; ``terms``: this law's model terms at x, if known."""
+    def torque(self, k: int, x: np.ndarray, r: np.ndarray, u: np.ndarray, switch: np.ndarray, *,
+               terms: Terms | None = None, trig: Trig | None = None) -> None:
+        """u and the switch torque of eq. 8 at the states x (4, N) into u, switch (N,).
+
+        terms: this law's model terms at x, if known; trig: the sines and
+        cosines of x, if known (else computed).
+        """
         g, a = self.gamma, self.alpha
-        x0, x1, x2, x3 = x
-        e1 = x0 - r[0]
-        e2 = x1 - r[1]
-        de1 = x2 - r[2]
-        de2 = x3 - r[3]
-        s1 = de1 + g * e1
-        s2 = de2 + g * e2
-        p1 = -g * de1 - a * s1
-        p2 = -g * de2 - a * s2
-        m11, m12, m22, h1, h2, det = terms if terms is not None else self.model.terms(x0, x1, x2, x3)
+        e, s, p, t = self._e, self._s, self._p, self._t
+        np.subtract(x, r[0:4], out=e)                   # (e1, e2, e1', e2')
+        np.multiply(e[0:2], g, out=s)
+        np.add(s, e[2:4], out=s)                        # s = e' + gamma e
+        np.multiply(e[2:4], -g, out=p)
+        np.multiply(s, a, out=t)
+        np.subtract(p, t, out=p)                        # phi = -gamma e' - alpha s
+        if terms is None:
+            terms = self.model.terms(x, trig or self.model.trig(x, self.trig), self.terms)
+        mm, det = terms.mm, terms.det
+        sigma = self._sigma
         if self.model.actuated == 0:
-            sigma = (m22 * s1 - m12 * s2) / det
-            c1, c2, hj = m11, m12, h1
-            ncol = np.sqrt(c1 * c1 + c2 * c2)
+            np.multiply(mm[0:3:2], s, out=t)            # (M22 s1, M12 s2)
+            c, hj = mm[1:3], terms.h[0]                 # column 1 (M11, M12), h1
         else:
-            sigma = (m11 * s2 - m12 * s1) / det
-            c1, c2, hj = m12, m22, h2
-            ncol = np.sqrt(c1 * c1 + self._c2sq)
+            np.multiply(mm[1:3], s[::-1], out=t)        # (M11 s2, M12 s1)
+            c, hj = mm[2:4], terms.h[1]                 # column 2 (M12, M22), h2
+        np.subtract(t[0], t[1], out=sigma)
+        np.divide(sigma, det, out=sigma)                # sigma = (M^-1 s)_j
+        ncol = self._ncol
+        np.multiply(c, c, out=t)
+        np.add(t[0], t[1], out=ncol)
+        np.sqrt(ncol, out=ncol)                         # |M[:, j]|
         eta = self.eta
         # -eta sign(sigma) / |M[:, j]|, 0 where |z| = 0 (ncol > 0 by Property 1): the
         # single law's (-eta (+-1)) / ncol, up to the sign of a zero
-        scale = np.sign(sigma) * -eta / ncol
+        scale = self._scale
+        np.sign(sigma, out=scale)
+        np.multiply(scale, -eta, out=scale)
+        np.divide(scale, ncol, out=scale)
         eps = self.boundary_layer
         if eps > 0.0:
-            nz = np.abs(sigma) * ncol
-            scale = np.where(nz < eps, -eta * sigma / eps, scale)
-        o1 = scale * c1
-        o2 = scale * c2
-        switch = c1 * o1 + c2 * o2
-        u = c1 * (p1 + o1 + r[4]) + c2 * (p2 + o2 + r[5]) + hj
-        return batch_clip(u, self.torque_limit), switch
+            nz = self._nz
+            np.abs(sigma, out=nz)
+            np.multiply(nz, ncol, out=nz)
+            np.less(nz, eps, out=self._mask)
+            np.multiply(sigma, -eta, out=nz)
+            np.divide(nz, eps, out=nz)
+            np.copyto(scale, nz, where=self._mask)      # -eta sigma / eps inside the layer
+        o = self._o
+        np.multiply(c, scale, out=o)                    # omega's (o1, o2)
+        np.multiply(c, o, out=t)
+        np.add(t[0], t[1], out=switch)                  # c1 o1 + c2 o2
+        np.add(p, o, out=p)
+        np.add(p, r[4:6], out=p)
+        np.multiply(c, p, out=p)
+        np.add(p[0], p[1], out=u)
+        np.add(u, hj, out=u)                            # c1 (p1 + o1 + r4) + c2 (...) + hj
+        batch_clip(u, self.torque_limit)
 
 
 class BatchTVLQR:
@@ -126,8 +167,9 @@ class BatchTVLQR:
             self.smc_eta = first.smc_eta
             self.smc_boundary_layer = first.smc_boundary_layer
         if len(laws) == 1:
-            self._K: list | np.ndarray = first._K
-            self._uff: list | np.ndarray = first._uff
+            # (steps, nk, 1) and (steps,): a gain column per step, broadcast over the runs
+            self._K = np.ascontiguousarray(np.asarray(first.gains, dtype=float)[:, :, None])
+            self._uff = np.asarray(first.u_ff, dtype=float).tolist()
             self._group = None
         else:
             if group is None or len(group) != n:
@@ -136,14 +178,25 @@ class BatchTVLQR:
             self._K = np.ascontiguousarray(np.stack([law.gains for law in laws], axis=-1))
             self._uff = np.ascontiguousarray(np.stack([law.u_ff for law in laws], axis=-1))
             self._group = np.asarray(group, dtype=np.int64)
+        self.resize(n)
+
+    def resize(self, n: int) -> None:
+        """Workspaces for n runs (one gain set: a batch of any size)."""
+        if self._group is not None and n != len(self._group):
+            raise ValueError(f'these gain sets are grouped for {len(self._group)} runs, not {n}')
+        self.n = int(n)
+        self._e = np.empty((4, n))
+        self._s = np.empty(n)
+        self._t = np.empty(n)
+        self._mask = np.empty(n, dtype=bool)
         self.reset()
 
     def reset(self) -> None:
         self._z = np.zeros(self.n)
-        self._no_switch = np.zeros(self.n)  # tvlqr has no switching term
 
-    def torque(self, k: int, x: Arrays, r: Sequence[float],
-               terms: Terms | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def torque(self, k: int, x: np.ndarray, r: np.ndarray, u: np.ndarray, switch: np.ndarray, *,
+               terms: Terms | None = None, trig: Trig | None = None) -> None:
+        """u and the switch torque at the states x (4, N) into u, switch (N,) (tvlqr: 0)."""
         i = k if k < self._last else self._last
         if self._group is None:
             K = self._K[i]
@@ -151,20 +204,36 @@ class BatchTVLQR:
         else:
             K = self._K[i][:, self._group]
             uff = self._uff[i][self._group]
-        s = (K[0] * (x[0] - r[0]) + K[1] * (x[1] - r[1]) + K[2] * (x[2] - r[2])
-             + K[3] * (x[3] - r[3]))
+        e, s = self._e, self._s
+        np.subtract(x, r[0:4], out=e)
+        np.multiply(e, K[0:4], out=e)                   # K_i (x_i - r_i)
+        np.add(e[0], e[1], out=s)
+        np.add(s, e[2], out=s)
+        np.add(s, e[3], out=s)                          # s = K e
         if self._integral:
+            t, z = self._t, self._z
             if k == 0:
-                self._z = np.zeros(self.n)
-            s = s + K[4] * self._z
+                z[...] = 0.0
+            np.multiply(z, K[4], out=t)
+            np.add(s, t, out=s)
             ia = self._ia
-            self._z = self._z + self.dt * (x[ia] - r[ia])
+            np.subtract(x[ia], r[ia], out=t)
+            np.multiply(t, self.dt, out=t)
+            np.add(z, t, out=z)
+        np.subtract(uff, s, out=u)
         if not self.smc:
-            return batch_clip(uff - s, self.torque_limit), self._no_switch
+            switch[...] = 0.0                           # tvlqr has no switching term
+            batch_clip(u, self.torque_limit)
+            return
         phi, eta = self.smc_boundary_layer, self.smc_eta
         if phi > 0.0:
-            y = s / phi
-            w = np.where(y > 1.0, -eta * 1.0, np.where(y < -1.0, -eta * -1.0, -eta * y))
+            np.divide(s, phi, out=switch)
+            np.clip(switch, -1.0, 1.0, out=switch)      # NaN stays NaN, as the single law's
+            np.multiply(switch, -eta, out=switch)       # -eta sat(s / phi)
         else:
-            w = np.where(s > 0.0, -eta, np.where(s < 0.0, eta, 0.0))
-        return batch_clip(uff - s + w, self.torque_limit), w
+            np.sign(s, out=switch)
+            np.multiply(switch, -eta, out=switch)       # -eta sign(s), 0 at s = 0 ...
+            np.isnan(s, out=self._mask)
+            np.copyto(switch, 0.0, where=self._mask)    # ... and where s is NaN, as the single law
+        np.add(u, switch, out=u)
+        batch_clip(u, self.torque_limit)

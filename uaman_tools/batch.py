@@ -138,124 +138,137 @@ class _Stats:
         return self.end < 0
 
     def add(self, k0: int, xs: np.ndarray, us: np.ndarray, laws: np.ndarray, sws: np.ndarray,
-            rows: list) -> np.ndarray:
-        """Take the samples k0.. of a chunk: states xs (4, m, N), torques us and the law's
-        torques laws (mu, N) with mu = m or m - 1, switch torques sws (mu, N); returns the
-        runs that stopped in it."""
-        m = xs.shape[1]
+            rows: np.ndarray) -> np.ndarray:
+        """Take the samples k0.. of a chunk: states xs (m, 4, N), reference rows (m, 7),
+        torques us and the law's torques laws (mu, N) with mu = m or m - 1, switch torques
+        sws (mu, N); returns the runs that stopped in it."""
+        m = xs.shape[0]
         mu = len(us)                                      # samples with a torque (m or m - 1)
         ks = np.arange(k0, k0 + m)
-        cols = np.flatnonzero(self.running)               # the runs still counting
-        full = len(cols) == self.n
-
-        def take(a):
-            return a if full else a[..., cols]
-        q = take(xs)
-        u, u_law, sw = take(us), take(laws), take(sws)
+        running = self.running
+        full = bool(running.all())
+        cols = self.cols if full else np.flatnonzero(running)   # the runs still counting
         if self.chunks is not None:
             pad = np.full((m - mu, self.n), np.nan)
-            self.chunks.append((k0, np.moveaxis(xs, 0, -1).copy(), np.array(rows),
+            self.chunks.append((k0, np.moveaxis(xs, 1, -1).copy(), np.array(rows),
                                 np.concatenate([us, pad]), np.concatenate([sws, pad])))
-        r = np.array(rows)
-        e1 = q[0] - r[:, 0:1]
-        e2 = q[1] - r[:, 1:2]
-        a1, a2 = np.abs(e1), np.abs(e2)
-        amax = np.maximum(a1, a2)                         # NaN where either is
-        # candidates of the divergence rule (a superset), then the exact rule per candidate
-        ok = (amax <= self.bound).all() & np.isfinite(q[2] + q[3]).all() & np.isfinite(u_law).all()
-        if ok:
-            flag = np.zeros((m, len(cols)), dtype=bool)
+        if full:
+            q, u, u_law, sw = xs, us, laws, sws
         else:
-            flag = ~(amax <= self.bound) | ~np.isfinite(q[2] + q[3])
-            flag[:mu] |= ~np.isfinite(u_law)
+            q, u, u_law, sw = xs[..., cols], us[:, cols], laws[:, cols], sws[:, cols]
+        e = q[:, 0:2] - rows[:, 0:2, None]                # (m, 2, N): e1, e2
+        a = np.abs(e)
+        amax = np.maximum(a[:, 0], a[:, 1])               # (m, N), NaN where either is
+        # candidates of the divergence rule (a superset: a sum of finite values may
+        # overflow), then the exact rule per candidate
+        ok = (amax.max() <= self.bound and math.isfinite(q[:, 2:4].sum())
+              and math.isfinite(u_law.sum()))
         end = np.full(len(cols), -1, dtype=np.int64)
-        for c in np.flatnonzero(flag.any(axis=0)):
-            finite = (np.isfinite(q[0][:, c]) & np.isfinite(q[1][:, c]) & np.isfinite(q[2][:, c])
-                      & np.isfinite(q[3][:, c]))
-            out = (a1[:, c] > self.bound) | (a2[:, c] > self.bound)
-            bad_u = np.zeros(m, dtype=bool)
-            bad_u[:mu] = ~np.isfinite(u_law[:, c])
-            bad = ~finite | out | bad_u
-            if bad.any():
-                j = int(np.argmax(bad))
-                end[c] = k0 + j
-                self.reason[cols[c]] = ('non-finite state' if not finite[j] else
-                                        f'|error| > {self.bound} rad' if out[j] else 'non-finite torque')
+        if not ok:
+            flag = ~(amax <= self.bound) | ~np.isfinite(q[:, 2] + q[:, 3])
+            flag[:mu] |= ~np.isfinite(u_law)
+            for c in np.flatnonzero(flag.any(axis=0)):
+                finite = np.isfinite(q[:, :, c]).all(axis=1)
+                out = (a[:, 0, c] > self.bound) | (a[:, 1, c] > self.bound)
+                bad_u = np.zeros(m, dtype=bool)
+                bad_u[:mu] = ~np.isfinite(u_law[:, c])
+                bad = ~finite | out | bad_u
+                if bad.any():
+                    j = int(np.argmax(bad))
+                    end[c] = k0 + j
+                    self.reason[cols[c]] = ('non-finite state' if not finite[j] else
+                                            f'|error| > {self.bound} rad' if out[j]
+                                            else 'non-finite torque')
         if ks[-1] == self.steps:
             end[end < 0] = self.steps
         stopping = end >= 0
+        if not stopping.any():   # every sample of the chunk counts for every run
+            self._accumulate(slice(None) if full else cols, m, mu, ks, e, a, amax, u, sw, None)
+            return cols[stopping]
         go = ~stopping
-        if go.any():       # every sample of the chunk counts
-            g = slice(None) if go.all() else go
-            self._accumulate(cols[g], m, mu, ks, e1[:, g], e2[:, g], a1[:, g], a2[:, g],
-                             amax[:, g], u[:, g], sw[:, g], None)
-        if stopping.any():  # samples up to each run's end count, its end has no torque
-            s_ = stopping
-            self._accumulate(cols[s_], m, mu, ks, e1[:, s_], e2[:, s_], a1[:, s_], a2[:, s_],
-                             amax[:, s_], u[:, s_], sw[:, s_], end[s_] - k0 + 1)
-            self.end[cols[s_]] = end[s_]
+        if go.any():
+            self._accumulate(cols[go], m, mu, ks, e[..., go], a[..., go], amax[:, go], u[:, go],
+                             sw[:, go], None)
+        # samples up to each run's end count, its end has no torque
+        s_ = stopping
+        self._accumulate(cols[s_], m, mu, ks, e[..., s_], a[..., s_], amax[:, s_], u[:, s_],
+                         sw[:, s_], end[s_] - k0 + 1)
+        self.end[cols[s_]] = end[s_]
         return cols[stopping]
 
-    def _accumulate(self, idx, m, mu, ks, e1, e2, a1, a2, amax, u, sw, nvalid) -> None:
+    def _accumulate(self, idx: np.ndarray | slice, m: int, mu: int, ks: np.ndarray,
+                    e: np.ndarray, a: np.ndarray, amax: np.ndarray, u: np.ndarray,
+                    sw: np.ndarray, nvalid: np.ndarray | None) -> None:
         """Metrics of the chunk's samples for the runs idx: all m (nvalid None) or the
-        first nvalid[i] of each (then torques of the first nvalid[i] - 1)."""
+        first nvalid[i] of each (then torques of the first nvalid[i] - 1). e, a: errors
+        and |errors| (m, 2, n); amax (m, n); u, sw (mu, n)."""
         t = ks * self.dt
+        nv: int | np.ndarray
         if nvalid is None:
             valid = None
-            nv = np.full(len(idx), m)
-            nu = mu
+            nv = m
+            nu: int | np.ndarray = mu
             uu, ss = u[:mu], sw[:mu]
         else:
             rows = np.arange(m)[:, None]
             valid = rows < nvalid[None, :]
             uvalid = rows[:mu] < (nvalid - 1)[None, :]
             nv = nvalid
-            a1 = np.where(valid, a1, -np.inf)
-            a2 = np.where(valid, a2, -np.inf)
-            e1 = np.where(valid, e1, 0.0)
-            e2 = np.where(valid, e2, 0.0)
+            a = np.where(valid[:, None], a, -np.inf)
+            e = np.where(valid[:, None], e, 0.0)
             uu = np.where(uvalid, u[:mu], np.nan)
             ss = np.where(uvalid, sw[:mu], np.nan)
             nu = uvalid.sum(axis=0)
-        self.emax[0, idx] = np.maximum(self.emax[0, idx], a1.max(axis=0, initial=-np.inf))
-        self.emax[1, idx] = np.maximum(self.emax[1, idx], a2.max(axis=0, initial=-np.inf))
-        self.esq[0, idx] += np.einsum('ij,ij->j', e1, e1)
-        self.esq[1, idx] += np.einsum('ij,ij->j', e2, e2)
+        self.emax[:, idx] = np.maximum(self.emax[:, idx], a.max(axis=0))
+        self.esq[:, idx] += np.einsum('ijk,ijk->jk', e, e)
         for name, t_from in self.windows.items():
             j0 = int(np.searchsorted(t >= t_from, True))  # t increases: the late rows are j0..
             if j0 >= m:
                 continue
-            for j, a in enumerate((a1, a2)):
-                self.wmax[name][j, idx] = np.maximum(self.wmax[name][j, idx], a[j0:].max(axis=0))
+            self.wmax[name][:, idx] = np.maximum(self.wmax[name][:, idx], a[j0:].max(axis=0))
             self.wcount[name][idx] += np.maximum(nv - j0, 0)
-        for thr in SETTLE_THRESHOLDS:
-            over = ~(amax < thr)
-            if valid is not None:
-                over &= valid
-            rev = over[::-1]
-            last = np.where(rev.any(axis=0), ks[-1] - rev.argmax(axis=0), -1)
-            self.last_over[thr][idx] = np.maximum(self.last_over[thr][idx], last)
+        if valid is None:
+            # the last sample with max |e| >= thr: the chunk's last where it is over
+            # there, else looked for only in the runs over somewhere in the chunk
+            top, last_row = amax.max(axis=0), amax[-1]
+            for thr in SETTLE_THRESHOLDS:
+                last = np.where(last_row < thr, -1, ks[-1])
+                some = np.flatnonzero(~(top < thr) & (last_row < thr))
+                if len(some):
+                    rev = ~(amax[::-1, some] < thr)
+                    last[some] = ks[-1] - rev.argmax(axis=0)
+                self.last_over[thr][idx] = np.maximum(self.last_over[thr][idx], last)
+        else:
+            for thr in SETTLE_THRESHOLDS:
+                over = ~(amax < thr) & valid
+                rev = over[::-1]
+                last = np.where(rev.any(axis=0), ks[-1] - rev.argmax(axis=0), -1)
+                self.last_over[thr][idx] = np.maximum(self.last_over[thr][idx], last)
         if len(uu):
             if valid is None:   # every torque of the chunk is finite (else the run stopped)
-                au = np.abs(uu)
+                peak = np.maximum(uu.max(axis=0), -uu.min(axis=0))
             else:
                 fin = np.isfinite(uu)
-                au = np.where(fin, np.abs(uu), -np.inf)
+                peak = np.where(fin, np.abs(uu), -np.inf).max(axis=0)
                 uu = np.where(fin, uu, 0.0)
-            self.upeak[idx] = np.maximum(self.upeak[idx], au.max(axis=0))
+            self.upeak[idx] = np.maximum(self.upeak[idx], peak)
             self.usq[idx] += np.einsum('ij,ij->j', uu, uu)
             self.ucount[idx] += nu
             if ss.any():
-                self._switches(idx, np.sign(ss))
+                self._switches(idx, ss)
 
-    def _switches(self, idx: np.ndarray, sg: np.ndarray) -> None:
-        # sign changes between consecutive non-zero finite signs, carried over chunks
+    def _switches(self, idx: np.ndarray | slice, ss: np.ndarray) -> None:
+        """Count the sign changes of the switch torques ss (mu, n) between consecutive
+        non-zero finite signs, carried over chunks."""
         carry = self.sign[idx]
-        if (np.abs(sg) == 1.0).all():
-            n = (sg[1:] != sg[:-1]).sum(axis=0) + ((carry != 0.0) & (carry != sg[0]))
+        if np.count_nonzero(ss) == ss.size and math.isfinite(ss.sum()):  # every sign is +-1
+            neg = np.signbit(ss)
+            first = np.where(neg[0], -1.0, 1.0)
+            n = np.count_nonzero(neg[1:] != neg[:-1], axis=0) + ((carry != 0.0) & (carry != first))
             self.changes[idx] += n
-            self.sign[idx] = sg[-1]
+            self.sign[idx] = np.where(neg[-1], -1.0, 1.0)
             return
+        sg = np.sign(ss)
         sg = np.where(np.isfinite(sg), sg, 0.0)
         if not sg.any():
             return
@@ -364,50 +377,58 @@ def batch_loop(plant: BatchPlant, reference: Reference, law: BatchPaperLaw | Bat
     labels = labels or [f'run {i}' for i in range(n)]
     windows = {'after_0_5s': 0.5, **(windows or {})}
     chunk = chunk or int(max(16, min(1000, 2 ** 16 // max(n, 1))))  # cache-sized
-    rows = [reference.sample(k) for k in range(steps + 1)]
+    rows = np.array([reference.sample(k) for k in range(steps + 1)], dtype=float)
+    rcol = rows[:, :, None]                  # (steps + 1, 7, 1): a column per sample
     stats = _Stats(n, steps=steps, dt=plant.dt, bound=bound, windows=windows, record=record)
+    for part in (plant, law):
+        if part.n != n:
+            part.resize(n)
     law.reset()
     if sensor is not None:
         sensor.reset()
     if actuator is not None:
         actuator.reset()
-    share = (sensor is None and isinstance(law, BatchPaperLaw) and law.model is plant.model)
-    terms_of = plant.model.terms
-    x = tuple(np.ascontiguousarray(x0[:, i]) for i in range(4))
-    xb = np.empty((4, chunk, n))            # a chunk's states, torques and switch torques
-    ulb = np.empty((chunk, n))
-    ub = np.empty((chunk, n)) if actuator is not None else ulb
-    swb = np.empty((chunk, n))
+    paper = isinstance(law, BatchPaperLaw)
+    # the law's model terms are the plant's where it sees the exact state through the
+    # plant's model; its sines and cosines are wherever it sees the exact state
+    share_terms = paper and sensor is None and law.model is plant.model
+    share_trig = paper and sensor is None and not share_terms
+    model = plant.model
+    ptrig, pterms = plant.trig, plant.terms
+    xb = np.empty((chunk + 1, 4, n))         # a chunk's states (and the next chunk's first)
+    xb[0] = x0.T
+    ulb = np.empty((chunk, n))               # the law's torques
+    ub = np.empty((chunk, n)) if actuator is not None else ulb  # the applied ones
+    swb = np.zeros((chunk, n))               # switch torques (0 for tvlqr)
     t0, c0 = time.perf_counter(), time.process_time()
     with np.errstate(all='ignore'):  # diverged runs may overflow until the chunk ends
         for k0 in range(0, steps + 1, chunk):
             k1 = min(k0 + chunk, steps + 1)
             if sensor is not None:
                 sensor.draw(k1 - k0)
-            mu = 0
-            for j, k in enumerate(range(k0, k1)):
-                xb[0, j] = x[0]
-                xb[1, j] = x[1]
-                xb[2, j] = x[2]
-                xb[3, j] = x[3]
-                if k == steps:
-                    break
-                terms = terms_of(*x) if share else None
-                u, sw = law.torque(k, x if sensor is None else sensor.measure(x), rows[k], terms)
-                ulb[j] = u
+            mu = min(k1, steps) - k0               # steps with a torque in this chunk
+            for j in range(mu):
+                k = k0 + j
+                x = xb[j]
+                terms = model.terms(x, model.trig(x, ptrig), pterms)
+                if sensor is not None:
+                    law.torque(k, sensor.measure(x), rcol[k], ulb[j], swb[j])
+                elif share_terms:
+                    law.torque(k, x, rcol[k], ulb[j], swb[j], terms=terms)
+                else:
+                    law.torque(k, x, rcol[k], ulb[j], swb[j], trig=ptrig if share_trig else None)
+                u = ulb[j]
                 if actuator is not None:
-                    u = actuator.apply(k, u)
-                    ub[j] = u
-                swb[j] = sw
-                x = plant.step(x, u, terms)
-                mu = j + 1
+                    u = actuator.apply(k, u, out=ub[j])
+                plant.step(x, u, terms, out=xb[j + 1])
             m = k1 - k0
-            stats.add(k0, xb[:, :m], ub[:mu], ulb[:mu], swb[:mu], rows[k0:k1])
+            stats.add(k0, xb[:m], ub[:mu], ulb[:mu], swb[:mu], rows[k0:k1])
             running = stats.running
             if not running.any():
                 break
+            xb[0] = xb[m]
             if not running.all():  # park the stopped runs on a finite state
-                x = tuple(np.where(running, v, 0.0) for v in x)
+                xb[0][:, ~running] = 0.0
     res = stats.result(labels, time.perf_counter() - t0)
     res.cpu_s = time.process_time() - c0
     return res
@@ -418,7 +439,8 @@ def make_batch(cfg: Config, runs: Runs) -> dict[str, Any]:
     n = len(runs)
     p, c = cfg.plant, cfg.controller
     plant_model = BatchModel.of(cfg.model('plant'))
-    plant = BatchPlant(plant_model, integrator=p['integrator'], dt=p['dt'], friction=p['friction'])
+    plant = BatchPlant(plant_model, integrator=p['integrator'], dt=p['dt'], friction=p['friction'],
+                       n=n)
     reference = cfg.make_reference()
     law_cfg = dict(c)
     if runs.model_error is not None:
@@ -439,7 +461,7 @@ def make_batch(cfg: Config, runs: Runs) -> dict[str, Any]:
             if not c['allow_unphysical']:
                 check_property1(c['model'], params)
             model = BatchModel(c['model'], params)
-        law: BatchPaperLaw | BatchTVLQR = BatchPaperLaw.of(base, model)
+        law: BatchPaperLaw | BatchTVLQR = BatchPaperLaw.of(base, model, n=n)
     else:
         sets: list[TVLQR] = []
         for row in ([None] if rows is None else rows):
