@@ -49,6 +49,19 @@ def test_analytic_jacobians_match_finite_differences(name):
         np.testing.assert_allclose(b, bn, rtol=1e-6, atol=1e-6 * np.abs(bn).max())
 
 
+@pytest.mark.parametrize('name', ['acrobot', 'planar'])
+def test_linearise_with_a_stacked_inverse_is_bit_for_bit_the_one_by_one(name):
+    # tracking_gains inverts every sample's M(q) in one stacked np.linalg.inv
+    model = make_model(name, None)
+    rng = np.random.default_rng(3)
+    xs = rng.uniform(-3.0, 3.0, (200, 4))
+    minv = np.linalg.inv(np.array([model.inertia(x[:2]) for x in xs]))
+    for x, mi in zip(xs, minv):
+        a0, b0 = tv.linearise(model, x, 0.3)
+        a1, b1 = tv.linearise(model, x, 0.3, minv=mi)
+        assert np.array_equal(a0, a1) and np.array_equal(b0, b1)
+
+
 def test_discretisations():
     model = make_model('acrobot')
     a, b = tv.linearise(model, [0.3, math.pi - 0.6, 0.5, -0.7], 0.02)

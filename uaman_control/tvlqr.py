@@ -101,7 +101,8 @@ MEMORY = GainCache()
 
 
 # -- linearisation -------------------------------------------------------------
-def linearise(model: Model, x: Sequence[float] | np.ndarray, u: float) -> tuple[np.ndarray, np.ndarray]:
+def linearise(model: Model, x: Sequence[float] | np.ndarray, u: float, *,
+              minv: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Analytic Jacobians of f(x, u) = (q', M^-1 (B u - h)) at (x, u).
 
     With q'' = M^-1 (B u - h):
@@ -112,14 +113,15 @@ def linearise(model: Model, x: Sequence[float] | np.ndarray, u: float) -> tuple[
         model: the controller's model (no friction).
         x: state (q1, q2, q1', q2'), rad and rad/s.
         u: torque on the actuated joint (N m).
+        minv: M(q)^-1, shape (2, 2), if known (``np.linalg.inv`` of ``model.inertia(q)``).
 
     Returns:
         A, shape (4, 4) (1/s, 1/s^2), and B, shape (4,) (1/(kg m^2)).
     """
     xa = np.asarray(x, dtype=float)
     q, dq = xa[:2], xa[2:4]
-    m = model.inertia(q)
-    minv = np.linalg.inv(m)
+    if minv is None:
+        minv = np.linalg.inv(model.inertia(q))
     ddq = minv @ (model.B * u - model.bias(q, dq))
     dh_dq, dh_ddq = model.bias_jacobians(q, dq)
     dm2 = model.inertia_derivative(q)  # M depends on q2 only
@@ -240,9 +242,11 @@ def tracking_gains(model: Model, reference: Reference, *, q_weights: Sequence[fl
     n_grid = len(idx)
     a = np.empty((n_grid, 4, 4))
     b = np.empty((n_grid, 4))
-    # linearise once per distinct reference sample (the held extension repeats the last)
+    # linearise once per distinct reference sample (the held extension repeats the last);
+    # M^-1 of every sample by one stacked inv (the same LAPACK solve per matrix as one by one)
+    minv = np.linalg.inv(np.array([model.inertia(q_r[k]) for k in range(n_ref)]))
     for k in range(n_ref):
-        a[k], b[k] = linearise(model, np.concatenate([q_r[k], dq_r[k]]), u_ff[k])
+        a[k], b[k] = linearise(model, np.concatenate([q_r[k], dq_r[k]]), u_ff[k], minv=minv[k])
     a[n_ref:] = a[n_ref - 1]
     b[n_ref:] = b[n_ref - 1]
     ad, bd = discretise(a, b, dt, discretisation, beta)
