@@ -4,9 +4,13 @@ Each function repeats the floating-point operations of its per-step
 counterpart (``uaman_sim.model``, ``integrators``, ``imperfections``) in the
 same order, so that each run of a batch equals the single run: numpy's
 float64 +, -, *, /, sqrt, sin and cos round as Python's do (the batch tests
-check the whole loop to 1e-12). A state is a tuple of four arrays
-(q1, q2, q1', q2'), each shape (N,) (rad, rad/s); a parameter is a float
-(shared by every run) or an array of shape (N,) (one value per run).
+check the whole loop to 1e-12); a negation moved onto a product or a sum,
+or the operands of a + or * swapped, are the only rearrangements (both
+exact). The states of N runs are one array of shape (4, N), rows
+(q1, q2, q1', q2') (rad, rad/s); a parameter is a float (shared by every
+run) or an array of shape (N,) (one value per run). The functions write
+into workspaces allocated once per batch (``out=``), each numpy call on a
+whole row or a stack of rows, so that a step allocates nothing.
 """
 
 from __future__ import annotations
