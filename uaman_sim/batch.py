@@ -10,7 +10,9 @@ exact). The states of N runs are one array of shape (4, N), rows
 (q1, q2, q1', q2') (rad, rad/s); a parameter is a float (shared by every
 run) or an array of shape (N,) (one value per run). The functions write
 into workspaces allocated once per batch (``out=``), each numpy call on a
-whole row or a stack of rows, so that a step allocates nothing.
+whole row or a stack of rows: a step of the plant, the sensor and the laws
+allocates no array of N values but the actuator's delay-line gather and
+the masks of per-run limits.
 """
 
 from __future__ import annotations
