@@ -11,8 +11,8 @@ exact). The states of N runs are one array of shape (4, N), rows
 run) or an array of shape (N,) (one value per run). The functions write
 into workspaces allocated once per batch (``out=``), each numpy call on a
 whole row or a stack of rows: a step of the plant, the sensor and the laws
-allocates no array of N values but the actuator's delay-line gather and
-the masks of per-run limits.
+allocates no array of N values but the actuator's delay-line gather, the
+gather of per-run TVLQR gain sets and the masks of per-run limits.
 """
 
 from __future__ import annotations
