@@ -8,7 +8,7 @@ at once, exactly as ``uaman_tools.simulate.closed_loop``:
     x_k --BatchSensor.measure--> law --u_k--> BatchActuator.apply --> BatchPlant.step
 
 Each run of a batch equals the single-run simulator to the last bits (the
-tests check 1e-12 on every sample). The divergence rule (non-finite state,
+tests check 1e-12 on every sample). The divergence rule (uaman_sim.metrics.DivergenceRule: non-finite state,
 |error| > bound rad, non-finite torque) and the metrics of
 ``uaman_sim.metrics.metrics`` are evaluated per run on chunks of steps; a
 run that diverges stops counting at its divergence sample while the others
@@ -27,6 +27,7 @@ from uaman_config.config import Config, law_from
 from uaman_control.batch import BatchPaperLaw, BatchTVLQR
 from uaman_control.tvlqr import TVLQR
 from uaman_sim.batch import BatchActuator, BatchModel, BatchPlant, BatchSensor, check_property1
+from uaman_sim.metrics import DivergenceRule
 from uaman_sim.model import DEFAULTS
 from uaman_sim.trace import Trace
 from uaman_traj.reference import Reference
@@ -117,6 +118,7 @@ class _Stats:
     def __init__(self, n: int, *, steps: int, dt: float, bound: float,
                  windows: dict[str, float], record: bool) -> None:
         self.n, self.steps, self.dt, self.bound = n, steps, dt, bound
+        self.rule = DivergenceRule(bound)
         self.windows = dict(windows)
         self.end = np.full(n, -1, dtype=np.int64)         # -1: still running
         self.reason = [''] * n
@@ -168,17 +170,10 @@ class _Stats:
             flag = ~(amax <= self.bound) | ~np.isfinite(q[:, 2] + q[:, 3])
             flag[:mu] |= ~np.isfinite(u_law)
             for c in np.flatnonzero(flag.any(axis=0)):
-                finite = np.isfinite(q[:, :, c]).all(axis=1)
-                out = (a[:, 0, c] > self.bound) | (a[:, 1, c] > self.bound)
-                bad_u = np.zeros(m, dtype=bool)
-                bad_u[:mu] = ~np.isfinite(u_law[:, c])
-                bad = ~finite | out | bad_u
-                if bad.any():
-                    j = int(np.argmax(bad))
+                j, why = self.rule.first(q[:, :, c], rows, u_law[:, c])
+                if j is not None:
                     end[c] = k0 + j
-                    self.reason[cols[c]] = ('non-finite state' if not finite[j] else
-                                            f'|error| > {self.bound} rad' if out[j]
-                                            else 'non-finite torque')
+                    self.reason[cols[c]] = why
         if ks[-1] == self.steps:
             end[end < 0] = self.steps
         stopping = end >= 0
