@@ -82,7 +82,7 @@ class BatchPaperLaw:
 
     def torque(self, k: int, x: np.ndarray, r: np.ndarray, u: np.ndarray, switch: np.ndarray, *,
                terms: Terms | None = None, trig: Trig | None = None) -> None:
-        """u and the switch torque of eq. 8 at the states x (4, N) into u, switch (N,).
+        """Write u and the switch torque of eq. 8 at the states x (4, N) into u, switch (N,).
 
         terms: this law's model terms at x, if known; trig: the sines and
         cosines of x, if known (else computed).
@@ -196,7 +196,7 @@ class BatchTVLQR:
 
     def torque(self, k: int, x: np.ndarray, r: np.ndarray, u: np.ndarray, switch: np.ndarray, *,
                terms: Terms | None = None, trig: Trig | None = None) -> None:
-        """u and the switch torque at the states x (4, N) into u, switch (N,) (tvlqr: 0)."""
+        """Write u and the switch torque at the states x (4, N) into u, switch (N,) (tvlqr: 0)."""
         i = k if k < self._last else self._last
         if self._group is None:
             K = self._K[i]

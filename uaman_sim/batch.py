@@ -113,11 +113,11 @@ class BatchModel:
 
     @classmethod
     def of(cls, model: Model) -> 'BatchModel':
-        """The batch form of a per-step model (shared parameters)."""
+        """Return the batch form of a per-step model (shared parameters)."""
         return cls(model.name, model.params)
 
     def trig(self, x: np.ndarray, out: Trig) -> Trig:
-        """The sines and cosines of the states x, shape (4, N), into ``out``."""
+        """Write the sines and cosines of the states x, shape (4, N), into ``out``."""
         if self.name == 'acrobot':
             np.sin(x[0:2], out=out.s)
             np.add(x[0], x[1], out=out.q12)
@@ -226,7 +226,7 @@ class BatchPlant:
             self._xs = np.empty((4, n))
 
     def accel(self, x: np.ndarray, u: np.ndarray, terms: Terms, out: np.ndarray) -> np.ndarray:
-        """q'' = M^-1 (tau - h) (Plant.derivative, Model.accel) at x (4, N) into out (2, N)."""
+        """Write q'' = M^-1 (tau - h) (Plant.derivative, Model.accel) at x (4, N) into out (2, N)."""
         r, h = self._r, terms.h
         ia = self.model.actuated
         for i in (0, 1):
@@ -250,7 +250,7 @@ class BatchPlant:
         return out
 
     def _derivative(self, x: np.ndarray, u: np.ndarray, terms: Terms | None, out: np.ndarray) -> None:
-        """x' = (q', q'') at x (4, N) into out (4, N); ``terms``: the model's at x, if known."""
+        """Write x' = (q', q'') at x (4, N) into out (4, N); ``terms``: the model's at x, if known."""
         if terms is None:
             terms = self.model.terms(x, self.model.trig(x, self.trig), self.terms)
         out[0:2] = x[2:4]
@@ -361,7 +361,7 @@ class BatchSensor:
         self._row = 0
 
     def measure(self, x: np.ndarray) -> np.ndarray:
-        """The measured states, shape (4, N), of the exact states x, shape (4, N).
+        """Return the measured states, shape (4, N), of the exact states x, shape (4, N).
 
         Call once per step, after ``draw``; the result is a workspace that the
         next call overwrites.

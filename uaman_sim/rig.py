@@ -51,7 +51,7 @@ class Rig:
 
     @property
     def state(self) -> Sequence[float]:
-        """The exact state (q1, q2, q1', q2') at step k (rad, rad/s)."""
+        """Return the exact state at step k: q1, q2, q1', q2' (rad, rad/s)."""
         return self.plant.state
 
     def reset(self) -> None:
@@ -63,7 +63,7 @@ class Rig:
         self.measure()
 
     def measure(self) -> Sequence[float]:
-        """The sensor's reading of the state at step k (the exact state without a sensor)."""
+        """Return the sensor's reading of the state at step k (the exact state without a sensor)."""
         x = self.plant.state
         self.measured = x if self.sensor is None else self.sensor.measure(x)
         return self.measured

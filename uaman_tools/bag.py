@@ -68,7 +68,7 @@ _TYPESTORE = None
 
 
 def typestore():
-    """The ROS 2 Jazzy message definitions of rosbags (hashes equal rclpy's)."""
+    """Return the ROS 2 Jazzy message definitions of rosbags (hashes equal rclpy's)."""
     global _TYPESTORE
     if _TYPESTORE is None:
         _TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -81,7 +81,7 @@ class BagError(ValueError):
 
 def qos(*, reliable: bool = True, transient_local: bool = False, depth: int = 0,
         keep_all: bool = False) -> Qos:
-    """A QoS profile for offered_qos_profiles (durations infinite)."""
+    """Build a QoS profile for offered_qos_profiles (durations infinite)."""
     return Qos(QosHistory.KEEP_ALL if keep_all else QosHistory.KEEP_LAST, depth,
                QosReliability.RELIABLE if reliable else QosReliability.BEST_EFFORT,
                QosDurability.TRANSIENT_LOCAL if transient_local else QosDurability.VOLATILE,
@@ -201,7 +201,7 @@ class Recording:
 
 
 def bag_files(path: Path) -> list[Path]:
-    """The storage files of a bag directory."""
+    """Return the storage files of a bag directory."""
     return sorted([*path.glob('*.mcap'), *path.glob('*.db3')])
 
 
@@ -353,8 +353,10 @@ _CDR_LE = b'\x00\x01\x00\x00'
 
 
 def _check_mcap(file: Path, *, repairable: bool) -> None:
-    """An MCAP file is whole (starts and ends with the magic) and every chunk that has a
-    CRC matches it; BagError names the damaged byte range."""
+    """Check that an MCAP file is whole and that every chunk with a CRC matches it.
+
+    Whole: it starts and ends with the magic. BagError names the damaged byte range.
+    """
     data = file.read_bytes()
     if not data.startswith(_MAGIC):
         raise BagError(f'{file}: not an MCAP file ({len(data)} bytes, no MCAP magic at the start)')
@@ -385,7 +387,7 @@ _PARAM_FIELDS = {1: 'bool_value', 2: 'integer_value', 3: 'double_value', 4: 'str
 
 
 def _changes(msg, log_ns: int) -> list[dict]:
-    """The changed parameters of one rcl_interfaces/ParameterEvent."""
+    """Return the changed parameters of one rcl_interfaces/ParameterEvent."""
     out = []
     for p in msg.changed_parameters:
         name = _PARAM_FIELDS.get(p.value.type)

@@ -40,7 +40,7 @@ SETTLE_THRESHOLD = 0.01
 
 
 def load_target(path: str | Path):
-    """A study file (with laws) or a config file (its own law) as a Study."""
+    """Read a study file (with laws) or a config file (its own law) as a Study."""
     from uaman_tools.study import Study, StudyError
 
     path = Path(path)
@@ -98,7 +98,7 @@ def basin_map(study, *, grid: tuple[int, int] = (41, 41), span: tuple[float, flo
               laws: list[str] | None = None, duration: float | None = None, chunk: int = 256,
               scheduler: str = 'auto', workers: int | None = None, progress: Any = True,
               cache_dir: str | Path | None = None) -> dict:
-    """The maps of every law: cells e1 in [-span1, span1] x e2 in [-span2, span2] (rad).
+    """Map every law: cells e1 in [-span1, span1] x e2 in [-span2, span2] (rad).
 
     grid: points per axis (odd keeps e = 0). duration: s per run (default the
     study's basin duration, else its duration). chunk: runs per chunk.

@@ -141,9 +141,11 @@ class _Stats:
 
     def add(self, k0: int, xs: np.ndarray, us: np.ndarray, laws: np.ndarray, sws: np.ndarray,
             rows: np.ndarray) -> np.ndarray:
-        """Take the samples k0.. of a chunk: states xs (m, 4, N), reference rows (m, 7),
-        torques us and the law's torques laws (mu, N) with mu = m or m - 1, switch torques
-        sws (mu, N); returns the runs that stopped in it."""
+        """Take the samples k0.. of a chunk; return the runs that stopped in it.
+
+        States xs (m, 4, N), reference rows (m, 7), torques us and the law's
+        torques laws (mu, N) with mu = m or m - 1, switch torques sws (mu, N).
+        """
         m = xs.shape[0]
         mu = len(us)                                      # samples with a torque (m or m - 1)
         ks = np.arange(k0, k0 + m)
@@ -194,9 +196,12 @@ class _Stats:
     def _accumulate(self, idx: np.ndarray | slice, m: int, mu: int, ks: np.ndarray,
                     e: np.ndarray, a: np.ndarray, amax: np.ndarray, u: np.ndarray,
                     sw: np.ndarray, nvalid: np.ndarray | None) -> None:
-        """Metrics of the chunk's samples for the runs idx: all m (nvalid None) or the
-        first nvalid[i] of each (then torques of the first nvalid[i] - 1). e, a: errors
-        and |errors| (m, 2, n); amax (m, n); u, sw (mu, n)."""
+        """Add the metrics of the chunk's samples for the runs idx.
+
+        All m samples (nvalid None) or the first nvalid[i] of each (then
+        torques of the first nvalid[i] - 1). e, a: errors and |errors|
+        (m, 2, n); amax (m, n); u, sw (mu, n).
+        """
         t = ks * self.dt
         nv: int | np.ndarray
         if nvalid is None:
@@ -253,8 +258,10 @@ class _Stats:
                 self._switches(idx, ss)
 
     def _switches(self, idx: np.ndarray | slice, ss: np.ndarray) -> None:
-        """Count the sign changes of the switch torques ss (mu, n) between consecutive
-        non-zero finite signs, carried over chunks."""
+        """Count the sign changes of the switch torques ss (mu, n).
+
+        Between consecutive non-zero finite signs, carried over chunks.
+        """
         carry = self.sign[idx]
         if np.count_nonzero(ss) == ss.size and math.isfinite(ss.sum()):  # every sign is +-1
             neg = np.signbit(ss)
@@ -430,7 +437,7 @@ def batch_loop(plant: BatchPlant, reference: Reference, law: BatchPaperLaw | Bat
 
 
 def make_batch(cfg: Config, runs: Runs) -> dict[str, Any]:
-    """The batch parts of a config (as ``simulate``): plant, reference, law, sensor, actuator."""
+    """Build the batch parts of a config (as ``simulate``): plant, reference, law, sensor, actuator."""
     n = len(runs)
     p, c = cfg.plant, cfg.controller
     plant_model = BatchModel.of(cfg.model('plant'))
@@ -475,7 +482,7 @@ def make_batch(cfg: Config, runs: Runs) -> dict[str, Any]:
 
 
 def default_state(cfg: Config) -> list[float]:
-    """The config's initial (q1, q2, q1', q2')."""
+    """Return the config's initial (q1, q2, q1', q2')."""
     return list(cfg.plant['initial_position']) + list(cfg.plant['initial_velocity'])
 
 

@@ -63,7 +63,7 @@ def _ints(rng: np.random.Generator, d: dict, n: int) -> np.ndarray:
 
 
 def draw_samples(spec: dict, *, samples: int, seed: int, n_params: int) -> dict[str, list]:
-    """The drawn per-sample values: model_error (N, n_params), noise_seed (N,), delay_steps (N,)."""
+    """Draw the per-sample values: model_error (N, n_params), noise_seed (N,), delay_steps (N,)."""
     rng = np.random.default_rng(seed)
     out: dict[str, list] = {}
     for key in DRAW_KEYS:   # a fixed order: each key's draws do not depend on the others'
@@ -85,8 +85,10 @@ def draw_samples(spec: dict, *, samples: int, seed: int, n_params: int) -> dict[
 
 
 def robustness_chunk(case: dict, draws: dict[str, list]) -> dict[str, list]:
-    """Run the samples of one chunk (a pure function of plain data); per sample: converged,
-    diverged, final_max_error (rad, or None)."""
+    """Run the samples of one chunk (a pure function of plain data).
+
+    Per sample: converged, diverged, final_max_error (rad, or None).
+    """
     from uaman_tools.batch import Runs, default_state, simulate_batch
     from uaman_tools.study import _config
 

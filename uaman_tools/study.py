@@ -117,7 +117,7 @@ class Study:
 
     def case(self, law: str, scenario: str, drift: list[float] | None = None,
              duration: float | None = None) -> dict[str, Any]:
-        """The plain-data description of one run."""
+        """Return the plain-data description of one run."""
         s = copy.deepcopy(self.scenarios[scenario]) if scenario in self.scenarios else {}
         if drift is not None:
             s['drift'] = drift
@@ -224,8 +224,11 @@ def run_case(case: dict) -> dict[str, Any]:
 
 
 def basin_search(study: Study, law: str) -> dict[str, Any]:
-    """Largest drift c (initial error c d, d the study's direction) from which ``law``
-    still converges, by bisection on [0, max] to the tolerance."""
+    """Find the largest drift c from which ``law`` still converges.
+
+    The initial error is c d, d the study's direction; bisection on [0, max]
+    to the tolerance.
+    """
     b = study.basin
     d = b['direction']
 
@@ -285,8 +288,7 @@ def _robust_report(calls: list, results: list) -> list[dict[str, Any]]:
 # -- the study ------------------------------------------------------------------------------------
 def run_study(study: Study, out: str | Path, *, workers: int | None = None,
               progress: Any = True, scheduler: str = 'auto') -> dict[str, Any]:
-    """Run every case and basin search in a process pool or on Dask; write the tables and
-    the figure.
+    """Run every case and basin search in a process pool or on Dask; write tables and figure.
 
     progress: True writes a progress bar on stderr, a file object writes it there,
     False or None writes none. scheduler: see uaman_tools.chunks.run_chunks.
@@ -393,7 +395,7 @@ def by_scenario(report: dict) -> list[str]:
 
 
 def markdown(report: dict) -> str:
-    """The study's tables (laws by scenario, one row per case, the basins) in Markdown."""
+    """Write the study's tables (laws by scenario, one row per case, the basins) in Markdown."""
     lines = [f"# uaman study: {report['study']}", '',
              f"Base config `{report['base']}`; runs of {report['duration_s']:g} s; late window "
              f"t >= {report['after_s']:g} s; converged: not diverged and max |e| < "
@@ -434,8 +436,10 @@ def markdown(report: dict) -> str:
 
 
 def figure(report: dict, path: Path) -> Path:
-    """Grouped bars: the worst late error of each case, per scenario and law (log scale);
-    diverged cases are drawn at the divergence bound and hatched."""
+    """Draw grouped bars of the worst late error of each case, per scenario and law (log scale).
+
+    Diverged cases are drawn at the divergence bound and hatched.
+    """
     import matplotlib
 
     matplotlib.use('Agg')
