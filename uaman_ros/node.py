@@ -1,9 +1,11 @@
-"""The base of every uaman node: what run_nodes drives (done, close) and the stream checks."""
+"""The base of every uaman node: what run_nodes drives (done, drain, close) and the stream checks."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from typing import Any
 
+from rclpy.executors import Executor
 from rclpy.node import Node
 
 from uaman_ros.messages import Rejections
@@ -12,17 +14,31 @@ __all__ = ['UamanNode']
 
 
 class UamanNode(Node):
-    """A node that ``run_nodes`` spins until it is ``done``, then ``close``s.
+    """A node that ``run_nodes`` spins until it is ``done`` or stopped, then ``drain``s and ``close``s.
+
+    Args:
+        name: the node's name.
+        param_docs: the parameter files' sections (ros_common.init), for nodes
+            that keep or check them at start (the recorder); run_nodes passes them.
 
     Attributes:
         done: set True to end the spin (the plant at the end of its run).
         rejected: the counts of malformed and refused messages (uaman_ros.messages).
+        param_docs: the parameter files' sections ({} when started without them).
+        DELIVERS: whether run_nodes waits at exit until every reliable reader
+            acknowledged what this node published (its samples reach the recorder).
     """
 
-    def __init__(self, name: str, **kwargs: Any) -> None:
+    DELIVERS = True
+
+    def __init__(self, name: str, *, param_docs: Mapping[str, Any] | None = None, **kwargs: Any) -> None:
         super().__init__(name, **kwargs)
         self.done = False
+        self.param_docs: Mapping[str, Any] = param_docs or {}
         self.rejected = Rejections(self)
+
+    def drain(self, executor: Executor, stops: Sequence[int]) -> None:
+        """Take what is still in flight after the spin ended (``stops``: the signals so far); nothing here."""
 
     def close(self) -> None:
         """Release what the node holds before it is destroyed (its final report); nothing here."""

@@ -84,14 +84,16 @@ def make_executor():
     return EventsExecutor()
 
 
-def run_nodes(factories: Sequence[Callable[[], UamanNode]], args: list[str] | None = None) -> int:
+def run_nodes(factories: Sequence[Callable[..., UamanNode]], args: list[str] | None = None) -> int:
     """Start nodes on one executor and spin until Ctrl-C, SIGTERM or a node is done.
 
-    A node that sets ``node.done = True`` ends the spin. SIGINT and SIGTERM
-    end it too, with the context still valid, so that before shutdown every
-    node's published samples reach the readers that still lack them
-    (``deliver``: a recorder behind by a stall) and ``node.close()`` is called
-    on every node. Returns the exit code.
+    Each factory is called with ``param_docs`` (the parameter files'
+    sections). A node that sets ``node.done = True`` ends the spin. SIGINT
+    and SIGTERM end it too, with the context still valid: every node then
+    ``drain``s (the recorder takes what is in flight), is ``close``d, and its
+    published samples reach the readers that still lack them (``deliver``: a
+    recorder behind by a stall; nodes with DELIVERS). Returns the exit code:
+    0, or 2 when a node refused its parameters at start.
     """
     files = params_files(args)
     try:
@@ -104,7 +106,7 @@ def run_nodes(factories: Sequence[Callable[[], UamanNode]], args: list[str] | No
     try:
         try:
             for f in factories:
-                nodes.append(f())
+                nodes.append(f(param_docs=docs))
                 check_sections(nodes[-1], docs)
         except (ValueError, RuntimeError, ParameterException) as exc:
             for n in nodes:  # refused at start: nothing to close or report
@@ -118,6 +120,8 @@ def run_nodes(factories: Sequence[Callable[[], UamanNode]], args: list[str] | No
             executor.add_node(n)
         go_realtime(nodes[0], max(rt_priority(n) for n in nodes))
         spin_until(executor, nodes[0], lambda: bool(stops) or any(n.done for n in nodes))
+        for n in nodes:
+            n.drain(executor, stops)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -127,7 +131,7 @@ def run_nodes(factories: Sequence[Callable[[], UamanNode]], args: list[str] | No
             except Exception as exc:  # report, and still shut the others down
                 print(f'error while closing {n.get_name()}: {exc}', file=sys.stderr)
         if rclpy.ok():
-            deliver(nodes)
+            deliver([n for n in nodes if n.DELIVERS])
         for n in nodes:
             n.destroy_node()
         if rclpy.ok():

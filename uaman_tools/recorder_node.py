@@ -35,7 +35,7 @@ from __future__ import annotations
 import json
 import sys
 import time
-from collections.abc import Mapping
+from collections.abc import Sequence
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
@@ -43,7 +43,7 @@ from typing import Any
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterDescriptor, ParameterEvent, ParameterType
-from rclpy.exceptions import ParameterException
+from rclpy.executors import Executor
 from rclpy.node import Node
 from rclpy.parameter import parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
@@ -56,8 +56,8 @@ from std_msgs.msg import Float64, String
 
 from uaman_tools.bag import CONFIG_TOPIC, STORAGES, STRAYS_KEY, TOPICS, BagWriter
 from uaman_ros.messages import StreamPin
-from uaman_ros.ros_common import (check_sections, go_realtime, init, make_executor, params_files,
-                                  rt_priority, spin_until, stop_signals)
+from uaman_ros.node import UamanNode
+from uaman_ros.ros_common import check_sections, run_nodes
 
 __all__ = ['CONFIG_QOS', 'OWNERS', 'RecorderNode', 'main', 'subscription_qos', 'versions']
 
@@ -159,16 +159,18 @@ _PARAMS = (
 )
 
 
-class RecorderNode(Node):
+class RecorderNode(UamanNode):
     """See the module docstring."""
 
-    def __init__(self, *, param_docs: Mapping[str, Any] | None = None, **kwargs) -> None:
+    DELIVERS = False  # it is the reader the others wait for
+
+    def __init__(self, **kwargs: Any) -> None:
         super().__init__('recorder', **kwargs)
         p = {}
         for name, default, description in _PARAMS:
             p[name] = self.declare_parameter(
                 name, default, ParameterDescriptor(description=description, read_only=True)).value
-        check_sections(self, param_docs or {})  # before the bag is created
+        check_sections(self, self.param_docs)  # before the bag is created
         if p['storage'] not in STORAGES:
             raise ValueError(f"storage must be one of {list(STORAGES)}, got {p['storage']!r}")
         if p['flush_period'] < 0 or p['config_timeout'] < 0:
@@ -281,6 +283,13 @@ class RecorderNode(Node):
                 'missing_nodes': (self.config or {}).get('missing_nodes'), 'wall_time_s': wall,
                 'cpu_percent': 100.0 * (time.process_time() - self.cpu_start) / wall if wall > 0 else None}
 
+    def drain(self, executor: Executor, stops: Sequence[int]) -> None:
+        """Take messages until none came for 0.3 s (at most 5 s; a second signal cuts it short)."""
+        deadline = time.monotonic() + 5.0
+        while (rclpy.ok() and len(stops) < 2 and time.monotonic() < deadline
+               and time.monotonic() - self.last_message < 0.3):
+            executor.spin_once(timeout_sec=0.05)
+
     def close(self) -> None:
         if self.writer.closed:
             return
@@ -300,37 +309,7 @@ class RecorderNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Record until SIGINT or SIGTERM, drain, close the bag. Exit code 2 on a bad parameter."""
-    # the nodes (run_nodes) wait at exit until the recorder acknowledged their samples
-    try:
-        docs = init(args, params_files(args))
-    except ValueError as exc:
-        print(f'error: {exc}', file=sys.stderr)
-        return 2
-    stops = stop_signals()
-    node = None
-    try:
-        try:
-            node = RecorderNode(param_docs=docs)
-        except (ValueError, RuntimeError, ParameterException) as exc:
-            print(f'error: {exc}', file=sys.stderr)
-            return 2
-        executor = make_executor()
-        executor.add_node(node)
-        go_realtime(node, rt_priority(node))
-        spin_until(executor, node, lambda: bool(stops))
-        deadline = time.monotonic() + 5.0
-        while (rclpy.ok() and len(stops) < 2 and time.monotonic() < deadline
-               and time.monotonic() - node.last_message < 0.3):
-            executor.spin_once(timeout_sec=0.05)
-    finally:
-        if node is not None:
-            try:
-                node.close()
-            finally:
-                node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return 0
+    return run_nodes([RecorderNode], args)
 
 
 if __name__ == '__main__':
