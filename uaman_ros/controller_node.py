@@ -54,7 +54,7 @@ from uaman_config.params import NODES
 from uaman_ros.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, run_nodes, stamp_ns
 from uaman_ros.node import UamanNode
 from uaman_ros.ros_params import ParameterSet
-from uaman_ros.wire import float64
+from uaman_ros.wire import JointStateWire, float64
 
 __all__ = ['ControllerNode', 'main']
 
@@ -127,6 +127,7 @@ class ControllerNode(UamanNode):
         self.refs: dict[int, list[float]] = {}
         self.pending: tuple[int, list[float]] | None = None
         self.names = JOINT_NAMES[p['model']]
+        self._wire = JointStateWire(self.names)  # reads the raw messages (no rclpy message built)
         self.last_k = -1
         self.last_ref_k = -1
         self._last_out: tuple[float, float] | None = None
@@ -142,7 +143,8 @@ class ControllerNode(UamanNode):
                                        rejections=self.rejected, warn=lambda: self.gains_outlasted)
         self.pub = self.create_publisher(Float64, 'torque', QOS_STREAM)
         self.pub_switch = self.create_publisher(Float64, 'switch_torque', QOS_STREAM)
-        self._ref_sub = self.create_subscription(JointState, 'reference', self.on_reference, QOS_REFERENCE)
+        self._ref_sub = self.create_subscription(JointState, 'reference', self.on_reference, QOS_REFERENCE,
+                                                 raw=True)
         self.pins = {'reference': StreamPin(self, self._ref_sub, owner='trajectory')}
         # subscribed once the first reference sample is in: the plant starts the
         # run when it sees a node that publishes torque and subscribes to state
@@ -267,9 +269,10 @@ class ControllerNode(UamanNode):
         self.rejected(stream, 'unpinned', f'publishers {pin.describe() if pin else "none"}')
         return False
 
-    def on_reference(self, msg: JointState) -> None:
+    def on_reference(self, msg: JointState | bytes) -> None:
         if not self._pinned('reference'):
             return
+        msg = self._wire.read(msg)  # raw bytes (the subscription) or a JointState
         held = stamp_ns(msg) // self.dt_ns
         if held in self.refs or 0 <= held <= self.last_k:
             # a sample held or for a step already controlled: sent again (the trajectory node sends
@@ -296,7 +299,8 @@ class ControllerNode(UamanNode):
                         f'(sample {k}): check that trajectory and controller share the reference keys')
         self.refs[k] = row
         if self._state_sub is None:
-            self._state_sub = self.create_subscription(JointState, 'state', self.on_state, QOS_STREAM)
+            self._state_sub = self.create_subscription(JointState, 'state', self.on_state, QOS_STREAM,
+                                                       raw=True)
             self.pins['state'] = StreamPin(self, self._state_sub, owner='plant')
         if self.pending is not None and self.pending[0] == k and not (self.lockstep and self.computing):
             self._control(*self.pending)
@@ -312,9 +316,10 @@ class ControllerNode(UamanNode):
                                'that the last gain and feedforward are held (tracking then degrades: '
                                'give the run\'s duration under /** for every node)')
 
-    def on_state(self, msg: JointState) -> None:
+    def on_state(self, msg: JointState | bytes) -> None:
         if not self._pinned('state'):
             return
+        msg = self._wire.read(msg)  # raw bytes (the subscription) or a JointState
         got = self.rejected.take('state', msg, names=self.names, dt_ns=self.dt_ns, last=self.last_k,
                                  max_jump=MAX_JUMP)
         if got is None:

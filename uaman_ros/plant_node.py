@@ -41,7 +41,7 @@ from uaman_config.params import NODES
 from uaman_ros.ros_common import JOINT_NAMES, QOS_CLOCK, QOS_STREAM, run_nodes
 from uaman_ros.node import UamanNode
 from uaman_ros.ros_params import ParameterSet
-from uaman_ros.wire import JointStateWire
+from uaman_ros.wire import JointStateWire, read_float64
 
 __all__ = ['PlantNode', 'QUARANTINE', 'main']
 
@@ -111,7 +111,7 @@ class PlantNode(UamanNode):
 
         self.state_pub = self.create_publisher(JointState, 'state', QOS_STREAM)
         self.clock_pub = self.create_publisher(Clock, '/clock', QOS_CLOCK) if self.lockstep else None
-        self.torque_sub = self.create_subscription(Float64, 'torque', self.on_torque, QOS_STREAM)
+        self.torque_sub = self.create_subscription(Float64, 'torque', self.on_torque, QOS_STREAM, raw=True)
         self._wait_timer = self.create_timer(0.02, self._wait_for_controller)
         self._graph_timer = self.create_timer(0.2, self._check_sources)
         self._tick_timer = None
@@ -261,7 +261,7 @@ class PlantNode(UamanNode):
             self.diagnostics.publish()  # the final word, also on divergence
             self.done = True
 
-    def on_torque(self, msg: Float64) -> None:
+    def on_torque(self, msg: Float64 | bytes) -> None:
         now = time.monotonic()
         # the state this torque answers (the i-th torque the i-th state), refused or not
         if self.watchdog.tripped and self.torque_count and self._sent:
@@ -271,7 +271,7 @@ class PlantNode(UamanNode):
             self._sent.clear()
         else:
             sent = self._sent.popleft() if self._sent else None
-        u = msg.data
+        u = read_float64(msg)  # raw bytes (the subscription) or a Float64
         if not math.isfinite(u):
             self.rejected('torque', 'non_finite', f'{u}; keeping {self.u}')
             return

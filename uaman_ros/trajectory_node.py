@@ -63,7 +63,8 @@ class TrajectoryNode(UamanNode):
                                                              'republished': self.republished},
                                        rejections=self.rejected, warn=lambda: self.outlasted)
         self.pub = self.create_publisher(JointState, 'reference', QOS_REFERENCE)
-        self.pin = StreamPin(self, self.create_subscription(JointState, 'state', self.on_state, QOS_STREAM),
+        self.pin = StreamPin(self, self.create_subscription(JointState, 'state', self.on_state, QOS_STREAM,
+                                                      raw=True),
                              owner='plant')
         self.get_logger().info(f'{self.reference.description}, {len(self.reference)} samples; '
                                f'max feasibility residual {abs(self.reference.residual()).max():.1e} N m')
@@ -84,10 +85,11 @@ class TrajectoryNode(UamanNode):
         r = self.reference.sample(k)
         self.pub.publish(self._wire.pack(k * self.dt_ns, r[0:2], r[2:4], r[4:6]))
 
-    def on_state(self, msg: JointState) -> None:
+    def on_state(self, msg: JointState | bytes) -> None:
         if not self.pin.admit():
             self.rejected('state', 'unpinned', f'publishers {self.pin.describe()}')
             return
+        msg = self._wire.read(msg)  # raw bytes (the subscription) or a JointState
         got = self.rejected.take('state', msg, names=self.names, dt_ns=self.dt_ns, last=self.last_state_k,
                                  max_jump=MAX_JUMP)
         if got is None:

@@ -17,7 +17,7 @@ from __future__ import annotations
 import struct
 from collections.abc import Sequence
 
-__all__ = ['FLOAT64', 'JointStateWire', 'float64']
+__all__ = ['FLOAT64', 'JointStateView', 'JointStateWire', 'float64', 'read_float64', 'read_joint_state']
 
 _HEADER = b'\x00\x01\x00\x00'  # CDR_LE, no options
 _FLOAT64 = struct.Struct('<d')
@@ -62,6 +62,8 @@ class JointStateWire:
         self._stamp = struct.Struct('<iI')
         self._values = struct.Struct('<ddI4xddI4xdd')
         self._at = 4 + offsets[0]
+        self._names = tuple(names)
+        self._frame_id = frame_id
 
     def pack(self, t_ns: int, position: Sequence[float], velocity: Sequence[float],
              effort: Sequence[float]) -> bytes:
@@ -72,3 +74,120 @@ class JointStateWire:
                                2, float(velocity[0]), float(velocity[1]), 2,
                                float(effort[0]), float(effort[1]))
         return bytes(buf)
+
+    def read(self, msg):
+        """A received JointState as the node reads it (``read_joint_state``); bytes laid out
+        as this template's (these names, empty frame_id) are read with one unpack."""
+        if type(msg) is bytes and len(msg) == len(self._template) and (
+                msg[12:self._at] == self._template[12:self._at] and msg[:4] == _HEADER):
+            sec, nanosec = self._stamp.unpack_from(msg, 4)
+            p0, p1, n1, v0, v1, n2, e0, e1 = self._values.unpack_from(msg, self._at)
+            if n1 == 2 and n2 == 2:
+                return JointStateView(_Header(_Stamp(sec, nanosec), self._frame_id), self._names,
+                                      (p0, p1), (v0, v1), (e0, e1))
+        return read_joint_state(msg)
+
+
+class _Stamp:
+    __slots__ = ('sec', 'nanosec')
+
+    def __init__(self, sec: int, nanosec: int) -> None:
+        self.sec = sec
+        self.nanosec = nanosec
+
+
+class _Header:
+    __slots__ = ('stamp', 'frame_id')
+
+    def __init__(self, stamp: _Stamp, frame_id: str) -> None:
+        self.stamp = stamp
+        self.frame_id = frame_id
+
+
+class JointStateView:
+    """The fields of a sensor_msgs/JointState read from its CDR bytes (``read_joint_state``):
+    ``header.stamp.sec``/``nanosec``, ``header.frame_id``, ``name`` (tuple of str) and
+    ``position``, ``velocity``, ``effort`` (tuples of float), as the rclpy message has them."""
+
+    __slots__ = ('header', 'name', 'position', 'velocity', 'effort')
+
+    def __init__(self, header: _Header, name: tuple[str, ...], position: tuple[float, ...],
+                 velocity: tuple[float, ...], effort: tuple[float, ...]) -> None:
+        self.header = header
+        self.name = name
+        self.position = position
+        self.velocity = velocity
+        self.effort = effort
+
+
+_U32 = struct.Struct('<I')
+_STAMP = struct.Struct('<iI')
+
+
+def _parse_joint_state(data: bytes) -> JointStateView:
+    """XCDR1 little-endian JointState bytes -> view; raises ValueError (struct.error) or
+    IndexError where the bytes are not such a message."""
+    if data[:2] != b'\x00\x01':
+        raise ValueError('not CDR little endian')
+    body = memoryview(data)[4:]
+    sec, nanosec = _STAMP.unpack_from(body, 0)
+    at = 8
+
+    def string(at: int) -> tuple[str, int]:
+        at += -at % 4
+        (n,) = _U32.unpack_from(body, at)
+        at += 4
+        if n == 0 or at + n > len(body) or body[at + n - 1] != 0:
+            raise ValueError('bad string')
+        return bytes(body[at:at + n - 1]).decode(), at + n
+
+    frame_id, at = string(at)
+    at += -at % 4
+    (count,) = _U32.unpack_from(body, at)
+    at += 4
+    if count > len(body):
+        raise ValueError('bad sequence length')
+    names = []
+    for _ in range(count):
+        s, at = string(at)
+        names.append(s)
+    arrays = []
+    for _ in range(3):
+        at += -at % 4
+        (n,) = _U32.unpack_from(body, at)
+        at += 4
+        if n:
+            at += -at % 8
+            if at + 8 * n > len(body):
+                raise ValueError('bad sequence length')
+            arrays.append(struct.unpack_from(f'<{n}d', body, at))
+            at += 8 * n
+        else:
+            arrays.append(())
+    return JointStateView(_Header(_Stamp(sec, nanosec), frame_id), tuple(names), *arrays)
+
+
+def read_joint_state(msg):
+    """A received state or reference as the node reads it: rclpy's JointState passes through;
+    bytes (a raw subscription: rclpy builds no message, about 50-100 us a message less here)
+    are read as a JointStateView, or by rclpy's deserializer where they are not
+    little-endian XCDR1 this parser reads (then as rclpy would)."""
+    if not isinstance(msg, (bytes, bytearray, memoryview)):
+        return msg
+    try:
+        return _parse_joint_state(bytes(msg))
+    except (ValueError, IndexError, struct.error, UnicodeDecodeError):
+        from rclpy.serialization import deserialize_message
+        from sensor_msgs.msg import JointState
+        return deserialize_message(bytes(msg), JointState)
+
+
+def read_float64(msg) -> float:
+    """``data`` of a std_msgs/Float64, received as an rclpy message or as bytes (raw)."""
+    if not isinstance(msg, (bytes, bytearray, memoryview)):
+        return msg.data
+    if len(msg) >= 12 and msg[:2] == b'\x00\x01':
+        return _FLOAT64.unpack_from(msg, 4)[0]
+    from rclpy.serialization import deserialize_message
+    from std_msgs.msg import Float64
+    return deserialize_message(bytes(msg), Float64).data
