@@ -51,10 +51,10 @@ class _Sink:
         self.sent = []
 
     def publish(self, msg):
-        if isinstance(msg, bytes):  # the controller publishes its torques serialized (uaman_ros.wire)
+        if isinstance(msg, bytes):  # the nodes publish serialized (uaman_ros.wire): torques, samples
             from rclpy.serialization import deserialize_message
             from std_msgs.msg import Float64
-            msg = deserialize_message(msg, Float64)
+            msg = deserialize_message(msg, Float64 if len(msg) == 12 else JointState)
         self.sent.append(msg)
 
 

@@ -25,10 +25,8 @@ import json
 import math
 import sys
 import time
-from array import array
 from collections import deque
 
-import numpy as np
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
@@ -41,17 +39,10 @@ from uaman_config.params import NODES
 from uaman_ros.ros_common import JOINT_NAMES, QOS_CLOCK, QOS_STREAM, run_nodes
 from uaman_ros.node import UamanNode
 from uaman_ros.ros_params import ParameterSet
+from uaman_ros.timing import Samples, capacity_for
 from uaman_ros.wire import JointStateWire, read_float64
 
 __all__ = ['PlantNode', 'QUARANTINE', 'main']
-
-
-def _percentiles(values, scale: float = 1.0) -> dict | None:
-    a = np.asarray(values, dtype=float) * scale
-    if a.size == 0:
-        return None
-    return {'p50': float(np.percentile(a, 50)), 'p99': float(np.percentile(a, 99)),
-            'max': float(a.max()), 'mean': float(a.mean())}
 
 
 class PlantNode(UamanNode):
@@ -92,10 +83,12 @@ class PlantNode(UamanNode):
         self.torque_count = 0
         self.last_torque_wall = None
         self.late_steps = 0
-        # compact float arrays: one append per step, no Python float list growth
-        self.ticks = array('d')
-        self.torque_ages = array('d')
-        self.latencies = array('d')
+        # preallocated for the run's length (uaman_ros.timing): nothing grows per step
+        capacity = capacity_for(duration=p['duration'], dt=p['dt'])
+        self.ticks = Samples(capacity)  # real time: periods between the timer's calls (s)
+        self._last_tick: float | None = None
+        self.torque_ages = Samples(capacity)
+        self.latencies = Samples(capacity)
         self._sent: deque[float] = deque(maxlen=max(1, int(round(1.0 / self.dt))))  # publish times
         self.diverged: dict | None = None
         self.stalled: dict | None = None  # lockstep: no torque answered the state for stall_timeout
@@ -225,7 +218,7 @@ class PlantNode(UamanNode):
     def _advance(self, now: float) -> None:
         if self.last_torque_wall is not None:
             age = now - self.last_torque_wall
-            self.torque_ages.append(age)
+            self.torque_ages.add(age)
         else:
             age = now - self.t_start  # the first torque has the same time to arrive
         rig = self.rig
@@ -281,7 +274,7 @@ class PlantNode(UamanNode):
             return
         if sent is not None:
             latency = now - sent
-            self.latencies.append(latency)
+            self.latencies.add(latency)
             if not self.lockstep and 0.0 < self.watchdog.timeout < latency:
                 # applied all the same (it is the latest torque), but the loop is too slow
                 self.late_torques += 1
@@ -303,7 +296,9 @@ class PlantNode(UamanNode):
     def on_tick(self) -> None:
         """Real time: integrate every 1 ms slot due, publish the latest state."""
         now = time.monotonic()
-        self.ticks.append(now)
+        if self._last_tick is not None:
+            self.ticks.add(now - self._last_tick)
+        self._last_tick = now
         due = int((now - self.t_start) / self.dt)
         if self.max_steps is not None:
             due = min(due, self.max_steps)
@@ -358,7 +353,6 @@ class PlantNode(UamanNode):
 
     def stats(self) -> dict:
         wall = ((self.t_end or time.monotonic()) - self.t_start) if self.started else 0.0
-        ticks = np.diff(np.asarray(self.ticks)) if len(self.ticks) > 1 else []
         sim = self.k * self.dt
         return {
             'mode': 'lockstep' if self.lockstep else 'realtime',
@@ -368,9 +362,9 @@ class PlantNode(UamanNode):
             'late_steps': self.late_steps,
             'cpu_percent': (100.0 * ((self.cpu_end if self.t_end else time.process_time()) - self.cpu_start)
                             / wall) if wall > 0 else None,
-            'tick_period_ms': _percentiles(ticks, 1e3),
-            'torque_age_ms': _percentiles(self.torque_ages, 1e3),
-            'state_to_torque_latency_ms': _percentiles(self.latencies, 1e3),
+            'tick_period_ms': self.ticks.summary(1e3),
+            'torque_age_ms': self.torque_ages.summary(1e3),
+            'state_to_torque_latency_ms': self.latencies.summary(1e3),
             'torques_received': self.torque_count,
             'rejected_torques': self.rejected_torques,
             'unexpected_torques': self.unexpected_torques, 'resent_states': self.resent_states,
