@@ -35,8 +35,8 @@ import yaml
 
 from uaman_config.config import Config, ConfigError, check_run_memory, reference_from, reference_length
 
-__all__ = ['NODE_MODULES', 'RunPlan', 'RunReport', 'check_domain', 'domain_participants', 'node_env',
-           'pick_domain', 'prepare', 'run', 'write_params']
+__all__ = ['NODE_MODULES', 'PACE_LATE', 'RunPlan', 'RunReport', 'check_domain', 'check_steps',
+           'domain_participants', 'node_env', 'pick_domain', 'prepare', 'run', 'write_params']
 
 NODE_MODULES = {
     'recorder': 'uaman_tools.recorder_node',
@@ -425,21 +425,7 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
             report.messages.append(f'{n} exited with code {code} when stopped')
     if stats_file.exists():
         report.stats = json.loads(stats_file.read_text())
-        steps = report.stats.get('steps', 0)
-        expected = int(round(duration / cfg.plant['dt']))
-        report.diverged = report.stats.get('diverged')
-        stalled = report.stats.get('stalled')
-        if report.diverged:
-            d = report.diverged
-            report.messages.append(f"diverged at t = {d['t']:.3f} s ({d['reason']}); the run ended there")
-        elif stalled:
-            if 'plant' not in report.failed:
-                report.failed.append('plant')
-            report.messages.append(f"stalled at t = {stalled['t']:.3f} s ({stalled['reason']}); "
-                                   'the run ended there')
-        elif steps != expected and not report.failed:
-            report.failed.append('plant')
-            report.messages.append(f'the plant took {steps} steps, expected {expected}')
+        check_steps(report, expected=int(round(duration / cfg.plant['dt'])))
         _check_control(report, cfg.plant['dt'])
     elif main is not None and 'plant' not in report.failed and main not in report.failed:
         report.failed.append(main)
@@ -531,6 +517,43 @@ def _check_recording(report: RunReport, stats_file: Path, *, lockstep: bool) -> 
         report.failed.append('recorder')
         report.messages.append('the bag misses ' + ', '.join(
             f'{n} of {expect[t]} {t} messages' for t, n in lost.items()))
+
+
+PACE_LATE = 0.01
+"""A realtime run whose arm diverged fails ("pace") when more than this fraction of the steps it
+made were late (integrated after their slot), as when it did not keep pace (issue 14's 1 %)."""
+
+
+def check_steps(report: RunReport, *, expected: int) -> None:
+    """Judge the plant's statistics (``report.stats``): a run that did not make its ``expected``
+    steps failed, unless the arm diverged, which is a result of the law, not a failure: in
+    lockstep always (the offline run's own result), in real time only while the loop kept pace
+    up to the divergence (at most PACE_LATE of the steps late, no torque later than
+    torque_timeout, no gap); otherwise the machine, not the law, may have made it fall ("pace")."""
+    s = report.stats
+    steps = s.get('steps', 0)
+    report.diverged = s.get('diverged')
+    stalled = s.get('stalled')
+    if report.diverged:
+        d = report.diverged
+        report.messages.append(f"diverged at t = {d['t']:.3f} s ({d['reason']}); the run ended there")
+        late, late_torques = s.get('late_steps', 0), s.get('late_torques', 0)
+        gaps = (s.get('gaps') or {}).get('count', 0)
+        if s.get('mode') == 'realtime' and (late > PACE_LATE * steps or late_torques or gaps):
+            if 'pace' not in report.failed:
+                report.failed.append('pace')
+            report.messages.append(
+                f'the loop did not keep pace before the divergence ({steps} of {expected} steps made, '
+                f'{late} of them late, {late_torques} torques later than torque_timeout, {gaps} gaps): '
+                'the machine, not the law, may have made the arm fall')
+    elif stalled:
+        if 'plant' not in report.failed:
+            report.failed.append('plant')
+        report.messages.append(f"stalled at t = {stalled['t']:.3f} s ({stalled['reason']}); "
+                               'the run ended there')
+    elif steps != expected and not report.failed:
+        report.failed.append('plant')
+        report.messages.append(f'the plant took {steps} steps, expected {expected}')
 
 
 def _check_control(report: RunReport, dt: float) -> None:
