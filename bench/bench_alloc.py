@@ -5,7 +5,7 @@ Run: python bench/bench_alloc.py [--duration 20] [--mode lockstep] [--config con
 Traces the allocations (tracemalloc, from the process's start) and compares a
 snapshot taken when the plant starts its loop with one taken when it finishes:
 the memory still held at the end that was allocated during the loop, in
-uaman's own files (per file and line, top 5), in bytes per step, and the
+uaman's own files (per file and line, top 5) and in the plant's, in bytes per step, and the
 process's resident set (VmRSS) at both points. tracemalloc slows every
 allocation, so the run may be late on a loaded machine; the figures are
 counts of bytes, not of time. Lockstep by default: in real time the traced loop falls behind
@@ -53,7 +53,8 @@ def report():
     keep = [tracemalloc.Filter(True, '*/uaman_*/*.py')]
     diff = s1.filter_traces(keep).compare_to(s0.filter_traces(keep), 'lineno')
     top = [(str(d.traceback[0]), d.size_diff, d.count_diff) for d in diff[:5]]
-    json.dump({'steps': k1 - k0, 'grown': sum(d.size_diff for d in diff), 'top': top,
+    plant = sum(d.size_diff for d in diff if d.traceback[0].filename.endswith(('plant_node.py', 'timing.py')))
+    json.dump({'steps': k1 - k0, 'grown': sum(d.size_diff for d in diff), 'top': top, 'plant': plant,
                'rss': [r0, r1]}, open(out, 'w'))
 atexit.register(report)
 from uaman_tools.composed import main
@@ -76,8 +77,11 @@ def main() -> None:
                        env=node_env(args.domain), check=True, capture_output=True)
         r = json.loads(out.read_text())
     steps = max(r['steps'], 1)
-    print(f"{args.mode}, {r['steps']} steps: {r['grown']} B allocated during the loop and still held in uaman's files "
-          f"({r['grown'] / steps:.1f} B/step); VmRSS {r['rss'][0] / 2**20:.1f} -> {r['rss'][1] / 2**20:.1f} MiB")
+    rss = ' -> '.join(f'{v / 2**20:.1f}' for v in r['rss'])
+    print(f"{args.mode}, {r['steps']} steps: {r['grown']} B allocated during the loop and still held in "
+          f"uaman's files ({r['grown'] / steps:.1f} B/step); VmRSS {rss} MiB")
+    print(f"  of it in the plant's own files (plant_node.py, timing.py): {r['plant']} B "
+          f"({r['plant'] / steps:.1f} B/step)")
     for where, size, count in r['top']:
         print(f'  {size:+10d} B {count:+7d} blocks  {where}')
 

@@ -63,9 +63,8 @@ class TrajectoryNode(UamanNode):
                                                              'republished': self.republished},
                                        rejections=self.rejected, warn=lambda: self.outlasted)
         self.pub = self.create_publisher(JointState, 'reference', QOS_REFERENCE)
-        self.pin = StreamPin(self, self.create_subscription(JointState, 'state', self.on_state, QOS_STREAM,
-                                                      raw=True),
-                             owner='plant')
+        sub = self.create_subscription(JointState, 'state', self.on_state, QOS_STREAM, raw=True)
+        self.pin = StreamPin(self, sub, owner='plant')
         self.get_logger().info(f'{self.reference.description}, {len(self.reference)} samples; '
                                f'max feasibility residual {abs(self.reference.residual()).max():.1e} N m')
         for line in transfer_report(self.reference.info):
