@@ -20,6 +20,8 @@ from array import array
 
 import numpy as np
 
+from uaman_sim.metrics import percentiles
+
 __all__ = ['BINS_PER_DECADE', 'HISTOGRAM_RANGE', 'Samples', 'capacity_for']
 
 BINS_PER_DECADE = 100
@@ -112,9 +114,7 @@ class Samples:
         if self.n == 0:
             return None
         if self._hist is None:
-            a = self.values() * scale
-            return {'p50': float(np.percentile(a, 50)), 'p99': float(np.percentile(a, 99)),
-                    'max': float(a.max()), 'mean': float(a.mean())}
+            return percentiles(self.values(), scale=scale)
         counts = np.frombuffer(self._hist, dtype=np.int64)
         cum = np.cumsum(counts)
 
