@@ -280,9 +280,10 @@ def test_a_run_longer_than_the_reference_stays_feasible(ros, config):
         after = int(round(traj_end / 1e-3)) + 1
         assert np.abs(dq[after:]).max() == 0.0 and np.abs(ddq[after:]).max() == 0.0
     # said once, with both lengths, in the log and on /diagnostics
-    assert 'outlasts' in traj.outlasted and '1 s' in traj.outlasted and 't = 1.050 s' in traj.outlasted
+    said = traj.standing_warning
+    assert 'outlasts' in said and '1 s' in said and 't = 1.050 s' in said
     st = traj.diagnostics.status()
-    assert st.level == st.WARN and st.message == traj.outlasted
+    assert st.level == st.WARN and st.message == traj.standing_warning
     traj.destroy_node()
     probe.destroy_node()
 
@@ -295,8 +296,8 @@ def test_the_controller_says_what_it_does_past_its_gains(ros):
     k = len(own) + 10
     ctl.refs[k] = list(own.sample(k)[:6]) + [0.0]
     ctl._control(k, own.sample(k)[:4])
-    assert 'outlasts the gains' in ctl.gains_outlasted and '6.500 s' in ctl.gains_outlasted
-    assert 't = 6.511 s' in ctl.gains_outlasted
+    assert 'outlasts the gains' in ctl.standing_warning and '6.500 s' in ctl.standing_warning
+    assert 't = 6.511 s' in ctl.standing_warning
     st = ctl.diagnostics.status()
     assert st.level == st.WARN and 'outlasts' in st.message
     ctl.destroy_node()

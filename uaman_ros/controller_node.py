@@ -117,7 +117,6 @@ class ControllerNode(UamanNode):
         self._held_answer: tuple[int, float] | None = None  # (step, wall time) of a held state's answer
         self.law = None
         self.law_changes: list[str] = []  # 'step:name=value,...' of every change that took effect
-        self.gains_outlasted = ''
         self.params = ParameterSet(self, NODES['controller'], on_change=self._on_change,
                                    check=self._check)
         p = self.params.values
@@ -140,7 +139,7 @@ class ControllerNode(UamanNode):
                                                              **self.counts,
                                                              'law_changes': ' '.join(self.law_changes),
                                                              'computing_gains': self.computing},
-                                       rejections=self.rejected, warn=lambda: self.gains_outlasted)
+                                       rejections=self.rejected, warn=lambda: self.standing_warning)
         self.pub = self.create_publisher(Float64, 'torque', QOS_STREAM)
         self.pub_switch = self.create_publisher(Float64, 'switch_torque', QOS_STREAM)
         self._ref_sub = self.create_subscription(JointState, 'reference', self.on_reference, QOS_REFERENCE,
@@ -350,7 +349,7 @@ class ControllerNode(UamanNode):
         if self._took_over is not None:
             self._log_take_over(k)
         own = getattr(self.law, 'reference', None)
-        if own is not None and not self.gains_outlasted and k >= len(own):
+        if own is not None and not self.standing_warning and k >= len(own):
             self._outlasted(k, own)
         u = self.law.torque(k, x, self.refs[k])
         self.last_k = k
@@ -377,12 +376,10 @@ class ControllerNode(UamanNode):
         self.diagnostics.publish()  # the bag keeps the step
 
     def _outlasted(self, k: int, own) -> None:
-        self.gains_outlasted = (f'the run (a state at t = {k * self.dt_ns / 1e9:.3f} s) outlasts the '
-                                f'gains, which cover t <= {own.duration:.3f} s (duration '
-                                f"{self.params.values['duration']:g} s): holding the last gain and "
-                                "feedforward; give the run's duration under /** for every node")
-        self.get_logger().warn(self.gains_outlasted)
-        self.diagnostics.publish()
+        self.warn_once(f'the run (a state at t = {k * self.dt_ns / 1e9:.3f} s) outlasts the '
+                       f'gains, which cover t <= {own.duration:.3f} s (duration '
+                       f"{self.params.values['duration']:g} s): holding the last gain and "
+                       "feedforward; give the run's duration under /** for every node")
 
     def _publish(self, u: float, switch: float) -> None:
         self.pub.publish(float64(u))  # serialized directly (uaman_ros.wire)

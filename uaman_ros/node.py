@@ -8,7 +8,7 @@ from typing import Any
 from rclpy.executors import Executor
 from rclpy.node import Node
 
-from uaman_ros.messages import Rejections
+from uaman_ros.messages import Diagnostics, Rejections
 
 __all__ = ['UamanNode']
 
@@ -25,6 +25,8 @@ class UamanNode(Node):
         done: set True to end the spin (the plant at the end of its run).
         rejected: the counts of malformed and refused messages (uaman_ros.messages).
         param_docs: the parameter files' sections ({} when started without them).
+        diagnostics: the node's /diagnostics status (set by the node), or None.
+        standing_warning: what ``warn_once`` said ('' until then).
         DELIVERS: whether run_nodes waits at exit until every reliable reader
             acknowledged what this node published (its samples reach the recorder).
     """
@@ -36,6 +38,17 @@ class UamanNode(Node):
         self.done = False
         self.param_docs: Mapping[str, Any] = param_docs or {}
         self.rejected = Rejections(self)
+        self.diagnostics: Diagnostics | None = None
+        self.standing_warning = ''
+
+    def warn_once(self, text: str) -> None:
+        """Log ``text`` as a warning the first time only; it then stands (a WARN on /diagnostics)."""
+        if self.standing_warning:
+            return
+        self.standing_warning = text
+        self.get_logger().warn(text)
+        if self.diagnostics is not None:
+            self.diagnostics.publish()
 
     def drain(self, executor: Executor, stops: Sequence[int]) -> None:
         """Take what is still in flight after the spin ended (``stops``: the signals so far); nothing here."""

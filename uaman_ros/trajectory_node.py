@@ -48,7 +48,6 @@ class TrajectoryNode(UamanNode):
         if p['kind'] == 'transfers':  # past the last transfer's end: its goal at rest, held
             length = max(length, p['times'][-1] + 1.0)
         self.reference = reference_from(p, duration=length)
-        self.outlasted = ''  # what the node does past its duration, once the run gets there
         self.names = JOINT_NAMES[self.reference.model.name]
         self._wire = JointStateWire(self.names)  # messages serialized directly
         self.dt_ns = int(round(p['dt'] * 1e9))
@@ -61,7 +60,7 @@ class TrajectoryNode(UamanNode):
                                                              'duration': p['duration'],
                                                              'reference_length': self.reference.duration,
                                                              'republished': self.republished},
-                                       rejections=self.rejected, warn=lambda: self.outlasted)
+                                       rejections=self.rejected, warn=lambda: self.standing_warning)
         self.pub = self.create_publisher(JointState, 'reference', QOS_REFERENCE)
         sub = self.create_subscription(JointState, 'state', self.on_state, QOS_STREAM, raw=True)
         self.pin = StreamPin(self, sub, owner='plant')
@@ -102,15 +101,13 @@ class TrajectoryNode(UamanNode):
                 self._publish(j)
         self.last_state_k = k
         duration = self.params.values['duration']
-        if not self.outlasted and duration > 0 and k * self.dt_ns > duration * 1e9 + 0.5 * self.dt_ns:
+        if not self.standing_warning and duration > 0 and k * self.dt_ns > duration * 1e9 + 0.5 * self.dt_ns:
             info = self.reference.info
             what = ('the periodic orbit continues' if info.get('kind') == 'acrobot_orbit' else
                     f"the transfers end at t = {info['times'][-1]:g} s, then hold the last goal at rest")
-            self.outlasted = (f'the run (a state at t = {k * self.dt_ns / 1e9:.3f} s) outlasts this '
-                              f'node\'s duration {duration:g} s: {what}; give the run\'s duration '
-                              'under /** for every node')
-            self.get_logger().warn(self.outlasted)
-            self.diagnostics.publish()
+            self.warn_once(f'the run (a state at t = {k * self.dt_ns / 1e9:.3f} s) outlasts this '
+                           f'node\'s duration {duration:g} s: {what}; give the run\'s duration '
+                           'under /** for every node')
         # a first state far ahead (a restarted trajectory node): stream from there
         self.next_k = max(self.next_k, k - self.lookahead)
         self.publish_until(k + 1 + self.lookahead)
