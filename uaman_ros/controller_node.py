@@ -89,7 +89,7 @@ def _yield_cpu(pid: int, nice: int) -> None:
 
 
 def _worker_init(nice: int) -> None:
-    """The gains' worker yields the CPU to the loop (again, from inside)."""
+    """Make the gains' worker yield the CPU to the loop (again, from inside)."""
     _yield_cpu(0, nice)
 
 
@@ -154,7 +154,7 @@ class ControllerNode(UamanNode):
 
     # -- parameters ---------------------------------------------------------------
     def _make_law(self, p: dict):
-        """The law of the parameters; for gain laws, gains along the reference (seconds)."""
+        """Build the law of the parameters; for gain laws, gains along the reference (seconds)."""
         t0 = time.monotonic()
         reference = self._gain_reference(p) if p['law'] in GAIN_LAWS else None
         law = law_from(p, reference, plant_integrator=p['integrator'])
@@ -221,8 +221,12 @@ class ControllerNode(UamanNode):
                                + (' (use_sim_time: the next state waits for them)' if self.lockstep else ''))
 
     def _build_law(self, p: dict):
-        """Thread: the gains from the worker process, then the law from the gain cache it filled
-        (tens of ms of Python, interleaved with the executor instead of blocking it); (law, s)."""
+        """Return (law, s): the gains from the worker process, then the law from its gain cache.
+
+        Runs in a thread: building the law from the cache the worker filled
+        takes tens of ms of Python, interleaved with the executor instead of
+        blocking it.
+        """
         seconds = self._workers.submit(_compute_gains, p).result()
         return self._make_law(p), seconds
 
@@ -261,7 +265,7 @@ class ControllerNode(UamanNode):
 
     # -- messages -------------------------------------------------------------------
     def _pinned(self, stream: str) -> bool:
-        """The message just received on ``stream`` may be taken (no stray publishes there)."""
+        """Tell whether the message just received on ``stream`` may be taken (no stray publishes there)."""
         pin = self.pins.get(stream)
         if pin is not None and pin.admit():
             return True

@@ -115,7 +115,7 @@ class PlantNode(UamanNode):
 
     # -- start-up ---------------------------------------------------------------
     def _controller_ready(self) -> bool:
-        """A node publishes torque and subscribes to state (graph, not just counts)."""
+        """Tell whether a node publishes torque and subscribes to state (graph, not just counts)."""
         torque = self.resolve_topic_name('torque')
         state = self.resolve_topic_name('state')
 

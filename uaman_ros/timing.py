@@ -35,8 +35,11 @@ UNTIL_STOPPED = 600.0
 
 
 def capacity_for(*, duration: float, dt: float) -> int:
-    """Buffer length for a run of ``duration`` s (0: until stopped) at step ``dt`` s: the planned
-    steps and 10 % more (the real-time timer may fire a little more often than it steps)."""
+    """Return the buffer length for a run of ``duration`` s (0: until stopped) at step ``dt`` s.
+
+    The planned steps and 10 % more (the real-time timer may fire a little
+    more often than it steps).
+    """
     steps = (duration if duration > 0 else UNTIL_STOPPED) / dt
     return int(math.ceil(steps * 1.1)) + 1000
 
@@ -63,7 +66,7 @@ class Samples:
         return self.n
 
     def __getitem__(self, index):
-        """The exact samples, indexed as a numpy array (only while not binned)."""
+        """Return the exact samples, indexed as a numpy array (only while not binned)."""
         return self.values()[index]
 
     def __iter__(self):
@@ -84,7 +87,7 @@ class Samples:
         return self._hist is not None
 
     def values(self) -> np.ndarray:
-        """The exact samples, shape (n,) (only while not binned)."""
+        """Return the exact samples, shape (n,) (only while not binned)."""
         if self._hist is not None:
             raise ValueError('more samples than the buffer holds: only the histogram is kept')
         return np.frombuffer(self._buf, dtype=float, count=self.n)
@@ -109,8 +112,10 @@ class Samples:
         self.n += 1
 
     def summary(self, scale: float = 1.0) -> dict | None:
-        """{'p50', 'p99', 'max', 'mean'} of the samples times ``scale`` (+ 'binned': True from the
-        histogram), or None without samples."""
+        """Return {'p50', 'p99', 'max', 'mean'} of the samples times ``scale``, or None without samples.
+
+        From the histogram, with 'binned': True.
+        """
         if self.n == 0:
             return None
         if self._hist is None:

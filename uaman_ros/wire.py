@@ -25,7 +25,7 @@ FLOAT64 = 'std_msgs/msg/Float64'
 
 
 def float64(value: float) -> bytes:
-    """A std_msgs/Float64 (data = value) as published bytes."""
+    """Return a std_msgs/Float64 (data = value) as published bytes."""
     return _HEADER + _FLOAT64.pack(value)
 
 
@@ -67,7 +67,7 @@ class JointStateWire:
 
     def pack(self, t_ns: int, position: Sequence[float], velocity: Sequence[float],
              effort: Sequence[float]) -> bytes:
-        """The message with stamp ``t_ns`` (ns) and the given two values each (rad, rad/s, N m)."""
+        """Return the message with stamp ``t_ns`` (ns) and the given two values each (rad, rad/s, N m)."""
         buf = bytearray(self._template)
         self._stamp.pack_into(buf, 4, *divmod(t_ns, 1_000_000_000))
         self._values.pack_into(buf, self._at, float(position[0]), float(position[1]),
@@ -76,8 +76,11 @@ class JointStateWire:
         return bytes(buf)
 
     def read(self, msg):
-        """A received JointState as the node reads it (``read_joint_state``); bytes laid out
-        as this template's (these names, empty frame_id) are read with one unpack."""
+        """Read a received JointState as the node reads it (``read_joint_state``).
+
+        Bytes laid out as this template's (these names, empty frame_id) are
+        read with one unpack.
+        """
         if type(msg) is bytes and len(msg) == len(self._template) and (
                 msg[12:self._at] == self._template[12:self._at] and msg[:4] == _HEADER):
             sec, nanosec = self._stamp.unpack_from(msg, 4)
@@ -105,9 +108,12 @@ class _Header:
 
 
 class JointStateView:
-    """The fields of a sensor_msgs/JointState read from its CDR bytes (``read_joint_state``):
-    ``header.stamp.sec``/``nanosec``, ``header.frame_id``, ``name`` (tuple of str) and
-    ``position``, ``velocity``, ``effort`` (tuples of float), as the rclpy message has them."""
+    """The fields of a sensor_msgs/JointState read from its CDR bytes (``read_joint_state``).
+
+    ``header.stamp.sec``/``nanosec``, ``header.frame_id``, ``name`` (tuple of
+    str) and ``position``, ``velocity``, ``effort`` (tuples of float), as the
+    rclpy message has them.
+    """
 
     __slots__ = ('header', 'name', 'position', 'velocity', 'effort')
 
@@ -125,8 +131,11 @@ _STAMP = struct.Struct('<iI')
 
 
 def _parse_joint_state(data: bytes) -> JointStateView:
-    """XCDR1 little-endian JointState bytes -> view; raises ValueError (struct.error) or
-    IndexError where the bytes are not such a message."""
+    """Parse XCDR1 little-endian JointState bytes into a view.
+
+    Raises ValueError (struct.error) or IndexError where the bytes are not
+    such a message.
+    """
     if data[:2] != b'\x00\x01':
         raise ValueError('not CDR little endian')
     body = memoryview(data)[4:]
@@ -168,10 +177,13 @@ def _parse_joint_state(data: bytes) -> JointStateView:
 
 
 def read_joint_state(msg):
-    """A received state or reference as the node reads it: rclpy's JointState passes through;
-    bytes (a raw subscription: rclpy builds no message, about 50-100 us a message less here)
-    are read as a JointStateView, or by rclpy's deserializer where they are not
-    little-endian XCDR1 this parser reads (then as rclpy would)."""
+    """Read a received state or reference as the node reads it.
+
+    rclpy's JointState passes through; bytes (a raw subscription: rclpy
+    builds no message, about 50-100 us a message less here) are read as a
+    JointStateView, or by rclpy's deserializer where they are not
+    little-endian XCDR1 this parser reads (then as rclpy would).
+    """
     if not isinstance(msg, (bytes, bytearray, memoryview)):
         return msg
     try:
@@ -183,7 +195,7 @@ def read_joint_state(msg):
 
 
 def read_float64(msg) -> float:
-    """``data`` of a std_msgs/Float64, received as an rclpy message or as bytes (raw)."""
+    """Return ``data`` of a std_msgs/Float64, received as an rclpy message or as bytes (raw)."""
     if not isinstance(msg, (bytes, bytearray, memoryview)):
         return msg.data
     if len(msg) >= 12 and msg[:2] == b'\x00\x01':

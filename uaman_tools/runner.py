@@ -543,11 +543,15 @@ made were late (integrated after their slot), as when it did not keep pace (issu
 
 
 def check_steps(report: RunReport, *, expected: int) -> None:
-    """Judge the plant's statistics (``report.stats``): a run that did not make its ``expected``
-    steps failed, unless the arm diverged, which is a result of the law, not a failure: in
-    lockstep always (the offline run's own result), in real time only while the loop kept pace
-    up to the divergence (at most PACE_LATE of the steps late, no torque later than
-    torque_timeout, no gap); otherwise the machine, not the law, may have made it fall ("pace")."""
+    """Judge the plant's statistics (``report.stats``).
+
+    A run that did not make its ``expected`` steps failed, unless the arm
+    diverged, which is a result of the law, not a failure: in lockstep always
+    (the offline run's own result), in real time only while the loop kept pace
+    up to the divergence (at most PACE_LATE of the steps late, no torque later
+    than torque_timeout, no gap); otherwise the machine, not the law, may have
+    made it fall ("pace").
+    """
     s = report.stats
     steps = s.get('steps', 0)
     report.diverged = s.get('diverged')
