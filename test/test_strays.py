@@ -100,20 +100,24 @@ def _stray_run(domain, tmp_path, *, name: str, topic: str, make, subscribers: in
 
 def _assert_as_offline(cfg, rep, tmp_path, duration: float = 4.0):
     """The plant's own run equals the offline closed loop (the stray drove nothing), and so does
-    the analysis of its bag (the stray's messages are not the run's numbers; item 5)."""
+    the analysis of its bag (the stray's messages are not the run's numbers; item 5): every sample
+    it holds equals the offline run's; a sample it cannot attribute is left out and said missing."""
     offline = simulate(cfg, duration=duration)
     n = int(round(duration / cfg.plant['dt']))
     assert rep.stats['steps'] == n and rep.stats['diverged'] is None
     assert np.abs(np.array(rep.stats['final_state']) - offline.x[n]).max() <= 1e-12
     a = analyze([rep.bag], out=tmp_path / 'analysis')[0]
-    assert not a.metrics['diverged'] and sum(a.metrics['stray_messages'].values()) > 0
-    assert a.trace.x.shape == offline.x.shape and np.abs(a.trace.x - offline.x).max() <= 1e-12
-    assert np.nanmax(np.abs(a.trace.u - offline.u)) <= 1e-12
+    left_out = sum(a.metrics['stray_messages'].values())
+    assert not a.metrics['diverged'] and left_out > 0
+    ks = np.rint(a.trace.t / cfg.plant['dt']).astype(int)
+    assert ks[0] == 0 and ks[-1] == n
+    missing = n + 1 - ks.size
+    assert a.metrics['timing']['missing_samples'] == missing <= left_out
+    assert np.abs(a.trace.x - offline.x[ks]).max() <= 1e-12
+    assert np.nanmax(np.abs(a.trace.u - offline.u[ks])) <= 1e-12
+    return missing
 
 
-@pytest.mark.xfail(strict=False, reason='issue 17 open: in CI the analysis of these runs missed the '
-                   'stray spans or a sample (stray_messages 0; 4000 of 4001 samples) in 1 of 3 runs; '
-                   'the plant-side assertions passed')
 def test_a_stray_state_publisher_cannot_drive_the_arm(domain, tmp_path):
     # well-formed states one step ahead of the plant's, 0.3 rad off: on main the controller took
     # them as the newest and the plant's own k + 1 as a repeat (the arm left the offline run)
@@ -132,9 +136,6 @@ def test_a_stray_state_publisher_cannot_drive_the_arm(domain, tmp_path):
         assert 'publishes on /state too' in (tmp_path / f'{node}.log').read_text()
 
 
-@pytest.mark.xfail(strict=False, reason='issue 17 open: in CI the analysis of these runs missed the '
-                   'stray spans or a sample (stray_messages 0; 4000 of 4001 samples) in 1 of 3 runs; '
-                   'the plant-side assertions passed')
 @pytest.mark.parametrize('name,value', [('controller', 2.0), ('stray', math.nan)])
 def test_a_stray_named_controller_cannot_drive_the_arm(domain, tmp_path, name, value):
     # on main the torque pin compared node names: a stray called `controller` drove the arm; a
@@ -149,9 +150,6 @@ def test_a_stray_named_controller_cannot_drive_the_arm(domain, tmp_path, name, v
     assert not np.any(applied == value)
 
 
-@pytest.mark.xfail(strict=False, reason='issue 17 open: in CI the analysis of these runs missed the '
-                   'stray spans or a sample (stray_messages 0; 4000 of 4001 samples) in 1 of 3 runs; '
-                   'the plant-side assertions passed')
 def test_a_stray_trajectory_with_a_far_future_stamp_cannot_end_control(domain, tmp_path):
     # one far-future sample (1e6 s) from a node named as the trajectory node: on main every later
     # real sample was `stamp_backwards`, the arm uncontrolled
@@ -262,3 +260,52 @@ def test_extra_state_messages_never_give_a_negative_miss_count(tmp_path):
                     stats={'states_published': 5189, 'resent_states': 0})
     _check_recording(rep, stats, lockstep=True)
     assert 'recorder' in rep.failed and any('misses 189 of 5189 /state' in m for m in rep.messages)
+
+
+FLOOD = 1.234567  # N m: no torque the controller sends is exactly this
+
+
+def test_a_stray_torque_flood_neither_drives_the_arm_nor_ends_ok(domain, tmp_path):
+    # item 4: a stray flooding torque at about 9 kHz (1 s) on a real-time run. The guarantees, not
+    # timings: the flood's torque is never applied, its torques are refused, and since the arm was not
+    # controlled meanwhile (the watchdog's safe torque) the run fails ("control") and says why
+    cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml')
+    cfg = cfg.with_overrides('plant', position_bound=0.0, velocity_bound=0.0)
+    th, box = _run_in_thread(cfg=cfg, out=tmp_path, mode='realtime', duration=5.0, domain=domain,
+                             log=lambda *a: None)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    sent, flood_s = 0, 0.0
+    try:
+        assert _wait_for(lambda: _started(tmp_path / 'plant.log'), 60.0)
+        time.sleep(1.0)
+        stray = rclpy.create_node('stray', context=ctx)
+        pub = stray.create_publisher(Float64, 'torque', QOS_STREAM)
+        assert _wait_for(lambda: pub.get_subscription_count() >= 2, 20.0)  # plant and recorder matched
+        msg = Float64(data=FLOOD)
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 1.0 and th.is_alive():
+            target = t0 + sent / 9000.0  # at most 9 kHz, as fast as this process can up to that
+            while time.monotonic() < target:
+                pass
+            pub.publish(msg)
+            sent += 1
+        flood_s = time.monotonic() - t0
+        stray.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
+    th.join(120.0)
+    rep = box['report']
+    print(f'flood: {sent} torques in {flood_s:.3f} s ({sent / max(flood_s, 1e-9):.0f} Hz)')
+    assert sent > 1000
+    assert not rep.ok and 'control' in rep.failed, rep.messages
+    assert any('not controlled for' in m for m in rep.messages), rep.messages
+    assert rep.stats['rejected'].get('rejected_torque_unpinned', 0) > 0
+    assert rep.stats['torque_source'] == 'controller'
+    rec = read_bag(rep.bag)
+    applied = rec.streams['state'].values[:, 4 + 1]  # effort of the actuated joint (Acrobot: q2)
+    assert not np.any(applied == FLOOD)  # never the stray's torque
+    assert rec.counts.get('/torque', 0) > sent // 2  # the recorder took the flood (and marked it)
+    a = analyze([rep.bag], out=tmp_path / 'analysis')[0]
+    assert a.metrics['stray_messages'].get('torque', 0) > 0
+    assert a.metrics['rejected_messages'].get('plant/torque_unpinned', 0) > 0

@@ -27,7 +27,7 @@ from sensor_msgs.msg import JointState
 
 from uaman_ros.ros_common import stamp_ns
 
-__all__ = ['DIAGNOSTICS_TOPIC', 'MAX_JUMP', 'QUARANTINE', 'REASONS', 'RESTART_SILENCE', 'Diagnostics',
+__all__ = ['DIAGNOSTICS_TOPIC', 'MAX_JUMP', 'QUARANTINE', 'REASONS', 'Diagnostics',
            'Rejections', 'StreamPin', 'Throttle', 'joint_state_row']
 
 REASONS = ('wrong_size', 'unknown_names', 'non_finite', 'stamp_backwards', 'stamp_jump', 'unpinned')
@@ -44,12 +44,6 @@ still be queued)."""
 
 NAME_WAIT = 0.2
 """Longest wait (s), once per new endpoint, for the graph to learn its node's name."""
-
-RESTART_SILENCE = 2.0
-"""A new endpoint with the owner's name is the restarted owner only if the stream had been silent
-this long (s) when it appeared. Silence is measured by the receiver: a receiver starved for 0.5 s
-on this machine's loaded 2 cores took a stray for the restarted owner; a restarted node takes
-longer than this to start."""
 
 
 def joint_state_row(msg: JointState, names: Sequence[str], n_effort: int
@@ -144,38 +138,47 @@ class Rejections:
 
 
 class StreamPin:
-    """Who may publish on the topic of ``sub``: the owner's publisher endpoints, pinned by GID.
+    """Who may publish on the topic of ``sub``: the owner's publisher endpoint, pinned by GID.
 
     rclpy 7.1 here cannot say who sent a message: its MessageInfo (standard
     executors) holds no publisher GID, and the EventsExecutor the nodes use
     fails on a two-argument callback. The graph can: every endpoint has a GID.
-    An endpoint of the node named ``owner`` is pinned when it appears while the
-    stream is silent (at the start; or a restarted owner, the stream silent for
-    ``silence`` s when it appeared), or once every endpoint pinned before has
-    left the graph (a killed owner's does at the end of its lease) and it is the
-    owner's only new endpoint.
-    Every other endpoint, whatever its node name, is a stray: while one is in
-    the graph or matched, and for ``quarantine`` s after the last has gone,
+
+    One rule: **the owner is the endpoint of the node named ``owner`` that this
+    pin saw first in the graph, and it stays the owner while it is in the
+    graph; only when every endpoint pinned before has left the graph is the
+    next one of that name (the one seen first since) pinned.** So a stray under
+    the owner's name that appears while the owner is there is never taken (it
+    would be only if it outlived the owner), and a restarted owner is taken once
+    the killed one's endpoint has left (at the end of its lease, about 20 s
+    with Fast DDS). Two unpinned endpoints of the owner's name first seen in the
+    same graph read are both refused until one has gone (which came first is
+    not known).
+
+    Every endpoint not pinned, whatever its node name, is a stray: while one is
+    in the graph or matched, and for ``quarantine`` s after the last has gone,
     ``admit`` is False for every message. A stray thus stops the stream, never
     drives it. Cost per message: one matched-publisher count (about 2 us); the
-    graph (about 150 us) only when that count changes and every ``period`` s.
+    graph (about 150 us) only when that count changes and every ``period`` s
+    (``check`` may also be called from a timer, so that the order in which
+    endpoints appear is known on a silent stream too).
     """
 
     def __init__(self, node: Node, sub, *, owner: str, quarantine: float = QUARANTINE,
-                 silence: float = RESTART_SILENCE, period: float = 0.2) -> None:
+                 period: float = 0.2) -> None:
         self._node = node
         self.sub = sub
         self.topic = sub.topic_name
         self.owner = owner
         self.quarantine = quarantine
-        self.silence = silence
         self.period = period
         self.pinned: set[bytes] = set()  # every endpoint ever pinned (GIDs)
         self.strays: dict[bytes, str] = {}  # GID -> node name, in the graph now
         self.live = 0  # pinned endpoints in the graph now
         self.ok = False
         self.refused = 0
-        self._silent_when_seen: dict[bytes, bool] = {}
+        self._order: dict[bytes, int] = {}  # GID -> the graph read that first saw it (in the graph now)
+        self._reads = 0
         self._matched = -1
         self._last_msg = -math.inf
         self._next_check = 0.0
@@ -191,8 +194,24 @@ class StreamPin:
     def stray_names(self) -> set[str]:
         return set(self.strays.values())
 
+    def _pin(self, seen: dict[bytes, str]) -> None:
+        """The rule of the class docstring, on one graph read."""
+        if any(g in self.pinned for g in seen):
+            return  # the owner (or an owner pinned before) is still there: nobody else is taken
+        named = [g for g, n in seen.items() if n == self.owner and g not in self.pinned]
+        if not named:
+            return
+        first = min(self._order[g] for g in named)
+        oldest = [g for g in named if self._order[g] == first]
+        if len(oldest) == 1:
+            if self.pinned:
+                self._node.get_logger().warn(
+                    f'{self.topic}: every endpoint of {self.owner!r} pinned before has left the graph; '
+                    f'its endpoint {oldest[0].hex()[:12]} is taken as the restarted owner')
+            self.pinned.add(oldest[0])
+
     def check(self, now: float | None = None) -> None:
-        """Read the graph: pin the owner's new endpoint, name the strays."""
+        """Read the graph: pin the owner's endpoint (the rule above), name the strays."""
         now = time.monotonic() if now is None else now
         self._next_check = now + self.period
         self._matched = self.sub.get_publisher_count()
@@ -208,31 +227,18 @@ class StreamPin:
                 time.sleep(0.002)
                 seen = self._endpoints()
             now = time.monotonic()
-        silent = now - self._last_msg >= self.silence
-        for gid in seen.keys() - self._silent_when_seen.keys():
-            self._silent_when_seen[gid] = silent
-        for gid in self._silent_when_seen.keys() - seen.keys():
-            del self._silent_when_seen[gid]
-        # the owner's endpoint that appeared on a silent stream (one only: two are a stray and a copy)
-        # (nothing pinned yet: the first owner endpoint, however busy the stream; the graph may
-        # show it only after its first messages came)
-        # (or every pinned endpoint has left the graph, a killed owner's once its lease ended, and the
-        # stream has been silent for half of silence since: a stray that talks is never taken)
-        retired = not any(g in self.pinned for g in seen) and now - self._last_msg >= 0.5 * self.silence
-        new = [g for g, n in seen.items() if n == self.owner and g not in self.pinned
-               and (self._silent_when_seen[g] or not self.pinned or retired)]
-        if len(new) == 1:
-            self.pinned.add(new[0])
-            if self.live:
-                self._node.get_logger().warn(
-                    f'{self.topic}: a new endpoint of {self.owner!r} appeared after {self.silence:g} s '
-                    'of silence: taken as the restarted owner')
+        self._reads += 1
+        for gid in seen.keys() - self._order.keys():
+            self._order[gid] = self._reads
+        for gid in self._order.keys() - seen.keys():
+            del self._order[gid]
+        self._pin(seen)
         strays = {g: n for g, n in seen.items() if g not in self.pinned}
         for g in strays.keys() - self.strays.keys():
             who = 'a node not identified yet' if 'UNKNOWN' in strays[g] else f'node {strays[g]!r}'
             self._node.get_logger().error(
                 f'{who} (endpoint {g.hex()[:12]}) publishes on {self.topic} too: refusing every message '
-                f'while it does (only the endpoint of {self.owner!r} pinned at the start may)')
+                f'while it does (only the endpoint of {self.owner!r} seen first may)')
         if strays:
             self._stray_seen = now
         elif self.strays:
@@ -245,6 +251,12 @@ class StreamPin:
         self.live = sum(g in self.pinned for g in seen)
         # a publisher matched but not in the graph yet is a stray too
         self.ok = self.live > 0 and not strays and self._matched <= self.live
+
+    def poll(self, now: float | None = None) -> None:
+        """Read the graph if ``period`` s have passed since the last read (from a timer)."""
+        now = time.monotonic() if now is None else now
+        if now >= self._next_check:
+            self.check(now)
 
     def admit(self, now: float | None = None) -> bool:
         """May the message just received be taken? (Call once per message.)"""

@@ -167,7 +167,8 @@ def trace_of(rec: Recording, cfg: Config, *, label: str | None = None) -> tuple[
         r[hit] = ref.values[rfirst[pos[hit]]]
         ref_gaps = int(rk[-1] - rk[0] + 1 - rk.size)
     u = np.full(n, np.nan)
-    u[:-1] = applied[1:]
+    # the torque applied over step k is in state k + 1's effort: unknown where k + 1 is missing
+    u[:-1] = np.where(np.diff(ks) == 1, applied[1:], np.nan)
     cmd = rec.streams.get('torque')
     commanded = np.full(n, 0.0)
     if cmd is not None:
@@ -285,12 +286,20 @@ def analyze_bag(path: str | Path, *, label: str | None = None, fallback: Config 
 
 
 def owners_only(rec: Recording) -> dict[str, int]:
-    """Leave out of ``rec.streams`` the messages the recorder took while another endpoint
-    published on their topic (custom_data ``uaman.strays``: spans of receive times per role),
-    so that a stray's messages never become the run's numbers; the count left out per role.
+    """Keep in ``rec.streams`` only the messages the analysis can take as their owner's, so
+    that a stray's messages never become the run's numbers; the count left out per role.
 
-    The owner's own messages of such a span go too: the bag cannot tell them apart (rclpy
-    gives no publisher per message); in lockstep the plant sends the unanswered state again.
+    Two rules (docs/faults.md, "A stray's messages in the bag"):
+
+    - the messages the recorder took while another endpoint published on their topic
+      (custom_data ``uaman.strays``: spans of receive times per role) are left out; the
+      owner's own messages of such a span go too: rclpy gives no publisher per message;
+    - a JointState stream (state, reference) is one sample per stamp, sent again only as
+      an exact copy (the plant resends its unanswered state; the trajectory node its
+      window): every stamp whose remaining messages differ is left out whole, whichever of
+      them came first (a stray that copied the owner's stamps, also one the recorder's
+      spans missed: a span is what the recorder's graph showed when it took the message,
+      which can lag the message).
     """
     try:
         spans = json.loads(rec.custom_data.get(STRAYS_KEY, '{}'))
@@ -298,17 +307,37 @@ def owners_only(rec: Recording) -> dict[str, int]:
         raise BagError(f'{rec.path}: {STRAYS_KEY} in the metadata is not JSON') from None
     left_out = {}
     for role, stream in list(rec.streams.items()):
-        if not spans.get(role):
+        keep = np.ones(len(stream), dtype=bool)
+        if spans.get(role):
+            s = np.asarray(spans[role], dtype=np.int64).reshape(-1, 2)
+            i = np.searchsorted(s[:, 0], stream.log_ns, side='right') - 1
+            keep &= ~((i >= 0) & (stream.log_ns <= s[np.clip(i, 0, None), 1]))
+        if role in ('state', 'reference') and stream.stamp_ns is not None and stream.values is not None:
+            keep &= ~_conflicting(stream.stamp_ns, stream.values, keep)
+        if keep.all():
             continue
-        s = np.asarray(spans[role], dtype=np.int64).reshape(-1, 2)
-        i = np.searchsorted(s[:, 0], stream.log_ns, side='right') - 1
-        stray = (i >= 0) & (stream.log_ns <= s[np.clip(i, 0, None), 1])
-        left_out[role] = int(stray.sum())
-        keep = ~stray
+        left_out[role] = int((~keep).sum())
         rec.streams[role] = Stream(log_ns=stream.log_ns[keep],
                                    stamp_ns=None if stream.stamp_ns is None else stream.stamp_ns[keep],
                                    values=None if stream.values is None else stream.values[keep])
     return left_out
+
+
+def _conflicting(stamp_ns: np.ndarray, values: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """Messages (shape (N,) bool) whose stamp is shared by a kept message with other values.
+
+    ``stamp_ns``: (N,) ns; ``values``: (N, 6) rows (NaN equal to NaN); ``keep``: (N,) the
+    messages still taken."""
+    out = np.zeros(stamp_ns.shape, dtype=bool)
+    idx = np.flatnonzero(keep)
+    if idx.size == 0:
+        return out
+    _, first, inverse = np.unique(stamp_ns[idx], return_index=True, return_inverse=True)
+    rows, ref = values[idx], values[idx][first][inverse]
+    differ = ~np.all((rows == ref) | (np.isnan(rows) & np.isnan(ref)), axis=1)
+    bad = np.isin(inverse, np.unique(inverse[differ]))
+    out[idx[bad]] = True
+    return out
 
 
 def _labels(recs: Sequence[Analysis]) -> list[str]:

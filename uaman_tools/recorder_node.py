@@ -218,8 +218,8 @@ class RecorderNode(Node):
         if role in OWNERS:
             self._mark(role, topic, now)
 
-    def _mark(self, role: str, topic: str, now: int) -> None:
-        """Extend the span of stray-time messages of ``role`` (receive time ``now``, ns) or close it."""
+    def _pin(self, role: str) -> StreamPin:
+        """The pin of ``role``, made at its subscription (torque: once the plant's torque_source is known)."""
         pin = self._pins.get(role)
         if pin is None:
             owner = OWNERS[role]
@@ -227,6 +227,12 @@ class RecorderNode(Node):
                 plant = (self.config or {}).get('nodes', {}).get('plant') or {}
                 owner = plant.get('torque_source') or owner
             pin = self._pins[role] = StreamPin(self, self._subs[role], owner=owner)
+            pin.check()
+        return pin
+
+    def _mark(self, role: str, topic: str, now: int) -> None:
+        """Extend the span of stray-time messages of ``role`` (receive time ``now``, ns) or close it."""
+        pin = self._pin(role)
         if pin.admit(self.last_message):
             self._in_stray[role] = False
             return
@@ -248,8 +254,12 @@ class RecorderNode(Node):
             if ready or time.monotonic() - self.t_start > self.p['config_timeout']:
                 self._write_config()
                 self._subscribe('state')
+                for role in OWNERS:  # before the plant starts: the owners are the endpoints seen first
+                    self._pin(role)
                 self.get_logger().info(f'configuration written after '
                                        f'{time.monotonic() - self.t_start:.2f} s; subscribed to state')
+        for pin in self._pins.values():
+            pin.poll()  # the order in which endpoints appear, also while a stream is silent
         self.writer.maybe_flush(time.time_ns())
 
     # -- the configuration ------------------------------------------------------------
