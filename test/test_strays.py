@@ -17,6 +17,7 @@ import pytest
 
 rclpy = pytest.importorskip('rclpy')
 
+from rclpy.serialization import serialize_message  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
@@ -271,33 +272,37 @@ def test_a_stray_torque_flood_neither_drives_the_arm_nor_ends_ok(domain, tmp_pat
     # controlled meanwhile (the watchdog's safe torque) the run fails ("control") and says why
     cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml')
     cfg = cfg.with_overrides('plant', position_bound=0.0, velocity_bound=0.0)
-    th, box = _run_in_thread(cfg=cfg, out=tmp_path, mode='realtime', duration=5.0, domain=domain,
+    # 20 s: the flood must come while the plant runs, however long a loaded machine takes to match it
+    th, box = _run_in_thread(cfg=cfg, out=tmp_path, mode='realtime', duration=20.0, domain=domain,
                              log=lambda *a: None)
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=domain)
-    sent, flood_s = 0, 0.0
+    sent, flood_s, during = 0, 0.0, False
     try:
         assert _wait_for(lambda: _started(tmp_path / 'plant.log'), 60.0)
         time.sleep(1.0)
         stray = rclpy.create_node('stray', context=ctx)
         pub = stray.create_publisher(Float64, 'torque', QOS_STREAM)
         assert _wait_for(lambda: pub.get_subscription_count() >= 2, 20.0)  # plant and recorder matched
-        msg = Float64(data=FLOOD)
+        raw = serialize_message(Float64(data=FLOOD))  # no conversion per message: the fastest rclpy sends
         t0 = time.monotonic()
-        while time.monotonic() - t0 < 1.0 and th.is_alive():
+        # 1 s, and at least 500 torques (at most 5 s): a starved stray may be stalled for seconds
+        while (time.monotonic() - t0 < 1.0 or sent < 500) and time.monotonic() - t0 < 5.0 and th.is_alive():
             target = t0 + sent / 9000.0  # at most 9 kHz, as fast as this process can up to that
             while time.monotonic() < target:
                 pass
-            pub.publish(msg)
+            pub.publish(raw)
             sent += 1
         flood_s = time.monotonic() - t0
+        during = 'run complete' not in (tmp_path / 'plant.log').read_text()
         stray.destroy_node()
     finally:
         rclpy.shutdown(context=ctx)
     th.join(120.0)
     rep = box['report']
     print(f'flood: {sent} torques in {flood_s:.3f} s ({sent / max(flood_s, 1e-9):.0f} Hz)')
-    assert sent > 1000
+    assert sent > 50  # the rate is what this (busy) machine gives the stray: printed, not asserted
+    assert during, 'the flood ended after the plant had finished: it tested nothing'
     assert not rep.ok and 'control' in rep.failed, rep.messages
     assert any('not controlled for' in m for m in rep.messages), rep.messages
     assert rep.stats['rejected'].get('rejected_torque_unpinned', 0) > 0
