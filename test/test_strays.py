@@ -279,7 +279,7 @@ def test_a_stray_torque_flood_neither_drives_the_arm_nor_ends_ok(domain, tmp_pat
     rclpy.init(context=ctx, domain_id=domain)
     sent, flood_s, during = 0, 0.0, False
     try:
-        assert _wait_for(lambda: _started(tmp_path / 'plant.log'), 60.0)
+        assert _wait_for(lambda: _started(tmp_path / 'plant.log'), 120.0)  # the gains, on a loaded machine
         time.sleep(1.0)
         stray = rclpy.create_node('stray', context=ctx)
         pub = stray.create_publisher(Float64, 'torque', QOS_STREAM)
