@@ -20,10 +20,13 @@ with ``wait_for: [recorder]`` starts only once this node subscribes to
 It writes every message, also a stray's, but knows whose it may be: each of
 ``state``, ``reference``, ``torque`` and ``switch_torque`` is pinned to its
 owner's endpoint (plant, trajectory, the plant's torque_source or controller;
-uaman_ros.messages.StreamPin), and the receive times of the messages that came
+uaman_ros.messages.StreamPin: pinned when the configuration is written, before
+the plant starts, and the graph read every 0.2 s from the timer, so that the
+endpoints' order is known on a silent stream too), and the receive times of the messages that came
 while another endpoint published there go, as spans per role, into the bag's
 metadata ``custom_data`` (``uaman.strays``, JSON {role: [[first_ns, last_ns],
-...]}) and their count into the statistics; ``uaman analyze`` leaves them out.
+...]}) and their count into the statistics; ``uaman analyze`` leaves them out
+(and every state or reference stamp whose messages differ: uaman_tools.analyze.owners_only).
 
 SIGINT and SIGTERM stop it cleanly: it keeps taking messages until none has
 come for 0.3 s (at most 5 s; a second signal cuts that short), then closes
