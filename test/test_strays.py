@@ -7,6 +7,7 @@ run's although a stray talked), real time where the watchdog matters.
 import json
 import math
 import os
+import re
 import signal
 import threading
 import time
@@ -241,7 +242,11 @@ def test_a_stopped_plant_is_resynchronised_and_the_run_does_not_say_ok(domain, t
     assert any('not controlled for' in m and 'loop stopped' in m for m in rep.messages), rep.messages
     assert rep.stats['gaps']['count'] >= 1 and rep.stats['gaps']['longest_s'] >= 1.0
     plant_log = (tmp_path / 'plant.log').read_text()
-    assert 'torque resumed' in plant_log.split('the loop stopped')[-1]  # controlled again after the gap
+    # controlled again after the SIGSTOP's gap (the first of 1 s or more; a loaded machine may add
+    # short gaps of its own after it, as one of 0.103 s did at the end of a run)
+    long_gap = re.search(r'the loop stopped for (?:[1-9]\d*)\.\d+ s', plant_log)
+    assert long_gap is not None, plant_log
+    assert 'torque resumed' in plant_log[long_gap.end():]
     traj = read_bag(rep.bag).diagnostics['uaman/trajectory']['values']
     assert int(traj['resynced_state']) >= 1
     assert int(traj['latest_state']) >= 5000  # it followed the plant to the end
@@ -267,9 +272,9 @@ FLOOD = 1.234567  # N m: no torque the controller sends is exactly this
 
 
 def test_a_stray_torque_flood_neither_drives_the_arm_nor_ends_ok(domain, tmp_path):
-    # item 4: a stray flooding torque at about 9 kHz (1 s) on a real-time run. The guarantees, not
-    # timings: the flood's torque is never applied, its torques are refused, and since the arm was not
-    # controlled meanwhile (the watchdog's safe torque) the run fails ("control") and says why
+    # item 4: a stray flooding torque (paced for 9 kHz; what the machine gives it) in real time. The
+    # guarantees, not timings: the flood's torque is never applied, its torques are refused, and since
+    # the arm was not controlled meanwhile (the watchdog's safe torque) the run fails ("control") and says why
     cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml')
     cfg = cfg.with_overrides('plant', position_bound=0.0, velocity_bound=0.0)
     # 20 s: the flood must come while the plant runs, however long a loaded machine takes to match it
