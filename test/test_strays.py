@@ -7,6 +7,7 @@ run's although a stray talked), real time where the watchdog matters.
 import json
 import math
 import os
+import re
 import signal
 import threading
 import time
@@ -17,6 +18,7 @@ import pytest
 
 rclpy = pytest.importorskip('rclpy')
 
+from rclpy.serialization import serialize_message  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 
@@ -100,20 +102,24 @@ def _stray_run(domain, tmp_path, *, name: str, topic: str, make, subscribers: in
 
 def _assert_as_offline(cfg, rep, tmp_path, duration: float = 4.0):
     """The plant's own run equals the offline closed loop (the stray drove nothing), and so does
-    the analysis of its bag (the stray's messages are not the run's numbers; item 5)."""
+    the analysis of its bag (the stray's messages are not the run's numbers; item 5): every sample
+    it holds equals the offline run's; a sample it cannot attribute is left out and said missing."""
     offline = simulate(cfg, duration=duration)
     n = int(round(duration / cfg.plant['dt']))
     assert rep.stats['steps'] == n and rep.stats['diverged'] is None
     assert np.abs(np.array(rep.stats['final_state']) - offline.x[n]).max() <= 1e-12
     a = analyze([rep.bag], out=tmp_path / 'analysis')[0]
-    assert not a.metrics['diverged'] and sum(a.metrics['stray_messages'].values()) > 0
-    assert a.trace.x.shape == offline.x.shape and np.abs(a.trace.x - offline.x).max() <= 1e-12
-    assert np.nanmax(np.abs(a.trace.u - offline.u)) <= 1e-12
+    left_out = sum(a.metrics['stray_messages'].values())
+    assert not a.metrics['diverged'] and left_out > 0
+    ks = np.rint(a.trace.t / cfg.plant['dt']).astype(int)
+    assert ks[0] == 0 and ks[-1] == n
+    missing = n + 1 - ks.size
+    assert a.metrics['timing']['missing_samples'] == missing <= left_out
+    assert np.abs(a.trace.x - offline.x[ks]).max() <= 1e-12
+    assert np.nanmax(np.abs(a.trace.u - offline.u[ks])) <= 1e-12
+    return missing
 
 
-@pytest.mark.xfail(strict=False, reason='issue 17 open: in CI the analysis of these runs missed the '
-                   'stray spans or a sample (stray_messages 0; 4000 of 4001 samples) in 1 of 3 runs; '
-                   'the plant-side assertions passed')
 def test_a_stray_state_publisher_cannot_drive_the_arm(domain, tmp_path):
     # well-formed states one step ahead of the plant's, 0.3 rad off: on main the controller took
     # them as the newest and the plant's own k + 1 as a repeat (the arm left the offline run)
@@ -132,9 +138,6 @@ def test_a_stray_state_publisher_cannot_drive_the_arm(domain, tmp_path):
         assert 'publishes on /state too' in (tmp_path / f'{node}.log').read_text()
 
 
-@pytest.mark.xfail(strict=False, reason='issue 17 open: in CI the analysis of these runs missed the '
-                   'stray spans or a sample (stray_messages 0; 4000 of 4001 samples) in 1 of 3 runs; '
-                   'the plant-side assertions passed')
 @pytest.mark.parametrize('name,value', [('controller', 2.0), ('stray', math.nan)])
 def test_a_stray_named_controller_cannot_drive_the_arm(domain, tmp_path, name, value):
     # on main the torque pin compared node names: a stray called `controller` drove the arm; a
@@ -149,9 +152,6 @@ def test_a_stray_named_controller_cannot_drive_the_arm(domain, tmp_path, name, v
     assert not np.any(applied == value)
 
 
-@pytest.mark.xfail(strict=False, reason='issue 17 open: in CI the analysis of these runs missed the '
-                   'stray spans or a sample (stray_messages 0; 4000 of 4001 samples) in 1 of 3 runs; '
-                   'the plant-side assertions passed')
 def test_a_stray_trajectory_with_a_far_future_stamp_cannot_end_control(domain, tmp_path):
     # one far-future sample (1e6 s) from a node named as the trajectory node: on main every later
     # real sample was `stamp_backwards`, the arm uncontrolled
@@ -242,7 +242,11 @@ def test_a_stopped_plant_is_resynchronised_and_the_run_does_not_say_ok(domain, t
     assert any('not controlled for' in m and 'loop stopped' in m for m in rep.messages), rep.messages
     assert rep.stats['gaps']['count'] >= 1 and rep.stats['gaps']['longest_s'] >= 1.0
     plant_log = (tmp_path / 'plant.log').read_text()
-    assert 'torque resumed' in plant_log.split('the loop stopped')[-1]  # controlled again after the gap
+    # controlled again after the SIGSTOP's gap (the first of 1 s or more; a loaded machine may add
+    # short gaps of its own after it, as one of 0.103 s did at the end of a run)
+    long_gap = re.search(r'the loop stopped for (?:[1-9]\d*)\.\d+ s', plant_log)
+    assert long_gap is not None, plant_log
+    assert 'torque resumed' in plant_log[long_gap.end():]
     traj = read_bag(rep.bag).diagnostics['uaman/trajectory']['values']
     assert int(traj['resynced_state']) >= 1
     assert int(traj['latest_state']) >= 5000  # it followed the plant to the end
@@ -262,3 +266,56 @@ def test_extra_state_messages_never_give_a_negative_miss_count(tmp_path):
                     stats={'states_published': 5189, 'resent_states': 0})
     _check_recording(rep, stats, lockstep=True)
     assert 'recorder' in rep.failed and any('misses 189 of 5189 /state' in m for m in rep.messages)
+
+
+FLOOD = 1.234567  # N m: no torque the controller sends is exactly this
+
+
+def test_a_stray_torque_flood_neither_drives_the_arm_nor_ends_ok(domain, tmp_path):
+    # item 4: a stray flooding torque (paced for 9 kHz; what the machine gives it) in real time. The
+    # guarantees, not timings: the flood's torque is never applied, its torques are refused, and since
+    # the arm was not controlled meanwhile (the watchdog's safe torque) the run fails ("control") and says why
+    cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml')
+    cfg = cfg.with_overrides('plant', position_bound=0.0, velocity_bound=0.0)
+    # 20 s: the flood must come while the plant runs, however long a loaded machine takes to match it
+    th, box = _run_in_thread(cfg=cfg, out=tmp_path, mode='realtime', duration=20.0, domain=domain,
+                             log=lambda *a: None)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    sent, flood_s, during = 0, 0.0, False
+    try:
+        assert _wait_for(lambda: _started(tmp_path / 'plant.log'), 120.0)  # the gains, on a loaded machine
+        time.sleep(1.0)
+        stray = rclpy.create_node('stray', context=ctx)
+        pub = stray.create_publisher(Float64, 'torque', QOS_STREAM)
+        assert _wait_for(lambda: pub.get_subscription_count() >= 2, 20.0)  # plant and recorder matched
+        raw = serialize_message(Float64(data=FLOOD))  # no conversion per message: the fastest rclpy sends
+        t0 = time.monotonic()
+        # 1 s, and at least 500 torques (at most 5 s): a starved stray may be stalled for seconds
+        while (time.monotonic() - t0 < 1.0 or sent < 500) and time.monotonic() - t0 < 5.0 and th.is_alive():
+            target = t0 + sent / 9000.0  # at most 9 kHz, as fast as this process can up to that
+            while time.monotonic() < target:
+                pass
+            pub.publish(raw)
+            sent += 1
+        flood_s = time.monotonic() - t0
+        during = 'run complete' not in (tmp_path / 'plant.log').read_text()
+        stray.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
+    th.join(120.0)
+    rep = box['report']
+    print(f'flood: {sent} torques in {flood_s:.3f} s ({sent / max(flood_s, 1e-9):.0f} Hz)')
+    assert sent > 50  # the rate is what this (busy) machine gives the stray: printed, not asserted
+    assert during, 'the flood ended after the plant had finished: it tested nothing'
+    assert not rep.ok and 'control' in rep.failed, rep.messages
+    assert any('not controlled for' in m for m in rep.messages), rep.messages
+    assert rep.stats['rejected'].get('rejected_torque_unpinned', 0) > 0
+    assert rep.stats['torque_source'] == 'controller'
+    rec = read_bag(rep.bag)
+    applied = rec.streams['state'].values[:, 4 + 1]  # effort of the actuated joint (Acrobot: q2)
+    assert not np.any(applied == FLOOD)  # never the stray's torque
+    assert rec.counts.get('/torque', 0) > sent // 2  # the recorder took the flood (and marked it)
+    a = analyze([rep.bag], out=tmp_path / 'analysis')[0]
+    assert a.metrics['stray_messages'].get('torque', 0) > 0
+    assert a.metrics['rejected_messages'].get('plant/torque_unpinned', 0) > 0

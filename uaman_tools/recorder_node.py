@@ -20,10 +20,13 @@ with ``wait_for: [recorder]`` starts only once this node subscribes to
 It writes every message, also a stray's, but knows whose it may be: each of
 ``state``, ``reference``, ``torque`` and ``switch_torque`` is pinned to its
 owner's endpoint (plant, trajectory, the plant's torque_source or controller;
-uaman_ros.messages.StreamPin), and the receive times of the messages that came
+uaman_ros.messages.StreamPin: pinned when the configuration is written, before
+the plant starts, and the graph read every 0.2 s from the timer, so that the
+endpoints' order is known on a silent stream too), and the receive times of the messages that came
 while another endpoint published there go, as spans per role, into the bag's
 metadata ``custom_data`` (``uaman.strays``, JSON {role: [[first_ns, last_ns],
-...]}) and their count into the statistics; ``uaman analyze`` leaves them out.
+...]}) and their count into the statistics; ``uaman analyze`` leaves them out
+(and every state or reference stamp whose messages differ: uaman_tools.analyze.owners_only).
 
 SIGINT and SIGTERM stop it cleanly: it keeps taking messages until none has
 come for 0.3 s (at most 5 s; a second signal cuts that short), then closes
@@ -220,8 +223,8 @@ class RecorderNode(UamanNode):
         if role in OWNERS:
             self._mark(role, topic, now)
 
-    def _mark(self, role: str, topic: str, now: int) -> None:
-        """Extend the span of stray-time messages of ``role`` (receive time ``now``, ns) or close it."""
+    def _pin(self, role: str) -> StreamPin:
+        """The pin of ``role``, made at its subscription (torque: once the plant's torque_source is known)."""
         pin = self._pins.get(role)
         if pin is None:
             owner = OWNERS[role]
@@ -229,6 +232,12 @@ class RecorderNode(UamanNode):
                 plant = (self.config or {}).get('nodes', {}).get('plant') or {}
                 owner = plant.get('torque_source') or owner
             pin = self._pins[role] = StreamPin(self, self._subs[role], owner=owner)
+            pin.check()
+        return pin
+
+    def _mark(self, role: str, topic: str, now: int) -> None:
+        """Extend the span of stray-time messages of ``role`` (receive time ``now``, ns) or close it."""
+        pin = self._pin(role)
         if pin.admit(self.last_message):
             self._in_stray[role] = False
             return
@@ -250,8 +259,12 @@ class RecorderNode(UamanNode):
             if ready or time.monotonic() - self.t_start > self.p['config_timeout']:
                 self._write_config()
                 self._subscribe('state')
+                for role in OWNERS:  # before the plant starts: the owners are the endpoints seen first
+                    self._pin(role)
                 self.get_logger().info(f'configuration written after '
                                        f'{time.monotonic() - self.t_start:.2f} s; subscribed to state')
+        for pin in self._pins.values():
+            pin.poll()  # the order in which endpoints appear, also while a stream is silent
         self.writer.maybe_flush(time.time_ns())
 
     # -- the configuration ------------------------------------------------------------
