@@ -122,28 +122,33 @@ def test_a_diverging_arm_ends_the_run_as_diverged(domain, tmp_path):
 
 def test_a_stray_torque_publisher_cannot_drive_the_arm(domain, tmp_path):
     cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml')
-    th, box = run_in_thread(cfg=cfg, out=tmp_path, mode='realtime', duration=6.0, domain=domain,
-                            log=lambda *a: None)
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=domain)
+    # the stray's endpoint exists before the run (matched while the nodes start), so that its
+    # torques come while the plant runs also on a loaded machine
+    stray = rclpy.create_node('stray', context=ctx)
+    pub = stray.create_publisher(Float64, 'torque', QOS_STREAM)
+    th, box = run_in_thread(cfg=cfg, out=tmp_path, mode='realtime', duration=6.0, domain=domain,
+                            log=lambda *a: None)
     try:
-        assert wait_for(lambda: started(tmp_path / 'plant.log'), 60.0)
+        assert wait_for(lambda: started(tmp_path / 'plant.log'), 120.0)
         time.sleep(1.0)
-        stray = rclpy.create_node('stray', context=ctx)
-        pub = stray.create_publisher(Float64, 'torque', QOS_STREAM)
         assert wait_for(lambda: pub.get_subscription_count() >= 2, 20.0)  # plant and recorder matched
         t0 = time.monotonic()
         while time.monotonic() - t0 < 0.3:
             pub.publish(Float64(data=STRAY))
             time.sleep(0.002)
+        flood_while_running = th.is_alive()
         stray.destroy_node()
     finally:
         rclpy.shutdown(context=ctx)
     th.join(60.0)
     rep = box['report']
+    assert flood_while_running, 'the run ended before the stray published: nothing was tested'
     # the watchdog held the safe torque while every torque was refused: the arm was not
     # controlled, and the run says so (fails, "control"), naming the stray
-    assert not rep.ok and rep.failed == ['control'], rep.messages
+    # ("pace" too where a loaded machine also stopped the loop before the arm fell)
+    assert not rep.ok and 'control' in rep.failed and set(rep.failed) <= {'control', 'pace'}, rep.messages
     assert any('not controlled for' in m and 'stray' in m for m in rep.messages), rep.messages
     assert rep.stats['rejected'].get('rejected_torque_unpinned', 0) > 0
     assert rep.stats['torque_source'] == 'controller'
