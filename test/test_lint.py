@@ -17,10 +17,16 @@ def _run(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, '-m', *args], cwd=ROOT, capture_output=True, text=True)
 
 
-def test_public_classes_and_functions_have_docstrings():
-    """pydocstyle (as ament_pep257 runs it): D101 public class, D103 public function."""
+def test_docstrings_follow_pep257():
+    """pydocstyle's PEP 257 convention; public classes and functions must have a docstring.
+
+    As ament_pep257 leaves out, missing docstrings of modules, methods,
+    packages, magic methods, nested classes and __init__ are not errors
+    (D100, D102, D104-D107); D101 and D103 are.
+    """
     pytest.importorskip('pydocstyle')
-    res = _run('pydocstyle', '--select=D101,D103', *PACKAGES)
+    res = _run('pydocstyle', '--convention=pep257', '--add-ignore=D100,D102,D104,D105,D106,D107',
+               '--add-select=D101,D103', *PACKAGES)
     assert res.returncode == 0, res.stdout + res.stderr
 
 

@@ -64,9 +64,12 @@ def joint_state_row(msg: JointState, names: Sequence[str], n_effort: int
 
 
 class Throttle:
-    """``due(key)``: log now? At most once per ``period`` s per key, decided before the
-    message is built. rclpy's own ``throttle_duration_sec`` costs about 0.2 ms a call here,
-    a fifth of a 1 kHz step, on every call it suppresses."""
+    """Log throttling: ``due(key)`` says whether to log now.
+
+    At most once per ``period`` s per key, decided before the message is
+    built. rclpy's own ``throttle_duration_sec`` costs about 0.2 ms a call
+    here, a fifth of a 1 kHz step, on every call it suppresses.
+    """
 
     def __init__(self, period: float = 1.0) -> None:
         self.period = period
@@ -106,8 +109,10 @@ class Rejections:
 
     def take(self, stream: str, msg: JointState, *, names: Sequence[str], dt_ns: int, last: int,
              max_jump: int | None = None) -> tuple[int, list[float]] | None:
-        """(k, row) of a well-formed JointState whose step k = stamp / dt is not before ``last``
-        (nor more than ``max_jump`` steps after it, when given and last >= 0); else count and None.
+        """Return (k, row) of a well-formed JointState at a step k not before ``last``; else count, None.
+
+        k = stamp / dt, not before ``last`` nor more than ``max_jump`` steps
+        after it (when given and last >= 0).
 
         A step far ahead is refused and never becomes ``last`` (the caller's notion of the
         latest); but when the next message is after that refused step (a repeat of it is not) and within
@@ -195,7 +200,7 @@ class StreamPin:
         return set(self.strays.values())
 
     def _pin(self, seen: dict[bytes, str]) -> None:
-        """The rule of the class docstring, on one graph read."""
+        """Apply the rule of the class docstring to one graph read."""
         if any(g in self.pinned for g in seen):
             return  # the owner (or an owner pinned before) is still there: nobody else is taken
         named = [g for g, n in seen.items() if n == self.owner and g not in self.pinned]
@@ -259,7 +264,7 @@ class StreamPin:
             self.check(now)
 
     def admit(self, now: float | None = None) -> bool:
-        """May the message just received be taken? (Call once per message.)"""
+        """Tell whether the message just received may be taken (call once per message)."""
         now = time.monotonic() if now is None else now
         if now >= self._next_check or self.sub.get_publisher_count() != self._matched:
             self.check(now)
@@ -270,7 +275,7 @@ class StreamPin:
         return False
 
     def describe(self) -> str:
-        """The publishers for a refusal's log line."""
+        """Name the publishers for a refusal's log line."""
         return ', '.join(sorted({self.owner} | self.stray_names))
 
 

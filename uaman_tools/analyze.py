@@ -101,7 +101,7 @@ class Analysis:
 # -- configuration ----------------------------------------------------------------
 
 def config_of(rec: Recording, *, fallback: Config | None = None) -> Config:
-    """The run's Config from the parameters the recorder stored in the bag.
+    """Return the run's Config from the parameters the recorder stored in the bag.
 
     Node-only parameters (use_sim_time, wait_for, ...) are left out; the
     ``run`` section is the one the runner gave the recorder. ``fallback`` (a
@@ -138,7 +138,7 @@ def _first(stamps_ns: np.ndarray, dt_ns: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def trace_of(rec: Recording, cfg: Config, *, label: str | None = None) -> tuple[Trace, dict, np.ndarray]:
-    """The run's Trace, its loop timing and the state-to-torque latencies (ms)."""
+    """Return the run's Trace, its loop timing and the state-to-torque latencies (ms)."""
     st = rec.streams['state']
     dt = cfg.plant['dt']
     dt_ns = int(round(dt * 1e9))
@@ -224,7 +224,7 @@ _REFERENCE_INFO: dict[str, Any] = {}
 
 
 def _reference_info(cfg: Config) -> dict:
-    """The reference's info as offline metrics give it (solved once per trajectory)."""
+    """Return the reference's info as offline metrics give it (solved once per trajectory)."""
     key = json.dumps([cfg.trajectory, cfg.plant['model'], cfg.plant['model_parameters'],
                       cfg.run['duration'], cfg.controller['law']], sort_keys=True, default=str)
     if key not in _REFERENCE_INFO:
@@ -266,8 +266,10 @@ def analyze_bag(path: str | Path, *, label: str | None = None, fallback: Config 
 
 
 def owners_only(rec: Recording) -> dict[str, int]:
-    """Keep in ``rec.streams`` only the messages the analysis can take as their owner's, so
-    that a stray's messages never become the run's numbers; the count left out per role.
+    """Keep in ``rec.streams`` only the messages the analysis can take as their owner's.
+
+    So that a stray's messages never become the run's numbers; returns the
+    count left out per role.
 
     Two rules (docs/faults.md, "A stray's messages in the bag"):
 
@@ -307,7 +309,8 @@ def _conflicting(stamp_ns: np.ndarray, values: np.ndarray, keep: np.ndarray) -> 
     """Messages (shape (N,) bool) whose stamp is shared by a kept message with other values.
 
     ``stamp_ns``: (N,) ns; ``values``: (N, 6) rows (NaN equal to NaN); ``keep``: (N,) the
-    messages still taken."""
+    messages still taken.
+    """
     out = np.zeros(stamp_ns.shape, dtype=bool)
     idx = np.flatnonzero(keep)
     if idx.size == 0:
@@ -337,8 +340,10 @@ def _labels(recs: Sequence[Analysis]) -> list[str]:
 
 
 def _differing(controller: dict, differ: list[str]) -> str:
-    """' (law=tvlqr, beta=2.0)': the law first, then up to three differing keys, leaving out
-    those of other laws (a paper run's beta means nothing)."""
+    """Label a run as ' (law=tvlqr, beta=2.0)': the law first, then up to three differing keys.
+
+    Keys of other laws are left out (a paper run's beta means nothing).
+    """
     law = controller.get('law')
     others = {k for name, keys in LAW_KEYS.items() if name != law for k in keys} - set(LAW_KEYS.get(law, ()))
     own = [k for k in differ if k != 'law' and k not in others][:3]
@@ -392,8 +397,10 @@ def _json(v):
 
 
 def law_changes(diagnostics: dict[str, dict], dt: float) -> list[dict]:
-    """The controller's run-time changes as they took effect: [{step, t, changed}], from its
-    last diagnostics (``law_changes``: ``step:name=value,...`` items)."""
+    """Return the controller's run-time changes as they took effect: [{step, t, changed}].
+
+    From its last diagnostics (``law_changes``: ``step:name=value,...`` items).
+    """
     text = (diagnostics.get('uaman/controller') or {}).get('values', {}).get('law_changes', '')
     out = []
     for item in text.split():
@@ -423,7 +430,7 @@ def _fmt(v, fmt: str = '{:.3f}') -> str:
 
 
 def summary_table(results: Sequence[Analysis]) -> str:
-    """A short table of the runs: tracking, torque, switching, loop timing."""
+    """Make a short table of the runs: tracking, torque, switching, loop timing."""
     head = ['run', 'law', 'max|e| t>0.5 s (rad)', 'settle 0.01 (s)', 'diverged', 'peak |u| (N m)',
             'switches/s', 'steps', 'rate (Hz)', 'missing', 'latency p50/p99 (ms)', 'changes', 'rejected']
     rows = [head]

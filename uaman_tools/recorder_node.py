@@ -76,9 +76,12 @@ CONFIG_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=Re
 
 
 def subscription_qos(topic: str) -> QoSProfile:
-    """RELIABLE and KEEP_ALL: the recorder's own queue never drops a sample; when
-    it is full (the middleware's limit, 5000 here) the publishers resend from their
-    histories (QOS_STREAM: the last 5000) once it has room."""
+    """Return the recorder's QoS for ``topic``: RELIABLE and KEEP_ALL.
+
+    The recorder's own queue never drops a sample; when it is full (the
+    middleware's limit, 5000 here) the publishers resend from their
+    histories (QOS_STREAM: the last 5000) once it has room.
+    """
     durability = DurabilityPolicy.TRANSIENT_LOCAL if topic == 'reference' else DurabilityPolicy.VOLATILE
     return QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
                       durability=durability)
@@ -100,7 +103,7 @@ def _duration(d) -> QosTime:
 
 
 def _offered(profile) -> Qos:
-    """A publisher's QoS (rclpy) as rosbags writes it into offered_qos_profiles."""
+    """Convert a publisher's QoS (rclpy) to what rosbags writes into offered_qos_profiles."""
     return Qos(QosHistory(int(profile.history)), int(profile.depth),
                QosReliability(int(profile.reliability)), QosDurability(int(profile.durability)),
                _duration(profile.deadline), _duration(profile.lifespan),
@@ -224,7 +227,7 @@ class RecorderNode(UamanNode):
             self._mark(role, topic, now)
 
     def _pin(self, role: str) -> StreamPin:
-        """The pin of ``role``, made at its subscription (torque: once the plant's torque_source is known)."""
+        """Return the pin of ``role``, made at its subscription (torque: once the torque_source is known)."""
         pin = self._pins.get(role)
         if pin is None:
             owner = OWNERS[role]
