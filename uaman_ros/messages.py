@@ -274,6 +274,17 @@ class StreamPin:
         self.refused += 1
         return False
 
+    def owner_left(self, now: float | None = None) -> bool:
+        """Tell whether a refusal is only the owner having left: pinned before, nobody there now.
+
+        Every pinned endpoint has left the graph, no other endpoint is in it or
+        matched and no quarantine runs: the messages still arriving are the
+        owner's queued last ones (a reader behind at the end of a run), not a stray's.
+        """
+        now = time.monotonic() if now is None else now
+        return (bool(self.pinned) and self.live == 0 and not self.strays and self._matched <= 0
+                and now >= self._quarantine_until)
+
     def describe(self) -> str:
         """Name the publishers for a refusal's log line."""
         return ', '.join(sorted({self.owner} | self.stray_names))

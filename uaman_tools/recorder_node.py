@@ -241,7 +241,8 @@ class RecorderNode(UamanNode):
     def _mark(self, role: str, topic: str, now: int) -> None:
         """Extend the span of stray-time messages of ``role`` (receive time ``now``, ns) or close it."""
         pin = self._pin(role)
-        if pin.admit(self.last_message):
+        if pin.admit(self.last_message) or pin.owner_left(self.last_message):
+            # taken, or the owner's queued last messages after it left (no stray there)
             self._in_stray[role] = False
             return
         spans = self.stray_spans.setdefault(role, [])
