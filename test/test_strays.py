@@ -9,7 +9,6 @@ import math
 import os
 import re
 import signal
-import threading
 import time
 from pathlib import Path
 
@@ -27,55 +26,26 @@ from uaman_ros.messages import MAX_JUMP  # noqa: E402
 from uaman_ros.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, joint_state, stamp_ns  # noqa: E402
 from uaman_tools.analyze import analyze  # noqa: E402
 from uaman_tools.bag import read_bag  # noqa: E402
-from uaman_tools.runner import NODE_MODULES, RunReport, _check_recording, run  # noqa: E402
+from uaman_tools.runner import NODE_MODULES, RunReport, _check_recording  # noqa: E402
 from uaman_tools.simulate import simulate  # noqa: E402
+from support.waiting import pid_of, run_in_thread, started, wait_for  # noqa: E402
 
 pytestmark = pytest.mark.nodes
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 NAMES = JOINT_NAMES['acrobot']
 
 
-def _wait_for(cond, timeout: float) -> bool:
-    t0 = time.monotonic()
-    while not cond() and time.monotonic() - t0 < timeout:
-        time.sleep(0.02)
-    return cond()
-
-
-def _started(log: Path) -> bool:
-    return log.exists() and 'found; starting' in log.read_text()
-
-
-def _run_in_thread(**kw):
-    box = {}
-    th = threading.Thread(target=lambda: box.setdefault('report', run(**kw)))
-    th.start()
-    return th, box
-
-
-def _pid_of(module: str, marker: Path) -> int | None:
-    for d in Path('/proc').iterdir():
-        if d.name.isdigit():
-            try:
-                cmd = (d / 'cmdline').read_bytes().split(b'\0')
-            except OSError:
-                continue
-            if module.encode() in cmd and any(str(marker).encode() in c for c in cmd):
-                return int(d.name)
-    return None
-
-
 def _stray_run(domain, tmp_path, *, name: str, topic: str, make, subscribers: int, duration: float = 4.0):
     """A lockstep acrobot_tvlqr run during which node ``name`` publishes ``make(latest state)`` on
     ``topic`` for 1 s at about 1 kHz; returns the run's report and the stray's message count."""
     cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml')
-    th, box = _run_in_thread(cfg=cfg, out=tmp_path, mode='lockstep', duration=duration, domain=domain,
-                             log=lambda *a: None)
+    th, box = run_in_thread(cfg=cfg, out=tmp_path, mode='lockstep', duration=duration, domain=domain,
+                            log=lambda *a: None)
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=domain)
     sent = 0
     try:
-        assert _wait_for(lambda: _started(tmp_path / 'plant.log'), 60.0)
+        assert wait_for(lambda: started(tmp_path / 'plant.log'), 60.0)
         stray = rclpy.create_node(name, context=ctx)
         latest = []
         stray.create_subscription(JointState, 'state', lambda m: latest.append(m), QOS_STREAM)
@@ -227,11 +197,11 @@ def test_a_stopped_plant_is_resynchronised_and_the_run_does_not_say_ok(domain, t
     # state (stamp jump), the arm ran uncontrolled to the end, and the run said "run ok"
     cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml')
     cfg = cfg.with_overrides('plant', position_bound=0.0, velocity_bound=0.0)
-    th, box = _run_in_thread(cfg=cfg, out=tmp_path, mode='realtime', duration=6.0, domain=domain,
-                             log=lambda *a: None)
-    assert _wait_for(lambda: _started(tmp_path / 'plant.log'), 60.0)
+    th, box = run_in_thread(cfg=cfg, out=tmp_path, mode='realtime', duration=6.0, domain=domain,
+                            log=lambda *a: None)
+    assert wait_for(lambda: started(tmp_path / 'plant.log'), 60.0)
     time.sleep(1.0)
-    pid = _pid_of(NODE_MODULES['plant'], tmp_path)
+    pid = pid_of(NODE_MODULES['plant'], tmp_path)
     assert pid is not None
     os.kill(pid, signal.SIGSTOP)
     time.sleep(1.5)
@@ -278,17 +248,17 @@ def test_a_stray_torque_flood_neither_drives_the_arm_nor_ends_ok(domain, tmp_pat
     cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml')
     cfg = cfg.with_overrides('plant', position_bound=0.0, velocity_bound=0.0)
     # 20 s: the flood must come while the plant runs, however long a loaded machine takes to match it
-    th, box = _run_in_thread(cfg=cfg, out=tmp_path, mode='realtime', duration=20.0, domain=domain,
-                             log=lambda *a: None)
+    th, box = run_in_thread(cfg=cfg, out=tmp_path, mode='realtime', duration=20.0, domain=domain,
+                            log=lambda *a: None)
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=domain)
     sent, flood_s, during = 0, 0.0, False
     try:
-        assert _wait_for(lambda: _started(tmp_path / 'plant.log'), 120.0)  # the gains, on a loaded machine
+        assert wait_for(lambda: started(tmp_path / 'plant.log'), 120.0)  # the gains, on a loaded machine
         time.sleep(1.0)
         stray = rclpy.create_node('stray', context=ctx)
         pub = stray.create_publisher(Float64, 'torque', QOS_STREAM)
-        assert _wait_for(lambda: pub.get_subscription_count() >= 2, 20.0)  # plant and recorder matched
+        assert wait_for(lambda: pub.get_subscription_count() >= 2, 20.0)  # plant and recorder matched
         raw = serialize_message(Float64(data=FLOOD))  # no conversion per message: the fastest rclpy sends
         t0 = time.monotonic()
         # 1 s, and at least 500 torques (at most 5 s): a starved stray may be stalled for seconds
