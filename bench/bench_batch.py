@@ -10,11 +10,15 @@ together for ``duration`` s; run-steps/s counts the steps every run made
 ``closed_loop`` in the same process on the same config (the TVLQR gains
 computed before either is timed, shared by both). One process, one core;
 prints figures and ``uptime`` (the machine is shared), asserts nothing.
+The first line is the ceiling that the trig of one Euler step sets
+(``trig_ceiling``): the paper law's target of 10 M run-steps per CPU second
+is above it on a machine whose libm sin takes more than 25 ns.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import subprocess
 import time
@@ -23,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from uaman_config.config import load_config
+from uaman_sim.batch import BatchModel
 from uaman_tools.batch import Runs, simulate_batch
 from uaman_tools.simulate import closed_loop
 
@@ -69,6 +74,26 @@ def batch_rate(cfg, n: int, duration: float) -> tuple[float, float]:
     return wall, cpu
 
 
+def trig_ceiling(n: int = 1000) -> float:
+    """Run-steps per CPU second that the Acrobot's trig alone allows (BatchModel.trig, Euler).
+
+    One Euler step needs sin q1, sin q2, sin(q1 + q2) and cos q2 of each run
+    (the law shares the plant's); numpy's float64 sin and cos are libm's
+    here (bit for bit, which the 1e-12 equality with the single run needs),
+    so no arrangement of the rest of the step can go above this figure.
+    """
+    x = np.random.default_rng(0).uniform(-4.0, 4.0, (4, n))
+    model = BatchModel('acrobot', (1.0, 1.0, 0.5, 1.0, 0.5))
+    trig = model.workspaces(n)[0]
+    best = math.inf
+    for _ in range(5):
+        c0 = time.process_time()
+        for _ in range(2000):
+            model.trig(x, trig)
+        best = min(best, (time.process_time() - c0) / 2000)
+    return n / best
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument('--sizes', type=int, nargs='+', default=[1, 100, 1000, 10000])
@@ -79,6 +104,8 @@ def main() -> None:
     print(f'uptime: {subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()}')
     print(f'cores: {os.cpu_count()}; numpy {np.__version__}; integrator {args.integrator}; '
           f'{args.duration:g} s per run at 1 ms')
+    print(f'trig alone (sin q1, sin q2, sin(q1 + q2), cos q2; libm through numpy): at most '
+          f'{trig_ceiling() / 1e6:.2f} M run-steps per CPU second at N = 1000')
     print('M run-steps per second of wall time and, in brackets, per CPU second of this process')
     print(f"{'law':10} {'N':>6} {'batch':>16} {'single loop':>16} {'speed-up (CPU)':>15}")
     for law in args.laws:
