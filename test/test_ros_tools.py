@@ -27,6 +27,8 @@ from uaman_config.config import load_config  # noqa: E402
 from uaman_config.params import NODES  # noqa: E402
 from uaman_ros.controller_node import ControllerNode  # noqa: E402
 from uaman_ros.ros_common import QOS_REFERENCE, QOS_STREAM, joint_state  # noqa: E402
+from uaman_ros.trajectory_node import EXTEND  # noqa: E402
+from uaman_traj.acrobot_orbit import continue_orbit  # noqa: E402
 from uaman_traj.reference import unactuated_residual  # noqa: E402
 from support.tuning import run_with_a_change  # noqa: E402
 from support.waiting import run_in_thread, spin_until  # noqa: E402
@@ -254,6 +256,7 @@ def test_a_run_longer_than_the_reference_stays_feasible(ros, config):
                    '-p', 'trajectory:duration:=1.0', '-p', 'trajectory:lookahead:=100'])
     from uaman_ros.trajectory_node import TrajectoryNode
     traj = TrajectoryNode(context=ctx)
+    first = traj.reference  # as streamed from the start (the orbit already continued once)
     if config == 'planar':
         traj_end = traj.reference.info['times'][-1]
     # it stands in for the plant: the trajectory node takes states from the plant's endpoint only
@@ -282,6 +285,16 @@ def test_a_run_longer_than_the_reference_stays_feasible(ros, config):
         assert np.abs(np.diff(q, axis=0)).max() < 5e-3
         assert np.abs(dq[-500:]).max() > 0.1
         np.testing.assert_allclose(q[:, 1], math.pi - 2.0 * q[:, 0], atol=1e-12)
+        # the samples are those of the orbit continued offline with nothing dropped, while the
+        # node holds a bounded window (the samples behind the latest state dropped: issue 14)
+        offline = first
+        while len(offline) < end + 101:
+            offline = continue_orbit(offline, EXTEND)
+        np.testing.assert_array_equal(np.hstack([q, dq, ddq]),
+                                      np.hstack([offline.q, offline.dq, offline.ddq])[:end + 101])
+        ext = int(round(EXTEND / 1e-3))
+        assert traj.offset > 0 and len(traj.reference) <= traj.lookahead + 2 * ext + 1
+        assert traj.reference_length == traj.offset * 1e-3 + traj.reference.duration >= end * 1e-3
     else:
         after = int(round(traj_end / 1e-3)) + 1
         assert np.abs(dq[after:]).max() == 0.0 and np.abs(ddq[after:]).max() == 0.0

@@ -34,7 +34,8 @@ __all__ = ['EXTEND', 'MAX_JUMP', 'TrajectoryNode', 'main']
 
 EXTEND = 2.0
 """The orbit is continued by this many seconds (about 50 ms of work) once the samples left
-ahead of the plant are fewer than lookahead + EXTEND / dt."""
+ahead of the plant are fewer than lookahead + EXTEND / dt; the samples behind the latest
+state are dropped then, so the node holds a bounded window however long the run."""
 
 
 class TrajectoryNode(UamanNode):
@@ -54,11 +55,12 @@ class TrajectoryNode(UamanNode):
         self.lookahead = p['lookahead']
         self.next_k = 0
         self.last_state_k = -1
+        self.offset = 0  # samples dropped from the front of a continued orbit (self.reference's k = 0)
         self.republished = 0  # windows sent again for a resent state
         self.diagnostics = Diagnostics(self, values=lambda: {'published': self.next_k,
                                                              'latest_state': self.last_state_k,
                                                              'duration': p['duration'],
-                                                             'reference_length': self.reference.duration,
+                                                             'reference_length': self.reference_length,
                                                              'republished': self.republished},
                                        rejections=self.rejected, warn=lambda: self.standing_warning)
         self.pub = self.create_publisher(JointState, 'reference', QOS_REFERENCE)
@@ -70,17 +72,26 @@ class TrajectoryNode(UamanNode):
             self.get_logger().info(line)
         self.publish_until(self.lookahead)
 
+    @property
+    def reference_length(self) -> float:
+        """Time covered by the reference so far, dropped samples included (s)."""
+        return self.offset * self.reference.dt + self.reference.duration
+
     def publish_until(self, k_end: int) -> None:
         """Publish samples next_k..k_end - 1 (the orbit continued, a transfer's goal held at rest)."""
         ext = int(round(EXTEND / self.reference.dt))
-        if self.reference.info.get('kind') == 'acrobot_orbit' and k_end + ext > len(self.reference):
-            self.reference = continue_orbit(self.reference, EXTEND)
+        if (self.reference.info.get('kind') == 'acrobot_orbit'
+                and k_end + ext > self.offset + len(self.reference)):
+            # never sent again: the samples before the latest state (a resent state resends from it)
+            drop = max(0, min(self.last_state_k, self.next_k) - self.offset)
+            self.reference = continue_orbit(self.reference, EXTEND).after(drop)
+            self.offset += drop
         while self.next_k < k_end:
             self._publish(self.next_k)
             self.next_k += 1
 
     def _publish(self, k: int) -> None:
-        r = self.reference.sample(k)
+        r = self.reference.sample(k - self.offset)
         self.pub.publish(self._wire.pack(k * self.dt_ns, r[0:2], r[2:4], r[4:6]))
 
     def on_state(self, msg: JointState | bytes) -> None:

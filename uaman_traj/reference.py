@@ -7,7 +7,7 @@ the nominal model (the actuated row of eq. 1).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -80,6 +80,11 @@ class Reference:
     def sample(self, k: int) -> list[float]:
         """[q1, q2, dq1, dq2, ddq1, ddq2, u_ff] of sample k, held after the end."""
         return self._rows[min(max(k, 0), len(self._rows) - 1)]
+
+    def after(self, k: int) -> 'Reference':
+        """Return samples k..N-1 as a reference of their own (its sample 0 is sample k here)."""
+        return replace(self, q=self.q[k:], dq=self.dq[k:], ddq=self.ddq[k:], u_ff=self.u_ff[k:],
+                       info=dict(self.info))
 
     def residual(self) -> np.ndarray:
         """Feasibility residual of every sample (N m), shape (N,)."""
