@@ -1,6 +1,6 @@
 """Benchmark: the CPU floor of rclpy at 1 kHz, nodes that only move the run's messages.
 
-Run: python bench/bench_floor.py [--seconds 10] [--depth 5000] [--plant-loop timer|thread]
+Run: python bench/bench_floor.py [--seconds 10] [--depth 5000] [--plant-loop timer|thread|rcl]
      [--no-switch] [--no-recorder] [--priority 50]
 
 Four processes in the topology of a real-time run (plant, controller,
@@ -13,9 +13,12 @@ the controller answers each state with a torque (and a switch torque), the
 trajectory publishes a JointState reference every 1 ms, the recorder takes
 all four streams. What each process costs here (CPU per cent of one core,
 ``time.process_time`` over the window, every thread) is what no change to
-uaman's own Python can go below. ``--plant-loop thread``: the plant's 1 ms
-loop on a thread of its own (sleep to the next slot) instead of an rclpy
-timer. Prints figures and ``uptime``, asserts nothing.
+uaman's own Python can go below while it runs on rclpy's executor.
+``--plant-loop thread``: the plant's 1 ms loop on a thread of its own (sleep
+to the next slot) instead of an rclpy timer; ``rcl``: that thread takes the
+torques and publishes the state through rcl itself (ctypes on the rcl
+handles of rclpy's publisher and subscription, no executor in the plant),
+what a compiled loop around rcl would cost at least. Prints figures and ``uptime``, asserts nothing.
 """
 
 from __future__ import annotations
@@ -29,6 +32,49 @@ import threading
 import time
 
 from uaman_tools.runner import node_env, pick_domain
+
+
+def _rcl_loop(pub, sub, wire, count) -> None:
+    """The plant's 1 ms loop through rcl (ctypes): sleep to the slot, take every torque, publish.
+
+    No executor, no rclpy call per message: the serialized state goes out by
+    rcl_publish_serialized_message, the torques come in by
+    rcl_take_serialized_message on the subscriptions' rcl handles.
+    """
+    import ctypes
+
+    import rclpy
+
+    path = next(line.split()[-1] for line in open('/proc/self/maps') if line.rstrip().endswith('/librcl.so'))
+    rcl = ctypes.CDLL(path)  # the library rclpy loaded
+
+    class Uint8Array(ctypes.Structure):  # rcutils_uint8_array_t (rcl_serialized_message_t)
+        _fields_ = [('buffer', ctypes.c_void_p), ('buffer_length', ctypes.c_size_t),
+                    ('buffer_capacity', ctypes.c_size_t), ('allocator', ctypes.c_void_p * 5)]
+
+    msg_p = ctypes.POINTER(Uint8Array)
+    rcl.rcl_publish_serialized_message.argtypes = [ctypes.c_void_p, msg_p, ctypes.c_void_p]
+    rcl.rcl_take_serialized_message.argtypes = [ctypes.c_void_p, msg_p, ctypes.c_void_p, ctypes.c_void_p]
+    out_buf, in_buf = ctypes.create_string_buffer(256), ctypes.create_string_buffer(256)
+    out = Uint8Array(ctypes.cast(out_buf, ctypes.c_void_p), 0, 256)
+    inm = Uint8Array(ctypes.cast(in_buf, ctypes.c_void_p), 0, 256)
+    info = ctypes.create_string_buffer(1024)  # rmw_message_info_t, room to spare
+    p_pub, p_sub = pub.handle.pointer, sub.handle.pointer
+    take, publish = rcl.rcl_take_serialized_message, rcl.rcl_publish_serialized_message
+    t0, k = time.monotonic(), 0
+    while rclpy.ok():
+        k += 1
+        delay = t0 + k * 0.001 - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        while (ret := take(p_sub, ctypes.byref(inm), info, None)) == 0:
+            count[0] += 1
+        if ret != 401:  # RCL_RET_SUBSCRIPTION_TAKE_FAILED: none left
+            raise RuntimeError(f'rcl_take_serialized_message returned {ret}')
+        data = wire.pack(k * 1_000_000, (0.1, 0.2), (0.0, 0.0), (0.0, 0.0))
+        ctypes.memmove(out_buf, data, len(data))
+        out.buffer_length = len(data)
+        publish(p_pub, ctypes.byref(out), None)
 
 
 def _node(role: str, args: argparse.Namespace, out) -> None:
@@ -50,14 +96,15 @@ def _node(role: str, args: argparse.Namespace, out) -> None:
     f64 = bytes(4) + bytes(8)  # CDR header + one double (zero), as the controller sends
     count = [0]
     ex = EventsExecutor()
-    ex.add_node(node)
+    if not (role == 'plant' and args.plant_loop == 'rcl'):  # rcl: the loop takes the torques itself
+        ex.add_node(node)
 
     def on_any(msg) -> None:
         count[0] += 1
 
     if role == 'plant':
         pub = node.create_publisher(JointState, 'state', qos)
-        node.create_subscription(Float64, 'torque', on_any, qos, raw=True)
+        sub = node.create_subscription(Float64, 'torque', on_any, qos, raw=True)
         k = [0]
 
         def tick() -> None:
@@ -65,6 +112,8 @@ def _node(role: str, args: argparse.Namespace, out) -> None:
             pub.publish(wire.pack(k[0] * 1_000_000, (0.1, 0.2), (0.0, 0.0), (0.0, 0.0)))
         if args.plant_loop == 'timer':
             node.create_timer(0.001, tick)
+        elif args.plant_loop == 'rcl':
+            threading.Thread(target=_rcl_loop, args=(pub, sub, wire, count), daemon=True).start()
         else:
             def loop() -> None:
                 t0 = time.monotonic()
@@ -123,7 +172,9 @@ def main() -> None:
     ap.add_argument('--seconds', type=float, default=10.0)
     ap.add_argument('--warmup', type=float, default=3.0)
     ap.add_argument('--depth', type=int, default=5000, help='KEEP_LAST depth (the nodes: 5000)')
-    ap.add_argument('--plant-loop', choices=('timer', 'thread'), default='timer')
+    ap.add_argument('--plant-loop', choices=('timer', 'thread', 'rcl'), default='timer',
+                    help="the plant's 1 ms loop: an rclpy timer, a thread of its own, or a thread "
+                         'calling rcl directly (ctypes; no executor in the plant)')
     ap.add_argument('--no-switch', dest='switch', action='store_false', help='no switch_torque topic')
     ap.add_argument('--no-recorder', dest='recorder', action='store_false')
     ap.add_argument('--priority', type=int, default=50,
