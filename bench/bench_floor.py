@@ -34,7 +34,7 @@ import time
 from uaman_tools.runner import node_env, pick_domain
 
 
-def _rcl_loop(pub, sub, wire, count) -> None:
+def _rcl_loop(pub, sub, wire, count, stop: threading.Event) -> None:
     """The plant's 1 ms loop through rcl (ctypes): sleep to the slot, take every torque, publish.
 
     No executor, no rclpy call per message: the serialized state goes out by
@@ -42,8 +42,6 @@ def _rcl_loop(pub, sub, wire, count) -> None:
     rcl_take_serialized_message on the subscriptions' rcl handles.
     """
     import ctypes
-
-    import rclpy
 
     path = next(line.split()[-1] for line in open('/proc/self/maps') if line.rstrip().endswith('/librcl.so'))
     rcl = ctypes.CDLL(path)  # the library rclpy loaded
@@ -62,7 +60,7 @@ def _rcl_loop(pub, sub, wire, count) -> None:
     p_pub, p_sub = pub.handle.pointer, sub.handle.pointer
     take, publish = rcl.rcl_take_serialized_message, rcl.rcl_publish_serialized_message
     t0, k = time.monotonic(), 0
-    while rclpy.ok():
+    while not stop.is_set():
         k += 1
         delay = t0 + k * 0.001 - time.monotonic()
         if delay > 0:
@@ -95,6 +93,8 @@ def _node(role: str, args: argparse.Namespace, out) -> None:
     wire = JointStateWire(('q1', 'q2'))
     f64 = bytes(4) + bytes(8)  # CDR header + one double (zero), as the controller sends
     count = [0]
+    stop = threading.Event()  # the rcl loop's: set and joined before the handles go
+    loop: threading.Thread | None = None
     ex = EventsExecutor()
     if not (role == 'plant' and args.plant_loop == 'rcl'):  # rcl: the loop takes the torques itself
         ex.add_node(node)
@@ -113,17 +113,19 @@ def _node(role: str, args: argparse.Namespace, out) -> None:
         if args.plant_loop == 'timer':
             node.create_timer(0.001, tick)
         elif args.plant_loop == 'rcl':
-            threading.Thread(target=_rcl_loop, args=(pub, sub, wire, count), daemon=True).start()
+            loop = threading.Thread(target=_rcl_loop, args=(pub, sub, wire, count, stop), daemon=True)
+            loop.start()
         else:
-            def loop() -> None:
+            def paced() -> None:
                 t0 = time.monotonic()
-                while rclpy.ok():
+                while not stop.is_set():
                     k_next = k[0] + 1
                     delay = t0 + k_next * 0.001 - time.monotonic()
                     if delay > 0:
                         time.sleep(delay)
                     tick()
-            threading.Thread(target=loop, daemon=True).start()
+            loop = threading.Thread(target=paced, daemon=True)
+            loop.start()
     elif role == 'controller':
         pub = node.create_publisher(Float64, 'torque', qos)
         sw = node.create_publisher(Float64, 'switch_torque', qos) if args.switch else None
@@ -160,6 +162,9 @@ def _node(role: str, args: argparse.Namespace, out) -> None:
         if c0 is None and time.monotonic() >= t_end - args.seconds:
             c0, w0, n0 = time.process_time(), time.monotonic(), count[0]
     c1, w1 = time.process_time(), time.monotonic()
+    stop.set()
+    if loop is not None:
+        loop.join()
     out.put({'role': role, 'cpu_percent': 100.0 * (c1 - c0) / (w1 - w0),
              'messages_per_s': (count[0] - n0) / (w1 - w0)})
     node.destroy_node()
