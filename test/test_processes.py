@@ -47,10 +47,15 @@ def _alive(pids: list[int]) -> list[int]:
 
 
 def _start(tmp_path: Path, domain: int) -> tuple[subprocess.Popen, Path]:
-    """A real-time run of 60 s, waited for until its plant is running."""
+    """A real-time run of 30 s, waited for until its plant is running.
+
+    tvlqr, which tracks however late the loop's steps: the run is still going when the
+    test acts (the paper's law fell at 1.4 s once, on a slow machine, before the signals).
+    """
     out = tmp_path / 'run'
-    proc = subprocess.Popen([sys.executable, '-m', 'uaman_tools.cli', 'run', str(CONFIG / 'acrobot.yaml'),
-                             '--mode', 'realtime', '--duration', '60', '--domain', str(domain),
+    config = CONFIG / 'acrobot_tvlqr.yaml'
+    proc = subprocess.Popen([sys.executable, '-m', 'uaman_tools.cli', 'run', str(config),
+                             '--mode', 'realtime', '--duration', '30', '--domain', str(domain),
                              '--out', str(out)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     deadline = time.monotonic() + 90
     while time.monotonic() < deadline:
