@@ -3,6 +3,7 @@ import itertools
 import math
 import os
 import shutil
+import signal
 import tempfile
 
 import numpy as np
@@ -43,6 +44,12 @@ def assert_printed(actual, printed):
         tol = max(1e-9 * abs(float(d)), half_ulp * (1 + 1e-9))
         assert abs(a - float(d)) <= tol, f'{a!r} != printed {p} (tolerance {tol:.1e})'
 
+
+# a harness that starts the suite in the background of a non-interactive shell (`cmd &`,
+# nohup) hands it SIGINT ignored, and so every `uaman run` a test starts, which then ignores
+# the Ctrl-C the test sends; a handler here makes the children start with the default
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 # solved transfer plans: one cache for the session's processes, not the user's
 os.environ['UAMAN_REFERENCE_CACHE'] = tempfile.mkdtemp(prefix='uaman-transfers-')
