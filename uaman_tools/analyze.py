@@ -49,7 +49,8 @@ from uaman_sim.metrics import DivergenceRule, metrics, percentiles
 from uaman_config.params import NODES
 from uaman_sim.trace import Trace
 
-__all__ = ['Analysis', 'Progress', 'analyze', 'analyze_bag', 'config_of', 'summary_table', 'trace_of']
+__all__ = ['Analysis', 'Progress', 'analyze', 'analyze_bag', 'config_of', 'controller_label',
+           'external_controller', 'summary_table', 'trace_of']
 
 _NODES = ('plant', 'trajectory', 'controller')
 
@@ -109,7 +110,9 @@ def config_of(rec: Recording, *, fallback: Config | None = None) -> Config:
     """
     doc = rec.config or {}
     nodes = doc.get('nodes') or {}
-    missing = [n for n in _NODES if not nodes.get(n)]
+    # an external controller's run: uaman's controller section is not the run's (defaults kept)
+    need = _NODES[:2] if external_controller(doc) else _NODES
+    missing = [n for n in need if not nodes.get(n)]
     if missing:
         if fallback is not None:
             return fallback
@@ -117,7 +120,7 @@ def config_of(rec: Recording, *, fallback: Config | None = None) -> Config:
                        '(not recorded by uaman\'s recorder, or the node never answered); give the '
                        'config file with --config')
     raw: dict[str, Any] = {}
-    for node in _NODES:
+    for node in need:
         names = {p.name for p in NODES[node]}
         # duration: the run section's (older bags hold a plant duration and a longer reference)
         raw[node] = {'ros__parameters': {k: v for k, v in nodes[node].items()
@@ -128,6 +131,18 @@ def config_of(rec: Recording, *, fallback: Config | None = None) -> Config:
         return resolve(raw, doc.get('source') or str(rec.path))
     except ConfigError as exc:
         raise BagError(f'{rec.path}: the configuration in the bag is refused: {exc}') from None
+
+
+def external_controller(doc: dict | None) -> str | None:
+    """Return the node name of the run's external controller (docs/contract.md), None for uaman's."""
+    text = str((doc or {}).get('controller') or '')
+    return text.split(' ', 1)[1] if text.startswith('external ') else None
+
+
+def controller_label(rec: Recording, cfg: Config) -> str:
+    """What closed the loop: ``external (NAME)`` for an external controller, else uaman's law."""
+    name = external_controller(rec.config)
+    return f'external ({name})' if name else str(cfg.controller['law'])
 
 
 # -- the trace --------------------------------------------------------------------
@@ -248,7 +263,11 @@ def analyze_bag(path: str | Path, *, label: str | None = None, fallback: Config 
     tr, timing, latency = trace_of(rec, cfg, label=label)
     m = metrics(tr)
     m['config'] = cfg.source
+    m['controller'] = controller_label(rec, cfg)
     m['parameters'] = cfg.as_dict()
+    ext = (rec.config or {}).get('external_controller')
+    if ext is not None:  # never the config's law: what the external node offered, if anything
+        m['parameters']['controller'] = ext
     m['reference'] = _reference_info(cfg)
     m['timing'] = timing
     m['parameter_changes'] = [{k: ev[k] for k in ('t', 'node', 'name', 'value')}
@@ -325,12 +344,14 @@ def _conflicting(stamp_ns: np.ndarray, values: np.ndarray, keep: np.ndarray) -> 
 
 def _labels(recs: Sequence[Analysis]) -> list[str]:
     """Bag names, made distinct, with the controller keys in which the bags differ."""
-    names = [a.recording.name for a in recs]
+    names = [a.recording.name + (f' (external {ext})' if (ext := external_controller(a.recording.config))
+                                 else '') for a in recs]
     if len(recs) > 1:
-        keys = sorted({k for a in recs for k in a.config.controller}
-                      - {'reference_duration'})
+        keys = sorted({k for a in recs if not external_controller(a.recording.config)
+                       for k in a.config.controller} - {'reference_duration'})
         differ = [k for k in keys if len({json.dumps(a.config.controller.get(k)) for a in recs}) > 1]
-        names = [n + _differing(a.config.controller, differ) for n, a in zip(names, recs)]
+        names = [n + ('' if external_controller(a.recording.config) else _differing(a.config.controller, differ))
+                 for n, a in zip(names, recs)]
         seen: dict[str, int] = {}
         for i, n in enumerate(names):
             seen[n] = seen.get(n, 0) + 1
@@ -438,7 +459,7 @@ def summary_table(results: Sequence[Analysis]) -> str:
         m, tm = a.metrics, a.metrics['timing']
         lat = tm['state_to_torque_latency_ms']
         rows.append([
-            m['label'], a.config.controller['law'], _fmt(m['max_abs_error_after_0_5s']),
+            m['label'], m['controller'], _fmt(m['max_abs_error_after_0_5s']),
             _fmt(m['settling_time_0_01']),
             f"yes, t = {m['divergence_time']:.3f} s" if m['diverged'] else 'no',
             _fmt(m['peak_torque']), _fmt(m['switches_per_second'], '{:.0f}'), str(tm['steps']),

@@ -165,7 +165,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     rep = run(cfg, out=out, mode=args.mode, duration=args.duration, composed=args.composed,
               domain=args.domain, discovery=args.discovery, record=not args.no_bag, bag=bag,
               storage=args.storage, only=args.only.split(',') if args.only else None,
-              priority=args.priority)
+              priority=args.priority, controller=args.controller, controller_cmd=args.controller_cmd)
     s = rep.stats
     if s:
         print(f"plant: {s['steps']} steps, {s['sim_time_s']:.3f} s simulated in {s['wall_time_s']:.3f} s "
@@ -228,6 +228,18 @@ def cmd_repair(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_controller(p: argparse.ArgumentParser) -> None:
+    p.add_argument('--controller', metavar='NAME',
+                   help="the node NAME is the run's controller instead of uaman's (any node that meets "
+                   'docs/contract.md, of any client library): its torque is applied and recorded as the '
+                   "run's; uaman's controller is not started")
+    p.add_argument('--controller-cmd', metavar='"CMD ..."',
+                   help='start this command (split as a shell would) as the controller, on the run\'s '
+                   'ROS domain and environment; it is stopped with the run (SIGINT to its process group) '
+                   'and its output goes to DIR/external_controller.log. Without --controller its node is '
+                   'the one that publishes torque')
+
+
 def _add_set(p: argparse.ArgumentParser) -> None:
     p.add_argument('--set', action='append', default=[], metavar='SECTION.KEY=VALUE',
                    help="change one of the config's parameters, validated as the file is "
@@ -277,6 +289,7 @@ def build_parser() -> argparse.ArgumentParser:
                    'permitted each node warns once with the fix and runs on (docs/realtime.md)')
     p.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap',
                    help='storage of the bag (default mcap, as ROS 2 Jazzy)')
+    _add_controller(p)
     _add_set(p)
     p.set_defaults(func=cmd_run)
 

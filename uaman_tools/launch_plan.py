@@ -37,7 +37,8 @@ def _only(only: str) -> list[str] | None:
 
 def launch_plan(*, config: str | Path, mode: str = 'lockstep', only: str = '', record: bool = True,
                 bag: str = '', storage: str = 'mcap', out: str = '',
-                markers: bool = False, priority: int | None = None) -> tuple[list[NodeSpec], Path]:
+                markers: bool = False, priority: int | None = None,
+                controller: str = '') -> tuple[list[NodeSpec], Path]:
     """Return the nodes to launch for a config, and the run directory.
 
     The parameter file is ``uaman run``'s (runner.prepare, written to
@@ -48,12 +49,15 @@ def launch_plan(*, config: str | Path, mode: str = 'lockstep', only: str = '', r
     recorder ('' or 'all': every node). ``markers`` adds the markers node on
     the config file itself. ``priority``: SCHED_FIFO priority of the nodes in
     realtime (None: the config's, default 50; 0: off), as ``uaman run --priority``.
+    ``controller``: the node name of an external controller (``uaman run --controller``),
+    started by the user; uaman's controller is then not launched.
     """
     cfg = load_config(config)
     stamp = time.strftime('%Y%m%d-%H%M%S')
     run_dir = Path(out) if out else Path('runs') / f'{Path(config).stem}-{stamp}-launch'
     plan = runner.prepare(cfg, out=run_dir, mode=mode, record=record, bag=Path(bag) if bag else None,
-                          storage=storage, only=_only(only), priority=priority)
+                          storage=storage, only=_only(only), priority=priority,
+                          controller=controller or None, external=bool(controller))
     specs = [NodeSpec(executable=n, name=n, parameters=(str(plan.params),)) for n in plan.names]
     if markers:
         specs.append(NodeSpec(executable='markers', name='markers', parameters=(str(config),)))

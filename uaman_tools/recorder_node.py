@@ -191,6 +191,12 @@ _PARAMS = (
     ('stats_file', '', 'write the message count per topic (JSON) here at close; empty: none'),
     ('flush_period', 1.0, 'seconds between flushes of the bag to its file (what a SIGKILL can lose)'),
     ('config_timeout', 30.0, 'seconds to wait for the parameters of the nodes before recording anyway'),
+    ('controller', 'controller', 'the node whose torque and switch_torque are the run\'s (the plant\'s '
+     'torque_source; uaman run --controller NAME)'),
+    ('external', False, 'the controller is not uaman\'s (docs/contract.md): its parameters, where it '
+     'offers any, are recorded as they come, never waited for; the configuration says '
+     '"controller: external NAME"'),
+    ('controller_command', '', 'the command that started the external controller (recorded, not run)'),
     ('priority', 0, 'SCHED_FIFO priority 1..99 of the process, memory locked (uaman run gives the '
      "loop's priority - 1 in realtime); 0: the default scheduler"),
 )
@@ -226,7 +232,11 @@ class RecorderNode(UamanNode):
         self.cpu_start = time.process_time()
         self.last_message = self.t_start
         self.config: dict | None = None
-        self._fetch = [_Parameters(self, n) for n in p['nodes'] if n]
+        self.controller = p['controller'] or 'controller'
+        nodes = [n for n in p['nodes'] if n and not (p['external'] and n in ('controller', self.controller))]
+        self._fetch = [_Parameters(self, n) for n in nodes]
+        # an external controller's parameters: taken when it offers them, never waited for
+        self._external = _Parameters(self, self.controller) if p['external'] else None
         self._config_pub = self.create_publisher(String, CONFIG_TOPIC, CONFIG_QOS)
         self._subs = {}
         self._pins: dict[str, StreamPin] = {}
@@ -264,7 +274,7 @@ class RecorderNode(UamanNode):
             owner = OWNERS[role]
             if role in ('torque', 'switch_torque'):
                 plant = (self.config or {}).get('nodes', {}).get('plant') or {}
-                owner = plant.get('torque_source') or owner
+                owner = plant.get('torque_source') or self.controller
             pin = self._pins[role] = StreamPin(self, self._subs[role], owner=owner)
             pin.check()
         return pin
@@ -299,6 +309,12 @@ class RecorderNode(UamanNode):
                     self._pin(role)
                 self.get_logger().info(f'configuration written after '
                                        f'{time.monotonic() - self.t_start:.2f} s; subscribed to state')
+        ext = self._external
+        if ext is not None and ext.values is None and ext.poll():
+            self.get_logger().info(f'{len(ext.values)} parameters of the external controller {ext.name} '
+                                   f'after {time.monotonic() - self.t_start:.2f} s')
+            if self.config is not None:
+                self._write_config()  # again, with them: the bag's last configuration is the one read
         for pin in self._pins.values():
             pin.poll()  # the order in which endpoints appear, also while a stream is silent
         self.writer.maybe_flush(time.time_ns())
@@ -314,10 +330,16 @@ class RecorderNode(UamanNode):
             'run': self.run_section, 'topics': self.names,
             'nodes': {f.name: f.values for f in self._fetch if f.values is not None},
             'missing_nodes': missing,
+            'controller': f'external {self.controller}' if self._external is not None else 'uaman',
             'recorder': {k: self.p[k] for k in ('bag', 'storage', 'flush_period', 'config_timeout')}}
+        if self._external is not None:
+            self.config['external_controller'] = {
+                'node': self.controller, 'command': self.p['controller_command'],
+                'parameters': self._external.values}  # None: none offered (yet)
         msg = String(data=json.dumps(self.config, sort_keys=True))
         self._config_pub.publish(msg)
-        self.writer.add_topic(CONFIG_TOPIC, 'std_msgs/msg/String', offered_qos=[_offered(CONFIG_QOS)])
+        if not self.writer.has_topic(CONFIG_TOPIC):
+            self.writer.add_topic(CONFIG_TOPIC, 'std_msgs/msg/String', offered_qos=[_offered(CONFIG_QOS)])
         self.writer.write(CONFIG_TOPIC, time.time_ns(), serialize_message(msg))
         self.writer.flush(time.time_ns())
         self.writer.set_custom_data('uaman.config', msg.data)

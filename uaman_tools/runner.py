@@ -22,12 +22,14 @@ import json
 import math
 import os
 import random
+import shlex
 import signal
 import subprocess
 import sys
 import threading
 import time
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -35,6 +37,7 @@ import yaml
 
 from uaman_config.config import Config, ConfigError, check_run_memory, reference_from, reference_length
 from uaman_ros.realtime import die_with_parent
+from uaman_tools.external import check_name, find_controller, last_line, split_command, start_command, stop_group
 
 __all__ = ['NODE_MODULES', 'PACE_LATE', 'RunPlan', 'RunReport', 'check_domain', 'check_steps',
            'cpu_over', 'domain_participants', 'node_env', 'pick_domain', 'prepare', 'run',
@@ -67,6 +70,7 @@ class RunReport:
     bag: Path | None = None
     recorder: dict = field(default_factory=dict)
     diverged: dict | None = None
+    controller: str | None = None  # the external controller's node name (None: uaman's)
 
 
 def node_env(domain: int, discovery: str = 'LOCALHOST') -> dict[str, str]:
@@ -158,13 +162,15 @@ def check_domain(domain: int, names: tuple[str, ...], *, discovery: str = 'LOCAL
 
 def write_params(cfg: Config, path: Path, *, mode: str, duration: float,
                  stats_file: Path | None = None, recorder: dict | None = None,
-                 priority: int | None = None) -> Path:
+                 priority: int | None = None, torque_source: str | None = None) -> Path:
     """One ROS 2 parameter file with a section per node, defaults resolved.
 
     With ``recorder`` (its parameters) the file has a recorder section and the
     plant waits for the recorder before it starts. ``priority``: the SCHED_FIFO
     priority of every node in realtime (None: the config's, default 50); 0 in
-    lockstep, which needs none.
+    lockstep, which needs none. ``torque_source``: the name of an external
+    controller node, the plant's torque_source (uaman's controller section stays
+    in the file, unused).
     """
     def clean(values: dict) -> dict:
         # the rcl parser cannot read empty arrays: leave them to the defaults
@@ -181,6 +187,8 @@ def write_params(cfg: Config, path: Path, *, mode: str, duration: float,
     controller = clean(cfg.controller) | {'duration': length, 'use_sim_time': sim}
     for values in (plant, trajectory, controller):
         values['priority'] = 0 if sim else int(values['priority'] if priority is None else priority)
+    if torque_source:
+        plant['torque_source'] = torque_source
     sections = [('plant', plant), ('trajectory', trajectory), ('controller', controller)]
     if recorder is not None:
         waits = [w.strip() for w in str(plant.get('wait_for', '')).split(',') if w.strip()]
@@ -308,10 +316,24 @@ class RunPlan:
 def prepare(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | None = None,
             composed: bool = False, record: bool = True, bag: Path | None = None,
             storage: str = 'mcap', only: list[str] | None = None,
-            startup_timeout: float = 60.0, priority: int | None = None) -> RunPlan:
-    """Check the run's options and write out/params.yaml (see ``run`` for the options)."""
+            startup_timeout: float = 60.0, priority: int | None = None,
+            controller: str | None = None, external: bool = False,
+            controller_cmd: Sequence[str] = ()) -> RunPlan:
+    """Check the run's options and write out/params.yaml (see ``run`` for the options).
+
+    ``external``: an external controller replaces uaman's (named ``controller``, or not known
+    yet: found in the graph once its command runs, then prepared again with the name).
+    """
     if mode not in ('lockstep', 'realtime'):
         raise ValueError(f'mode must be lockstep or realtime, got {mode!r}')
+    if external:
+        if controller is not None:
+            check_name(controller)
+        if composed:
+            raise ValueError('--composed runs uaman\'s controller in the process: not with --controller')
+        if only is not None and 'controller' in only:
+            raise ValueError('only: an external controller (--controller) replaces uaman\'s: '
+                             'leave controller out of only')
     if only is not None:
         unknown = sorted(set(only) - set(NODES))
         if unknown or not only:
@@ -340,12 +362,18 @@ def prepare(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float |
     recorder = None if bag is None else {
         'bag': str(bag), 'storage': storage, 'stats_file': str(recorder_file), 'source': str(cfg.source),
         'config_timeout': float(startup_timeout),  # the nodes' parameters: they start within it
-        'run': json.dumps(cfg.run)}
+        'run': json.dumps(cfg.run | {'duration': float(duration)})}
+    if recorder is not None and external:
+        recorder |= {'controller': controller or '', 'external': True,
+                     'controller_command': shlex.join(controller_cmd)}
     params = write_params(cfg, out / 'params.yaml', mode=mode, duration=duration,
-                          stats_file=stats_file, recorder=recorder, priority=priority)
+                          stats_file=stats_file, recorder=recorder, priority=priority,
+                          torque_source=controller if external else None)
     names = ('composed',) if composed else START_ORDER
+    if external:
+        names = tuple(n for n in names if n != 'controller')
     if only is not None:
-        names = tuple(n for n in START_ORDER if n in only)
+        names = tuple(n for n in names if n in only)
     if bag is not None:
         names = ('recorder',) + names  # first: the plant waits for it
     return RunPlan(names=names, params=params, duration=float(duration), bag=bag,
@@ -369,6 +397,7 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
         composed: bool = False, domain: int | None = None, discovery: str = 'LOCALHOST',
         startup_timeout: float = 60.0, record: bool = True, bag: Path | None = None,
         storage: str = 'mcap', only: list[str] | None = None, priority: int | None = None,
+        controller: str | None = None, controller_cmd: str | Sequence[str] | None = None,
         log=print) -> RunReport:
     """Run the three nodes on a config and return what happened.
 
@@ -378,28 +407,58 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
     controller and recorder to start here (record then only when it holds the
     plant or the recorder). ``priority``: SCHED_FIFO priority of the nodes in
     realtime (None: the config's ``priority``, default 50; 0: off).
+    ``controller``: the node name of an external controller that replaces
+    uaman's (docs/contract.md); ``controller_cmd``: the command that starts it,
+    run here (log ``out/external_controller.log``) and stopped with the run
+    (without ``controller`` its node is found in the graph: uaman_tools.external).
     """
     if domain is not None and not 0 <= domain <= 232:
         raise ValueError(f'domain must be a ROS_DOMAIN_ID in 0..232 (0..101 on Linux to be safe), '
                          f'got {domain}')
+    external = controller is not None or controller_cmd is not None
+    command = split_command(controller_cmd) if controller_cmd is not None else []
+    started = tuple(only) if only is not None else NODES
+    if external:
+        started = tuple(n for n in started if n != 'controller')
     if domain is None:  # a domain without participants on this host
         domain = pick_domain()
         others = []
     else:  # another run's nodes there: refused; nodes of other names (observers): said
-        others = check_domain(domain, tuple(only) if only is not None else NODES, discovery=discovery)
-    plan = prepare(cfg, out=out, mode=mode, duration=duration, composed=composed, record=record,
-                   bag=bag, storage=storage, only=only, startup_timeout=startup_timeout,
-                   priority=priority)
-    names, params, duration, bag = plan.names, plan.params, plan.duration, plan.bag
-    stats_file, recorder_file = plan.stats_file, plan.recorder_file
+        others = check_domain(domain, started, discovery=discovery)
+    kw = dict(out=out, mode=mode, duration=duration, composed=composed, record=record, bag=bag,
+              storage=storage, only=only, startup_timeout=startup_timeout, priority=priority,
+              external=external, controller_cmd=command)
+    plan = prepare(cfg, controller=controller, **kw)
     env = node_env(domain, discovery)
-    report = RunReport(ok=False, out=out, mode=mode, bag=bag)
     procs: dict[str, subprocess.Popen] = {}
     logs = {}
+    if command:  # the user's process first: its node is the one the others wait for
+        ext_log = out / 'external_controller.log'
+        fifo = 0 if mode == 'lockstep' else int(cfg.plant['priority'] if priority is None else priority)
+        procs['controller'] = start_command(command, env=env, log=ext_log, priority=fifo)
+        log(f'uaman run: started the controller command {shlex.join(command)} '
+            f'(pid {procs["controller"].pid}, log {ext_log}'
+            + (f', SCHED_FIFO priority {fifo} as the nodes' if fifo else '') + ')')
+        try:
+            if controller is None:
+                controller = find_controller(domain, discovery=discovery, proc=procs['controller'],
+                                             log=ext_log)
+                log(f'uaman run: the controller command\'s node is {controller!r}')
+                plan = prepare(cfg, controller=controller, **kw)
+        except (RuntimeError, ValueError) as exc:
+            code = stop_group(procs['controller'], wait=_wait)
+            report = RunReport(ok=False, out=out, mode=mode, failed=['controller'], messages=[str(exc)],
+                               exit_codes={'controller': code})
+            _write_report(report, domain=domain, duration=plan.duration, only=only, command=command)
+            return report
+    names, params, duration, bag = plan.names, plan.params, plan.duration, plan.bag
+    stats_file, recorder_file = plan.stats_file, plan.recorder_file
+    report = RunReport(ok=False, out=out, mode=mode, bag=bag, controller=controller if external else None)
     here = ', '.join(n for n in names if n != 'recorder')
-    layout = 'one process' if composed else (f'{here} here' if only else 'three processes')
+    layout = 'one process' if composed else (f'{here} here' if only or external else 'three processes')
+    ext = (f', controller: external {controller or "(to be found)"}' if external else '')
     log(f'uaman run: {cfg.source}, {mode}, {duration} s, ROS_DOMAIN_ID={domain}, '
-        f'discovery {discovery}, {layout}'
+        f'discovery {discovery}, {layout}{ext}'
         f'{f", recorded to {bag} ({storage})" if bag else ""}; logs in {out}')
     if others:
         log(f'other nodes on ROS_DOMAIN_ID={domain}: {", ".join(others)}')
@@ -435,8 +494,12 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
             if dead:
                 for n in dead:
                     report.failed.append(n)
-                    why = _reason(out / f'{n}.log')
-                    report.messages.append(f'{n} died during the run (exit code {procs[n].returncode})'
+                    if n == 'controller' and command:
+                        why = last_line(out / 'external_controller.log')
+                        who = f'the external controller {controller!r} (its command)'
+                    else:
+                        why, who = _reason(out / f'{n}.log'), n
+                    report.messages.append(f'{who} died during the run (exit code {procs[n].returncode})'
                                            + (f': {why}' if why else ''))
                 break
             if time.monotonic() - t0 > limit:
@@ -452,7 +515,8 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
         old = _signals_hurry(hurry, log)
         wall = time.monotonic() - t0
     try:
-        cpu1 = _stop_all(procs, logs, report, composed=composed, hurry=hurry)
+        cpu1 = _stop_all(procs, logs, report, composed=composed, hurry=hurry, group={'controller'} if command
+                         else set())
     finally:
         if old is not None:
             signal.signal(signal.SIGINT, old[signal.SIGINT])
@@ -461,7 +525,10 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
         if c1 is not None and cpu0.get(n) is not None and wall > 0:
             report.cpu_percent[n] = 100.0 * (c1 - cpu0[n]) / wall
     for n, code in report.exit_codes.items():
-        if code not in (0, None, -signal.SIGINT) and n not in report.failed:
+        if n == 'controller' and command:  # the user's process: how it ends on SIGINT is its own
+            if code not in (0, None, -signal.SIGINT):
+                report.messages.append(f'the controller command exited with code {code} when stopped')
+        elif code not in (0, None, -signal.SIGINT) and n not in report.failed:
             report.failed.append(n)
             report.messages.append(f'{n} exited with code {code} when stopped')
     if stats_file.exists():
@@ -475,26 +542,37 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
     if bag is not None:
         _check_recording(report, recorder_file, lockstep=mode == 'lockstep')
     report.ok = not report.failed
-    (out / 'run.json').write_text(json.dumps({
-        'ok': report.ok, 'mode': mode, 'duration': duration, 'domain': domain,
+    _write_report(report, domain=domain, duration=duration, only=only, command=command)
+    return report
+
+
+def _write_report(report: RunReport, *, domain: int, duration: float, only: list[str] | None,
+                  command: Sequence[str]) -> None:
+    """Write the run directory's run.json: what ``report`` holds, and the run's options."""
+    (report.out / 'run.json').write_text(json.dumps({
+        'ok': report.ok, 'mode': report.mode, 'duration': duration, 'domain': domain,
         'failed': report.failed, 'messages': report.messages, 'exit_codes': report.exit_codes,
         'cpu_percent': report.cpu_percent, 'cpu_loop_percent': report.cpu_loop_percent,
         'plant': report.stats, 'diverged': report.diverged,
         'only': list(only) if only is not None else None,
-        'bag': str(bag) if bag else None, 'recorder': report.recorder}, indent=2))
-    return report
+        'controller': f'external {report.controller}' if report.controller else 'uaman',
+        'controller_command': shlex.join(command) if command else None,
+        'bag': str(report.bag) if report.bag else None, 'recorder': report.recorder}, indent=2))
 
 
 def _stop_all(procs: dict[str, subprocess.Popen], logs: dict, report: RunReport, *,
-              composed: bool, hurry: threading.Event) -> dict[str, float | None]:
+              composed: bool, hurry: threading.Event, group: set[str] = set()) -> dict[str, float | None]:
     """Stop the nodes in STOP_ORDER, the recorder last.
 
-    The recorder takes what is still in flight, then closes the bag. Returns each node's CPU
+    The recorder takes what is still in flight, then closes the bag. ``group``: the processes
+    stopped as a whole process group (the user's controller command). Returns each node's CPU
     seconds before the stop.
     """
     cpu = {n: _cpu_seconds(p.pid) for n, p in procs.items()}
     for n in (STOP_ORDER if not composed else ('composed',)) + ('recorder',):
-        if n in procs:
+        if n in group:
+            report.exit_codes[n] = stop_group(procs[n], timeout=10.0, hurry=hurry, wait=_wait)
+        elif n in procs:
             recorder = n == 'recorder'
             report.exit_codes[n] = _stop(procs[n], timeout=30.0 if recorder else 10.0,
                                          hurry=None if recorder else hurry)
