@@ -158,6 +158,9 @@ PLANT_NODE = (
     Param('torque_source', '', 'the only node whose torque is applied; empty: the controller the '
           'plant started with. While any other node publishes torque, every torque is refused',
           read_only=True),
+    Param('extra_torque_window', 0.0, 'lockstep: wait this long (s) after a torque before the step, '
+          'and count a torque that comes meanwhile as a second answer to the same state (refused, '
+          'rejected_torque_extra); uaman conform sets it; 0: off', range=(0.0, 1.0), read_only=True),
 )
 
 TRAJECTORY = (

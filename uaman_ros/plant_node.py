@@ -76,6 +76,10 @@ class PlantNode(UamanNode):
         self._wait_reports = 0
         self.finished = False
         self.unexpected_torques = 0
+        self.early_torques = 0  # before the first state
+        self.first_steps: dict[str, int] = {}  # event -> the step at which it first happened
+        self.extra_window = p['extra_torque_window'] if self.lockstep else 0.0
+        self._step_timer = None  # lockstep with extra_window: the step waits for it
         self.resent_states = 0
         self.late_torques = 0  # real time: arrived more than torque_timeout after their state
         self._reported = {'saturated': 0, 'late': 0}  # counts in the last WARN of the diagnostics
@@ -247,6 +251,7 @@ class PlantNode(UamanNode):
         rig.step(self.u, age=age)
         t = (rig.k - 1) * self.dt  # the step just taken
         if rig.event == 'tripped':
+            self._first('watchdog')
             self.get_logger().warn(f'no torque for {self.watchdog.timeout * 1e3:.0f} ms at t = '
                                    f'{t:.3f} s: applying the safe torque '
                                    f'{self.watchdog.safe_torque} N m')
@@ -288,11 +293,14 @@ class PlantNode(UamanNode):
             sent = self._sent.popleft() if self._sent else None
         u = read_float64(msg)  # raw bytes (the subscription) or a Float64
         if not math.isfinite(u):
-            self.rejected('torque', 'non_finite', f'{u}; keeping {self.u}')
+            self._refuse('non_finite', f'{u}; keeping {self.u}')
             return
         if self.pin is not None and not self.pin.admit(now):
             # a message cannot be traced to its publisher: refuse all while a stray exists
-            self.rejected('torque', 'unpinned', f'publishers {self.pin.describe()}')
+            self._refuse('unpinned', f'publishers {self.pin.describe()}')
+            return
+        if self._step_timer is not None:  # a second torque for the state of this step
+            self._refuse('extra', f'{u} for the state at step {self.k}, answered already')
             return
         if sent is not None:
             latency = now - sent
@@ -300,6 +308,7 @@ class PlantNode(UamanNode):
             if not self.lockstep and 0.0 < self.watchdog.timeout < latency:
                 # applied all the same (it is the latest torque), but the loop is too slow
                 self.late_torques += 1
+                self._first('late')
                 if self._log.due('late'):
                     self.get_logger().warn(
                         f'a torque arrived {latency * 1e3:.0f} ms after its state (torque_timeout '
@@ -308,12 +317,44 @@ class PlantNode(UamanNode):
         self.last_torque_wall = now
         if not self.started or self.finished:
             self.unexpected_torques += 1
+            if not self.started:
+                self.early_torques += 1
+                self._first('early')
             return
+        if self.actuator is not None and 0.0 < self.actuator.torque_limit < abs(u):
+            self._first('over_limit')
         self.u = u
         if self.lockstep:
             self._progress_wall = now
+            if self.extra_window > 0.0:
+                step = self.k
+                self._step_timer = self.create_timer(self.extra_window, lambda: self._step_after_window(step))
+                return
             self._advance(now)
             self.publish_state()
+
+    def _step_after_window(self, step: int) -> None:
+        """Lockstep with extra_torque_window: the window of ``step`` is over, take that step.
+
+        Once only: a timer that fires again before it is destroyed (a late executor) finds its
+        step taken.
+        """
+        if self._step_timer is None or step != self.k:
+            return
+        self._step_timer.cancel()
+        self.destroy_timer(self._step_timer)
+        self._step_timer = None
+        if not self.finished:
+            self._advance(time.monotonic())
+            self.publish_state()
+
+    def _first(self, event: str) -> None:
+        self.first_steps.setdefault(event, self.k)
+
+    def _refuse(self, reason: str, detail: str) -> None:
+        """Reject a torque (counted, ``rejected_torque_<reason>``), noting the step of the first."""
+        self.rejected('torque', reason, detail)
+        self._first(f'rejected_torque_{reason}')
 
     def on_tick(self) -> None:
         """Real time: integrate every 1 ms slot due, publish the latest state."""
@@ -392,7 +433,8 @@ class PlantNode(UamanNode):
             'state_to_torque_latency_ms': self.latencies.summary(1e3),
             'torques_received': self.torque_count,
             'rejected_torques': self.rejected_torques,
-            'unexpected_torques': self.unexpected_torques, 'resent_states': self.resent_states,
+            'unexpected_torques': self.unexpected_torques, 'early_torques': self.early_torques,
+            'first_steps': dict(self.first_steps), 'resent_states': self.resent_states,
             'late_torques': self.late_torques,
             'states_published': self.states_published + self.resent_states,
             'final_state': list(self.plant.state),

@@ -228,6 +228,28 @@ def cmd_repair(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_conform(args: argparse.Namespace) -> int:
+    from uaman_config.config import load_config
+    from uaman_tools.conform import conform, table
+
+    if not args.argv:
+        raise ValueError('give the controller\'s command after --, e.g. uaman conform CONFIG -- '
+                         'python3 my_controller.py')
+    cfg = load_config(args.config, args.set)
+    out = Path(args.out) if args.out else Path('runs') / f'conform-{Path(args.config).stem}-{_stamp()}'
+    modes = ('lockstep', 'realtime') if args.mode == 'both' else (args.mode,)
+    results = conform(cfg, args.argv, out=out, modes=modes, duration=args.duration,
+                      controller=args.controller, domain=args.domain, log=lambda *a: None)
+    print(table(results))
+    print(f'wrote {out / "conform.json"}; the runs (logs, bags) in {out}/{{{",".join(modes)}}}')
+    return 0 if all(r.ok for r in results) else 1
+
+
+def _stamp() -> str:
+    import time
+    return time.strftime('%Y%m%d-%H%M%S')
+
+
 def _add_controller(p: argparse.ArgumentParser) -> None:
     p.add_argument('--controller', metavar='NAME',
                    help="the node NAME is the run's controller instead of uaman's (any node that meets "
@@ -292,6 +314,20 @@ def build_parser() -> argparse.ArgumentParser:
     _add_controller(p)
     _add_set(p)
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser('conform', help='run your controller (the command after --) through the nodes and '
+                       'report every breach of docs/contract.md with its count and first step')
+    p.usage = 'uaman conform CONFIG [options] -- CMD ...'
+    p.add_argument('config', help='config YAML, e.g. config/acrobot.yaml')
+    p.add_argument('--mode', choices=('both', 'lockstep', 'realtime'), default='both',
+                   help='lockstep checks the protocol, realtime the timing (default both)')
+    p.add_argument('--duration', type=_duration, default=3.0, help='s per run (default 3)')
+    p.add_argument('--controller', metavar='NAME', help='its node name (default: the node that '
+                   'publishes torque)')
+    p.add_argument('--out', help='directory for conform.json and the runs; default runs/conform-<config>-<time>')
+    p.add_argument('--domain', type=int, help='ROS_DOMAIN_ID; default a free one per run')
+    _add_set(p)
+    p.set_defaults(func=cmd_conform)
 
     p = sub.add_parser('analyze', help='metrics, loop timing and figures of recorded runs (bags)')
     p.add_argument('bags', nargs='+', metavar='BAG', help='rosbag2 directories (or .mcap / .db3 files) '
@@ -361,7 +397,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the ``uaman`` command; return the exit code (2 for a refused input)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    command: list[str] = []
+    if argv[:1] == ['conform'] and '--' in argv:  # the controller's command, as it is
+        argv, command = argv[:argv.index('--')], argv[argv.index('--') + 1:]
     args = build_parser().parse_args(argv)
+    args.argv = command  # conform: the controller's command
     try:
         return args.func(args)
     except (ValueError, RuntimeError) as exc:
