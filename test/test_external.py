@@ -39,7 +39,8 @@ def _errors(bag: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     index = {int(s): i for i, s in enumerate(ref.stamp_ns)}
     rows = [index[int(s)] for s in st.stamp_ns]
     n = min(len(st) - 1, len(torque))
-    return st.stamp_ns / 1e9, ref.values[rows, :2] - st.values[:, :2], st.values[1:n + 1, 5] - torque.values[:n]
+    applied_minus_sent = st.values[1:n + 1, 5] - torque.values[:n]
+    return st.stamp_ns / 1e9, ref.values[rows, :2] - st.values[:, :2], applied_minus_sent
 
 
 def _no_process_with(text: str) -> list[str]:
@@ -59,7 +60,7 @@ def _no_process_with(text: str) -> list[str]:
 
 @pytest.mark.parametrize('mode', ['lockstep', 'realtime'])
 def test_the_example_controller_closes_the_loop_through_its_command(tmp_path, domain, mode):
-    """examples/pd_controller.py, started by --controller-cmd: its torques are the run's, analysed as its own."""
+    """Run examples/pd_controller.py by --controller-cmd: its torques are the run's, analysed as its own."""
     out = tmp_path / 'run'
     done = _uaman('run', str(CONFIG), '--mode', mode, '--duration', '3', '--domain', str(domain),
                   '--out', str(out), '--controller-cmd', f'{sys.executable} {EXAMPLE}')

@@ -350,8 +350,8 @@ def _labels(recs: Sequence[Analysis]) -> list[str]:
         keys = sorted({k for a in recs if not external_controller(a.recording.config)
                        for k in a.config.controller} - {'reference_duration'})
         differ = [k for k in keys if len({json.dumps(a.config.controller.get(k)) for a in recs}) > 1]
-        names = [n + ('' if external_controller(a.recording.config) else _differing(a.config.controller, differ))
-                 for n, a in zip(names, recs)]
+        names = [n + ('' if external_controller(a.recording.config)
+                      else _differing(a.config.controller, differ)) for n, a in zip(names, recs)]
         seen: dict[str, int] = {}
         for i, n in enumerate(names):
             seen[n] = seen.get(n, 0) + 1

@@ -324,7 +324,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--duration', type=_duration, default=3.0, help='s per run (default 3)')
     p.add_argument('--controller', metavar='NAME', help='its node name (default: the node that '
                    'publishes torque)')
-    p.add_argument('--out', help='directory for conform.json and the runs; default runs/conform-<config>-<time>')
+    p.add_argument('--out', help='directory for conform.json and the runs; default '
+                   'runs/conform-<config>-<time>')
     p.add_argument('--domain', type=int, help='ROS_DOMAIN_ID; default a free one per run')
     _add_set(p)
     p.set_defaults(func=cmd_conform)

@@ -2,7 +2,8 @@
 
 A conformance run is ``uaman run --controller-cmd`` with two watchers: the
 plant counts a second torque for one state (``extra_torque_window``: in
-lockstep it waits EXTRA_WINDOW s before each step), and a graph watch (its own
+lockstep it waits EXTRA_WINDOW s before each step; a stall ends the run
+after STALL s), and a graph watch (its own
 rclpy context on the run's domain, every 0.1 s) sees what no message shows:
 the torque publisher's type and QoS against the plant's subscription, nodes of
 the controller's name, a controller that publishes on the plant's or the
@@ -34,6 +35,12 @@ __all__ = ['EXTRA_WINDOW', 'Breach', 'Conformance', 'GraphWatch', 'breaches_of',
 EXTRA_WINDOW = 0.002
 """s the lockstep plant waits after a torque for a second one to the same state."""
 
+RESTART_GAP = 1.0
+"""s by which a newer endpoint of the controller must outlast one that left, to be a restart."""
+
+STALL = 10.0
+"""s without a torque after which a lockstep conformance run ends as stalled (at most)."""
+
 TORQUE_TYPE = 'std_msgs/msg/Float64'
 PLANT_TOPICS = ('/state', '/reference', '/clock')
 
@@ -55,7 +62,7 @@ class GraphSeen:
     name: str | None = None
     wrong_type: dict[str, str] = field(default_factory=dict)  # endpoint -> its type
     incompatible_qos: dict[str, str] = field(default_factory=dict)  # endpoint -> the reason
-    endpoints: list[str] = field(default_factory=list)  # its torque endpoints, in the order seen
+    endpoints: dict[str, list[float]] = field(default_factory=dict)  # torque endpoint: first, last seen (s)
     restarts: int = 0
     most_nodes: int = 0  # nodes of its name at once, at most
     plant_topics: dict[str, str] = field(default_factory=dict)  # topic -> its type
@@ -66,6 +73,7 @@ class GraphWatch(threading.Thread):
 
     def __init__(self, domain: int, *, discovery: str = 'LOCALHOST', name: str | None = None,
                  period: float = 0.1) -> None:
+        """Watch ``domain`` for the controller ``name`` (None: the first non-uaman node publishing torque)."""
         super().__init__(daemon=True, name='uaman-graph-watch')
         self.domain, self.discovery, self.period = domain, discovery, period
         self.seen = GraphSeen(name=name)
@@ -118,20 +126,19 @@ class GraphWatch(threading.Thread):
             s.name = pubs[0].node_name
         if s.name is None:
             return
-        mine = [i for i in pubs if i.node_name == s.name]
-        now = set()
-        for info in mine:
-            gid = bytes(info.endpoint_gid).hex()[:16]
-            now.add(gid)
+        now = time.monotonic()
+        for info in (i for i in pubs if i.node_name == s.name):
+            gid = bytes(info.endpoint_gid).hex()  # (one participant per process: the whole GID)
+            s.endpoints.setdefault(gid, [now, now])[1] = now
             if info.topic_type != TORQUE_TYPE:
                 s.wrong_type[gid] = info.topic_type
             compat, reason = qos_check_compatible(info.qos_profile, plant_qos)
             if compat == QoSCompatibility.ERROR:
                 s.incompatible_qos[gid] = reason
-            if gid not in s.endpoints:
-                if s.endpoints and not (set(s.endpoints) & now - {gid}):
-                    s.restarts += 1  # every endpoint seen before has left: a new process
-                s.endpoints.append(gid)
+        # a restart: an endpoint that left while one seen after it stayed on (by a second or more;
+        # at the end of the run all leave together)
+        spans = list(s.endpoints.values())
+        s.restarts = sum(any(b[0] > a[0] and b[1] > a[1] + RESTART_GAP for b in spans) for a in spans)
         names = [n for n, _ in node.get_node_names_and_namespaces()]
         s.most_nodes = max(s.most_nodes, names.count(s.name))
         for topic in PLANT_TOPICS:
@@ -157,7 +164,8 @@ def _rejected(stats: dict, reason: str) -> int:
     return int((stats.get('rejected') or {}).get(f'rejected_torque_{reason}', 0))
 
 
-def breaches_of(report: RunReport, seen: GraphSeen, *, cfg: Config, mode: str) -> tuple[list[Breach], list[str]]:
+def breaches_of(report: RunReport, seen: GraphSeen, *, cfg: Config,
+                mode: str) -> tuple[list[Breach], list[str]]:
     """Return the contract's breaches in one run (its report and the graph watch), and notes."""
     s, first = report.stats or {}, (report.stats or {}).get('first_steps') or {}
     out: list[Breach] = []
@@ -187,7 +195,8 @@ def breaches_of(report: RunReport, seen: GraphSeen, *, cfg: Config, mode: str) -
     limit = float(cfg.plant['actuator_torque_limit'])
     if limit > 0 and report.bag is not None:
         over = _over_limit(report.bag, limit)
-        add('out-of-limit torque', over, first.get('over_limit'), f'|u| above actuator_torque_limit {limit:g} N m')
+        add('out-of-limit torque', over, first.get('over_limit'),
+            f'|u| above actuator_torque_limit {limit:g} N m')
     elif limit <= 0:
         notes.append('out-of-limit torques not checked: the config sets no plant actuator_torque_limit')
     add('torque before the first state', s.get('early_torques', 0), 0, 'published before any state came')
@@ -196,12 +205,13 @@ def breaches_of(report: RunReport, seen: GraphSeen, *, cfg: Config, mode: str) -
     died = [m for m in report.messages if 'died during the run' in m or 'before any node of it' in m]
     add('died', len(died), s.get('steps') if died else None, '; '.join(died))
     add('restarted', seen.restarts, None, f'{seen.restarts + 1} torque endpoints one after the other')
-    add('two nodes of its name', int(seen.most_nodes > 1), 0, f'{seen.most_nodes} nodes named {seen.name!r} at once')
+    add('two nodes of its name', int(seen.most_nodes > 1), 0,
+        f'{seen.most_nodes} nodes named {seen.name!r} at once')
     add('torque refused while another endpoint published', _rejected(s, 'unpinned'),
         first.get('rejected_torque_unpinned'), ', '.join(s.get('stray_torque_publishers') or []))
     if mode == 'realtime':
         add('late answer', s.get('late_torques', 0), first.get('late'),
-            f"torques more than torque_timeout after their state")
+            'torques more than torque_timeout after their state')
     return out, notes
 
 
@@ -216,9 +226,9 @@ def _over_limit(bag: Path, limit: float) -> int:
     return int(np.sum(np.isfinite(u) & (np.abs(u) > limit)))
 
 
-def conform(cfg: Config, command: Sequence[str], *, out: Path, modes: Sequence[str] = ('lockstep', 'realtime'),
-            duration: float = 3.0, controller: str | None = None, domain: int | None = None,
-            discovery: str = 'LOCALHOST', log=print) -> list[Conformance]:
+def conform(cfg: Config, command: Sequence[str], *, out: Path,
+            modes: Sequence[str] = ('lockstep', 'realtime'), duration: float = 3.0,
+            controller: str | None = None, domain: int | None = None, discovery: str = 'LOCALHOST', log=print) -> list[Conformance]:
     """Run ``command`` as the controller once per mode; write out/conform.json; return the results."""
     command = split_command(command)
     if not math.isfinite(duration) or duration <= 0:
@@ -228,7 +238,9 @@ def conform(cfg: Config, command: Sequence[str], *, out: Path, modes: Sequence[s
         d = domain if domain is not None else pick_domain()
         watch = GraphWatch(d, discovery=discovery, name=controller)
         watch.start()
-        run_cfg = cfg.with_overrides('plant', extra_torque_window=EXTRA_WINDOW) if mode == 'lockstep' else cfg
+        run_cfg = cfg.with_overrides('plant', extra_torque_window=EXTRA_WINDOW,
+                                     stall_timeout=min(cfg.plant['stall_timeout'] or STALL, STALL)
+                                     ) if mode == 'lockstep' else cfg
         try:
             report = run(run_cfg, out=out / mode, mode=mode, duration=duration, domain=d,
                          discovery=discovery, controller=controller, controller_cmd=command, log=log)
@@ -238,8 +250,9 @@ def conform(cfg: Config, command: Sequence[str], *, out: Path, modes: Sequence[s
         if watch.error:
             notes.append(f'the graph watch failed ({watch.error}): type, QoS, restarts not checked')
         s = report.stats or {}
-        figures = {k: s.get(k) for k in ('steps', 'torques_received', 'torque_age_ms',
-                                          'state_to_torque_latency_ms', 'late_torques', 'real_time_factor')}
+        keys = ('steps', 'torques_received', 'torque_age_ms', 'state_to_torque_latency_ms', 'late_torques',
+                'real_time_factor')
+        figures = {k: s.get(k) for k in keys}
         results.append(Conformance(mode=mode, controller=seen.name or report.controller, breaches=breaches,
                                    figures=figures, out=out / mode, ok=not breaches, notes=notes))
         time.sleep(0.5)  # the run's participants gone before the next one picks a domain
@@ -250,7 +263,7 @@ def conform(cfg: Config, command: Sequence[str], *, out: Path, modes: Sequence[s
 
 
 def table(results: Sequence[Conformance]) -> str:
-    """The breaches of every run as a table, then the timing figures and the verdict."""
+    """Make a table of every run's breaches, then the timing figures and the verdict."""
     rows = [['mode', 'breach', 'count', 'first step', 'what was seen']]
     for r in results:
         for b in r.breaches:

@@ -83,7 +83,7 @@ def start_command(command: Sequence[str], *, env: dict[str, str], log: Path,
 
 
 def last_line(log: Path, limit: int = 300) -> str:
-    """The last non-empty line of a log ('' if none), cut at ``limit`` characters."""
+    """Return the last non-empty line of a log ('' if none), cut at ``limit`` characters."""
     try:
         lines = [ln.strip() for ln in log.read_text(errors='replace').splitlines() if ln.strip()]
     except OSError:

@@ -37,7 +37,8 @@ import yaml
 
 from uaman_config.config import Config, ConfigError, check_run_memory, reference_from, reference_length
 from uaman_ros.realtime import die_with_parent
-from uaman_tools.external import check_name, find_controller, last_line, split_command, start_command, stop_group
+from uaman_tools.external import (check_name, find_controller, last_line, split_command, start_command,
+                                  stop_group)
 
 __all__ = ['NODE_MODULES', 'PACE_LATE', 'RunPlan', 'RunReport', 'check_domain', 'check_steps',
            'cpu_over', 'domain_participants', 'node_env', 'pick_domain', 'prepare', 'run',
