@@ -228,7 +228,8 @@ def _over_limit(bag: Path, limit: float) -> int:
 
 def conform(cfg: Config, command: Sequence[str], *, out: Path,
             modes: Sequence[str] = ('lockstep', 'realtime'), duration: float = 3.0,
-            controller: str | None = None, domain: int | None = None, discovery: str = 'LOCALHOST', log=print) -> list[Conformance]:
+            controller: str | None = None, domain: int | None = None, discovery: str = 'LOCALHOST',
+            log=print) -> list[Conformance]:
     """Run ``command`` as the controller once per mode; write out/conform.json; return the results."""
     command = split_command(command)
     if not math.isfinite(duration) or duration <= 0:
