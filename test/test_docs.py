@@ -15,23 +15,36 @@ def _links(path: Path) -> list[str]:
     return [m.group(1) for m in LINK.finditer(text)]
 
 
+def _anchors(path: Path) -> set[str]:
+    """The anchors GitHub gives the headings of ``path`` (lower case, punctuation dropped, spaces as -)."""
+    text = re.sub(r'```.*?```', '', path.read_text(), flags=re.S)
+    return {re.sub(r'[^\w\- ]', '', h.strip().lower()).replace(' ', '-')
+            for h in re.findall(r'^#+ (.*)$', text, flags=re.M)}
+
+
 @pytest.mark.parametrize('doc', DOCS, ids=lambda p: str(p.relative_to(ROOT)))
 def test_every_relative_link_resolves_inside_the_repository(doc):
+    """Each relative link names a file of the repository, and a heading of it where it names one."""
     for link in _links(doc):
         if re.match(r'[a-z]+:', link):  # http:, https:, mailto:
             continue
-        target = (doc.parent / link.split('#')[0]).resolve()
+        path, _, anchor = link.partition('#')
+        target = (doc.parent / path).resolve() if path else doc
         assert target.is_relative_to(ROOT), f'{doc.name}: {link} leaves the repository'
         assert target.exists(), f'{doc.name}: {link} does not exist'
+        if anchor and target.suffix == '.md':
+            assert anchor in _anchors(target), f'{doc.name}: {link}: no such heading in {target.name}'
 
 
 def test_the_readme_maps_every_doc():
+    """README's table of documentation links every page of docs/."""
     readme = (ROOT / 'README.md').read_text()
     missing = [p.name for p in DOCS[1:] if f'(docs/{p.name})' not in readme]
     assert not missing, f'README.md does not link {missing}'
 
 
 def test_the_parameter_doc_is_the_parameter_table():
+    """docs/parameters.md is what the parameter table prints."""
     from uaman_config.params import PARAMETERS_DOC_HEAD, markdown_table
     doc = (ROOT / 'docs' / 'parameters.md').read_text()
     assert doc == PARAMETERS_DOC_HEAD + markdown_table(), \
@@ -216,3 +229,11 @@ def test_no_page_tells_where_or_when_a_figure_was_found(doc):
     hits = [f'{doc.name}:{n}: {line.strip()}' for n, line in enumerate(doc.read_text().splitlines(), 1)
             if HISTORY.search(line)]
     assert not hits, '\n'.join(hits)
+
+
+def test_anchors_are_the_ones_github_makes(tmp_path):
+    """Headings become GitHub's anchors; one inside a code block is none."""
+    doc = tmp_path / 'x.md'
+    doc.write_text('# Real-time set-up\n\n## Linux 6.12 and later: the fair server\n\n'
+                   '```\n# not a heading\n```\n')
+    assert _anchors(doc) == {'real-time-set-up', 'linux-612-and-later-the-fair-server'}
