@@ -5,13 +5,15 @@ import sys
 from pathlib import Path
 
 import pytest
+from support.linters import require
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.linter
 def test_flake8():
-    pytest.importorskip('flake8')
+    """flake8 over the packages, test/, bench/, launch/ and setup.py (setup.cfg: max line 110)."""
+    require('flake8')
     packages = [p.parent.name for p in sorted(ROOT.glob('uaman_*/__init__.py'))]
     dirs = packages + ['test', 'bench', 'launch', 'setup.py']
     res = subprocess.run([sys.executable, '-m', 'flake8', *[d for d in dirs if (ROOT / d).exists()]],

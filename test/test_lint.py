@@ -1,14 +1,14 @@
-"""The habits of a maintained ROS 2 Python package: pep257 docstrings, types on the ROS-free layers."""
+"""The habits of a maintained ROS 2 Python package: pep257 docstrings, types on every package."""
 
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from support.linters import require
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = sorted(p.parent.name for p in ROOT.glob('uaman_*/__init__.py'))
-ROS_FREE = ['uaman_sim', 'uaman_traj', 'uaman_control', 'uaman_config']
 
 pytestmark = pytest.mark.linter
 
@@ -18,20 +18,31 @@ def _run(*args: str) -> subprocess.CompletedProcess:
 
 
 def test_docstrings_follow_pep257():
-    """pydocstyle's PEP 257 convention; public classes and functions must have a docstring.
+    """pydocstyle's PEP 257 convention; public classes, functions and methods must have a docstring.
 
-    As ament_pep257 leaves out, missing docstrings of modules, methods,
-    packages, magic methods, nested classes and __init__ are not errors
-    (D100, D102, D104-D107); D101 and D103 are.
+    As ament_pep257 leaves out, missing docstrings of modules, packages,
+    magic methods, nested classes and __init__ are not errors (D100,
+    D104-D107); D101, D102 and D103 are.
     """
-    pytest.importorskip('pydocstyle')
-    res = _run('pydocstyle', '--convention=pep257', '--add-ignore=D100,D102,D104,D105,D106,D107',
-               '--add-select=D101,D103', *PACKAGES)
+    require('pydocstyle')
+    res = _run('pydocstyle', '--convention=pep257', '--add-ignore=D100,D104,D105,D106,D107',
+               '--add-select=D101,D102,D103', *PACKAGES)
     assert res.returncode == 0, res.stdout + res.stderr
 
 
-def test_the_ros_free_layers_type_check():
-    """mypy on the mathematics and the configuration; their public functions are typed."""
-    pytest.importorskip('mypy')
-    res = _run('mypy', '--ignore-missing-imports', '--no-error-summary', *ROS_FREE)
+def test_every_package_type_checks():
+    """mypy on every package with mypy.ini: strict on the ROS-free layers, the listed modules excepted."""
+    require('mypy')
+    res = _run('mypy', '--no-error-summary', *PACKAGES)
     assert res.returncode == 0, res.stdout + res.stderr
+
+
+def test_a_missing_linter_fails_in_ci_and_skips_elsewhere(monkeypatch):
+    """CI=true turns the skip of a missing linter into a failure."""
+    monkeypatch.setenv('CI', 'true')
+    with pytest.raises(pytest.fail.Exception, match='CI must run every linter'):
+        require('no_such_linter_here')
+    monkeypatch.delenv('CI')
+    with pytest.raises(pytest.skip.Exception, match='no_such_linter_here is not installed'):
+        require('no_such_linter_here')
+    require('pytest')  # installed: nothing happens

@@ -242,15 +242,19 @@ class Config:
         return model_from(getattr(self, node))
 
     def make_sensor(self) -> Sensor | None:
+        """Return the plant's sensor, or None when it is exact."""
         return sensor_from(self.plant)
 
     def make_actuator(self) -> Actuator | None:
+        """Return the plant's actuator, or None when it is ideal."""
         return actuator_from(self.plant)
 
     def make_plant(self) -> Plant:
+        """Return the plant (model, friction, integrator, dt)."""
         return plant_from(self.plant)
 
     def make_reference(self) -> Reference:
+        """Return the trajectory's reference for the run's duration (and the gains' extension), built once."""
         if 'reference' not in self._cache:
             p, c = self.trajectory, self.controller
             extra = _gain_extension(c['law'], p['kind'], c['horizon_extension'])
@@ -259,10 +263,12 @@ class Config:
         return self._cache['reference']
 
     def make_law(self, reference: Reference | None = None) -> Law:
+        """Return the controller's law along ``reference`` (default: this config's)."""
         return law_from(self.controller, reference or self.make_reference(),
                         plant_integrator=self.plant['integrator'])
 
     def as_dict(self) -> dict[str, dict[str, Any]]:
+        """Return the sections plant, trajectory, controller and run."""
         return {'plant': self.plant, 'trajectory': self.trajectory,
                 'controller': self.controller, 'run': self.run}
 

@@ -35,6 +35,7 @@ class Param:
 
     @property
     def kind(self) -> type:
+        """The Python type of the value: bool, float, int, str or list (from the default)."""
         d = self.default
         if isinstance(d, bool):
             return bool

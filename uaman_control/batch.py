@@ -59,6 +59,7 @@ class BatchPaperLaw:
 
     @classmethod
     def of(cls, law: PaperLaw, model: BatchModel | None = None, *, n: int = 1) -> 'BatchPaperLaw':
+        """Return the batch form of a single-run ``law`` for ``n`` runs (its model's unless ``model``)."""
         return cls(model or BatchModel.of(law.model), gamma=law.gamma, alpha=law.alpha, eta=law.eta,
                    torque_limit=law.torque_limit, boundary_layer=law.boundary_layer, n=n)
 
@@ -78,6 +79,7 @@ class BatchPaperLaw:
         self._mask = np.empty(n, dtype=bool)
 
     def reset(self) -> None:
+        """Nothing to forget: the paper's law keeps nothing from step to step."""
         pass
 
     def torque(self, k: int, x: np.ndarray, r: np.ndarray, u: np.ndarray, switch: np.ndarray, *,
@@ -192,6 +194,7 @@ class BatchTVLQR:
         self.reset()
 
     def reset(self) -> None:
+        """Forget the integral action's state (a new batch starts)."""
         self._z = np.zeros(self.n)
 
     def torque(self, k: int, x: np.ndarray, r: np.ndarray, u: np.ndarray, switch: np.ndarray, *,

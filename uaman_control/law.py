@@ -25,7 +25,8 @@ class Law(Protocol):
     switch_torque: float
     """Torque contribution of the discontinuous term at the last step (N m)."""
 
-    def torque(self, k: int, x: Sequence[float], r: Sequence[float]) -> float: ...
+    def torque(self, k: int, x: Sequence[float], r: Sequence[float]) -> float:
+        """Return the torque u_k (N m) for step k, state x and reference sample r."""
 
 
 def clip(u: float, limit: float) -> float:
@@ -110,6 +111,7 @@ class PaperLaw:
         self.switch_torque = 0.0
 
     def torque(self, k: int, x: Sequence[float], r: Sequence[float]) -> float:
+        """Return the torque u_k (N m) for step k, state x and reference sample r."""
         m = self.model
         m11, m12, m22 = m.inertia_terms(x[1])
         h1, h2 = m.bias_terms(x[0], x[1], x[2], x[3])

@@ -357,6 +357,7 @@ class TVLQR:
         return self._uff[i], s
 
     def torque(self, k: int, x: Sequence[float], r: Sequence[float]) -> float:
+        """Return the torque u_k (N m) for step k, state x and reference sample r."""
         uff, s = self.feedback(k, x, r)
         return clip(uff - s, self.torque_limit)
 
@@ -380,6 +381,7 @@ class TVLQRSMC(TVLQR):
         super().__init__(model, reference, **kwargs)
 
     def torque(self, k: int, x: Sequence[float], r: Sequence[float]) -> float:
+        """Return the torque u_k (N m) for step k, state x and reference sample r."""
         uff, s = self.feedback(k, x, r)
         phi = self.smc_boundary_layer
         if phi > 0.0:

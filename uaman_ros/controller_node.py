@@ -297,6 +297,7 @@ class ControllerNode(UamanNode):
         return False
 
     def on_reference(self, msg: JointState | bytes) -> None:
+        """Keep a reference sample (from the trajectory node only)."""
         pin = self.pins['reference']
         if not pin.admit():
             if pin.unidentified() and len(self._unidentified) < UNIDENTIFIED_HELD:
@@ -374,6 +375,7 @@ class ControllerNode(UamanNode):
                                'give the run\'s duration under /** for every node)')
 
     def on_state(self, msg: JointState | bytes) -> None:
+        """Answer a state (from the plant only) with a torque and its switching term."""
         if not self._pinned('state'):
             return
         msg = self._wire.read(msg)  # raw bytes (the subscription) or a JointState
@@ -446,6 +448,7 @@ class ControllerNode(UamanNode):
         self.pub_switch.publish(float64(switch))
 
     def close(self) -> None:
+        """Stop the gains' worker and publish the final diagnostics and counts."""
         if self._workers is not None:
             self._workers.shutdown(wait=False, cancel_futures=True)
             self._builder.shutdown(wait=False, cancel_futures=True)

@@ -161,6 +161,8 @@ class MarkersNode(UamanNode):
     uaman_ros.messages), both on /diagnostics.
     """
 
+    diagnostics: Diagnostics  # set in __init__
+
     def __init__(self, **kwargs) -> None:
         super().__init__('markers', **kwargs)
         self.params = ParameterSet(self, TABLE, check=_check)
@@ -209,6 +211,7 @@ class MarkersNode(UamanNode):
         return got[1][:2]
 
     def on_reference(self, msg: JointState) -> None:
+        """Keep a reference sample (from the trajectory node only) for the ghost."""
         q = self._take('reference', msg)
         if q is None:
             return
@@ -218,6 +221,7 @@ class MarkersNode(UamanNode):
             del self.references[next(iter(self.references))]
 
     def on_state(self, msg: JointState) -> None:
+        """Take a state (from the plant only); the arm is drawn at the next timer."""
         q = self._take('state', msg)
         if q is None:
             return
@@ -246,6 +250,7 @@ class MarkersNode(UamanNode):
                            ghost_alpha=self.ghost_alpha)
 
     def on_timer(self) -> None:
+        """Publish the markers of the latest state, if a new one came."""
         if not self.fresh:
             return
         self.fresh = False
@@ -253,6 +258,7 @@ class MarkersNode(UamanNode):
         self.counts['published'] += 1
 
     def close(self) -> None:
+        """Publish the final diagnostics and log the counts."""
         self.diagnostics.publish()
         counts = sorted({**self.counts, **self.rejected.counts}.items())
         self.get_logger().info('; '.join(f'{k} {v}' for k, v in counts) or 'no messages')

@@ -76,6 +76,7 @@ class Throttle:
         self._next: dict[str, float] = {}
 
     def due(self, key: str) -> bool:
+        """Whether ``key`` may be logged now (at most once a period); if so, start its period."""
         now = time.monotonic()
         if now < self._next.get(key, 0.0):
             return False
@@ -94,6 +95,7 @@ class Rejections:
         self._log = Throttle()
 
     def __call__(self, stream: str, reason: str, detail: str = '') -> None:
+        """Count one rejected message of ``stream`` for ``reason``; log it at most once a second."""
         key = f'rejected_{stream}_{reason}'
         self.counts[key] += 1
         if self._log.due('rejected'):
@@ -197,6 +199,7 @@ class StreamPin:
 
     @property
     def stray_names(self) -> set[str]:
+        """Node names of the foreign endpoints in the graph now."""
         return set(self.strays.values())
 
     def _pin(self, seen: dict[bytes, str]) -> None:
@@ -326,6 +329,7 @@ class Diagnostics:
         self.timer = node.create_timer(period, self.publish)
 
     def status(self) -> DiagnosticStatus:
+        """Return the node's DiagnosticStatus: level, message and values."""
         st = DiagnosticStatus()
         st.name = f'uaman/{self._node.get_name()}'
         st.hardware_id = 'uaman'

@@ -224,6 +224,7 @@ class PlantNode(UamanNode):
         return self.rig.applied
 
     def publish_state(self) -> None:
+        """Publish the measured state of step k (and /clock in lockstep)."""
         x = self.rig.measured
         t_ns = self.k * self.dt_ns
         effort = [0.0, 0.0]
@@ -265,6 +266,7 @@ class PlantNode(UamanNode):
             self.finish()
 
     def finish(self) -> None:
+        """End the run once: stop the timer, note the wall and CPU time, publish the diagnostics."""
         if not self.finished:
             self.finished = True
             self.t_end = time.monotonic()  # the run's wall time ends here, not when the node closes
@@ -277,6 +279,7 @@ class PlantNode(UamanNode):
             self.done = True
 
     def on_torque(self, msg: Float64 | bytes) -> None:
+        """Take a torque (from the torque source only) for the next step; note its latency."""
         now = time.monotonic()
         # the state this torque answers (the i-th torque the i-th state), refused or not
         if self.watchdog.tripped and self.torque_count and self._sent:
@@ -371,9 +374,11 @@ class PlantNode(UamanNode):
 
     @property
     def rejected_torques(self) -> int:
+        """Torque messages refused so far."""
         return self.rejected.total('torque')
 
     def stats(self) -> dict:
+        """Return the run's statistics (the ``stats_file``): steps, timing, watchdog, rejections."""
         wall = ((self.t_end or time.monotonic()) - self.t_start) if self.started else 0.0
         sim = self.k * self.dt
         return {
@@ -406,6 +411,7 @@ class PlantNode(UamanNode):
         }
 
     def close(self) -> None:
+        """Write the statistics to ``stats_file`` and log the run in one line."""
         s = self.stats()
         path = self.params.values['stats_file']
         if path:

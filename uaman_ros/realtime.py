@@ -43,6 +43,7 @@ class Result:
 
     @property
     def warning(self) -> str:
+        """The one warning naming what was not applied and how to permit it ('' if all was)."""
         if not self.errors:
             return ''
         what = ('the loop runs with the default scheduler and can fall behind on a busy machine'

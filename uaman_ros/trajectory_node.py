@@ -41,6 +41,8 @@ state are dropped then, so the node holds a bounded window however long the run.
 class TrajectoryNode(UamanNode):
     """Streams the feasible reference ahead of the plant; see the module docstring."""
 
+    diagnostics: Diagnostics  # set in __init__
+
     def __init__(self, **kwargs) -> None:
         super().__init__('trajectory', **kwargs)
         self.params = ParameterSet(self, NODES['trajectory'])
@@ -95,6 +97,7 @@ class TrajectoryNode(UamanNode):
         self.pub.publish(self._wire.pack(k * self.dt_ns, r[0:2], r[2:4], r[4:6]))
 
     def on_state(self, msg: JointState | bytes) -> None:
+        """Take a state (from the plant only) and stream the reference ahead of it."""
         if not self.pin.admit():
             self.rejected('state', 'unpinned', f'publishers {self.pin.describe()}')
             return
@@ -124,6 +127,7 @@ class TrajectoryNode(UamanNode):
         self.publish_until(k + 1 + self.lookahead)
 
     def close(self) -> None:
+        """Publish the final diagnostics and log the rejected messages."""
         self.diagnostics.publish()
         if self.rejected.total():
             self.get_logger().info(', '.join(f'{k} {v}' for k, v in self.rejected.counts.items()))

@@ -325,6 +325,7 @@ class BatchSensor:
 
     @property
     def active(self) -> bool:
+        """Whether any run has position noise or a velocity filter (else the exact state passes)."""
         return bool(len(self._noisy)) or self._any_filter
 
     def reset(self) -> None:
@@ -425,6 +426,7 @@ class BatchActuator:
 
     @property
     def active(self) -> bool:
+        """Whether any run has a delay or a torque limit (else the torque passes through)."""
         return self._len > 1 or self._any_limit
 
     def reset(self) -> None:

@@ -109,6 +109,7 @@ class Actuator:
 
     @property
     def active(self) -> bool:
+        """Whether there is a delay or a torque limit (else the torque passes through)."""
         return self.delay_steps > 0 or self.torque_limit > 0.0
 
     def reset(self) -> None:

@@ -89,7 +89,8 @@ def settling_time(t: np.ndarray, error: np.ndarray, threshold: float) -> float |
     return float(t[last + 1])
 
 
-def _round(v):
+def _round(v: Any) -> Any:
+    """``v`` as JSON keeps it: numbers as floats (None where not finite), lists of them likewise."""
     if isinstance(v, (list, tuple, np.ndarray)):
         return [_round(x) for x in v]
     if v is None or isinstance(v, (bool, str, int)):

@@ -209,6 +209,7 @@ class Acrobot(Model):
         self.a1, self.a2, self.a3, self.a4, self.a5 = self.params
 
     def inertia_terms(self, q2: float) -> tuple[float, float, float]:
+        """(M11, M12, M22) at q2 (kg m^2), eq. 31."""
         c2 = math.cos(q2)
         a2 = self.a2
         m12 = a2 - self.a3 * c2
@@ -216,6 +217,7 @@ class Acrobot(Model):
 
     def bias_terms(self, q1: float, q2: float, dq1: float,
                    dq2: float) -> tuple[float, float]:
+        """Return h = C q' + G (N m), eq. 31, as two floats."""
         s2 = math.sin(q2)
         g12 = self.a5 * math.sin(q1 + q2)
         a3s2 = self.a3 * s2
@@ -223,14 +225,17 @@ class Acrobot(Model):
                 -a3s2 * dq1 * dq1 + g12)
 
     def potential(self, q1: float, q2: float) -> float:
+        """V(q) with G = dV/dq (N m)."""
         return self.a4 * math.cos(q1) - self.a5 * math.cos(q1 + q2)
 
     def inertia(self, q: np.ndarray) -> np.ndarray:
+        """M(q), shape (2, 2) (kg m^2), eq. 31."""
         c2 = np.cos(q[1])
         return np.array([[self.a1 + self.a2 - 2 * self.a3 * c2, self.a2 - self.a3 * c2],
                          [self.a2 - self.a3 * c2, self.a2]])
 
     def bias(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """h(q, q') = C(q, q') q' + G(q), shape (2,) (N m), eq. 31."""
         s1, s2, s12 = np.sin(q[0]), np.sin(q[1]), np.sin(q[0] + q[1])
         c = np.array([2 * self.a3 * dq[0] * dq[1] * s2 + self.a3 * dq[1] ** 2 * s2,
                       -self.a3 * dq[0] ** 2 * s2])
@@ -238,10 +243,12 @@ class Acrobot(Model):
         return c + g
 
     def inertia_derivative(self, q: np.ndarray) -> np.ndarray:
+        """dM/dq2, shape (2, 2) (kg m^2 / rad)."""
         s2 = self.a3 * np.sin(q[1])
         return np.array([[2.0 * s2, s2], [s2, 0.0]])
 
     def bias_jacobians(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(dh/dq, dh/dq'), each shape (2, 2), entry [i, j] = dh_i/d(.)_j."""
         a3, a4, a5 = self.a3, self.a4, self.a5
         s2, c2 = np.sin(q[1]), np.cos(q[1])
         c12 = a5 * np.cos(q[0] + q[1])
@@ -253,6 +260,7 @@ class Acrobot(Model):
         return dh_dq, dh_ddq
 
     def det_inertia(self, q2: np.ndarray | float) -> np.ndarray | float:
+        """Return det M as a function of q2 (vectorised), (kg m^2)^2."""
         return self.a1 * self.a2 - self.a3 ** 2 * np.cos(q2) ** 2
 
 
@@ -268,32 +276,39 @@ class Planar(Model):
         self.a1, self.a2, self.a3 = self.params
 
     def inertia_terms(self, q2: float) -> tuple[float, float, float]:
+        """(M11, M12, M22) at q2 (kg m^2), eq. 37."""
         a2c = self.a2 * math.cos(q2)
         return (self.a1 + 2.0 * a2c, self.a3 + a2c, self.a3)
 
     def bias_terms(self, q1: float, q2: float, dq1: float,
                    dq2: float) -> tuple[float, float]:
+        """Return h = C q' + G (N m), eq. 37, as two floats."""
         a2s = self.a2 * math.sin(q2)
         return (-a2s * dq2 * (2.0 * dq1 + dq2), a2s * dq1 * dq1)
 
     def potential(self, q1: float, q2: float) -> float:
+        """V(q) with G = dV/dq (N m): 0, no gravity."""
         return 0.0
 
     def inertia(self, q: np.ndarray) -> np.ndarray:
+        """M(q), shape (2, 2) (kg m^2), eq. 37."""
         c = np.cos(q[1])
         return np.array([[self.a1 + 2 * self.a2 * c, self.a3 + self.a2 * c],
                          [self.a3 + self.a2 * c, self.a3]])
 
     def bias(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """h(q, q') = C(q, q') q' + G(q), shape (2,) (N m), eq. 37."""
         s = np.sin(q[1])
         return np.array([-self.a2 * s * (2 * dq[0] * dq[1] + dq[1] ** 2),
                          self.a2 * s * dq[0] ** 2])
 
     def inertia_derivative(self, q: np.ndarray) -> np.ndarray:
+        """dM/dq2, shape (2, 2) (kg m^2 / rad)."""
         s = self.a2 * np.sin(q[1])
         return np.array([[-2.0 * s, -s], [-s, 0.0]])
 
     def bias_jacobians(self, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(dh/dq, dh/dq'), each shape (2, 2), entry [i, j] = dh_i/d(.)_j."""
         a2 = self.a2
         s, c = np.sin(q[1]), np.cos(q[1])
         dh_dq = np.array([[0.0, -a2 * c * dq[1] * (2.0 * dq[0] + dq[1])],
@@ -303,6 +318,7 @@ class Planar(Model):
         return dh_dq, dh_ddq
 
     def det_inertia(self, q2: np.ndarray | float) -> np.ndarray | float:
+        """Return det M as a function of q2 (vectorised), (kg m^2)^2."""
         c = np.cos(q2)
         return (self.a1 + 2 * self.a2 * c) * self.a3 - (self.a3 + self.a2 * c) ** 2
 

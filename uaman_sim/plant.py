@@ -77,4 +77,5 @@ class Plant:
 
     @property
     def finite(self) -> bool:
+        """Whether every component of the state is finite."""
         return all(math.isfinite(v) for v in self.state)

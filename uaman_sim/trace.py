@@ -40,10 +40,12 @@ class Trace:
 
     @property
     def q(self) -> np.ndarray:
+        """Positions q of every sample, shape (N, 2) (rad)."""
         return self.x[:, :2]
 
     @property
     def q_r(self) -> np.ndarray:
+        """Reference positions q_r of every sample, shape (N, 2) (rad)."""
         return self.r[:, :2]
 
     @property

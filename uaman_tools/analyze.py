@@ -70,6 +70,7 @@ class Progress:
         self._dirty = False
 
     def __call__(self, text: str, *, final: bool = False) -> None:
+        """Show ``text`` (in place on a terminal, else at most every ``every`` s)."""
         if not self.enabled:
             return
         now = time.monotonic()
@@ -82,6 +83,7 @@ class Progress:
         self.stream.flush()
 
     def done(self) -> None:
+        """End the line rewritten in place, if one is open."""
         if self._dirty:
             self.stream.write('\n')
             self._dirty = False

@@ -102,7 +102,7 @@ class _Scene:
         finite_u = np.abs(self.u[np.isfinite(self.u)])
         u_max = float(finite_u.max()) if finite_u.size and finite_u.max() > 0 else 1.0
         self.fig = fig = Figure(figsize=(4.8, 3.6), dpi=dpi)
-        FigureCanvasAgg(fig)
+        self.canvas = FigureCanvasAgg(fig)  # fig.canvas, with the blitting calls typed
         ax = fig.add_axes((0.12, 0.12, 0.66, 0.76))
         bar_ax = fig.add_axes((0.86, 0.12, 0.06, 0.76))
         lim = 1.1 * (lengths[0] + lengths[1])
@@ -159,7 +159,7 @@ def _write_gif(scene: _Scene, frames: np.ndarray, out: Path, fps: float, hold: f
     """Draw the static figure once, blit the moving artists per frame, save with Pillow."""
     from PIL import Image
 
-    canvas = scene.fig.canvas
+    canvas = scene.canvas
     canvas.draw()
     background = canvas.copy_from_bbox(scene.fig.bbox)
 
@@ -193,7 +193,8 @@ def _write_mp4(scene: _Scene, frames: np.ndarray, out: Path, fps: float, dpi: fl
                progress: Callable[[int, int], None] | None) -> None:
     from matplotlib.animation import FFMpegWriter
 
-    writer = FFMpegWriter(fps=fps, codec='h264', bitrate=800)
+    # the stubs say int; ffmpeg's -r takes a fractional rate
+    writer = FFMpegWriter(fps=fps, codec='h264', bitrate=800)  # type: ignore[arg-type]
     with writer.saving(scene.fig, str(out), dpi):
         for i, k in enumerate(frames):
             scene.show(int(k))

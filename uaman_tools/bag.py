@@ -126,6 +126,7 @@ class BagWriter:
         self.counts[name] = 0
 
     def has_topic(self, name: str) -> bool:
+        """Whether a connection for topic ``name`` exists."""
         return name in self._connections
 
     def write(self, name: str, log_time_ns: int, data: bytes | memoryview) -> None:
@@ -146,6 +147,7 @@ class BagWriter:
             self.flush(now_ns)
 
     def set_custom_data(self, key: str, value: str) -> None:
+        """Store ``key: value`` in the bag (custom data, kept in its metadata)."""
         self._writer.set_custom_data(key, value)
 
     def close(self) -> None:

@@ -136,11 +136,11 @@ def basin_map(study, *, grid: tuple[int, int] = (41, 41), span: tuple[float, flo
     finally:
         if env_before is None:
             os.environ.pop('UAMAN_GAIN_CACHE', None)
-    maps = {}
+    maps: dict[str, dict[str, Any]] = {}
     per_law = len(range(0, len(cells), chunk))
     for j, law in enumerate(laws):
         part = results[j * per_law:(j + 1) * per_law]
-        merged = {k: sum((p[k] for p in part), []) for k in part[0] if k != 'run_steps'}
+        merged: dict[str, list] = {k: sum((p[k] for p in part), []) for k in part[0] if k != 'run_steps'}
         shape = (n2, n1)
         maps[law] = {k: np.array(v, dtype=object).reshape(shape).tolist() for k, v in merged.items()}
         maps[law]['counts'] = {o: merged['outcome'].count(o) for o in OUTCOMES}
@@ -193,6 +193,7 @@ def figure(report: dict, path: Path) -> Path:
                      fontsize=9)
         ax.set_xlabel('initial e1 (rad)')
     axes[0][0].set_ylabel('initial e2 (rad)')
+    assert im is not None  # one image per law, at least one law
     fig.colorbar(im, ax=axes[0].tolist(), label=f'settling time to |e| < {report["settle_threshold_rad"]} '
                  'rad (s)', shrink=0.85)
     axes[0][-1].legend(handles=[Patch(color='0.75', label='bounded'),

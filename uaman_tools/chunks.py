@@ -41,6 +41,7 @@ class Progress:
         self.t0 = time.perf_counter()
 
     def step(self) -> None:
+        """Count one finished chunk and redraw the bar."""
         self.done += 1
         if self.stream is None:
             return

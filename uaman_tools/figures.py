@@ -125,7 +125,7 @@ def plot_timing(latencies: list[tuple[str, np.ndarray]], out: str | Path) -> Pat
         lat = np.asarray(lat, dtype=float)
         lat = lat[np.isfinite(lat) & (lat > 0)]
         if lat.size:
-            ax.hist(lat, bins=np.logspace(np.log10(lat.min()), np.log10(lat.max()) + 1e-9, 60),
+            ax.hist(lat, bins=np.logspace(np.log10(lat.min()), np.log10(lat.max()) + 1e-9, 60).tolist(),
                     histtype='step', label=f'{label} (p50 {np.percentile(lat, 50):.2f} ms)')
             drawn = True
     ax.set_xscale('log')

@@ -36,13 +36,14 @@ the bag (summary, footer, metadata.yaml). See uaman_tools.bag for SIGKILL.
 
 from __future__ import annotations
 
+import functools
 import json
 import sys
 import time
 from collections.abc import Callable, Sequence
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
@@ -228,7 +229,7 @@ class RecorderNode(UamanNode):
         self.config: dict | None = None
         self._fetch = [_Parameters(self, n) for n in p['nodes'] if n]
         self._config_pub = self.create_publisher(String, CONFIG_TOPIC, CONFIG_QOS)
-        self._subs = {}
+        self._subs: dict[str, Any] = {}
         self._pins: dict[str, StreamPin] = {}
         self.stray_spans: dict[str, list[list[int]]] = {}
         self.stray_counts: dict[str, int] = {}
@@ -243,7 +244,7 @@ class RecorderNode(UamanNode):
     def _subscribe(self, role: str) -> None:
         topic = self.names[role]
         self._subs[role] = self.create_subscription(
-            _CLASSES[TOPICS[role]], role, lambda raw, t=topic, r=role: self._on_message(r, t, raw),
+            _CLASSES[TOPICS[role]], role, functools.partial(self._on_message, role, topic),
             subscription_qos(role), raw=True)
 
     # -- messages -------------------------------------------------------------------
@@ -289,7 +290,8 @@ class RecorderNode(UamanNode):
             for f in self._fetch:
                 if f.values is None and f.poll():
                     again = f' (asked again {f.resent} times: no answer within the wait)' if f.resent else ''
-                    self.get_logger().info(f'{len(f.values)} parameters of {f.name} after '
+                    values = cast(dict, f.values)  # poll() filled them
+                    self.get_logger().info(f'{len(values)} parameters of {f.name} after '
                                            f'{time.monotonic() - self.t_start:.2f} s{again}')
             ready = all(f.values is not None for f in self._fetch)
             if ready or time.monotonic() - self.t_start > self.p['config_timeout']:
@@ -325,6 +327,7 @@ class RecorderNode(UamanNode):
 
     # -- shutdown -------------------------------------------------------------------
     def stats(self) -> dict:
+        """Return the recorder's statistics: bag, storage, messages, CPU and strays."""
         wall = time.monotonic() - self.t_start
         return {'bag': str(self.writer.path), 'storage': self.writer.storage,
                 'counts': dict(self.writer.counts), 'messages': sum(self.writer.counts.values()),
@@ -340,6 +343,7 @@ class RecorderNode(UamanNode):
             executor.spin_once(timeout_sec=0.05)
 
     def close(self) -> None:
+        """Write what is missing (configuration, stray spans) and close the bag, once."""
         if self.writer.closed:
             return
         if self.config is None:

@@ -97,7 +97,7 @@ def robustness_chunk(case: dict, draws: dict[str, list]) -> dict[str, list]:
     states = np.tile(np.asarray(default_state(cfg), dtype=float), (n, 1))
     runs = Runs(initial_state=states,
                 noise_seed=np.asarray(draws['noise_seed']) if 'noise_seed' in draws else None,
-                model_error=draws.get('model_error'),
+                model_error=np.asarray(draws['model_error']) if 'model_error' in draws else None,
                 delay_steps=np.asarray(draws['delay_steps']) if 'delay_steps' in draws else None)
     duration = case['duration']
     t_end = int(round(duration / cfg.plant['dt'])) * cfg.plant['dt']

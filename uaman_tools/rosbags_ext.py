@@ -128,5 +128,6 @@ class Rosbag2Writer(Writer):
             self.max_timestamp = timestamp
 
     def close(self) -> None:
+        """Close the bag as rosbags does, then mark metadata.yaml's ``ros_distro``."""
         super().close()
         self.metapath.write_text(_distro(self.metapath.read_text()))

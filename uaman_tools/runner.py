@@ -343,7 +343,7 @@ def prepare(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float |
         'run': json.dumps(cfg.run)}
     params = write_params(cfg, out / 'params.yaml', mode=mode, duration=duration,
                           stats_file=stats_file, recorder=recorder, priority=priority)
-    names = ('composed',) if composed else START_ORDER
+    names: tuple[str, ...] = ('composed',) if composed else START_ORDER
     if only is not None:
         names = tuple(n for n in START_ORDER if n in only)
     if bag is not None:
@@ -440,6 +440,7 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
                                            + (f': {why}' if why else ''))
                 break
             if time.monotonic() - t0 > limit:
+                assert main is not None  # without a plant here the limit is infinite
                 report.failed.append(main)
                 report.messages.append(f'the run did not finish within {limit:.0f} s')
                 break
@@ -458,8 +459,9 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
             signal.signal(signal.SIGINT, old[signal.SIGINT])
             signal.signal(signal.SIGTERM, old_term if old_term is not None else old[signal.SIGTERM])
     for n, c1 in cpu1.items():
-        if c1 is not None and cpu0.get(n) is not None and wall > 0:
-            report.cpu_percent[n] = 100.0 * (c1 - cpu0[n]) / wall
+        c0 = cpu0.get(n)
+        if c1 is not None and c0 is not None and wall > 0:
+            report.cpu_percent[n] = 100.0 * (c1 - c0) / wall
     for n, code in report.exit_codes.items():
         if code not in (0, None, -signal.SIGINT) and n not in report.failed:
             report.failed.append(n)

@@ -217,7 +217,7 @@ def run_case(case: dict) -> dict[str, Any]:
         'law': case['law'], 'scenario': case['scenario'], 'drift': case['settings'].get('drift'),
         'max_abs_error_late': e[late].max(axis=0).tolist() if late.any() and ran_to_end else None,
         'final_max_error': final_max,
-        'converged': bool(ran_to_end and max(final_max) < case['threshold']),
+        'converged': bool(final_max is not None and max(final_max) < case['threshold']),
         'wall_s': time.perf_counter() - t0,
     })
     return m
@@ -229,7 +229,8 @@ def basin_search(study: Study, law: str) -> dict[str, Any]:
     The initial error is c d, d the study's direction; bisection on [0, max]
     to the tolerance.
     """
-    b = study.basin
+    assert study.basin is not None, 'the study has no basin section'
+    b: dict[str, Any] = study.basin
     d = b['direction']
 
     def ok(c: float) -> bool:
@@ -317,7 +318,7 @@ def _run(study: Study, out: Path, workers: int | None, progress, scheduler: str)
     workers = workers or study.workers or os.cpu_count() or 1
     from uaman_tools.chunks import apply, run_chunks
 
-    calls = [(basin_search, study, law) for law in (study.laws if study.basin else ())]
+    calls: list[tuple] = [(basin_search, study, law) for law in (study.laws if study.basin else ())]
     calls += [(run_case, c) for c in cases]  # the basin searches, the longest jobs, first
     robust, n_case = _robust_calls(study, drawn), len(calls)
     calls += [c for _, c in robust]

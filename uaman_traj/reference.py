@@ -55,7 +55,7 @@ class Reference:
     q: np.ndarray
     dq: np.ndarray
     ddq: np.ndarray
-    u_ff: np.ndarray = field(default=None)  # type: ignore[assignment,arg-type]
+    u_ff: np.ndarray = field(default=None)  # type: ignore[arg-type]
     description: str = ''
     info: dict = field(default_factory=dict)
 
@@ -75,6 +75,7 @@ class Reference:
 
     @property
     def duration(self) -> float:
+        """Time of the last sample (s)."""
         return (len(self.q) - 1) * self.dt
 
     def sample(self, k: int) -> list[float]:

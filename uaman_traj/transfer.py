@@ -101,6 +101,7 @@ class Transfer:
 
     @property
     def t_m(self) -> float:
+        """Switching time (s): the given one, else the middle of [t0, tf]."""
         return 0.5 * (self.t0 + self.tf) if self.tm is None else float(self.tm)
 
     def constants(self) -> tuple[float, float, float, float, float, float]:
