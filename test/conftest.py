@@ -14,15 +14,18 @@ from uaman_sim import make_model
 
 @pytest.fixture(scope='session')
 def acrobot():
+    """Return the Acrobot with the spec's default parameters."""
     return make_model('acrobot')
 
 
 @pytest.fixture(scope='session')
 def planar():
+    """Return the planar class-II arm with the spec's default parameters."""
     return make_model('planar')
 
 
 def random_states(seed: int, n: int):
+    """Return ``n`` random (q, dq), each shape (n, 2): q in [-pi, pi] rad, dq in [-3, 3] rad/s."""
     rng = np.random.default_rng(seed)
     q = rng.uniform(-math.pi, math.pi, (n, 2))
     dq = rng.uniform(-3.0, 3.0, (n, 2))
@@ -30,9 +33,11 @@ def random_states(seed: int, n: int):
 
 
 def assert_printed(actual, printed):
-    """Assert actual equals the spec's printed values to relative 1e-9, or to
-    the printed digits where those carry less precision (half a unit in the
-    last printed place)."""
+    """Assert ``actual`` equals the spec's printed values.
+
+    To relative 1e-9, or to the printed digits where those carry less
+    precision (half a unit in the last printed place).
+    """
     from decimal import Decimal
 
     actual = np.ravel(np.asarray(actual, dtype=float))
@@ -66,14 +71,17 @@ _DOMAINS = (itertools.cycle(range(int(_first), int(_last) + 1)) if _last
 
 @pytest.fixture
 def domain():
-    """A ROS_DOMAIN_ID used by this test only."""
+    """Return a ROS_DOMAIN_ID used by this test only."""
     return next(_DOMAINS)
 
 
 @pytest.fixture
 def ros(domain):
-    """rclpy on this test's own domain: ``start(args, executor='single'|'events')``
-    initialises a context and returns (context, executor); shut down after the test."""
+    """Start rclpy on this test's own domain; shut down after the test.
+
+    ``start(args, executor='single'|'events')`` initialises a context and
+    returns (context, executor).
+    """
     rclpy = pytest.importorskip('rclpy')
     ctx = rclpy.Context()
 

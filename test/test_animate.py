@@ -19,6 +19,7 @@ CONFIG = Path(__file__).resolve().parents[1] / 'config'
 @pytest.mark.parametrize('fps, expected', [(30.0, 100 / 3), (25.0, 25.0), (20.0, 20.0), (100.0, 50.0),
                                            (10.0, 10.0), (7.0, 100 / 14)])
 def test_gif_frame_rate_is_whole_centiseconds(fps, expected):
+    """The GIF frame rate is whole centiseconds."""
     assert gif_fps(fps) == pytest.approx(expected)
 
 
@@ -27,6 +28,7 @@ def test_gif_frame_rate_is_whole_centiseconds(fps, expected):
     (0.0, 30.0, 1.0, 1), (2.0, 25.0, 1.0, 51),
 ])
 def test_frames_downsample_to_the_frame_rate(duration, fps, speed, n):
+    """Frames downsample to the frame rate."""
     t = np.arange(int(round(duration / 1e-3)) + 1) * 1e-3
     idx = frame_indices(t, fps=fps, speed=speed)
     assert len(idx) == n
@@ -37,12 +39,14 @@ def test_frames_downsample_to_the_frame_rate(duration, fps, speed, n):
 
 @pytest.mark.parametrize('fps, speed', [(0.0, 1.0), (30.0, 0.0), (30.0, -1.0), (math.inf, 1.0)])
 def test_frame_timing_refused(fps, speed):
+    """A frame rate or speed that is not positive and finite is refused."""
     with pytest.raises(AnimationError, match='positive'):
         frame_indices(np.arange(10) * 1e-3, fps=fps, speed=speed)
 
 
 @pytest.fixture(scope='module')
 def planar_run():
+    """Return a planar run on a cheap reference: (config, trace), shared by the module."""
     # the planar arm on a reference cheaper to build than the shipped transfers (shooting)
     cfg = load_config(CONFIG / 'planar.yaml').with_overrides('trajectory', waypoints=[0.0, 0.0, 0.5, 0.0],
                                                              times=[0.0, 1.0])
@@ -59,6 +63,7 @@ def _frames(path):
 
 
 def test_gif_of_an_offline_run(tmp_path, planar_run):
+    """The GIF of an offline run."""
     trace, cfg = planar_run
     seen = []
     out = animate(trace, model_name='planar', out=tmp_path / 'a' / 'run.gif',
@@ -73,6 +78,7 @@ def test_gif_of_an_offline_run(tmp_path, planar_run):
 
 
 def test_slowed_down_diverging_run(tmp_path):
+    """Slowed down diverging run."""
     trace = simulate(load_config(CONFIG / 'acrobot.yaml'), duration=1.0)
     assert trace.diverged and trace.t[-1] == pytest.approx(0.066)   # the paper's law at a 1 rad bound
     out = animate(trace, model_name='acrobot', out=tmp_path / 'paper.gif', speed=0.25, fps=30.0, dpi=50)
@@ -81,6 +87,7 @@ def test_slowed_down_diverging_run(tmp_path):
 
 
 def test_lengths_title_and_hold_options(tmp_path, planar_run):
+    """Lengths title and hold options."""
     trace, _ = planar_run
     out = animate(trace, model_name='planar', out=tmp_path / 'b.gif', fps=10.0, lengths=(0.5, 0.25),
                   title='custom', hold=1.5)
@@ -96,6 +103,7 @@ def test_lengths_title_and_hold_options(tmp_path, planar_run):
     ({'hold': -1.0}, 'hold'),
 ])
 def test_bad_requests_refused(tmp_path, planar_run, kwargs, match):
+    """An unknown format, model or bad link lengths are refused, and no file is written."""
     trace, _ = planar_run
     args = {'model_name': 'planar', 'out': 'x.gif', **kwargs}
     args['out'] = tmp_path / args['out']
@@ -105,6 +113,7 @@ def test_bad_requests_refused(tmp_path, planar_run, kwargs, match):
 
 
 def test_mp4_without_a_writer_suggests_a_gif(tmp_path, planar_run, monkeypatch):
+    """The MP4 without a writer suggests a GIF."""
     monkeypatch.setattr(anim, 'mp4_available', lambda: False)
     with pytest.raises(AnimationError, match=r'no MP4 writer.*run\.gif'):
         animate(planar_run[0], model_name='planar', out=tmp_path / 'run.mp4')
@@ -112,6 +121,7 @@ def test_mp4_without_a_writer_suggests_a_gif(tmp_path, planar_run, monkeypatch):
 
 @pytest.mark.skipif(not anim.mp4_available(), reason='no ffmpeg on this machine')
 def test_mp4_with_ffmpeg(tmp_path, planar_run):
+    """Where ffmpeg exists, an MP4 of the run is written."""
     out = animate(planar_run[0], model_name='planar', out=tmp_path / 'run.mp4')
     assert out.stat().st_size > 1000
 
@@ -125,6 +135,7 @@ def _simulate_args(argv):
 @pytest.mark.parametrize('argv, name', [(['--animate'], 'out/animation.gif'),
                                         (['--animate', 'x/arm.gif'], 'x/arm.gif'), ([], None)])
 def test_simulate_animate_option(tmp_path, planar_run, argv, name, capsys, monkeypatch):
+    """``uaman simulate --animate [FILE]`` writes the GIF (default out/animation.gif); without it nothing."""
     monkeypatch.chdir(tmp_path)
     args = _simulate_args(argv + ['--fps', '10'])
     got = anim.animate_simulation(args, planar_run[0], model='planar', out=Path('out'))
@@ -156,8 +167,11 @@ def _joint_state(ts, stamp_ns, position, effort=(0.0, 0.0), names=('q_a', 'q_u')
 
 
 def _write_bag(path, *, states=0, references=0, torques=0, reference_offset_ns=0):
-    """A bag written with rosbags: states k = 0.. (q_a = 0.01 k, effort on q_a 0.01 k), references
-    (q_r = the same angles, stamped k dt + reference_offset_ns), torques."""
+    """Write a bag with rosbags: states, references and torques.
+
+    States k = 0.. (q_a = 0.01 k, effort on q_a 0.01 k), references (q_r =
+    the same angles, stamped k dt + reference_offset_ns), torques.
+    """
     bag = pytest.importorskip('uaman_tools.bag')
     ts = bag.typestore()
     w = bag.BagWriter(path, flush_period=0.0)
@@ -184,6 +198,7 @@ def _write_bag(path, *, states=0, references=0, torques=0, reference_offset_ns=0
 
 
 def test_gif_of_a_written_bag(tmp_path, capsys):
+    """The GIF of a written bag."""
     bag = _write_bag(tmp_path / 'bag', states=301, references=400)
     args = _animate_args([str(bag), '--out', str(tmp_path / 'bag.gif'), '--config',
                           str(CONFIG / 'planar.yaml'), '--speed', '0.5'])
@@ -203,6 +218,7 @@ def test_gif_of_a_written_bag(tmp_path, capsys):
     ({'references': 10}, 'no /state topic'),
 ])
 def test_bag_without_the_needed_topics_refused(tmp_path, capsys, topics, match):
+    """Bag without the needed topics refused."""
     bag = _write_bag(tmp_path / 'bag', **topics)
     args = _animate_args([str(bag), '--out', str(tmp_path / 'x.gif'), '--config',
                           str(CONFIG / 'planar.yaml')])
@@ -213,6 +229,7 @@ def test_bag_without_the_needed_topics_refused(tmp_path, capsys, topics, match):
 
 
 def test_bag_without_matching_reference_stamps_refused(tmp_path, capsys):
+    """Bag without matching reference stamps refused."""
     bag = _write_bag(tmp_path / 'bag', states=5, references=5, reference_offset_ns=2_000_000_000)
     args = _animate_args([str(bag), '--out', str(tmp_path / 'x.gif'), '--config',
                           str(CONFIG / 'planar.yaml')])
@@ -221,6 +238,7 @@ def test_bag_without_matching_reference_stamps_refused(tmp_path, capsys):
 
 
 def test_not_a_bag_refused(tmp_path, capsys):
+    """Not a bag refused."""
     args = _animate_args([str(tmp_path / 'nothing'), '--out', str(tmp_path / 'x.gif')])
     assert anim.cmd_animate(args) == 2
     assert 'no such bag' in capsys.readouterr().err
@@ -228,6 +246,7 @@ def test_not_a_bag_refused(tmp_path, capsys):
 
 @pytest.mark.nodes
 def test_gif_of_a_recorded_lockstep_run(tmp_path, domain, capsys):
+    """The GIF of a recorded lockstep run."""
     pytest.importorskip('rclpy')
     from uaman_tools.runner import run
 
@@ -245,6 +264,7 @@ def test_gif_of_a_recorded_lockstep_run(tmp_path, domain, capsys):
 
 
 def test_cli_wiring_if_present(tmp_path):
+    """``uaman animate`` is wired into the command: a bag it cannot draw exits 2, not a traceback."""
     from uaman_tools import cli
 
     sub = next(a for a in cli.build_parser()._actions if isinstance(a, argparse._SubParsersAction))

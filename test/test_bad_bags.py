@@ -1,5 +1,4 @@
-"""Damaged bags: a clear refusal naming the damage, never a traceback nor silently wrong numbers
-(issue 17, item 10)."""
+"""Damaged bags: a clear refusal naming the damage, never a traceback nor silently wrong numbers."""
 
 from __future__ import annotations
 
@@ -19,6 +18,7 @@ CONFIG = Path(__file__).resolve().parents[1] / 'config'
 
 @pytest.fixture(scope='module')
 def run():
+    """Return a 0.5 s offline Acrobot run: (config, trace), shared by the module."""
     cfg = load_config(CONFIG / 'acrobot.yaml')
     return cfg, simulate(cfg, duration=0.5)
 
@@ -37,6 +37,7 @@ def _one_line_error(capsys, argv) -> str:
 
 
 def test_mcap_chunks_carry_crcs_an_independent_reader_checks(tmp_path, run):
+    """The MCAP chunks carry CRCs an independent reader checks."""
     from mcap.reader import make_reader
     from mcap.records import Chunk
     from mcap.stream_reader import StreamReader
@@ -51,6 +52,7 @@ def test_mcap_chunks_carry_crcs_an_independent_reader_checks(tmp_path, run):
 
 
 def test_flipped_bytes_in_an_mcap_chunk_name_the_damaged_range(tmp_path, run, capsys):
+    """Flipped bytes in an MCAP chunk name the damaged range."""
     bag, file = _bag(tmp_path, run)
     data = bytearray(file.read_bytes())
     mid = len(data) // 3  # inside the first chunk's messages
@@ -71,6 +73,7 @@ def _execute(file, sql: str) -> None:
 
 
 def test_sqlite3_message_data_replaced_by_garbage_is_refused(tmp_path, run, capsys):
+    """Sqlite3 message data replaced by garbage is refused."""
     bag, file = _bag(tmp_path, run, 'sqlite3')
     _execute(file, "UPDATE messages SET data = randomblob(length(data)) WHERE id % 7 = 3 AND topic_id = "
              "(SELECT id FROM topics WHERE name = '/state')")
@@ -79,6 +82,7 @@ def test_sqlite3_message_data_replaced_by_garbage_is_refused(tmp_path, run, caps
 
 
 def test_garbage_torques_that_would_decode_are_refused(tmp_path, run):
+    """Garbage torques that would decode are refused."""
     # a Float64 row of the right length with a wrong CDR header: refused, not read as a number
     bag, file = _bag(tmp_path, run, 'sqlite3')
     _execute(file, "UPDATE messages SET data = X'FFFF0000000000000000F03F' WHERE id = (SELECT MIN(id) FROM "
@@ -88,6 +92,7 @@ def test_garbage_torques_that_would_decode_are_refused(tmp_path, run):
 
 
 def test_rows_missing_against_the_metadata_counts_are_reported(tmp_path, run, capsys):
+    """Rows missing against the metadata counts are reported."""
     bag, file = _bag(tmp_path, run, 'sqlite3')
     _execute(file, "DELETE FROM messages WHERE id % 10 = 0 AND topic_id = (SELECT id FROM topics "
              "WHERE name = '/state')")
@@ -97,6 +102,7 @@ def test_rows_missing_against_the_metadata_counts_are_reported(tmp_path, run, ca
 
 @pytest.mark.parametrize('damage', ['dropped-table', 'corrupt-file'])
 def test_repair_of_a_damaged_sqlite3_bag_says_why(tmp_path, run, capsys, damage):
+    """Repair of a damaged sqlite3 bag says why."""
     bag, file = _bag(tmp_path, run, 'sqlite3')
     (bag / 'metadata.yaml').unlink()  # as a killed recorder leaves it
     if damage == 'dropped-table':
@@ -112,6 +118,7 @@ def test_repair_of_a_damaged_sqlite3_bag_says_why(tmp_path, run, capsys, damage)
 
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
 def test_repair_of_a_file_truncated_to_a_few_bytes_is_not_a_success(tmp_path, run, capsys, storage):
+    """Repair of a file truncated to a few bytes is not a success."""
     bag, file = _bag(tmp_path, run, storage)
     (bag / 'metadata.yaml').unlink()
     file.write_bytes(file.read_bytes()[:12])
@@ -121,6 +128,7 @@ def test_repair_of_a_file_truncated_to_a_few_bytes_is_not_a_success(tmp_path, ru
 
 
 def test_a_truncated_mcap_with_its_metadata_says_to_run_repair(tmp_path, run, capsys):
+    """A truncated MCAP with its metadata says to run repair."""
     bag, file = _bag(tmp_path, run)
     whole = read_bag(bag).counts['/state']
     data = file.read_bytes()

@@ -1,5 +1,7 @@
-"""Hostile config files and command lines: one clear line naming the file and the key, a nonzero
-exit and nothing written that looks like a result (issue 17, item 9)."""
+"""Hostile config files and command lines: one line naming the file and the key, a nonzero exit.
+
+Nothing is written that looks like a result.
+"""
 
 from __future__ import annotations
 
@@ -21,8 +23,11 @@ def _edit(name: str, old: str, new: str) -> str:
 
 
 def _bomb(levels: int) -> str:
-    """A gain whose value is 9^levels numbers through aliases: a refusal would quote it whole
-    (7 levels: 4.8 million numbers, a message of tens of MB)."""
+    """Return a config whose gain is 9^levels numbers through YAML aliases.
+
+    A refusal would quote it whole (7 levels: 4.8 million numbers, a message
+    of tens of MB).
+    """
     value = '&a0 [' + ', '.join(['1.0'] * 9) + ']'
     for i in range(1, levels):
         value = f'&a{i} [{value}, ' + ', '.join([f'*a{i - 1}'] * 8) + ']'
@@ -50,6 +55,7 @@ CASES = {
 @pytest.mark.parametrize('case', list(CASES))
 @pytest.mark.parametrize('command', ['simulate', 'run'])
 def test_a_hostile_config_gives_one_line_naming_file_and_key(case, command, tmp_path, capsys):
+    """A hostile config gives one line naming file and key."""
     content, key = CASES[case]
     path = tmp_path / f'{case}.yaml'
     path.write_bytes(content if isinstance(content, bytes) else content.encode())
@@ -68,6 +74,7 @@ def test_a_hostile_config_gives_one_line_naming_file_and_key(case, command, tmp_
 @pytest.mark.parametrize('value', ['-1', 'nan', 'inf', '0'])
 @pytest.mark.parametrize('command', ['simulate', 'run'])
 def test_a_duration_that_is_not_a_positive_time_is_refused(command, value, tmp_path, capsys):
+    """A duration that is not a positive time is refused."""
     out = tmp_path / 'out'
     with pytest.raises(SystemExit) as exc:
         main([command, str(CONFIG / 'acrobot.yaml'), '--out', str(out), '--duration', value])
@@ -79,6 +86,7 @@ def test_a_duration_that_is_not_a_positive_time_is_refused(command, value, tmp_p
 
 @pytest.mark.parametrize('command', ['simulate', 'run'])
 def test_a_run_too_large_for_memory_is_refused_with_the_estimate(command, tmp_path, capsys):
+    """A run too large for memory is refused with the estimate."""
     # 3600 s at dt = 1e-5: 3.6e8 steps, refused before anything is allocated or written
     out = tmp_path / 'out'
     argv = [command, str(CONFIG / 'acrobot.yaml'), '--out', str(out), '--set', '/**.dt=1e-5',
@@ -92,6 +100,7 @@ def test_a_run_too_large_for_memory_is_refused_with_the_estimate(command, tmp_pa
 @pytest.mark.parametrize('text,value', [('1.0e308', 1.0e308), ('1e3', 1000.0), ('-2.5E-3', -2.5e-3),
                                         ('1.0e+2', 100.0)])
 def test_yaml_1_2_floats_are_numbers_as_the_nodes_read_them(text, value, tmp_path):
+    """YAML 1.2 floats (such as 1e3) are numbers, as the nodes read them."""
     path = tmp_path / 'c.yaml'
     # read as a number: an out-of-range number is refused as a number, not as a string
     path.write_text(_edit('acrobot.yaml', 'eta: 1.0 ', f'eta: {text} '))
@@ -103,6 +112,7 @@ def test_yaml_1_2_floats_are_numbers_as_the_nodes_read_them(text, value, tmp_pat
 
 
 def test_aliases_under_the_bound_still_work(tmp_path):
+    """Aliases under the bound still work."""
     path = tmp_path / 'c.yaml'
     path.write_text('/**:\n  ros__parameters:\n    dt: &dt 0.002\nrun:\n  ros__parameters:\n'
                     '    duration: 2.0\nplant:\n  ros__parameters:\n    initial_velocity: &z [0.0, 0.0]\n'
@@ -113,6 +123,7 @@ def test_aliases_under_the_bound_still_work(tmp_path):
 
 
 def test_a_config_a_node_refuses_at_start_fails_the_run_before_any_node_starts(tmp_path, capsys):
+    """A config a node refuses at start fails the run before any node starts."""
     # the acrobot with class-II transfers: load_config takes it, the trajectory node cannot build it
     path = tmp_path / 'c.yaml'
     path.write_text('/**:\n  ros__parameters:\n    model: acrobot\ntrajectory:\n  ros__parameters:\n'

@@ -46,6 +46,7 @@ def _joint_state(k_ns, position, velocity, effort):
 
 
 def config_doc(cfg):
+    """Return the configuration document the recorder writes for ``cfg``."""
     return {'uaman_version': '0.1.0', 'source': cfg.source, 'run': cfg.run,
             'nodes': {'plant': cfg.plant, 'trajectory': cfg.trajectory, 'controller': cfg.controller},
             'missing_nodes': [], 'topics': {'state': '/state', 'reference': '/reference', 'torque': '/torque',
@@ -54,8 +55,10 @@ def config_doc(cfg):
 
 def write_offline_bag(path, cfg, tr, *, storage='mcap', resend_first=True, with_config=True,
                       with_switch=True, extra=0):
-    """A bag as the recorder would write it of a lockstep run equal to the trace ``tr``
-    (extra: samples recorded past the trace's end, as a node run keeps going)."""
+    """Write the bag the recorder would write of a lockstep run equal to the trace ``tr``.
+
+    ``extra``: samples recorded past the trace's end, as a node run keeps going.
+    """
     ts, _, _, _, f64, string = _msgs()
     w = BagWriter(path, storage=storage)
     for name, typ in (('/state', 'sensor_msgs/msg/JointState'), ('/reference', 'sensor_msgs/msg/JointState'),
@@ -94,6 +97,7 @@ def write_offline_bag(path, cfg, tr, *, storage='mcap', resend_first=True, with_
 
 
 def assert_same_metrics(bag_metrics, offline, *, tol=1e-12):
+    """Assert the bag's metrics equal the offline ones (floats to ``tol``)."""
     for key in METRIC_KEYS:
         a, b = bag_metrics[key], offline[key]
         if isinstance(b, float) and a is not None:
@@ -106,6 +110,7 @@ def assert_same_metrics(bag_metrics, offline, *, tol=1e-12):
 
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
 def test_writer_writes_rosbag2_metadata(tmp_path, storage):
+    """Writer writes rosbag2 metadata."""
     ts, _, _, _, f64, _ = _msgs()
     w = BagWriter(tmp_path / 'b', storage=storage)
     w.add_topic('/torque', 'std_msgs/msg/Float64', offered_qos=[qos(depth=100)])
@@ -143,6 +148,7 @@ def test_writer_writes_rosbag2_metadata(tmp_path, storage):
 @pytest.mark.parametrize('config,duration,storage', [
     ('planar.yaml', 1.5, 'mcap'), ('acrobot.yaml', 0.3, 'sqlite3')], ids=['planar-mcap', 'acrobot-diverges'])
 def test_analysis_of_a_bag_equals_the_offline_metrics(tmp_path, config, duration, storage):
+    """Analysis of a bag equals the offline metrics."""
     cfg = load_config(CONFIG / config)
     tr = simulate(cfg, duration=duration)
     extra = 200 if tr.diverged else 0  # a node run goes on after the divergence, offline stops
@@ -159,6 +165,7 @@ def test_analysis_of_a_bag_equals_the_offline_metrics(tmp_path, config, duration
 
 
 def test_several_bags_are_overlaid_in_one_table(tmp_path, capsys):
+    """Several bags are overlaid in one table."""
     cfg = load_config(CONFIG / 'acrobot.yaml')
     configs = {'a': cfg, 'b': cfg.with_overrides('controller', eta=50.0)}
     traces = {name: simulate(c, duration=0.5) for name, c in configs.items()}
@@ -175,6 +182,7 @@ def test_several_bags_are_overlaid_in_one_table(tmp_path, capsys):
 
 
 def test_without_switch_topic_switches_are_none(tmp_path):
+    """Without switch topic switches are none."""
     cfg = load_config(CONFIG / 'acrobot.yaml')
     bag = write_offline_bag(tmp_path / 'bag', cfg, simulate(cfg, duration=0.5), with_switch=False)
     assert uaman(['analyze', str(bag), '--out', str(tmp_path / 'an'), '--quiet']) == 0
@@ -218,6 +226,7 @@ def _unclosed(tmp_path):
     (_unclosed, 'the bag was not closed'),
 ], ids=['missing', 'directory', 'file', 'empty', 'unrelated', 'no-config', 'unclosed'])
 def test_analyze_refuses_what_is_not_a_run(tmp_path, capsys, make, message):
+    """Analyze refuses what is not a run."""
     path = make(tmp_path)
     assert uaman(['analyze', str(path), '--out', str(tmp_path / 'an'), '--quiet']) == 2
     err = capsys.readouterr().err.strip()
@@ -225,6 +234,7 @@ def test_analyze_refuses_what_is_not_a_run(tmp_path, capsys, make, message):
 
 
 def test_a_bag_without_config_is_analysed_with_the_config_file(tmp_path):
+    """A bag without config is analysed with the config file."""
     path = _no_config(tmp_path)
     assert uaman(['analyze', str(path), '--config', str(CONFIG / 'acrobot.yaml'), '--out',
                   str(tmp_path / 'an'), '--quiet']) == 0
@@ -260,6 +270,7 @@ def test_repair_rewrites_what_an_unclosed_bag_holds(tmp_path, storage):
 
 @pytest.fixture
 def rclpy():
+    """Return rclpy, or skip where it is not installed."""
     return pytest.importorskip('rclpy')
 
 
@@ -286,7 +297,7 @@ def _decoded_mcap(bag: Path) -> dict:
 
 
 def _plain(msg):
-    """A decoded message (rosbags or mcap_ros2) as comparable plain values."""
+    """Return a decoded message (rosbags or mcap_ros2) as comparable plain values."""
     if hasattr(msg, 'position'):
         s = msg.header.stamp
         arrays = (msg.position, msg.velocity, msg.effort)
@@ -304,6 +315,7 @@ def _plain(msg):
 @pytest.mark.nodes
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
 def test_a_lockstep_run_is_recorded_completely(rclpy, domain, tmp_path, storage):
+    """A lockstep run is recorded completely."""
     cfg = load_config(CONFIG / 'planar.yaml')
     duration = 1.5
     n = int(round(duration / cfg.plant['dt']))
@@ -345,6 +357,7 @@ def test_a_lockstep_run_is_recorded_completely(rclpy, domain, tmp_path, storage)
 
 
 def test_a_bag_of_three_topics_is_analysed_with_the_config_file(tmp_path, capsys):
+    """A bag of three topics is analysed with the config file."""
     # what `ros2 bag record /state /reference /torque` makes of a run: no configuration
     cfg = load_config(CONFIG / 'acrobot.yaml')
     path = write_offline_bag(tmp_path / 'bag', cfg, simulate(cfg, duration=0.2), with_config=False,
@@ -359,6 +372,7 @@ def test_a_bag_of_three_topics_is_analysed_with_the_config_file(tmp_path, capsys
 
 @pytest.mark.nodes
 def test_a_parameter_change_is_in_the_bag_and_the_analysis(rclpy, domain, tmp_path):
+    """A parameter change is in the bag and the analysis."""
     cfg = load_config(CONFIG / 'planar.yaml')
     duration = 4.0
     rep = run_with_a_change(cfg=cfg, out=tmp_path / 'run', mode='lockstep', duration=duration, domain=domain,
@@ -393,8 +407,10 @@ def _recorder(tmp_path, domain, storage, **params):
 
 
 def _flood(rclpy, domain, n: int, proc, *, pause: float = 0.0):
-    """Publish n states and n torques, ``pause`` s apart, once the recorder subscribes
-    (the publisher holds what the recorder has not taken yet: keep it alive)."""
+    """Publish n states and n torques, ``pause`` s apart, once the recorder subscribes.
+
+    The publisher holds what the recorder has not taken yet: keep it alive.
+    """
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64
 
@@ -421,6 +437,7 @@ def _flood(rclpy, domain, n: int, proc, *, pause: float = 0.0):
 @pytest.mark.nodes
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
 def test_sigterm_closes_the_bag_with_everything_in_flight(rclpy, domain, tmp_path, storage):
+    """The SIGTERM closes the bag with everything in flight."""
     proc = _recorder(tmp_path, domain, storage)
     n = 2000
     ctx, node, _ = _flood(rclpy, domain, n, proc, pause=0.0005)  # about a lockstep run's rate
@@ -440,6 +457,7 @@ def test_sigterm_closes_the_bag_with_everything_in_flight(rclpy, domain, tmp_pat
 @pytest.mark.nodes
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
 def test_sigkill_leaves_what_was_flushed(rclpy, domain, tmp_path, storage, capsys):
+    """The SIGKILL leaves what was flushed."""
     proc = _recorder(tmp_path, domain, storage, flush_period=0.2)
     n = 3000
     ctx, node, ex = _flood(rclpy, domain, n, proc)
@@ -483,6 +501,7 @@ def test_sigkill_leaves_what_was_flushed(rclpy, domain, tmp_path, storage, capsy
 
 
 def test_recorder_refuses_an_existing_bag(tmp_path):
+    """Recorder refuses an existing bag."""
     from uaman_tools.runner import run
     (tmp_path / 'bag').mkdir()
     with pytest.raises(ValueError, match='exists already'):
@@ -491,9 +510,12 @@ def test_recorder_refuses_an_existing_bag(tmp_path):
 
 @pytest.mark.nodes
 def test_the_recorder_asks_again_for_parameters_whose_answer_was_lost(ros, tmp_path):
-    """rmw_fastrtps drops a response when the client's response reader has not
-    matched within 100 ms (a busy machine): here the first request of each of the
-    three kinds goes unanswered; the recorder asks again and holds the values."""
+    """The recorder asks again for parameters whose answer was lost, and holds the values.
+
+    rmw_fastrtps drops a response when the client's response reader has not
+    matched within 100 ms (a busy machine): here the first request of each of
+    the three kinds goes unanswered.
+    """
     from rcl_interfaces.srv import (DescribeParameters, GetParameters, GetParameterTypes, ListParameters,
                                     SetParameters, SetParametersAtomically)
     from rclpy.node import Node

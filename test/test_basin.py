@@ -23,6 +23,7 @@ def _study(tmp_path, **extra):
 
 
 def test_basin_command_writes_map_and_figure(tmp_path, capsys):
+    """Basin command writes map and figure."""
     out = tmp_path / 'out'
     assert main(['basin', str(_study(tmp_path)), '--out', str(out), '--grid', '5', '--span', '0.4',
                  '0.8', '--chunk', '10', '--scheduler', 'processes', '--workers', '2']) == 0
@@ -40,6 +41,7 @@ def test_basin_command_writes_map_and_figure(tmp_path, capsys):
 
 @pytest.mark.parametrize('law', ['paper', 'tvlqr'])
 def test_each_cell_is_the_single_run_from_that_error(tmp_path, law):
+    """Each cell is the single run from that error."""
     study = load_study(_study(tmp_path))
     report = basin_map(study, grid=(3, 3), span=(0.3, 0.6), laws=[law], scheduler='processes',
                        workers=1, progress=False)
@@ -57,6 +59,7 @@ def test_each_cell_is_the_single_run_from_that_error(tmp_path, law):
 
 
 def test_study_bisection_basin_agrees_with_the_map_along_the_drift_direction(tmp_path):
+    """Study bisection basin agrees with the map along the drift direction."""
     study = load_study(_study(tmp_path, laws={'tvlqr': {'law': 'tvlqr'}}))
     bis = basin_search(study, 'tvlqr')
     # cells (i, i) of a grid with span (s, 2 s) lie on the direction (1, 2): e = c (1, 2)
@@ -74,6 +77,7 @@ def test_study_bisection_basin_agrees_with_the_map_along_the_drift_direction(tmp
 
 
 def test_a_config_file_maps_its_own_law(tmp_path):
+    """A config file maps its own law."""
     study = load_target(CONFIG / 'acrobot.yaml')
     assert list(study.laws) == ['paper']
     report = basin_map(study, grid=(2, 2), span=(0.2, 0.4), duration=0.3, scheduler='processes',
@@ -87,6 +91,7 @@ def test_a_config_file_maps_its_own_law(tmp_path):
 @pytest.mark.parametrize('kwargs, match', [({'grid': (1, 5)}, 'grid'), ({'span': (0.0, 1.0)}, 'span'),
                                            ({'laws': ['nope']}, 'no law'), ({'chunk': 0}, 'chunk')])
 def test_bad_maps_refused(tmp_path, kwargs, match):
+    """A bad grid, span, law or chunk size is refused with its name."""
     study = load_study(_study(tmp_path))
     with pytest.raises(ValueError, match=match):
         basin_map(study, progress=False, **kwargs)

@@ -72,6 +72,7 @@ def _assert_same(single, batch, metrics_batch):
 @pytest.mark.parametrize('integrator', ['euler', 'rk4'])
 @pytest.mark.parametrize('law', sorted(LAWS))
 def test_each_run_of_a_batch_is_the_single_run(law, integrator):
+    """Each run of a batch is the single run."""
     cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml',
                       LAWS[law] + IMPERFECT + [f'/**.integrator={integrator}'])
     q0 = cfg.make_reference().sample(0)
@@ -90,6 +91,7 @@ def test_each_run_of_a_batch_is_the_single_run(law, integrator):
 
 
 def test_some_runs_diverge_and_the_others_go_on():
+    """Some runs diverge and the others go on."""
     cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml', LAWS['tvlqr'] + IMPERFECT)
     q0 = cfg.make_reference().sample(0)
     starts = [[q0[0] + d[0], q0[1] + d[1], q0[2] + d[2], q0[3] + d[3]] for d in DRIFTS]
@@ -100,6 +102,7 @@ def test_some_runs_diverge_and_the_others_go_on():
 
 
 def test_planar_paper_law_with_friction_batch_equals_single():
+    """Planar paper law with friction batch equals single."""
     cfg = load_config(CONFIG / 'planar.yaml', ['/**.duration=1.0', 'plant.delay_steps=2'])
     q0 = cfg.make_reference().sample(0)
     starts = [[q0[0] + a, q0[1] + b, 0.0, 0.0] for a, b in ((0.1, 0.1), (-0.05, 0.2), (0.3, -0.3))]
@@ -113,6 +116,7 @@ def test_planar_paper_law_with_friction_batch_equals_single():
 
 @pytest.mark.parametrize('seed', [0, 1, 2 ** 40 + 3])
 def test_batch_sensor_draws_the_single_sensors_noise(seed):
+    """Batch sensor draws the single sensors noise."""
     x = (0.3, -0.2, 0.1, 0.4)
     single = Sensor(1e-3, position_noise_std=0.01, velocity_filter=20.0, seed=seed)
     batch = BatchSensor(1e-3, n=2, position_noise_std=np.array([0.01, 0.0]),
@@ -131,6 +135,7 @@ def test_batch_sensor_draws_the_single_sensors_noise(seed):
 
 
 def test_batch_actuator_delays_and_saturates_per_run():
+    """Batch actuator delays and saturates per run."""
     singles = [Actuator(delay_steps=d, torque_limit=lim) for d, lim in ((0, 0.0), (2, 0.5), (5, 0.0))]
     batch = BatchActuator(n=3, delay_steps=np.array([0, 2, 5]), torque_limit=np.array([0.0, 0.5, 0.0]))
     u = np.sin(np.arange(40) * 0.7) * 2.0
@@ -141,6 +146,7 @@ def test_batch_actuator_delays_and_saturates_per_run():
 
 
 def test_unphysical_model_errors_are_refused_per_run():
+    """Unphysical model errors are refused per run."""
     a = np.array([0.0043, 0.0043])
     with pytest.raises(UnphysicalModelError, match='run 1'):
         check_property1('acrobot', [a, np.array([0.00506, 0.00506]), np.array([0.00338, 0.0338]),
@@ -148,6 +154,7 @@ def test_unphysical_model_errors_are_refused_per_run():
 
 
 def test_runs_refuse_bad_shapes():
+    """Runs refuse bad shapes."""
     with pytest.raises(ValueError, match='shape'):
         Runs(initial_state=np.zeros((3, 3)))
     with pytest.raises(ValueError, match='noise_seed'):
@@ -162,6 +169,7 @@ COMPILED = ['/**.duration=1.5', 'run.divergence_bound=5.0']
 @pytest.mark.parametrize('integrator', ['euler', 'rk4'])
 @pytest.mark.parametrize('law', ['paper', 'paper_layer'])
 def test_the_compiled_kernel_runs_each_run_as_the_single_run(law, integrator):
+    """The compiled kernel runs each run as the single run."""
     pytest.importorskip('numba')
     cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml',
                       LAWS[law] + COMPILED + [f'/**.integrator={integrator}'])
@@ -179,6 +187,7 @@ def test_the_compiled_kernel_runs_each_run_as_the_single_run(law, integrator):
 
 
 def test_the_compiled_kernel_runs_the_planar_arm_with_friction_as_the_single_run():
+    """The compiled kernel runs the planar arm with friction as the single run."""
     pytest.importorskip('numba')
     cfg = load_config(CONFIG / 'planar.yaml',
                       ['/**.duration=1.0', 'plant.friction=[0.02, 0.01]', '/**.integrator=rk4'])
@@ -199,6 +208,7 @@ def test_the_compiled_kernel_runs_the_planar_arm_with_friction_as_the_single_run
     (LAWS['paper'] + ['plant.position_noise_std=0.001'], 'no sensor or actuator'),
 ])
 def test_the_compiled_kernel_says_why_it_cannot_run_a_batch(overrides, why):
+    """The compiled kernel says why it cannot run a batch."""
     pytest.importorskip('numba')
     cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml', overrides + ['/**.duration=0.1'])
     with pytest.raises(ValueError, match=why):
@@ -207,12 +217,14 @@ def test_the_compiled_kernel_says_why_it_cannot_run_a_batch(overrides, why):
 
 
 def test_an_unknown_kernel_is_refused():
+    """An unknown kernel is refused."""
     cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml', LAWS['paper'] + ['/**.duration=0.1'])
     with pytest.raises(ValueError, match='unknown kernel'):
         simulate_batch(cfg, kernel='c')
 
 
 def test_the_compiled_kernel_refuses_svml_trig(monkeypatch):
+    """The compiled kernel refuses SVML trig."""
     pytest.importorskip('numba')
     import uaman_tools.kernel as kernel
     monkeypatch.setattr(kernel, 'using_svml', lambda: True)

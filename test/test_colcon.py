@@ -15,6 +15,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @pytest.fixture(scope='module')
 def install(tmp_path_factory):
+    """Return the install directory of a ``colcon build`` of this repository (skip without colcon)."""
     colcon = shutil.which('colcon') or str(Path(sys.executable).with_name('colcon'))
     if not Path(colcon).exists():
         pytest.skip('colcon is not installed (pip install colcon-common-extensions)')
@@ -30,6 +31,7 @@ def install(tmp_path_factory):
 
 
 def test_install_layout(install):
+    """A colcon build installs the executables, package.xml, the ament index entry, configs, launch file."""
     pkg = install / 'uaman'
     for exe in ('plant', 'trajectory', 'controller'):
         assert os.access(pkg / 'lib' / 'uaman' / exe, os.X_OK), exe
@@ -40,6 +42,7 @@ def test_install_layout(install):
 
 
 def test_installed_executable_starts_with_ros_args(install, domain):
+    """Installed executable starts with ROS args."""
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     config = install / 'uaman' / 'share' / 'uaman' / 'config' / 'planar.yaml'
     cmd = (f'source {install}/setup.bash && exec {install}/uaman/lib/uaman/plant '

@@ -13,11 +13,13 @@ CONFIG = Path(__file__).resolve().parents[1] / 'config'
                                         if not p.name.startswith('study_')),  # study files: test_study
                          ids=lambda p: p.name)
 def test_shipped_configs_load(path):
+    """Every shipped config loads, with one model for plant, controller and trajectory."""
     cfg = load_config(path)
     assert cfg.plant['model'] == cfg.controller['model'] == cfg.trajectory['model']
 
 
 def test_paper_studies_as_the_paper_gives_them():
+    """Paper studies as the paper gives them."""
     a = load_config(CONFIG / 'acrobot.yaml')
     assert (a.controller['gamma'], a.controller['alpha'], a.controller['eta']) == (30.0, 15.0, 1.0)
     ref0 = (0.3, math.pi - 0.6)
@@ -57,6 +59,7 @@ def _write(tmp_path, data):
         'law': 'tvlqr_smc'}}}, "integrator = 'euler' differs from the plant's 'rk4'"),
 ])
 def test_invalid_config_refused_with_file_and_key(tmp_path, data, match):
+    """Invalid config refused with file and key."""
     f = _write(tmp_path, data)
     with pytest.raises(ConfigError, match=match) as info:
         load_config(f)
@@ -64,12 +67,14 @@ def test_invalid_config_refused_with_file_and_key(tmp_path, data, match):
 
 
 def test_unphysical_allowed_when_asked(tmp_path):
+    """Unphysical allowed when asked."""
     f = _write(tmp_path, {'/**': {'ros__parameters': {
         'model_parameters': [0.0043, 0.00506, 0.0338, 0.0493, 0.0379], 'allow_unphysical': True}}})
     assert load_config(f).model().a3 == 0.0338
 
 
 def test_shared_keys_reach_the_nodes_that_declare_them(tmp_path):
+    """Shared keys reach the nodes that declare them."""
     f = _write(tmp_path, {'/**': {'ros__parameters': {'integrator': 'rk4', 'q1_0': 0.25}},
                           'controller': {'ros__parameters': {'law': 'tvlqr'}}})
     cfg = load_config(f)
@@ -79,6 +84,7 @@ def test_shared_keys_reach_the_nodes_that_declare_them(tmp_path):
 
 
 def test_not_yaml(tmp_path):
+    """A file that is not valid YAML is refused as such."""
     f = tmp_path / 'bad.yaml'
     f.write_text('plant: [unclosed\n')
     with pytest.raises(ConfigError, match='not valid YAML'):
@@ -86,6 +92,7 @@ def test_not_yaml(tmp_path):
 
 
 def test_overrides_are_validated():
+    """An override is validated as the file is: a valid eta is taken, a negative one refused."""
     cfg = resolve({})
     assert cfg.with_overrides('controller', eta=2.0).controller['eta'] == 2.0
     with pytest.raises(ValueError, match='eta'):
@@ -93,6 +100,7 @@ def test_overrides_are_validated():
 
 
 def test_a_markers_section_is_checked_not_kept():
+    """A markers section is checked not kept."""
     from uaman_config.config import ConfigError, resolve
     cfg = resolve({'markers': {'ros__parameters': {'display_rate': 10.0, 'frame_id': 'map'}}}, 'm.yaml')
     assert 'display_rate' not in cfg.plant and 'markers' not in cfg.as_dict()
@@ -103,6 +111,7 @@ def test_a_markers_section_is_checked_not_kept():
 
 
 def test_overrides_are_validated_as_the_file_is(tmp_path):
+    """Overrides are validated as the file is."""
     from uaman_config.config import ConfigError, load_config
     f = CONFIG / 'acrobot.yaml'
     cfg = load_config(f, ['controller.eta=2.5', 'run.divergence_bound=10.0', '/**.dt=0.0005'])
@@ -121,6 +130,7 @@ def test_overrides_are_validated_as_the_file_is(tmp_path):
 
 
 def test_the_parameter_table_derives_from_the_one_list_of_laws():
+    """The parameter table derives from the one list of laws."""
     from uaman_config.params import NODES
     from uaman_control import GAIN_LAWS, LAW_KEYS, LAWS
 

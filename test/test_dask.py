@@ -26,6 +26,7 @@ def _strip(v):
 
 
 def test_study_on_a_local_cluster_equals_the_process_pool(tmp_path):
+    """Study on a local cluster equals the process pool."""
     study = _study(tmp_path)
     here = run_study(study, tmp_path / 'here', scheduler='processes', workers=2, progress=False)
     dask = run_study(study, tmp_path / 'dask', scheduler='local', workers=2, progress=False)
@@ -35,6 +36,7 @@ def test_study_on_a_local_cluster_equals_the_process_pool(tmp_path):
 
 
 def test_basin_on_a_local_cluster_equals_in_process(tmp_path):
+    """Basin on a local cluster equals in process."""
     study = _study(tmp_path)
     kw = dict(grid=(5, 4), span=(0.3, 0.6), duration=1.0, chunk=7, progress=False,
               cache_dir=tmp_path / 'gains')
@@ -45,6 +47,7 @@ def test_basin_on_a_local_cluster_equals_in_process(tmp_path):
 
 
 def test_an_unreachable_scheduler_is_a_clear_error(tmp_path):
+    """An unreachable scheduler is a clear error."""
     study = _study(tmp_path)
     with pytest.raises(RuntimeError, match='cannot reach the Dask scheduler'):
         basin_map(study, grid=(2, 2), duration=0.1, scheduler='tcp://127.0.0.1:9', progress=False)

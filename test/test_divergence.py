@@ -22,6 +22,7 @@ def _first_by_samples(rule: DivergenceRule, x, r, u):
 
 @pytest.mark.parametrize('seed', range(40))
 def test_the_array_form_is_the_per_sample_rule(seed):
+    """The array form is the per sample rule."""
     rng = np.random.default_rng(seed)
     n = int(rng.integers(1, 30))
     x = rng.normal(0.0, 0.6, (n, 4))
@@ -41,6 +42,7 @@ def test_the_array_form_is_the_per_sample_rule(seed):
 
 
 def test_the_order_of_the_reasons_at_one_sample():
+    """The order of the reasons at one sample."""
     rule = DivergenceRule(1.0)
     x = np.array([[0.0, 0.0, 0.0, 0.0], [2.0, 0.0, math.nan, 0.0]])
     r = np.zeros((2, 6))
@@ -55,6 +57,7 @@ def test_the_order_of_the_reasons_at_one_sample():
 
 
 def test_percentiles_of_the_finite_values():
+    """Percentiles of the finite values."""
     p = percentiles([1.0, 2.0, math.nan, 3.0], scale=1e3)
     assert p == {'p50': 2000.0, 'p99': pytest.approx(2980.0), 'max': 3000.0, 'mean': 2000.0}
     assert percentiles([]) is None and percentiles([math.nan]) is None

@@ -16,7 +16,7 @@ def _links(path: Path) -> list[str]:
 
 
 def _anchors(path: Path) -> set[str]:
-    """The anchors GitHub gives the headings of ``path`` (lower case, punctuation dropped, spaces as -)."""
+    """Return the anchors GitHub gives the headings of ``path`` (lower case, no punctuation, - for spaces)."""
     text = re.sub(r'```.*?```', '', path.read_text(), flags=re.S)
     return {re.sub(r'[^\w\- ]', '', h.strip().lower()).replace(' ', '-')
             for h in re.findall(r'^#+ (.*)$', text, flags=re.M)}
@@ -37,7 +37,7 @@ def test_every_relative_link_resolves_inside_the_repository(doc):
 
 
 def test_the_readme_maps_every_doc():
-    """README's table of documentation links every page of docs/."""
+    """The table of documentation in README.md links every page of docs/."""
     readme = (ROOT / 'README.md').read_text()
     missing = [p.name for p in DOCS[1:] if f'(docs/{p.name})' not in readme]
     assert not missing, f'README.md does not link {missing}'
@@ -59,7 +59,7 @@ CITED = re.compile(r'(?:test/)?\b(test_\w+)\.py::(test_\w+)|\b(test_\w+)(\.py)?\
 
 
 def _test_names() -> tuple[dict[str, set[str]], set[str]]:
-    """Test functions by test file stem (parsed with ast, not collected), and the test modules' stems."""
+    """Return the test functions by file stem (parsed with ast, not collected), and the stems."""
     import ast
     funcs: dict[str, set[str]] = {}
     for path in sorted((ROOT / 'test').rglob('test_*.py')):
@@ -95,7 +95,7 @@ def _code_blocks(path: Path) -> list[tuple[int, list[str], bool]]:
 
 
 def _commands(block: list[str]) -> list[str]:
-    """The lines of a block that start with a checked command (continuations joined).
+    """Return the lines of a block that start with a checked command (continuations joined).
 
     In a block with ``$ `` prompts only the prompted lines are commands (the rest is their output).
     """

@@ -30,6 +30,7 @@ CONFIG = Path(__file__).resolve().parents[1] / 'config'
 
 @pytest.mark.parametrize('victim', ['controller', 'trajectory', 'recorder'])
 def test_a_node_killed_mid_run_ends_the_run_cleanly(domain, tmp_path, victim):
+    """A node killed mid run ends the run cleanly."""
     cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml')
     th, box = run_in_thread(cfg=cfg, out=tmp_path, mode='realtime', duration=20.0, domain=domain,
                             log=lambda *a: None)
@@ -63,6 +64,7 @@ def _start(module: str, params: Path, env: dict, log: Path) -> subprocess.Popen:
 
 @pytest.mark.parametrize('mode', ['lockstep', 'realtime'])
 def test_a_restarted_controller_is_picked_up(domain, tmp_path, mode):
+    """A restarted controller is picked up."""
     # in real time the arm falls while no controller runs (seconds): no bounds, so the run goes on
     cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml')
     cfg = cfg.with_overrides('plant', position_bound=0.0, velocity_bound=0.0)
@@ -108,6 +110,7 @@ def test_a_restarted_controller_is_picked_up(domain, tmp_path, mode):
 
 
 def test_a_diverging_arm_ends_the_run_as_diverged(domain, tmp_path):
+    """A diverging arm ends the run as diverged."""
     cfg = load_config(CONFIG / 'acrobot.yaml')  # the paper's law on the Acrobot
     rep = run(cfg, out=tmp_path, mode='lockstep', duration=10.0, domain=domain, log=lambda *a: None)
     assert rep.ok and rep.diverged is not None  # a result, not a failure
@@ -121,6 +124,7 @@ def test_a_diverging_arm_ends_the_run_as_diverged(domain, tmp_path):
 
 
 def test_a_stray_torque_publisher_cannot_drive_the_arm(domain, tmp_path):
+    """A stray torque publisher cannot drive the arm."""
     cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml')
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=domain)

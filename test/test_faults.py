@@ -38,6 +38,7 @@ BAD = {
 
 @pytest.mark.parametrize('reason', sorted(BAD))
 def test_joint_state_row_names_the_reason(reason):
+    """Joint state row names the reason."""
     row, why = joint_state_row(BAD[reason], NAMES, 2)
     assert row is None and why == reason
     row, why = joint_state_row(_msg(), NAMES, 2)
@@ -59,8 +60,11 @@ class _Sink:
 
 
 def _owners(ctx):
-    """Nodes named as the owners of state and reference, each with its publisher: the streams'
-    pins (messages.StreamPin) take messages only while their owner's endpoint is in the graph."""
+    """Return nodes named as the owners of state and reference, each with its publisher.
+
+    The streams' pins (messages.StreamPin) take messages only while their
+    owner's endpoint is in the graph.
+    """
     from uaman_ros.ros_common import QOS_REFERENCE, QOS_STREAM
     plant, traj = rclpy.create_node('plant', context=ctx), rclpy.create_node('trajectory', context=ctx)
     pubs = [plant.create_publisher(JointState, 'state', QOS_STREAM),
@@ -70,6 +74,7 @@ def _owners(ctx):
 
 @pytest.fixture
 def controller(ros):
+    """Return a controller node on the Acrobot config with its owners' endpoints pinned."""
     ctx, _ = ros(['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml')])
     owners, _pubs = _owners(ctx)
     ctl = ControllerNode(context=ctx)
@@ -83,6 +88,7 @@ def controller(ros):
 
 @pytest.mark.parametrize('reason', sorted(BAD) + ['stamp_backwards'])
 def test_controller_rejects_counts_and_keeps_running(controller, reason):
+    """Controller rejects counts and keeps running."""
     ctl = controller
     for k in range(4):
         ctl.on_reference(_msg(k=k, position=(0.3, math.pi - 0.6)))
@@ -103,6 +109,7 @@ def test_controller_rejects_counts_and_keeps_running(controller, reason):
 
 @pytest.mark.parametrize('named,taken', [('trajectory', True), ('stray', False)])
 def test_a_reference_window_of_a_node_identified_late(ros, named, taken):
+    """A reference window of a node identified late."""
     # a CI run beside a busy loop: the trajectory's endpoint was still nameless after NAME_WAIT, its
     # one TRANSIENT_LOCAL window refused as a stray's, and the lockstep run never started; now the
     # window is held until the graph names the endpoint: taken if the owner's, refused if not
@@ -139,6 +146,7 @@ def test_a_reference_window_of_a_node_identified_late(ros, named, taken):
 
 
 def test_controller_rejects_a_malformed_reference(controller):
+    """Controller rejects a malformed reference."""
     ctl = controller
     ctl.on_reference(_msg(k=0, names=('q_a', 'q_u')))  # the planar arm's names on the Acrobot
     ctl.on_reference(_msg(k=1, effort=(math.inf, 0.0)))
@@ -151,6 +159,7 @@ def test_controller_rejects_a_malformed_reference(controller):
 
 
 def test_controller_never_sends_a_non_finite_torque(controller):
+    """Controller never sends a non finite torque."""
     ctl = controller
     ctl.on_reference(_msg(k=0))
     ctl.on_state(_msg(k=0, velocity=(1e200, -1e200)))  # finite, but the law overflows
@@ -167,6 +176,7 @@ def test_controller_never_sends_a_non_finite_torque(controller):
 
 
 def test_a_resend_that_crossed_a_late_answer_is_not_answered_again(ros, monkeypatch):
+    """A resend that crossed a late answer is not answered again."""
     # lockstep: a state held for its reference, the plant's resend of it (2 s without a torque)
     # taken after the answer: a second torque for it was applied to the next step (the torque
     # has no step) and a stray-reference run left the offline run by 7e-4 rad
@@ -197,6 +207,7 @@ def test_a_resend_that_crossed_a_late_answer_is_not_answered_again(ros, monkeypa
 
 
 def test_diagnostics_are_published(ros):
+    """The controller publishes its status on /diagnostics."""
     ctx, ex = ros(['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml')])
     owners = _owners(ctx)  # noqa: F841 (kept alive)
     ctl = ControllerNode(context=ctx)
@@ -223,11 +234,13 @@ def test_diagnostics_are_published(ros):
     ('controller', {'law': 'paper', 'integral_weight': 1.0}, 'applies only to tvlqr or tvlqr_smc,'),
 ])
 def test_parameter_combinations_are_refused(section, values, match):
+    """Parameter combinations are refused."""
     with pytest.raises(ConfigError, match=match):
         resolve({section: {'ros__parameters': values}}, 'c.yaml')
 
 
 def test_parameter_combination_refused_at_run_time(ros):
+    """Parameter combination refused at run time."""
     ctx, ex = ros(['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml')])
     ctl = ControllerNode(context=ctx)
     res = ctl.set_parameters_atomically([Parameter('law', value='tvlqr'),
@@ -240,6 +253,7 @@ def test_parameter_combination_refused_at_run_time(ros):
 
 
 def test_trajectory_rejects_bad_states_and_stray_stamps(ros):
+    """Trajectory rejects bad states and stray stamps."""
     ctx, _ = ros(['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml'),
                   '-p', 'trajectory:duration:=2.0', '-p', 'trajectory:lookahead:=10'])
     owners = _owners(ctx)  # noqa: F841 (kept alive)
@@ -265,6 +279,7 @@ _names = st.sampled_from([NAMES, ('q_a', 'q_u'), ('q1',), (), ('q1', 'q2', 'q3')
 
 @st.composite
 def joint_states(draw):
+    """Draw a JointState with any names, vectors and stamp (hypothesis)."""
     msg = JointState()
     msg.name = list(draw(_names))
     msg.position = draw(_vectors)
@@ -277,6 +292,7 @@ def joint_states(draw):
 
 
 def test_handlers_survive_random_messages(ros):
+    """Handlers survive random messages."""
     ctx, _ = ros(['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml'),
                   '-p', 'trajectory:duration:=5.0', '-p', 'trajectory:lookahead:=20'])
     owners = _owners(ctx)  # noqa: F841 (kept alive)
@@ -320,7 +336,7 @@ def _plant(ros, *overrides):
 
 
 def _controller_probe(ctx, ex, name='controller'):
-    """A node (a controller by name) that publishes torque and collects state and /diagnostics."""
+    """Return a node (a controller by name) that publishes torque and collects state and /diagnostics."""
     from std_msgs.msg import Float64
     from uaman_ros.ros_common import QOS_STREAM
     probe = rclpy.create_node(name, context=ctx)
@@ -350,6 +366,7 @@ def _answer(ex, pub, value, cond, timeout=10.0):
 
 
 def test_watchdog_applies_the_safe_torque_and_recovers(ros):
+    """Watchdog applies the safe torque and recovers."""
     from std_msgs.msg import Float64
     from uaman_ros.ros_common import QOS_STREAM
     # the light Acrobot spins up fast under these torques: no bounds, this is about the torque
@@ -377,6 +394,7 @@ def test_watchdog_applies_the_safe_torque_and_recovers(ros):
 
 
 def test_late_torques_are_counted_and_reported(ros):
+    """Late torques are counted and reported."""
     from std_msgs.msg import Float64
     ctx, ex, plant = _plant(ros, 'mode:=realtime', 'torque_timeout:=0.05',
                             'position_bound:=0.0', 'velocity_bound:=0.0')
@@ -395,6 +413,7 @@ def test_late_torques_are_counted_and_reported(ros):
 
 
 def test_torques_resumed_after_an_outage_are_not_late(ros):
+    """Torques resumed after an outage are not late."""
     from std_msgs.msg import Float64
     from uaman_ros.ros_common import QOS_STREAM
     ctx, ex, plant = _plant(ros, 'mode:=realtime', 'torque_timeout:=0.05',
@@ -424,6 +443,7 @@ def test_torques_resumed_after_an_outage_are_not_late(ros):
 
 
 def test_state_out_of_bounds_stops_the_run_as_diverged(ros):
+    """State out of bounds stops the run as diverged."""
     from std_msgs.msg import Float64
     ctx, ex, plant = _plant(ros, 'mode:=lockstep', 'velocity_bound:=0.2')
     probe, pub, states, diags = _controller_probe(ctx, ex)
@@ -446,6 +466,7 @@ def test_state_out_of_bounds_stops_the_run_as_diverged(ros):
 
 
 def test_the_plant_saturates_and_reports_it(ros):
+    """The plant saturates and reports it."""
     from std_msgs.msg import Float64
     ctx, ex, plant = _plant(ros, 'mode:=lockstep', 'actuator_torque_limit:=0.25')
     plant.diagnostics.timer.cancel()  # one report, after the four steps
@@ -467,6 +488,7 @@ def test_the_plant_saturates_and_reports_it(ros):
 
 
 def test_a_lockstep_run_without_torque_ends_as_stalled(ros):
+    """A lockstep run without torque ends as stalled."""
     from std_msgs.msg import Float64
     ctx, ex, plant = _plant(ros, 'mode:=lockstep', 'stall_timeout:=3.0')
     probe, pub, states, diags = _controller_probe(ctx, ex)
@@ -487,6 +509,7 @@ def test_a_lockstep_run_without_torque_ends_as_stalled(ros):
 
 
 def test_a_waiting_plant_says_what_the_graph_lacks(ros, monkeypatch):
+    """A waiting plant says what the graph lacks."""
     # a run that never starts (a node's name never discovered, a controller that does not take
     # state) said nothing for minutes: the plant says now, every WAIT_REPORT s, what it sees
     from std_msgs.msg import Float64
@@ -509,6 +532,7 @@ def test_a_waiting_plant_says_what_the_graph_lacks(ros, monkeypatch):
 
 
 def test_a_configured_torque_source_is_the_only_one_that_drives_the_arm(ros):
+    """A configured torque source is the only one that drives the arm."""
     from std_msgs.msg import Float64
     from uaman_ros.plant_node import QUARANTINE
     from uaman_ros.ros_common import QOS_STREAM
@@ -532,6 +556,7 @@ def test_a_configured_torque_source_is_the_only_one_that_drives_the_arm(ros):
 
 
 def test_torque_from_a_stray_node_is_refused(ros):
+    """Torque from a stray node is refused."""
     from std_msgs.msg import Float64
     from uaman_ros.plant_node import QUARANTINE
     from uaman_ros.ros_common import QOS_STREAM
@@ -573,6 +598,7 @@ def _start(module: str, params: Path, domain: int, *extra: str):
 @pytest.mark.parametrize('module', ['uaman_ros.plant_node', 'uaman_ros.controller_node',
                                     'uaman_tools.recorder_node'])
 def test_a_parameter_file_that_is_not_yaml_is_refused(tmp_path, domain, module):
+    """A parameter file that is not YAML is refused."""
     bad = tmp_path / 'bad.yaml'
     bad.write_text('plant:\n  ros__parameters:\n    dt: [0.001\n')
     res = _start(module, bad, domain)
@@ -587,6 +613,7 @@ def test_a_parameter_file_that_is_not_yaml_is_refused(tmp_path, domain, module):
     ('uaman_tools.recorder_node', 'recorder', 'storag', "did you mean 'storage'?"),
 ])
 def test_a_misspelt_key_in_a_nodes_section_is_refused(tmp_path, domain, module, section, key, hint):
+    """A misspelt key in a nodes section is refused."""
     f = tmp_path / 'typo.yaml'
     # a /** key the node does not declare is fine: it is meant for other nodes
     f.write_text(f'/**:\n  ros__parameters:\n    kind: acrobot_orbit\n'
@@ -598,6 +625,7 @@ def test_a_misspelt_key_in_a_nodes_section_is_refused(tmp_path, domain, module, 
 
 
 def test_throttle_lets_one_log_through_per_period_and_key(monkeypatch):
+    """Throttle lets one log through per period and key."""
     from uaman_ros import messages
     now = [100.0]
     monkeypatch.setattr(messages.time, 'monotonic', lambda: now[0])

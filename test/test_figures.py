@@ -17,17 +17,20 @@ def _trace(n: int, *, phase: float = 0.0, label: str = 'run') -> Trace:
 
 
 def test_a_short_run_does_not_hide_a_longer_runs_reference():
+    """A short run does not hide a longer runs reference."""
     short, long_ = _trace(66), _trace(10_000)
     assert _distinct_references([short, long_]) == [1]
     assert _distinct_references([long_, short]) == [0]
 
 
 def test_different_references_are_each_drawn():
+    """Different references are each drawn."""
     a, b, c = _trace(500), _trace(800, phase=0.3), _trace(300)
     assert _distinct_references([a, b, c]) == [0, 1]
 
 
 def test_plot_traces_writes_the_figures(tmp_path):
+    """Plot traces writes the figures."""
     files = plot_traces([_trace(66, label='a'), _trace(2000, phase=0.3, label='b')], tmp_path)
     assert [f.name for f in files] == ['positions.png', 'errors.png', 'torque.png']
     assert all(f.stat().st_size > 1000 for f in files)
@@ -42,4 +45,5 @@ def test_plot_traces_writes_the_figures(tmp_path):
     ({'law': 'tvlqr', 'model_error': [0.05]}, ['model_error'], ' (model_error=[0.05])'),
 ])
 def test_labels_name_only_the_keys_the_law_takes(controller, differ, expected):
+    """Labels name only the keys the law takes."""
     assert _differing(controller, differ) == expected

@@ -32,7 +32,7 @@ LOOKAHEAD = 500  # the trajectory node's default window
 
 
 def _with_plant(config: Path, path: Path, **values) -> Path:
-    """A copy of a config file with some plant parameters set (the same file goes to every host)."""
+    """Write a copy of a config file with some plant parameters set (the same file goes to every host)."""
     raw = yaml.safe_load(config.read_text())
     raw.setdefault('plant', {}).setdefault('ros__parameters', {}).update(values)
     path.write_text(yaml.safe_dump(raw, sort_keys=False))
@@ -46,6 +46,7 @@ def _assert_clean(result):
 
 @pytest.mark.parametrize('recorder_on', ['plant', 'controller'])
 def test_lockstep_across_three_hosts_equals_the_offline_run(tmp_path, recorder_on):
+    """Lockstep across three hosts equals the offline run."""
     config = CONFIG / 'acrobot_tvlqr.yaml'
     if recorder_on == 'controller':
         # the plant host does not start the recorder: its plant waits for it by name
@@ -78,6 +79,7 @@ def test_lockstep_across_three_hosts_equals_the_offline_run(tmp_path, recorder_o
 
 
 def test_realtime_across_three_hosts_keeps_pace(tmp_path):
+    """Realtime across three hosts keeps pace."""
     duration = 3.0
     layout = {'sim': 'plant', 'ref': 'trajectory', 'target': 'controller'}
     result = run_on_hosts(layout, CONFIG / 'acrobot_tvlqr.yaml', tmp_path, mode='realtime', duration=duration)

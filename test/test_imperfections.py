@@ -14,6 +14,7 @@ CONFIG = Path(__file__).resolve().parents[1] / 'config'
 
 
 def test_sensor_off_is_exact():
+    """Sensor off is exact."""
     s = Sensor(1e-3)
     assert not s.active
     x = (0.1, 0.2, 0.3, 0.4)
@@ -21,6 +22,7 @@ def test_sensor_off_is_exact():
 
 
 def test_position_noise_is_seeded_gaussian():
+    """Position noise is seeded gaussian."""
     a = Sensor(1e-3, position_noise_std=0.01, seed=5)
     b = Sensor(1e-3, position_noise_std=0.01, seed=5)
     x = (0.1, 0.2, 0.3, 0.4)
@@ -36,6 +38,7 @@ def test_position_noise_is_seeded_gaussian():
 
 
 def test_velocity_from_filtered_differences():
+    """Velocity from filtered differences."""
     dt, f = 1e-3, 50.0
     s = Sensor(dt, velocity_filter=f)
     # a ramp q = 2 t: the estimate starts at the exact velocity and stays there
@@ -50,6 +53,7 @@ def test_velocity_from_filtered_differences():
 
 
 def test_actuator_delay_and_saturation():
+    """Actuator delay and saturation."""
     a = Actuator(delay_steps=2, torque_limit=1.5)
     assert a.active
     assert [a.apply(u) for u in (1.0, 2.0, -3.0, 0.5)] == [0.0, 0.0, 1.0, 1.5]
@@ -61,6 +65,7 @@ def test_actuator_delay_and_saturation():
 
 
 def test_config_sets_the_imperfections():
+    """Config sets the imperfections."""
     cfg = resolve({'plant': {'ros__parameters': {
         'position_noise_std': 0.001, 'noise_seed': 3, 'velocity_filter': 100.0, 'delay_steps': 2,
         'actuator_torque_limit': 0.5}}})
@@ -74,6 +79,7 @@ def test_config_sets_the_imperfections():
 
 
 def test_imperfections_reach_the_offline_run():
+    """Imperfections reach the offline run."""
     base = load_config(CONFIG / 'acrobot.yaml')
     exact = simulate(base, duration=0.05)
     sat = simulate(base.with_overrides('plant', actuator_torque_limit=0.01), duration=0.05)
@@ -85,6 +91,7 @@ def test_imperfections_reach_the_offline_run():
 
 
 def test_controller_model_error_leaves_the_plant_nominal():
+    """Controller model error leaves the plant nominal."""
     cfg = resolve({'controller': {'ros__parameters': {'model_error': [0.1, 0.0, 0.0, -0.05, 0.0]}}})
     assert cfg.model('controller').params == pytest.approx((0.0043 * 1.1, 0.00506, 0.00338,
                                                             0.0493 * 0.95, 0.0379))

@@ -22,6 +22,7 @@ S3 = math.sqrt(3.0) / 2.0  # sin 60 deg
     ((PI / 6, 2 * PI / 3), (0.5, 0.3), (0.25, 0.5 * S3), (0.25 - 0.15, 0.5 * S3 + 0.3 * S3)),
 ])
 def test_acrobot_positions_by_hand(q, lengths, elbow, tip):
+    """Acrobot positions by hand."""
     e, t = forward_kinematics(q, model='acrobot', lengths=lengths)
     assert e == pytest.approx(elbow, abs=1e-12)
     assert t == pytest.approx(tip, abs=1e-12)
@@ -35,6 +36,7 @@ def test_acrobot_positions_by_hand(q, lengths, elbow, tip):
     ((-PI / 6, PI / 2), (0.6, 0.2), (0.6 * S3, -0.3), (0.6 * S3 + 0.1, -0.3 + 0.2 * S3)),
 ])
 def test_planar_positions_by_hand(q, lengths, elbow, tip):
+    """Planar positions by hand."""
     e, t = forward_kinematics(q, model='planar', lengths=lengths)
     assert e == pytest.approx(elbow, abs=1e-12)
     assert t == pytest.approx(tip, abs=1e-12)
@@ -42,6 +44,7 @@ def test_planar_positions_by_hand(q, lengths, elbow, tip):
 
 @pytest.mark.parametrize('model', ['acrobot', 'planar'])
 def test_vectorised_over_samples_and_link_lengths_kept(model):
+    """Vectorised over samples and link lengths kept."""
     rng = np.random.default_rng(3)
     q = rng.uniform(-PI, PI, (50, 2))
     elbow, tip = forward_kinematics(q, model=model, lengths=(0.7, 0.4))
@@ -57,6 +60,7 @@ def test_vectorised_over_samples_and_link_lengths_kept(model):
 
 
 def test_world_embedding():
+    """The Acrobot moves in the x-z plane (z up), the planar arm in the x-y plane."""
     p = np.array([[0.3, 0.5]])
     assert to_world(p, model='acrobot').tolist() == [[0.3, 0.0, 0.5]]   # x-z plane, z up
     assert to_world(p, model='planar').tolist() == [[0.3, 0.5, 0.0]]    # x-y plane
@@ -75,9 +79,12 @@ def _com(q, model):
 
 @pytest.mark.parametrize('q', [(0.3, PI - 0.6), (-1.2, 0.4), (2.5, -2.0), (0.0, PI)])
 def test_acrobot_geometry_is_the_models(q):
-    """The potential and kinetic energy of eq. 31 built from physical parameters equal
-    those of point masses and inertias placed by this geometry (so the angle
-    conventions are the model's, not a mirror or a shift of them)."""
+    """Eq. 31's energies from physical parameters equal those of masses placed by this geometry.
+
+    The potential and kinetic energy equal those of point masses and inertias
+    placed by the geometry, so the angle conventions are the model's, not a
+    mirror or a shift of them.
+    """
     model = make_model('acrobot', physical=_ARM)
     c1, c2 = _com(q, 'acrobot')
     assert model.potential(*q) == pytest.approx(_ARM.g * (_ARM.m1 * c1[1] + _ARM.m2 * c2[1]), rel=1e-12)
@@ -86,6 +93,7 @@ def test_acrobot_geometry_is_the_models(q):
 
 @pytest.mark.parametrize('q', [(0.2, 0.7), (-2.0, 2.9), (1.0, -1.5)])
 def test_planar_geometry_is_the_models(q):
+    """Planar geometry is the models."""
     _kinetic_matches(make_model('planar', physical=_ARM), q, 'planar')
 
 
@@ -102,6 +110,7 @@ def _kinetic_matches(model, q, name):
 
 
 def test_lengths_default_physical_and_given():
+    """Lengths default physical and given."""
     assert link_lengths('acrobot') == DEFAULT_LENGTHS['acrobot'] == (1.0, 1.0)
     assert link_lengths('planar', physical=_ARM) == (0.6, 0.6)  # l2 = 2 lc2 when not given
     assert lengths_from(PhysicalParams(1, 1, 0.5, 0.2, 0.1, 0.01, 0.01, l2=0.35)) == (0.5, 0.35)
@@ -116,11 +125,13 @@ def test_lengths_default_physical_and_given():
     ({'model': 'pendubot'}, 'unknown model'),
 ])
 def test_lengths_refused(kwargs, match):
+    """Link lengths that are not two positive numbers are refused."""
     with pytest.raises(ValueError, match=match):
         link_lengths(**kwargs)
 
 
 def test_bad_shapes_refused():
+    """A configuration array of the wrong shape, or an unknown model, is refused."""
     with pytest.raises(ValueError, match='shape'):
         forward_kinematics(np.zeros((3, 3)), model='acrobot', lengths=(1.0, 1.0))
     with pytest.raises(ValueError, match='unknown model'):

@@ -17,6 +17,7 @@ def _params(spec) -> dict:
 
 
 def test_the_launch_starts_what_uaman_run_starts(tmp_path):
+    """The launch starts what uaman run starts."""
     specs, out = launch_plan(config=CONFIG, mode='lockstep', out=str(tmp_path / 'run'))
     assert [s.name for s in specs] == ['recorder', 'trajectory', 'controller', 'plant']
     assert [s.executable for s in specs] == [s.name for s in specs]
@@ -42,6 +43,7 @@ def test_the_launch_starts_what_uaman_run_starts(tmp_path):
     ('all', False, ['trajectory', 'controller', 'plant']),
 ])
 def test_a_subset_for_another_host(tmp_path, only, record, names):
+    """A subset for another host."""
     specs, _ = launch_plan(config=CONFIG, mode='realtime', only=only, record=record, out=str(tmp_path))
     assert [s.name for s in specs] == names
     p = _params(specs[0])
@@ -50,6 +52,7 @@ def test_a_subset_for_another_host(tmp_path, only, record, names):
 
 
 def test_markers_on_the_config_and_refusals(tmp_path):
+    """Markers on the config and refusals."""
     specs, _ = launch_plan(config=CONFIG, markers=True, record=False, out=str(tmp_path / 'a'))
     assert specs[-1].name == 'markers' and specs[-1].parameters == (str(CONFIG),)
     with pytest.raises(ValueError, match='mode must be'):
@@ -62,6 +65,7 @@ def test_markers_on_the_config_and_refusals(tmp_path):
 
 @pytest.mark.parametrize('domain', [-1, 233, 1000])
 def test_run_refuses_a_domain_out_of_range(tmp_path, domain):
+    """Run refuses a domain out of range."""
     from uaman_tools.runner import run
     with pytest.raises(ValueError, match='ROS_DOMAIN_ID in 0..232'):
         run(load_config(CONFIG), out=tmp_path / 'run', domain=domain, log=lambda *a: None)
@@ -76,4 +80,5 @@ def test_run_refuses_a_domain_out_of_range(tmp_path, domain):
     (['controller'], [('controller', None)]),
 ])
 def test_the_launch_stops_its_nodes_as_uaman_run_does(names, chain):
+    """The launch stops its nodes as uaman run does."""
     assert stop_chain(names) == chain

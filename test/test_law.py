@@ -17,6 +17,7 @@ def _case(model, q, dq, e, ddq_r):
 
 
 def test_acrobot_controller_reference_values(acrobot):
+    """Acrobot controller reference values."""
     law = PaperLaw(acrobot, gamma=30, alpha=15, eta=1)
     x, r = _case(acrobot, (0.3, math.pi - 0.6), (0.5, -0.7), (0.2, 0.4), (-4.4328, 8.8656))
     assert_printed(law.torque(0, x, r), ['-1.6058191085'])
@@ -24,6 +25,7 @@ def test_acrobot_controller_reference_values(acrobot):
 
 
 def test_planar_controller_reference_values(planar):
+    """Planar controller reference values."""
     law = PaperLaw(planar, gamma=7, alpha=25, eta=1)
     x, r = _case(planar, (0.2, 0.7), (1.0, -0.5), (0.1, 0.1), (1.0, -2.0))
     assert_printed(law.torque(0, x, r), ['-1.5468701759'])
@@ -33,6 +35,7 @@ def test_planar_controller_reference_values(planar):
 @pytest.mark.parametrize('name', ['acrobot', 'planar'])
 @pytest.mark.parametrize('eps', [0.0, 0.05])
 def test_fast_and_matrix_forms_agree(name, eps):
+    """Fast and matrix forms agree."""
     model = make_model(name)
     law = PaperLaw(model, gamma=7, alpha=25, eta=0.7, boundary_layer=eps)
     q, dq = random_states(5, 300)
@@ -49,6 +52,7 @@ def test_fast_and_matrix_forms_agree(name, eps):
 
 @pytest.mark.parametrize('name', ['acrobot', 'planar'])
 def test_coupling_matrix_is_a_rank_one_projector(name):
+    """Coupling matrix is a rank one projector."""
     model = make_model(name)
     law = PaperLaw(model, gamma=30, alpha=15, eta=1)
     q, dq = random_states(7, 100)
@@ -61,8 +65,11 @@ def test_coupling_matrix_is_a_rank_one_projector(name):
 
 @pytest.mark.parametrize('name', ['acrobot', 'planar'])
 def test_closed_loop_error_dynamics_eqs_10_and_18(name):
-    """e'' from the plant under the law equals D v + (D - I)(q_r'' + M^-1 h) (eq. 10)
-    and phi + D omega + delta (eq. 18)."""
+    """The closed loop's e'' equals eq. 10 and eq. 18.
+
+    e'' from the plant under the law equals D v + (D - I)(q_r'' + M^-1 h)
+    (eq. 10) and phi + D omega + delta (eq. 18).
+    """
     model = make_model(name)
     law = PaperLaw(model, gamma=30, alpha=15, eta=2)
     q, dq = random_states(8, 100)
@@ -82,6 +89,7 @@ def test_closed_loop_error_dynamics_eqs_10_and_18(name):
 
 
 def test_omega_is_zero_on_the_surface(acrobot):
+    """Omega is zero on the surface."""
     law = PaperLaw(acrobot, gamma=30, alpha=15, eta=1)
     x = [0.3, 2.5, 0.1, -0.2]
     law.torque(0, x, x + [0.0, 0.0, 0.0])
@@ -89,6 +97,7 @@ def test_omega_is_zero_on_the_surface(acrobot):
 
 
 def test_torque_limit_saturates(acrobot):
+    """The paper's law clips its torque to torque_limit."""
     law = PaperLaw(acrobot, gamma=30, alpha=15, eta=1, torque_limit=0.5)
     x, r = _case(acrobot, (0.3, math.pi - 0.6), (0.5, -0.7), (0.2, 0.4), (-4.4328, 8.8656))
     assert law.torque(0, x, r) == -0.5
@@ -101,10 +110,12 @@ def test_torque_limit_saturates(acrobot):
     ({'gamma': 1.0, 'alpha': 1.0, 'eta': 1.0, 'kp': 3.0}, 'no parameters'),
 ])
 def test_invalid_law_parameters_are_refused(acrobot, params, match):
+    """Invalid law parameters are refused."""
     with pytest.raises(ValueError, match=match):
         make_law(acrobot, law='paper', **params)
 
 
 def test_unknown_law(acrobot):
+    """An unknown law name is refused."""
     with pytest.raises(ValueError, match='unknown law'):
         make_law(acrobot, law='pid')

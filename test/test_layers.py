@@ -32,12 +32,14 @@ def _imports(path: Path) -> set[str]:
 
 
 def test_every_package_has_a_layer():
+    """Every package has a layer."""
     packages = {p.parent.name for p in ROOT.glob('uaman_*/__init__.py')}
     assert packages == set(LAYERS)
 
 
 @pytest.mark.parametrize('package', sorted(LAYERS))
 def test_a_package_imports_only_the_layers_below_it(package):
+    """A package imports only the layers below it."""
     uaman = set(LAYERS) | {'uaman'}
     for path in sorted((ROOT / package).glob('*.py')):
         wrong = (_imports(path) & uaman) - LAYERS[package] - {package}
@@ -46,6 +48,7 @@ def test_a_package_imports_only_the_layers_below_it(package):
 
 @pytest.mark.parametrize('package', ROS_FREE)
 def test_the_lower_layers_are_free_of_ros(package):
+    """The lower layers are free of ROS."""
     for path in sorted((ROOT / package).glob('*.py')):
         ros = _imports(path) & ROS_MODULES
         assert not ros, f'{path.relative_to(ROOT)} imports {sorted(ros)}'

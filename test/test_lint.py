@@ -18,20 +18,22 @@ def _run(*args: str) -> subprocess.CompletedProcess:
 
 
 def test_docstrings_follow_pep257():
-    """pydocstyle's PEP 257 convention; public classes, functions and methods must have a docstring.
+    """Docstrings follow PEP 257 (pydocstyle) in the packages and test/; public ones must exist.
 
     As ament_pep257 leaves out, missing docstrings of modules, packages,
     magic methods, nested classes and __init__ are not errors (D100,
-    D104-D107); D101, D102 and D103 are.
+    D104-D107); D101, D102 and D103 are, so every test function has one.
+    ``--match`` takes the test_*.py files too (pydocstyle's default leaves
+    them out).
     """
     require('pydocstyle')
     res = _run('pydocstyle', '--convention=pep257', '--add-ignore=D100,D104,D105,D106,D107',
-               '--add-select=D101,D102,D103', *PACKAGES)
+               '--add-select=D101,D102,D103', r'--match=.*\.py', *PACKAGES, 'test')
     assert res.returncode == 0, res.stdout + res.stderr
 
 
 def test_every_package_type_checks():
-    """mypy on every package with mypy.ini: strict on the ROS-free layers, the listed modules excepted."""
+    """Every package passes mypy with mypy.ini (strict on the ROS-free layers; listed modules excepted)."""
     require('mypy')
     res = _run('mypy', '--no-error-summary', *PACKAGES)
     assert res.returncode == 0, res.stdout + res.stderr

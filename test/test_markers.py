@@ -29,6 +29,7 @@ def _xyz(marker):
 
 
 def test_acrobot_array_frame_ids_shape_and_positions():
+    """Acrobot array frame IDs shape and positions."""
     # q1 = 90 deg (first link along +x), q2 = pi / 2 (second link turned back up, along +z)
     arr = arm_markers((PI / 2, PI / 2), model='acrobot', lengths=(0.8, 0.5), frame_id='world',
                       q_ref=(0.0, PI), t=1.25, u=-0.5)
@@ -55,6 +56,7 @@ def test_acrobot_array_frame_ids_shape_and_positions():
 
 @pytest.mark.parametrize('q', [(0.0, 0.0), (0.4, -1.1), (-2.5, 2.0)])
 def test_planar_array_in_the_horizontal_plane(q):
+    """Planar array in the horizontal plane."""
     arr = arm_markers(q, model='planar', lengths=(1.0, 0.6), frame_id='base', q_ref=q)
     elbow, tip = forward_kinematics(q, model='planar', lengths=(1.0, 0.6))
     expected = [(0.0, 0.0, 0.0), (*elbow, 0.0), (*tip, 0.0)]
@@ -64,6 +66,7 @@ def test_planar_array_in_the_horizontal_plane(q):
 
 
 def test_ghost_deleted_without_a_reference_sample():
+    """Ghost deleted without a reference sample."""
     arr = arm_markers((0.1, 3.0), model='acrobot', lengths=(1.0, 1.0))
     assert len(arr.markers) == 5
     assert [m.action for m in arr.markers] == [Marker.ADD, Marker.ADD, Marker.DELETE, Marker.DELETE,
@@ -80,6 +83,7 @@ def _spin_until(ex, cond, timeout=10.0):
 
 @pytest.mark.parametrize('executor', ['single', 'events'])
 def test_node_draws_the_latest_state_and_the_reference_of_its_stamp(ros, executor):
+    """Node draws the latest state and the reference of its stamp."""
     ctx, ex = ros(['--ros-args', '-p', 'link_lengths:=[0.6, 0.4]', '-p', 'display_rate:=50.0'], executor)
     node = MarkersNode(context=ctx)
     probe = rclpy.create_node('probe', context=ctx)
@@ -140,6 +144,7 @@ def test_node_draws_the_latest_state_and_the_reference_of_its_stamp(ros, executo
 
 
 def test_late_viewer_gets_the_last_picture(ros):
+    """Late viewer gets the last picture."""
     ctx, ex = ros()
     node = MarkersNode(context=ctx)
     pub_node = rclpy.create_node('probe', context=ctx)
@@ -165,12 +170,14 @@ def test_late_viewer_gets_the_last_picture(ros):
     ("frame_id:=''", 'frame_id'),
 ])
 def test_bad_parameters_refused(ros, override, match):
+    """The markers node refuses bad link lengths and an empty frame_id."""
     ctx, _ = ros(['--ros-args', '-p', override])
     with pytest.raises(Exception, match=match):  # ValueError or rclpy's InvalidParameterValueException
         MarkersNode(context=ctx)
 
 
 def test_main_exits_2_on_a_bad_parameter(domain):
+    """Main exits 2 on a bad parameter."""
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     res = subprocess.run([sys.executable, '-m', 'uaman_ros.markers_node', '--ros-args', '-p',
                           'display_rate:=0.0'], env=env, cwd=ROOT, capture_output=True, text=True, timeout=60)

@@ -10,6 +10,7 @@ from conftest import assert_printed, random_states
 
 
 def test_acrobot_reference_values(acrobot):
+    """The Acrobot's M, h and det M equal the spec's printed values."""
     q = np.array([0.3, math.pi - 0.6])
     dq = np.array([0.5, -0.7])
     M = acrobot.inertia(q)
@@ -19,6 +20,7 @@ def test_acrobot_reference_values(acrobot):
 
 
 def test_acrobot_printed_reference_values():
+    """Acrobot printed reference values."""
     m = make_model('acrobot', ACROBOT_PRINTED, allow_unphysical=True)
     M = m.inertia(np.array([0.3, math.pi - 0.6]))
     assert_printed(M[0, 0], ['0.0651526876'])
@@ -26,6 +28,7 @@ def test_acrobot_printed_reference_values():
 
 
 def test_planar_reference_values(planar):
+    """The planar arm's M and h equal the spec's printed values."""
     q = np.array([0.2, 0.7])
     dq = np.array([1.0, -0.5])
     assert_printed(planar.inertia(q), ['0.0730658881', '0.0216779440', '0.0216779440', '0.01341'])
@@ -33,12 +36,14 @@ def test_planar_reference_values(planar):
 
 
 def test_det_range_of_the_corrected_acrobot(acrobot):
+    """Det range of the corrected acrobot."""
     lo, hi = acrobot.det_range()
     assert lo == pytest.approx(1.0334e-5, rel=1e-4)
     assert hi == pytest.approx(2.1758e-5, rel=1e-4)
 
 
 def test_property1_refuses_the_printed_acrobot():
+    """Property1 refuses the printed acrobot."""
     with pytest.raises(UnphysicalModelError) as info:
         make_model('acrobot', ACROBOT_PRINTED)
     msg = str(info.value)
@@ -49,6 +54,7 @@ def test_property1_refuses_the_printed_acrobot():
 
 @pytest.mark.parametrize('name', ['acrobot', 'planar'])
 def test_fast_and_matrix_forms_agree(name):
+    """Fast and matrix forms agree."""
     m = make_model(name)
     q, dq = random_states(1, 200)
     tau = np.random.default_rng(2).uniform(-1, 1, (200, 2))
@@ -63,6 +69,7 @@ def test_fast_and_matrix_forms_agree(name):
 
 @pytest.mark.parametrize('name', ['acrobot', 'planar'])
 def test_gravity_is_the_gradient_of_the_potential(name):
+    """Gravity is the gradient of the potential."""
     m = make_model(name)
     q, _ = random_states(3, 20)
     h = 1e-6
@@ -77,6 +84,7 @@ def test_gravity_is_the_gradient_of_the_potential(name):
     ('planar', (0.2, 0.7, 2.0, -1.0)),
 ])
 def test_free_motion_conserves_energy(name, state):
+    """Free motion conserves energy."""
     m = make_model(name)
     plant = Plant(m, integrator='rk4', dt=1e-4, state=state)
     e0 = plant.energy()
@@ -89,6 +97,7 @@ def test_free_motion_conserves_energy(name, state):
 
 
 def test_friction_dissipates_energy(planar):
+    """With friction and no torque, the energy falls at every RK4 step."""
     plant = Plant(planar, integrator='rk4', dt=1e-3, friction=(0.005, 0.005), state=(0, 0.7, 2, -1))
     energies = [plant.energy()]
     for _ in range(2000):
@@ -98,6 +107,7 @@ def test_friction_dissipates_energy(planar):
 
 
 def test_euler_step_is_explicit_euler(acrobot):
+    """Euler step is explicit euler."""
     x = (0.5, 2.9, 0.3, -0.1)
     plant = Plant(acrobot, integrator='euler', dt=1e-3, state=x)
     d = plant.derivative_matrix(np.array(x), 0.2)
@@ -105,6 +115,7 @@ def test_euler_step_is_explicit_euler(acrobot):
 
 
 def test_rk4_is_fourth_order(acrobot):
+    """RK4 converges at fourth order in dt."""
     x0 = (0.5, 2.9, 0.3, -0.1)
 
     def final(dt):
@@ -120,6 +131,7 @@ def test_rk4_is_fourth_order(acrobot):
 
 
 def test_physical_parameters_map_to_the_lumped_forms():
+    """Physical parameters map to the lumped forms."""
     phys = PhysicalParams(m1=1.0, m2=0.5, l1=0.3, lc1=0.15, lc2=0.2, i1=0.01, i2=0.005, g=9.81)
     a = make_model('acrobot', physical=phys)
     p = make_model('planar', physical=phys)
@@ -139,11 +151,13 @@ def test_physical_parameters_map_to_the_lumped_forms():
     ({'state': (0.0, math.nan, 0.0, 0.0)}, 'state'),
 ])
 def test_plant_refuses_bad_options(acrobot, kwargs, match):
+    """Plant refuses bad options."""
     with pytest.raises(ValueError, match=match):
         Plant(acrobot, **kwargs)
 
 
 def test_unknown_model_and_wrong_parameter_count():
+    """Unknown model and wrong parameter count."""
     with pytest.raises(ValueError, match='unknown model'):
         make_model('cartpole')
     with pytest.raises(ValueError, match='5 parameters'):

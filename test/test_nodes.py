@@ -25,6 +25,7 @@ CONFIG = Path(__file__).resolve().parents[1] / 'config'
 
 
 def test_controller_answers_a_state_with_the_laws_torque(ros):
+    """Controller answers a state with the laws torque."""
     ctx, ex = ros(['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml')])
     ctl = ControllerNode(context=ctx)
     # the streams' owners: the controller takes each stream from its owner's endpoint only
@@ -63,6 +64,7 @@ def test_controller_answers_a_state_with_the_laws_torque(ros):
 
 
 def test_plant_steps_once_per_torque_in_lockstep(ros):
+    """Plant steps once per torque in lockstep."""
     ctx, ex = ros(['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml'),
                    '-p', 'plant:mode:=lockstep'])
     from uaman_ros.plant_node import PlantNode
@@ -92,6 +94,7 @@ def test_plant_steps_once_per_torque_in_lockstep(ros):
 
 
 def test_trajectory_streams_samples_ahead_of_the_state(ros):
+    """Trajectory streams samples ahead of the state."""
     ctx, ex = ros(['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml'),
                    '-p', 'trajectory:duration:=2.0', '-p', 'trajectory:lookahead:=50'])
     from uaman_ros.trajectory_node import TrajectoryNode
@@ -116,6 +119,7 @@ def test_trajectory_streams_samples_ahead_of_the_state(ros):
 
 
 def test_parameters_from_yaml_override_and_run_time(ros, tmp_path):
+    """Parameters from YAML override and run time."""
     ctx, ex = ros(['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml'),
                    '-p', 'controller:alpha:=12.5'])
     ctl = ControllerNode(context=ctx)
@@ -161,6 +165,7 @@ def test_parameters_from_yaml_override_and_run_time(ros, tmp_path):
 
 
 def test_invalid_parameter_file_is_refused_at_start(ros, tmp_path):
+    """Invalid parameter file is refused at start."""
     f = tmp_path / 'bad.yaml'
     f.write_text('controller:\n  ros__parameters:\n    gamma: -4.0\n')
     ctx, ex = ros(['--ros-args', '--params-file', str(f)])
@@ -190,6 +195,7 @@ class Collector:
                             [*m.position, *m.velocity], list(m.effort)))
 
     def spin_while(self, thread):
+        """Spin the probe's executor while ``thread`` runs, then 50 times more."""
         while thread.is_alive():
             if self.state_sub is None and self.torque_sub.get_publisher_count():
                 self.state_sub = self.node.create_subscription(JointState, 'state', self._state, QOS_STREAM)
@@ -198,6 +204,7 @@ class Collector:
             self.ex.spin_once(timeout_sec=0.01)
 
     def close(self):
+        """Destroy the probe node and shut its context down."""
         self.node.destroy_node()
         rclpy.shutdown(context=self.ctx)
 
@@ -213,6 +220,7 @@ IMPERFECT = {'position_noise_std': 1e-3, 'noise_seed': 7, 'velocity_filter': 50.
 ], ids=['processes', 'composed', 'imperfect-plant', 'tvlqr', 'tvlqr_smc-composed-delay'])
 def test_lockstep_run_matches_the_offline_simulation(domain, tmp_path, config, composed, plant,
                                                      controller):
+    """Lockstep run matches the offline simulation."""
     cfg = load_config(CONFIG / f'{config}.yaml').with_overrides('plant', wait_for='collector', **plant)
     cfg = cfg.with_overrides('controller', **controller)
     duration = 1.5
@@ -246,6 +254,7 @@ def test_lockstep_run_matches_the_offline_simulation(domain, tmp_path, config, c
 
 
 def test_realtime_run_keeps_pace_with_wall_time(domain, tmp_path):
+    """Realtime run keeps pace with wall time."""
     cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml')  # a law that tracks: the run lasts
     rep = run(cfg, out=tmp_path, mode='realtime', duration=3.0, domain=domain, log=lambda *a: None)
     s = rep.stats
@@ -260,6 +269,7 @@ def test_realtime_run_keeps_pace_with_wall_time(domain, tmp_path):
 
 
 def test_run_reports_the_node_that_failed(domain, tmp_path):
+    """Run reports the node that failed."""
     # a controller that cannot start: the runner says which node failed
     bad = load_config(CONFIG / 'acrobot.yaml')
     bad.controller['gamma'] = -1.0  # bypass validation, as a broken file would

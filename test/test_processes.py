@@ -21,7 +21,7 @@ CONFIG = Path(__file__).resolve().parent.parent / 'config'
 
 
 def _nodes_of(params: Path) -> list[int]:
-    """PIDs of the processes started with this run's parameter file (its nodes)."""
+    """Return the PIDs of the processes started with this run's parameter file (its nodes)."""
     pids = []
     for d in Path('/proc').iterdir():
         if d.name.isdigit():
@@ -47,7 +47,7 @@ def _alive(pids: list[int]) -> list[int]:
 
 
 def _start(tmp_path: Path, domain: int) -> tuple[subprocess.Popen, Path]:
-    """A real-time run of 30 s, waited for until its plant is running.
+    """Start a real-time run of 30 s and wait until its plant is running.
 
     tvlqr, which tracks however late the loop's steps: the run is still going when the
     test acts (the paper's law fell at 1.4 s once, on a slow machine, before the signals).
@@ -81,6 +81,7 @@ def _wait_gone(pids: list[int], timeout: float) -> list[int]:
 
 
 def test_kill_9_of_the_runner_takes_its_nodes_and_the_bag_is_closed(domain, tmp_path):
+    """Kill 9 of the runner takes its nodes and the bag is closed."""
     proc, out = _start(tmp_path, domain)
     pids = _nodes_of(out / 'params.yaml')
     try:
@@ -99,6 +100,7 @@ def test_kill_9_of_the_runner_takes_its_nodes_and_the_bag_is_closed(domain, tmp_
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['INT-INT', 'TERM-TERM'])
 def test_a_second_signal_hurries_the_stop_and_the_recorder_still_closes_the_bag(domain, tmp_path, sig):
+    """A second signal hurries the stop and the recorder still closes the bag."""
     proc, out = _start(tmp_path, domain)
     pids = _nodes_of(out / 'params.yaml')
     try:
@@ -118,6 +120,7 @@ def test_a_second_signal_hurries_the_stop_and_the_recorder_still_closes_the_bag(
 # -- one run per domain (issue 17, item 8) -------------------------------------------
 
 def test_a_domain_with_another_runs_nodes_is_refused_before_anything_starts(ros, domain, tmp_path, capsys):
+    """A domain with another runs nodes is refused before anything starts."""
     from uaman_tools.cli import main
 
     ctx, _ = ros()
@@ -137,6 +140,7 @@ def test_a_domain_with_another_runs_nodes_is_refused_before_anything_starts(ros,
 
 
 def test_a_free_domain_is_picked_and_costs_no_graph_wait(ros, domain):
+    """A free domain is picked and costs no graph wait."""
     from uaman_tools.runner import check_domain, domain_participants, pick_domain
 
     assert domain_participants(domain) == 0

@@ -40,6 +40,7 @@ def _unprivileged() -> None:
 # -- the module -----------------------------------------------------------------------
 
 def test_refused_scheduling_gives_one_warning_that_names_the_fix(monkeypatch):
+    """Refused scheduling gives one warning that names the fix."""
     calls = []
 
     def refuse(tid, policy, param):
@@ -58,6 +59,7 @@ def test_refused_scheduling_gives_one_warning_that_names_the_fix(monkeypatch):
 
 
 def test_priority_zero_does_nothing_and_out_of_range_is_refused(monkeypatch):
+    """Priority zero does nothing and out of range is refused."""
     monkeypatch.setattr(os, 'sched_setscheduler', lambda *a: pytest.fail('must not be called'))
     res = realtime.enable(0)
     assert res.warning == '' and res.threads == 0
@@ -66,6 +68,7 @@ def test_priority_zero_does_nothing_and_out_of_range_is_refused(monkeypatch):
 
 
 def test_gc_frozen_after_start_up():
+    """Gc frozen after start up."""
     gc.unfreeze()
     old = gc.get_threshold()
     try:
@@ -78,6 +81,7 @@ def test_gc_frozen_after_start_up():
 
 
 def test_uaman_run_gives_every_node_its_priority_in_realtime_only(tmp_path):
+    """Uaman run gives every node its priority in realtime only."""
     cfg = load_config(CONFIG)
     for mode, prio, want in (('realtime', None, 50), ('realtime', 70, 70), ('realtime', 0, 0),
                              ('lockstep', 70, 0)):
@@ -90,6 +94,7 @@ def test_uaman_run_gives_every_node_its_priority_in_realtime_only(tmp_path):
 
 
 def test_the_launch_passes_the_priority_on(tmp_path):
+    """The launch passes the priority on."""
     from uaman_tools.launch_plan import launch_plan
     specs, _ = launch_plan(config=CONFIG, mode='realtime', priority=70, out=str(tmp_path / 'a'))
     doc = yaml.safe_load(Path(specs[0].parameters[0]).read_text())
@@ -123,6 +128,7 @@ def _stop(proc) -> None:
 
 @pytest.mark.nodes
 def test_a_realtime_node_runs_every_thread_sched_fifo_at_its_priority(domain, tmp_path):
+    """A realtime node runs every thread SCHED FIFO at its priority."""
     why = _fifo_permitted()
     if why:
         pytest.skip(why)
@@ -139,6 +145,7 @@ def test_a_realtime_node_runs_every_thread_sched_fifo_at_its_priority(domain, tm
 
 @pytest.mark.nodes
 def test_a_node_not_permitted_warns_once_and_runs_on(domain, tmp_path):
+    """A node not permitted warns once and runs on."""
     proc, log = _plant(tmp_path, domain, mode='realtime', priority=50, preexec=_unprivileged)
     try:
         policies = realtime.thread_policies(proc.pid)
@@ -155,6 +162,7 @@ def test_a_node_not_permitted_warns_once_and_runs_on(domain, tmp_path):
 
 @pytest.mark.nodes
 def test_a_lockstep_node_keeps_the_default_scheduler(domain, tmp_path):
+    """A lockstep node keeps the default scheduler."""
     proc, log = _plant(tmp_path, domain, mode='lockstep', priority=50)
     try:
         policies = realtime.thread_policies(proc.pid)
@@ -165,6 +173,7 @@ def test_a_lockstep_node_keeps_the_default_scheduler(domain, tmp_path):
 
 
 def test_cpu_over_the_loop_leaves_start_up_and_stop_out():
+    """Cpu over the loop leaves start up and stop out."""
     from uaman_tools.runner import cpu_over
 
     # a node busy at start-up (2 s of CPU in 1 s), then 25 % of a core, then busy at the stop

@@ -12,7 +12,7 @@ from uaman_traj.cache import reference_cache_dir
 
 
 def _derivatives_consistent(ref, tol):
-    """q' and q'' agree with central differences of q and q' (O(dt^2))."""
+    """Assert q' and q'' agree with central differences of q and q' (O(dt^2))."""
     dt = ref.dt
     num_dq = (ref.q[2:] - ref.q[:-2]) / (2 * dt)
     num_ddq = (ref.dq[2:] - ref.dq[:-2]) / (2 * dt)
@@ -22,10 +22,12 @@ def _derivatives_consistent(ref, tol):
 
 @pytest.fixture(scope='module')
 def orbit(acrobot):
+    """Return the Acrobot's inverted orbit for 10 s at 1 ms."""
     return acrobot_orbit(acrobot, duration=10.0, dt=1e-3)
 
 
 def test_orbit_is_feasible(acrobot, orbit):
+    """The Acrobot orbit is feasible (1e-8), on y = 0 (1e-10), consistent and starts at rest at q_r(0)."""
     assert np.abs(orbit.residual()).max() < 1e-8
     y = 2 * orbit.q[:, 0] + orbit.q[:, 1] - math.pi
     assert np.abs(y).max() < 1e-10
@@ -35,6 +37,7 @@ def test_orbit_is_feasible(acrobot, orbit):
 
 
 def test_orbit_is_the_stable_oscillation(acrobot, orbit):
+    """Orbit is the stable oscillation."""
     # q1'' = -15.000 sin q1 (corrected zero dynamics): amplitude kept, period close to 2 pi / sqrt(15)
     k = (acrobot.a4 - acrobot.a5) / (acrobot.a1 - acrobot.a2)
     assert k == pytest.approx(-15.0, abs=1e-3)
@@ -45,6 +48,7 @@ def test_orbit_is_the_stable_oscillation(acrobot, orbit):
 
 
 def test_zero_dynamics_and_full_model_under_u_bar_agree(acrobot, orbit):
+    """Zero dynamics and full model under u bar agree."""
     def f(_t, x):
         q, dq = x[:2], x[2:]
         u = u_bar(acrobot, q, dq)
@@ -76,6 +80,7 @@ _HAND = [
 
 @pytest.mark.parametrize('t,formula,value', _HAND)
 def test_profile_is_eq38_with_the_printed_constants(t, formula, value):
+    """Profile is eq38 with the printed constants."""
     tr = Transfer(start=(-math.pi / 6, math.pi / 6), goal=(0.0, 0.0), t0=0.0, tf=5.0, alpha=(_A1, _A2))
     assert tr.constants() == pytest.approx((1.6, 2.5, 7.2, 9.0, 7.2, 27.0), rel=1e-15)
     assert formula == pytest.approx(value, rel=1e-14)
@@ -83,6 +88,7 @@ def test_profile_is_eq38_with_the_printed_constants(t, formula, value):
 
 
 def test_profile_constants_with_absolute_time_and_a_given_tm():
+    """Profile constants with absolute time and a given tm."""
     tr = Transfer(start=(0, 0), goal=(0, 1), t0=5.0, tf=10.0, tm=6.0)
     assert tr.constants() == pytest.approx((8 / 5, 7.5, 18.0, 9 * 11, 18 / 4, 9 * 16 / 4), rel=1e-15)
     # the bumps' centres: (t0 + t_m)/2 and (t_m + tf)/2
@@ -101,6 +107,7 @@ def test_the_tails_at_t0_and_tf(planar):
 
 @pytest.mark.parametrize('tm', [None, 1.2])
 def test_profile_derivatives_are_exact(tm):
+    """Profile derivatives are exact."""
     tr = Transfer(start=(0.3, -0.2), goal=(-0.4, 0.5), t0=0.5, tf=3.5, alpha=(0.7, -1.1), tm=tm)
     t = np.linspace(0.5, 3.5, 61)
     h = 1e-6  # truncation h^2 q'''' / 6 below 1e-7 with bumps 18 / 0.7 s^-1 wide
@@ -114,6 +121,7 @@ def test_profile_derivatives_are_exact(tm):
 
 @pytest.mark.parametrize('name', ['T1', 'T2'])
 def test_shooting_from_table1_finds_table1s_root(planar, name):
+    """Shooting from table1 finds table1s root."""
     case = TABLE1[name]
     plan = plan_transfer(planar, start=case['start'], goal=case['goal'], t0=case['t0'], tf=case['tf'])
     assert plan.table1 == name and 'Table 1' in plan.root
@@ -166,6 +174,7 @@ def _rk4_end(alpha, start, goal, t0, tf, a2, a3, h=1e-4):
 
 
 def test_a_transfer_outside_table1_checked_by_an_independent_rk4(planar):
+    """A transfer outside table1 checked by an independent RK4."""
     start, goal, t0, tf = (0.2, 0.1), (-0.3, -0.4), 0.0, 3.0
     plan = plan_transfer(planar, start=start, goal=goal, t0=t0, tf=tf)
     assert plan.table1 == '' and plan.root.startswith('smallest |alpha|')
@@ -181,6 +190,7 @@ def test_a_transfer_outside_table1_checked_by_an_independent_rk4(planar):
     ((0.0, 0.0), (0.5, -0.3), 2.0, 5.0),
 ])
 def test_shooting_other_transfers(planar, start, goal, t0, tf):
+    """Shooting reaches the goal of transfers other than T1 and T2 at rest (1e-9)."""
     plan = plan_transfer(planar, start=start, goal=goal, t0=t0, tf=tf)
     qu, dqu = plan.transfer.integrate(planar).y[:, -1]
     assert qu == pytest.approx(goal[1], abs=1e-9) and dqu == pytest.approx(0.0, abs=1e-9)
@@ -201,6 +211,7 @@ def _no_shooting(monkeypatch):
 
 
 def test_a_kept_plan_is_reused_from_disk(planar, tmp_path, monkeypatch):
+    """A kept plan is reused from disk."""
     solved = plan_transfer(planar, **_SHORT, cache_dir=tmp_path)
     files = list(tmp_path.glob('transfer-*.json'))
     assert len(files) == 1
@@ -218,6 +229,7 @@ def test_a_kept_plan_is_reused_from_disk(planar, tmp_path, monkeypatch):
 
 @pytest.mark.parametrize('damage', ['alpha', 'nan', 'garbage', 'huge'])
 def test_a_damaged_plan_is_solved_again(planar, tmp_path, monkeypatch, damage):
+    """A damaged plan is solved again."""
     solved = plan_transfer(planar, **_SHORT, cache_dir=tmp_path)
     (path,) = tmp_path.glob('transfer-*.json')
     doc = json.loads(path.read_text())
@@ -232,6 +244,7 @@ def test_a_damaged_plan_is_solved_again(planar, tmp_path, monkeypatch, damage):
 
 
 def test_reference_cache_dir_from_the_environment(monkeypatch, tmp_path):
+    """Reference cache dir from the environment."""
     monkeypatch.setenv('UAMAN_REFERENCE_CACHE', str(tmp_path))
     assert reference_cache_dir() == tmp_path
     monkeypatch.setenv('UAMAN_REFERENCE_CACHE', 'off')
@@ -242,7 +255,7 @@ def test_reference_cache_dir_from_the_environment(monkeypatch, tmp_path):
 
 
 def _segment(ref, i: int) -> Transfer:
-    """The i-th transfer of a sequence, rebuilt from what the reference says of itself."""
+    """Return the i-th transfer of a sequence, rebuilt from what the reference says of itself."""
     w, times = ref.info['waypoints'], ref.info['times']
     return Transfer(start=tuple(w[i]), goal=tuple(w[i + 1]), t0=times[i], tf=times[i + 1],
                     alpha=tuple(ref.info['alphas'][i]))
@@ -273,6 +286,7 @@ def _assert_waypoints_hold_their_computed_tails(ref) -> None:
 
 
 def test_sequence_is_feasible_and_static_at_the_waypoints(planar):
+    """Sequence is feasible and static at the waypoints."""
     ref = transfer_sequence(planar, waypoints=[(-math.pi / 6, math.pi / 6), (0, 0), (0, math.pi / 2)],
                             times=[0, 5, 10], dt=1e-3, duration=11.0)
     assert len(ref) == 11001
@@ -285,6 +299,7 @@ def test_sequence_is_feasible_and_static_at_the_waypoints(planar):
 
 
 def test_transfer_refuses_bad_times():
+    """Transfer refuses bad times."""
     with pytest.raises(ValueError, match='tf > t0'):
         Transfer(start=(0, 0), goal=(1, 0), t0=2.0, tf=1.0)
     with pytest.raises(ValueError, match='t_m'):
@@ -292,6 +307,7 @@ def test_transfer_refuses_bad_times():
 
 
 def test_printed_alphas_run_as_given_and_report_their_residual(planar):
+    """Printed alphas run as given and report their residual."""
     from uaman_traj.build import make_reference
     printed = [TABLE1['T1']['alpha'], TABLE1['T2']['alpha']]
     ref = make_reference(planar, kind='transfers', dt=1e-3, duration=10.0,

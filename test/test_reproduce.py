@@ -16,6 +16,7 @@ _ROWS = ('Property 1', 'eq. 36', 'Table 1, T1', 'Table 1, T2', 'eq. 17/18', 'the
 
 @pytest.mark.nodes
 def test_reproduce_writes_every_claim_and_the_nodes_agree(tmp_path, domain, capsys):
+    """Reproduce writes every claim and the nodes agree."""
     out = tmp_path / 'repro'
     args = ['reproduce', '--out', str(out), '--duration', '0.3', '--nodes', '--domain', str(domain)]
     assert main(args) == 0

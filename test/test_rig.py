@@ -15,6 +15,7 @@ def _plant(model):
 
 
 def test_a_bare_rig_steps_the_plant_as_commanded(acrobot):
+    """A bare rig steps the plant as commanded."""
     rig, plant = Rig(_plant(acrobot)), _plant(acrobot)
     for u in (0.1, -0.2, 0.3):
         assert rig.step(u) == u
@@ -33,6 +34,7 @@ def test_the_chain_runs_in_order(acrobot):
 
 
 def test_the_sensor_reads_every_state_once_and_in_order(acrobot):
+    """The sensor reads every state once and in order."""
     plant, reference = _plant(acrobot), _plant(acrobot)
     rig = Rig(plant, sensor=Sensor(0.001, position_noise_std=1e-3, seed=7))
     sensor = Sensor(0.001, position_noise_std=1e-3, seed=7)
@@ -44,6 +46,7 @@ def test_the_sensor_reads_every_state_once_and_in_order(acrobot):
 
 
 def test_bounds_say_why_the_state_left_them(acrobot):
+    """Bounds say why the state left them."""
     rig = Rig(_plant(acrobot), bounds=StateBounds(position=0.1, velocity=0.0))
     rig.step(0.0)
     assert rig.violation.startswith('|q| > 0.1 rad')

@@ -19,6 +19,7 @@ def _study(tmp_path, scenarios):
 
 
 def test_wilson_interval_is_scipys_and_brackets_the_rate():
+    """Wilson interval is scipys and brackets the rate."""
     lo, hi = wilson(45, 50)
     assert lo < 0.9 < hi and 0.0 < lo and hi < 1.0
     # the Wilson score interval in closed form
@@ -30,6 +31,7 @@ def test_wilson_interval_is_scipys_and_brackets_the_rate():
 
 
 def test_draws_are_reproducible_and_within_their_distributions():
+    """Draws are reproducible and within their distributions."""
     a = draw_samples(DRAW, samples=200, seed=4, n_params=5)
     assert a == draw_samples(DRAW, samples=200, seed=4, n_params=5)
     err = np.array(a['model_error'])
@@ -42,6 +44,7 @@ def test_draws_are_reproducible_and_within_their_distributions():
 
 
 def test_each_sample_is_the_single_run_with_its_draw(tmp_path):
+    """Each sample is the single run with its draw."""
     study = load_study(_study(tmp_path, {'drawn': {'samples': 6, 'draw': DRAW, 'drift': [0.01, 0.02],
                                                    'plant': {'position_noise_std': 0.001}}}))
     case = study.case('paper', 'drawn')
@@ -61,6 +64,7 @@ def test_each_sample_is_the_single_run_with_its_draw(tmp_path):
 
 
 def test_study_reports_success_rate_with_interval(tmp_path):
+    """Study reports success rate with interval."""
     f = _study(tmp_path, {'nominal': {}, 'drawn': {'samples': 30, 'seed': 2, 'draw': DRAW,
                                                    'drift': [0.01, 0.02]}})
     report = run_study(load_study(f), tmp_path / 'out', scheduler='processes', workers=1,
@@ -82,10 +86,12 @@ def test_study_reports_success_rate_with_interval(tmp_path):
     ({'samples': 5, 'draw': {'delay_steps': {'integers': [3, 1]}}}, 'integers'),
 ])
 def test_bad_draws_refused(tmp_path, scenario, match):
+    """A scenario with bad samples or draw settings is refused with the reason."""
     with pytest.raises(StudyError, match=match):
         load_study(_study(tmp_path, {'drawn': scenario}))
 
 
 def test_check_draw_accepts_the_documented_forms():
+    """Check draw accepts the documented forms."""
     check_draw(DRAW, samples=3, where='x')
     check_draw({'noise_seed': {'integers': [0, 0]}}, samples=1, where='x')

@@ -57,6 +57,7 @@ def _node(name, ctx):
 
 @pytest.mark.parametrize('name', ['plant', 'trajectory', 'controller', 'markers'])
 def test_all_parameters_have_values_descriptions_and_ranges(ros, name):
+    """All parameters have values descriptions and ranges."""
     # what ros2 param dump / rqt_reconfigure ask: every listed name, in one request
     ctx, ex = ros(['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml')])
     node = _node(name, ctx)
@@ -89,6 +90,7 @@ def test_all_parameters_have_values_descriptions_and_ranges(ros, name):
 
 
 def test_integers_for_doubles_at_start(ros, tmp_path):
+    """Integers for doubles at start."""
     f = tmp_path / 'ints.yaml'
     f.write_text('/**:\n  ros__parameters:\n    duration: 3\n'
                  'controller:\n  ros__parameters:\n    gamma: 20\n    q_weights: [1, 1, 0, 0]\n'
@@ -112,6 +114,7 @@ def test_integers_for_doubles_at_start(ros, tmp_path):
 
 
 def test_integers_for_every_double_of_the_controller_at_run_time(ros):
+    """Integers for every double of the controller at run time."""
     ctx, ex = ros(['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml'), '-p', 'duration:=1.0'])
     ctl = ControllerNode(context=ctx)
     probe = rclpy.create_node('probe', context=ctx)
@@ -150,6 +153,7 @@ def test_integers_for_every_double_of_the_controller_at_run_time(ros):
 
 
 def test_a_realtime_change_of_a_key_the_gains_do_not_depend_on_reuses_them(ros, monkeypatch):
+    """A realtime change of a key the gains do not depend on reuses them."""
     # real time: the gains' worker names its cache directory after the start-up law was built in
     # memory; the first change of eta under tvlqr then computed every gain again inside the
     # parameter service (seconds on the loop's process: `ros2 param set /controller eta 2.0`)
@@ -196,6 +200,7 @@ def _lockstep_in_process(ros, change_at):
 
 
 def test_a_lockstep_change_is_deterministic(ros, domain):
+    """A lockstep change is deterministic."""
     runs = []
     for _ in range(2):
         runs.append(_lockstep_in_process(_fresh(domain), change_at=500))
@@ -212,7 +217,7 @@ def test_a_lockstep_change_is_deterministic(ros, domain):
 
 
 def _fresh(domain):
-    """A ros fixture of its own (a context per run)."""
+    """Return a ros fixture of its own (a context per run)."""
     def start(args=None):
         ctx = rclpy.Context()
         rclpy.init(args=args, context=ctx, domain_id=domain)
@@ -234,7 +239,7 @@ def _shutdown_contexts():
 
 
 def _realtime_run(domain, tmp_path, *, change_at: float | None):
-    """A realtime acrobot_tvlqr run; beta = 3 (an integer) set through the service at change_at s."""
+    """Run acrobot_tvlqr in real time; beta = 3 (an integer) set through the service at change_at s."""
     return run_with_a_change(cfg=load_config(CONFIG / 'acrobot_tvlqr.yaml'), out=tmp_path, mode='realtime',
                              duration=10.0, domain=domain, name='beta', value=3, at=change_at)
 
@@ -245,6 +250,7 @@ def _realtime_run(domain, tmp_path, *, change_at: float | None):
                   'FIFO loop for up to 100 ms (6 watchdog trips here); idle it passed 2 of 2 (late steps '
                   '5 and 1 against 66 and 110 without the change); docs/realtime.md')
 def test_a_realtime_change_never_stalls_the_loop(domain, tmp_path):
+    """A realtime change never stalls the loop."""
     from uaman_tools.analyze import analyze_bag
     plain = _realtime_run(domain, tmp_path / 'plain', change_at=None)
     tuned = _realtime_run(domain, tmp_path / 'tuned', change_at=2.0)
@@ -266,6 +272,7 @@ def test_a_realtime_change_never_stalls_the_loop(domain, tmp_path):
 
 @pytest.mark.parametrize('config', ['acrobot', 'planar'])
 def test_a_run_longer_than_the_reference_stays_feasible(ros, config):
+    """A run longer than the reference stays feasible."""
     # the trajectory of a 1 s run next to a plant that runs on (ros2 run ... -p duration:=3.0)
     ctx, ex = ros(['--ros-args', '--params-file', str(CONFIG / f'{config}.yaml'),
                    '-p', 'trajectory:duration:=1.0', '-p', 'trajectory:lookahead:=100'])
@@ -323,6 +330,7 @@ def test_a_run_longer_than_the_reference_stays_feasible(ros, config):
 
 
 def test_the_controller_says_what_it_does_past_its_gains(ros):
+    """The controller says what it does past its gains."""
     ctx, ex = ros(['--ros-args', '--params-file', str(CONFIG / 'acrobot_tvlqr.yaml'), '-p', 'duration:=0.5'])
     ctl = ControllerNode(context=ctx)
     own = ctl.law.reference
@@ -338,6 +346,7 @@ def test_the_controller_says_what_it_does_past_its_gains(ros):
 
 
 def test_default_qos_subscribers_receive_state_reference_and_torque(domain, tmp_path):
+    """Default QoS subscribers receive state reference and torque."""
     # ros2 topic echo / hz subscribe with the default profile (KEEP_LAST 10, RELIABLE, VOLATILE).
     # Lockstep and a law that tracks: the publishers' QoS are those of real time, and the run's
     # verdict cannot depend on the machine (the paper's law diverges; a real-time divergence after

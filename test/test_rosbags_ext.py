@@ -11,6 +11,7 @@ from rosbags.rosbag2 import storage_mcap, storage_sqlite3  # noqa: E402
 
 
 def test_the_rosbags_release_is_the_one_the_extensions_were_written_for():
+    """The rosbags release is the one the extensions were written for."""
     major_minor = tuple(int(v) for v in version('rosbags').split('.')[:2])
     assert major_minor == tuple(int(v) for v in rosbags_ext.WRITTEN_FOR.split('.')[:2]), (
         f"rosbags {version('rosbags')}: uaman_tools.rosbags_ext was written for {rosbags_ext.WRITTEN_FOR}; "
@@ -18,6 +19,7 @@ def test_the_rosbags_release_is_the_one_the_extensions_were_written_for():
 
 
 def test_the_internals_the_writers_override_are_there(tmp_path):
+    """The internals the writers override are there."""
     assert set(Writer.STORAGE_PLUGINS) == {StoragePlugin.SQLITE3, StoragePlugin.MCAP}
     for cls, names in ((storage_mcap.McapWriter, ('add_connection', 'close_chunk', 'close')),
                        (storage_sqlite3.Sqlite3Writer, ('__init__', 'close'))):
@@ -34,6 +36,7 @@ def test_the_internals_the_writers_override_are_there(tmp_path):
 
 
 def test_a_written_bag_carries_what_rosbag2_writes(tmp_path):
+    """A written bag carries what rosbag2 writes."""
     from uaman_tools.bag import BagWriter, typestore
     from rosbags.typesys.stores.ros2_jazzy import std_msgs__msg__Float64 as Float64
 

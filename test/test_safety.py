@@ -9,6 +9,7 @@ from uaman_sim.safety import StateBounds, Watchdog
 
 
 def test_watchdog_trips_applies_the_safe_torque_and_recovers():
+    """Watchdog trips applies the safe torque and recovers."""
     w = Watchdog(timeout=0.05, safe_torque=0.1)
     assert w.torque(2.0, None) == (0.1, 'tripped')  # no torque yet
     assert w.torque(2.0, 0.001) == (2.0, 'recovered')
@@ -20,6 +21,7 @@ def test_watchdog_trips_applies_the_safe_torque_and_recovers():
 
 
 def test_watchdog_off():
+    """A watchdog with timeout 0 passes every torque and never trips."""
     w = Watchdog(timeout=0.0)
     assert w.torque(1.5, None) == (1.5, '') and w.trips == 0
 
@@ -27,6 +29,7 @@ def test_watchdog_off():
 @pytest.mark.parametrize('kw', [{'timeout': -1.0}, {'timeout': math.nan},
                                 {'timeout': 0.1, 'safe_torque': math.inf}])
 def test_watchdog_refuses_bad_settings(kw):
+    """Watchdog refuses bad settings."""
     with pytest.raises(ValueError):
         Watchdog(**kw)
 
@@ -38,16 +41,19 @@ def test_watchdog_refuses_bad_settings(kw):
     ([0.1, 0.2, 0.0, 600.0], "|q'| > 500 rad/s"),
 ])
 def test_state_bounds(x, why):
+    """A state that is not finite or beyond the position or velocity bound is named."""
     got = StateBounds(position=50.0, velocity=500.0).violation(x)
     assert (why in got) if why else got == ''
 
 
 def test_state_bounds_off_still_catch_non_finite():
+    """State bounds off still catch non finite."""
     b = StateBounds(position=0.0, velocity=0.0)
     assert b.violation([1e9, 1e9, 1e9, 1e9]) == '' and b.violation([math.inf, 0, 0, 0])
 
 
 def test_actuator_counts_saturated_steps():
+    """Actuator counts saturated steps."""
     a = Actuator(torque_limit=1.0)
     assert [a.apply(u) for u in (0.5, 2.0, -3.0, 1.0)] == [0.5, 1.0, -1.0, 1.0]
     assert a.saturated_steps == 2

@@ -17,6 +17,7 @@ CONFIG = Path(__file__).resolve().parents[1] / 'config'
 
 
 def test_closed_loop_is_the_plant_stepped_with_the_law(acrobot):
+    """Closed loop is the plant stepped with the law."""
     cfg = load_config(CONFIG / 'acrobot.yaml')
     ref = cfg.make_reference()
     tr = closed_loop(cfg.make_plant(), ref, cfg.make_law(ref), steps=30)
@@ -31,6 +32,7 @@ def test_closed_loop_is_the_plant_stepped_with_the_law(acrobot):
 
 
 def test_paper_acrobot_study_diverges_within_a_quarter_second():
+    """Paper acrobot study diverges within a quarter second."""
     tr = simulate(load_config(CONFIG / 'acrobot.yaml'))
     assert tr.diverged and tr.divergence_time < 0.25
     assert np.abs(tr.error[-1]).max() > 1.0
@@ -40,12 +42,14 @@ def test_paper_acrobot_study_diverges_within_a_quarter_second():
 
 @pytest.mark.parametrize('eta', [0.0, 0.5, 5.0])
 def test_paper_acrobot_diverges_for_every_eta(eta):
+    """Paper acrobot diverges for every eta."""
     cfg = load_config(CONFIG / 'acrobot.yaml').with_overrides('controller', eta=eta)
     tr = simulate(cfg, duration=1.0)
     assert tr.diverged and tr.divergence_time < 0.25
 
 
 def test_paper_planar_study_keeps_errors_of_tenths():
+    """Paper planar study keeps errors of tenths."""
     tr = simulate(load_config(CONFIG / 'planar.yaml'), duration=4.0)
     m = metrics(tr)
     assert not tr.diverged
@@ -55,6 +59,7 @@ def test_paper_planar_study_keeps_errors_of_tenths():
 
 
 def test_metrics_on_a_constructed_trace():
+    """Metrics on a constructed trace."""
     t = np.arange(1001) * 1e-3
     e1 = 0.2 * np.exp(-5 * t)
     x = np.zeros((1001, 4))
@@ -70,6 +75,7 @@ def test_metrics_on_a_constructed_trace():
 
 
 def test_settling_never():
+    """An error that never settles has no settling time; one always settled has 0."""
     t = np.arange(10.0)
     assert settling_time(t, np.ones((10, 2)), 0.01) is None
     assert settling_time(t, np.zeros((10, 2)), 0.01) == 0.0
@@ -77,6 +83,7 @@ def test_settling_never():
 
 @pytest.mark.parametrize('name', ['acrobot', 'planar'])
 def test_simulate_command_writes_metrics_and_figures(tmp_path, name, capsys):
+    """Simulate command writes metrics and figures."""
     assert main(['simulate', str(CONFIG / f'{name}.yaml'), '--out', str(tmp_path)]) == 0
     m = json.loads((tmp_path / 'metrics.json').read_text())
     for key in ('max_abs_error', 'max_abs_error_after_0_5s', 'rms_error', 'settling_time_0_01',
@@ -90,6 +97,7 @@ def test_simulate_command_writes_metrics_and_figures(tmp_path, name, capsys):
 
 
 def test_plan_command_prints_solved_alphas(capsys):
+    """Plan command prints solved alphas."""
     assert main(['plan', '--start', str(-math.pi / 6), str(math.pi / 6), '--goal', '0', '0',
                  '--t0', '0', '--tf', '5', '--json']) == 0
     out = json.loads(capsys.readouterr().out)
@@ -100,6 +108,7 @@ def test_plan_command_prints_solved_alphas(capsys):
 
 
 def test_plan_command_runs_given_alphas(capsys, planar):
+    """Plan command runs given alphas."""
     from uaman_traj.transfer import Transfer
     assert main(['plan', '--start', '0', '0', '--goal', '0', str(math.pi / 2), '--t0', '5', '--tf', '10',
                  '--alphas', '-0.6204', '0.9552', '--json']) == 0
@@ -112,6 +121,7 @@ def test_plan_command_runs_given_alphas(capsys, planar):
 
 
 def test_metrics_json_reports_the_printed_alphas_end_residual(tmp_path, planar, capsys):
+    """Metrics JSON reports the printed alphas end residual."""
     from uaman_traj.transfer import TABLE1, Transfer
     args = ['simulate', str(CONFIG / 'planar_table1.yaml'), '--out', str(tmp_path), '--duration', '0.2']
     assert main(args) == 0

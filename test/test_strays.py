@@ -42,8 +42,11 @@ run has, must be discovered before then (4 s ended within one participant announ
 
 def _stray_run(domain, tmp_path, *, name: str, topic: str, make, subscribers: int,
                duration: float = STRAY_RUN):
-    """A lockstep acrobot_tvlqr run during which node ``name`` publishes ``make(latest state)`` on
-    ``topic`` for 1 s at about 1 kHz; returns the run's report and the stray's message count."""
+    """Run acrobot_tvlqr in lockstep with a stray; return the run's report and the stray's count.
+
+    Node ``name`` publishes ``make(latest state)`` on ``topic`` for 1 s at
+    about 1 kHz during the run.
+    """
     cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml')
     th, box = run_in_thread(cfg=cfg, out=tmp_path, mode='lockstep', duration=duration, domain=domain,
                             log=lambda *a: None)
@@ -77,9 +80,12 @@ def _stray_run(domain, tmp_path, *, name: str, topic: str, make, subscribers: in
 
 
 def _assert_as_offline(cfg, rep, tmp_path, duration: float = STRAY_RUN):
-    """The plant's own run equals the offline closed loop (the stray drove nothing), and so does
-    the analysis of its bag (the stray's messages are not the run's numbers; item 5): every sample
-    it holds equals the offline run's; a sample it cannot attribute is left out and said missing."""
+    """Assert the run and the analysis of its bag equal the offline closed loop.
+
+    The stray drove nothing, and its messages are not the run's numbers:
+    every sample the bag holds equals the offline run's; a sample it cannot
+    attribute is left out and said missing.
+    """
     offline = simulate(cfg, duration=duration)
     n = int(round(duration / cfg.plant['dt']))
     assert rep.stats['steps'] == n and rep.stats['diverged'] is None
@@ -97,6 +103,7 @@ def _assert_as_offline(cfg, rep, tmp_path, duration: float = STRAY_RUN):
 
 
 def test_a_stray_state_publisher_cannot_drive_the_arm(domain, tmp_path):
+    """A stray state publisher cannot drive the arm."""
     # well-formed states one step ahead of the plant's, 0.3 rad off: on main the controller took
     # them as the newest and the plant's own k + 1 as a repeat (the arm left the offline run)
     def make(last):
@@ -116,6 +123,7 @@ def test_a_stray_state_publisher_cannot_drive_the_arm(domain, tmp_path):
 
 @pytest.mark.parametrize('name,value', [('controller', 2.0), ('stray', math.nan)])
 def test_a_stray_named_controller_cannot_drive_the_arm(domain, tmp_path, name, value):
+    """A stray named controller cannot drive the arm."""
     # on main the torque pin compared node names: a stray called `controller` drove the arm; a
     # stray's NaN torques (refused by the plant) made `uaman analyze` say "diverged (non-finite torque)"
     cfg, rep, sent = _stray_run(domain, tmp_path, name=name, topic='torque',
@@ -129,6 +137,7 @@ def test_a_stray_named_controller_cannot_drive_the_arm(domain, tmp_path, name, v
 
 
 def test_a_stray_trajectory_with_a_far_future_stamp_cannot_end_control(domain, tmp_path):
+    """A stray trajectory with a far future stamp cannot end control."""
     # one far-future sample (1e6 s) from a node named as the trajectory node: on main every later
     # real sample was `stamp_backwards`, the arm uncontrolled
     far = joint_state(NAMES, 10**15, [0.0, 0.0], [0.0, 0.0], [0.0, 0.0])
@@ -141,7 +150,7 @@ def test_a_stray_trajectory_with_a_far_future_stamp_cannot_end_control(domain, t
 
 @pytest.fixture
 def owners(ros):
-    """A context with nodes named as the owners of state and reference (their endpoints pinned)."""
+    """Return a context with nodes named as the owners of state and reference (their endpoints pinned)."""
     ctx, ex = ros(['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml'),
                    '-p', 'trajectory:duration:=5.0', '-p', 'trajectory:lookahead:=10'])
     plant, traj = rclpy.create_node('plant', context=ctx), rclpy.create_node('trajectory', context=ctx)
@@ -166,6 +175,7 @@ class _Sink:
 
 
 def test_a_far_future_reference_does_not_move_the_latest(owners):
+    """A far future reference does not move the latest."""
     from uaman_ros.controller_node import ControllerNode
     ctx, _ = owners
     ctl = ControllerNode(context=ctx)
@@ -182,6 +192,7 @@ def test_a_far_future_reference_does_not_move_the_latest(owners):
 
 
 def test_a_real_gap_in_the_plants_clock_is_resynchronised(owners):
+    """A real gap in the plants clock is resynchronised."""
     from uaman_ros.trajectory_node import TrajectoryNode
     ctx, _ = owners
     traj = TrajectoryNode(context=ctx)
@@ -199,6 +210,7 @@ def test_a_real_gap_in_the_plants_clock_is_resynchronised(owners):
 
 
 def test_a_stopped_plant_is_resynchronised_and_the_run_does_not_say_ok(domain, tmp_path):
+    """A stopped plant is resynchronised and the run does not say ok."""
     # real time: the plant SIGSTOPped for 1.5 s. On main the trajectory node refused every later
     # state (stamp jump), the arm ran uncontrolled to the end, and the run said "run ok"
     cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml')
@@ -229,6 +241,7 @@ def test_a_stopped_plant_is_resynchronised_and_the_run_does_not_say_ok(domain, t
 
 
 def test_extra_state_messages_never_give_a_negative_miss_count(tmp_path):
+    """Extra state messages never give a negative miss count."""
     stats = tmp_path / 'recorder.json'
     stats.write_text(json.dumps({'counts': {'/state': 6541, '/clock': 5189}}))
     rep = RunReport(ok=True, out=tmp_path, mode='lockstep',
@@ -248,6 +261,7 @@ FLOOD = 1.234567  # N m: no torque the controller sends is exactly this
 
 
 def test_a_stray_torque_flood_neither_drives_the_arm_nor_ends_ok(domain, tmp_path):
+    """A stray torque flood neither drives the arm nor ends ok."""
     # item 4: a stray flooding torque (paced for 9 kHz; what the machine gives it) in real time. The
     # guarantees, not timings: the flood's torque is never applied, its torques are refused, and since
     # the arm was not controlled meanwhile (the watchdog's safe torque) the run fails ("control") and says why

@@ -37,6 +37,7 @@ def _pin(graph: _Graph) -> StreamPin:
 
 
 def test_the_owner_left_and_nobody_else_is_there():
+    """The owner left and nobody else is there."""
     g = _Graph()
     pin = _pin(g)
     assert not pin.admit(0.0) and not pin.owner_left(0.0)  # nothing pinned yet: not the owner's
@@ -48,6 +49,7 @@ def test_the_owner_left_and_nobody_else_is_there():
 
 
 def test_a_stray_is_never_the_owner_having_left():
+    """A stray is never the owner having left."""
     g = _Graph()
     pin = _pin(g)
     g.endpoints[b'A'] = 'controller'
@@ -63,6 +65,7 @@ def test_a_stray_is_never_the_owner_having_left():
 
 
 def test_a_stray_named_as_the_owner_while_the_owner_is_there_is_refused():
+    """A stray named as the owner while the owner is there is refused."""
     g = _Graph()
     pin = _pin(g)
     g.endpoints[b'A'] = 'controller'

@@ -20,6 +20,7 @@ def _study(tmp_path, **extra):
 
 
 def test_study_command_writes_tables_figure_and_basin(tmp_path, capsys):
+    """Study command writes tables figure and basin."""
     out = tmp_path / 'out'
     assert main(['study', str(_study(tmp_path)), '--out', str(out), '--workers', '2']) == 0
     report = json.loads((out / 'study.json').read_text())
@@ -38,6 +39,7 @@ def test_study_command_writes_tables_figure_and_basin(tmp_path, capsys):
 
 
 def test_a_case_is_a_pure_function_of_its_description(tmp_path):
+    """A case is a pure function of its description."""
     study = load_study(_study(tmp_path))
     case = study.case('tvlqr', 'nominal', drift=[0.05, 0.1], duration=1.0)
     a, b = run_case(case), run_case(case)
@@ -46,6 +48,7 @@ def test_a_case_is_a_pure_function_of_its_description(tmp_path):
 
 
 def test_model_error_vertices_become_scenarios(tmp_path):
+    """Model error vertices become scenarios."""
     study = load_study(_study(tmp_path, model_error_vertices=[
         {'parameters': [1, 2], 'size': 0.02, 'n_params': 5}]))
     assert 'model a1+2% a2-2%' in study.scenarios
@@ -60,11 +63,13 @@ def test_model_error_vertices_become_scenarios(tmp_path):
     ({'base': 'nowhere.yaml'}, 'cannot read the base config'),
 ])
 def test_invalid_study_refused(tmp_path, extra, match):
+    """A study file with unknown keys or bad values is refused with the key."""
     with pytest.raises(StudyError, match=match):
         load_study(_study(tmp_path, **extra))
 
 
 @pytest.mark.parametrize('path', sorted(CONFIG.glob('study_*.yaml')), ids=lambda p: p.name)
 def test_shipped_studies_load(path):
+    """Every shipped study file loads, with laws, scenarios and a basin section."""
     study = load_study(path)
     assert study.laws and study.scenarios and study.basin

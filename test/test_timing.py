@@ -16,6 +16,7 @@ def _exact(values, scale=1.0):
 
 
 def test_within_the_buffer_the_summary_is_numpys_of_every_sample():
+    """Within the buffer the summary is numpys of every sample."""
     rng = random.Random(1)
     values = [rng.lognormvariate(-7, 1) for _ in range(5000)]
     s = Samples(5000)
@@ -28,6 +29,7 @@ def test_within_the_buffer_the_summary_is_numpys_of_every_sample():
 
 
 def test_past_the_buffer_the_counts_stay_exact_and_percentiles_are_binned():
+    """Past the buffer the counts stay exact and percentiles are binned."""
     rng = random.Random(2)
     values = [rng.lognormvariate(-7, 1.5) for _ in range(20000)]
     s = Samples(1000)
@@ -44,6 +46,7 @@ def test_past_the_buffer_the_counts_stay_exact_and_percentiles_are_binned():
 
 
 def test_adding_samples_allocates_nothing_that_grows():
+    """Adding samples allocates nothing that grows."""
     s = Samples(capacity_for(duration=10.0, dt=0.001))
     assert s.capacity >= 11000
     for v in range(100):  # warm up

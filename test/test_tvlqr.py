@@ -28,12 +28,14 @@ BOUND = 10.0  # rad: the Acrobot's TVLQR transient passes the default 1 rad (see
 
 
 def late_max(tr, after):
+    """Return max |e| per joint over t >= ``after`` (rad), shape (2,)."""
     return np.abs(tr.error[tr.t >= after - 1e-9]).max(axis=0)
 
 
 # -- linearisation, discretisation, Riccati ---------------------------------------------------------
 @pytest.mark.parametrize('name', ['acrobot', 'planar'])
 def test_analytic_jacobians_match_finite_differences(name):
+    """Analytic jacobians match finite differences."""
     model = make_model(name)
     plant = Plant(model)  # friction 0: f(x, u) of the controller's model
     rng = np.random.default_rng(7)
@@ -51,6 +53,7 @@ def test_analytic_jacobians_match_finite_differences(name):
 
 @pytest.mark.parametrize('name', ['acrobot', 'planar'])
 def test_linearise_with_a_stacked_inverse_is_bit_for_bit_the_one_by_one(name):
+    """Linearise with a stacked inverse is bit for bit the one by one."""
     # tracking_gains inverts every sample's M(q) in one stacked np.linalg.inv
     model = make_model(name, None)
     rng = np.random.default_rng(3)
@@ -63,6 +66,7 @@ def test_linearise_with_a_stacked_inverse_is_bit_for_bit_the_one_by_one(name):
 
 
 def test_discretisations():
+    """Euler and ZOH (with the decay rate beta) discretise the linearisation as their formulas say."""
     model = make_model('acrobot')
     a, b = tv.linearise(model, [0.3, math.pi - 0.6, 0.5, -0.7], 0.02)
     ad, bd = tv.discretise(a, b, DT, 'euler')
@@ -87,6 +91,7 @@ def _static(model, q, seconds):
 
 @pytest.mark.parametrize('method,beta', [('euler', 0.0), ('euler', 2.0), ('zoh', 2.0)])
 def test_riccati_on_a_static_reference_is_the_dare_gain(acrobot, method, beta):
+    """Riccati on a static reference is the dare gain."""
     # the Acrobot's upright equilibrium, q = (0, pi), u = 0
     ref = _static(acrobot, (0.0, math.pi), 20.0)
     law = TVLQR(acrobot, ref, q_weights=ACRO_Q, r_weight=100.0, beta=beta, horizon_extension=0.0,
@@ -102,6 +107,7 @@ def test_riccati_on_a_static_reference_is_the_dare_gain(acrobot, method, beta):
 
 
 def test_gains_are_cached_in_memory_and_on_disk(acrobot, tmp_path):
+    """Gains are cached in memory and on disk."""
     ref = _static(acrobot, (0.0, math.pi), 1.0)
     kw = dict(q_weights=ACRO_Q, r_weight=100.0, beta=1.0, horizon_extension=0.5)
     cache = tv.GainCache(tmp_path)
@@ -135,6 +141,7 @@ def test_the_config_layer_chooses_the_gain_cache(acrobot, tmp_path, monkeypatch)
 
 
 def test_per_step_torque_is_the_matrix_form(acrobot):
+    """Per step torque is the matrix form."""
     ref = acrobot_orbit(acrobot, duration=1.0, dt=DT)
     law = TVLQR(acrobot, ref, q_weights=ACRO_Q, r_weight=100.0, beta=2.0, horizon_extension=1.0)
     assert all(type(v) is float for v in law._K[0]) and type(law._uff[0]) is float
@@ -148,6 +155,7 @@ def test_per_step_torque_is_the_matrix_form(acrobot):
 
 
 def test_smc_switches_on_the_lqr_surface(acrobot):
+    """The SMC switches on the LQR surface."""
     ref = acrobot_orbit(acrobot, duration=1.0, dt=DT)
     kw = dict(q_weights=ACRO_Q, r_weight=100.0, beta=2.0)
     lqr = TVLQR(acrobot, ref, **kw)
@@ -164,6 +172,7 @@ def test_smc_switches_on_the_lqr_surface(acrobot):
 
 
 def test_integral_action_augments_the_state(planar):
+    """Integral action augments the state."""
     ref = _static(planar, (0.0, 0.0), 2.0)
     law = TVLQR(planar, ref, q_weights=(100, 100, 1, 1), r_weight=1.0, integral_weight=50.0,
                 horizon_extension=0.0)
@@ -193,12 +202,14 @@ def test_integral_action_augments_the_state(planar):
     ({'smc_eta': 1.0}, r"law tvlqr has no parameters \['smc_eta'\]"),
 ])
 def test_make_law_refuses_invalid_tvlqr_parameters(acrobot, params, match):
+    """Make law refuses invalid tvlqr parameters."""
     ref = _static(acrobot, (0.0, math.pi), 0.1)
     with pytest.raises(ValueError, match=match):
         make_law(acrobot, ref, law='tvlqr', **params)
 
 
 def test_make_law_refuses_invalid_smc_parameters_and_a_missing_reference(acrobot):
+    """Make law refuses invalid SMC parameters and a missing reference."""
     ref = _static(acrobot, (0.0, math.pi), 0.1)
     with pytest.raises(ValueError, match='smc_eta must be >= 0'):
         make_law(acrobot, ref, law='tvlqr_smc', smc_eta=-0.1)
@@ -222,6 +233,7 @@ def test_make_law_refuses_invalid_smc_parameters_and_a_missing_reference(acrobot
     ({'model_error': [0.0, 0.0, 10.0, 0.0, 0.0]}, 'Property 1'),
 ])
 def test_config_refuses_invalid_law_parameters(controller, match):
+    """Config refuses invalid law parameters."""
     with pytest.raises(ConfigError, match=match):
         resolve({'controller': {'ros__parameters': controller}})
 
@@ -229,6 +241,7 @@ def test_config_refuses_invalid_law_parameters(controller, match):
 # -- Acrobot targets ------------------------------------------------------------------------------
 @pytest.fixture(scope='module')
 def acrobot_cfg():
+    """Return config/acrobot_tvlqr.yaml, shared by the module."""
     return load_config(CONFIG / 'acrobot_tvlqr.yaml')
 
 
@@ -238,6 +251,7 @@ def _acrobot_run(cfg, drift, **plant):
 
 
 def test_acrobot_config_is_the_spec_tuning(acrobot_cfg):
+    """Acrobot config is the spec tuning."""
     c = acrobot_cfg.controller
     assert (c['law'], c['q_weights'], c['r_weight'], c['beta']) == ('tvlqr', list(ACRO_Q), 100.0, 2.0)
     assert acrobot_cfg.plant['integrator'] == 'euler' and acrobot_cfg.plant['dt'] == DT
@@ -246,6 +260,7 @@ def test_acrobot_config_is_the_spec_tuning(acrobot_cfg):
 
 @pytest.mark.parametrize('delay', [0, 1])
 def test_acrobot_tvlqr_tracks_from_the_paper_drift(acrobot_cfg, delay):
+    """Acrobot tvlqr tracks from the paper drift."""
     tr = _acrobot_run(acrobot_cfg, (0.2, 0.4), delay_steps=delay)
     m = metrics(tr)
     assert not tr.diverged
@@ -256,14 +271,18 @@ def test_acrobot_tvlqr_tracks_from_the_paper_drift(acrobot_cfg, delay):
 
 @pytest.mark.parametrize('delay', [0, 1])
 def test_acrobot_tvlqr_tracks_from_a_small_drift(acrobot_cfg, delay):
+    """Acrobot tvlqr tracks from a small drift."""
     tr = _acrobot_run(acrobot_cfg, (0.05, 0.1), delay_steps=delay)
     assert not tr.diverged and metrics(tr)['settling_time_0_01'] <= 1.3
 
 
 def test_acrobot_tvlqr_transient_passes_the_default_divergence_bound(acrobot_cfg):
-    """A fact, not a target: the optimal transient swings along the nearly
-    uncontrollable virtual-constraint mode, |e| up to about 1.8 / 4.0 rad,
-    so under the simulator's default rule (|e| > 1 rad) the run stops."""
+    """A fact, not a target: the transient passes the default divergence bound.
+
+    The optimal transient swings along the nearly uncontrollable
+    virtual-constraint mode, |e| up to about 1.8 / 4.0 rad, so under the
+    simulator's default rule (|e| > 1 rad) the run stops.
+    """
     tr = _acrobot_run(acrobot_cfg, (0.2, 0.4))
     peak = np.abs(tr.error).max(axis=0)
     assert peak[0] > 1.0 and peak[1] > 3.0
@@ -272,6 +291,7 @@ def test_acrobot_tvlqr_transient_passes_the_default_divergence_bound(acrobot_cfg
 
 
 def test_acrobot_rk4_with_zoh_leaves_a_smaller_residual(acrobot_cfg):
+    """Acrobot RK4 with ZOH leaves a smaller residual."""
     eul = _acrobot_run(acrobot_cfg, (0.05, 0.1))
     rk4 = simulate(acrobot_cfg.with_overrides('plant', integrator='rk4',
                                               initial_position=[0.35, math.pi - 0.5]))
@@ -280,6 +300,7 @@ def test_acrobot_rk4_with_zoh_leaves_a_smaller_residual(acrobot_cfg):
 
 
 def test_acrobot_paper_law_still_diverges_in_the_same_scenario(acrobot_cfg):
+    """Acrobot paper law still diverges in the same scenario."""
     paper = load_config(CONFIG / 'acrobot.yaml')
     assert paper.controller['law'] == 'paper' and paper.plant == acrobot_cfg.plant  # same scenario
     tr = simulate(paper, duration=1.0)
@@ -292,6 +313,7 @@ def test_acrobot_paper_law_still_diverges_in_the_same_scenario(acrobot_cfg):
 # -- class-II targets -------------------------------------------------------------------------------
 @pytest.fixture(scope='module')
 def planar_cfgs():
+    """Return the planar tvlqr configs without and with friction, sharing one reference."""
     a = load_config(CONFIG / 'planar_tvlqr.yaml')
     b = load_config(CONFIG / 'planar_tvlqr_friction.yaml')
     ref = a.make_reference()  # the shooting takes seconds: build the reference once
@@ -300,6 +322,7 @@ def planar_cfgs():
 
 
 def test_planar_tvlqr_tracks_without_friction(planar_cfgs):
+    """Planar tvlqr tracks without friction."""
     cfg, _, _ = planar_cfgs
     assert cfg.plant['friction'] == [0.0, 0.0]
     assert (cfg.controller['q_weights'], cfg.controller['r_weight']) == ([100.0, 100.0, 1.0, 1.0], 1.0)
@@ -336,12 +359,14 @@ def test_planar_with_friction_nothing_tracks_robust_tvlqr_stays_bounded(planar_c
                    '1.65 N m (horizon 1 s past the reference); a horizon ending with the reference gives '
                    '0.556 / 0.251 rad, 1.71 N m, but the config is not re-tuned to pass this test')
 def test_planar_friction_robust_tuning_target(planar_cfgs):
+    """Planar friction robust tuning target."""
     robust, _ = _friction_runs(planar_cfgs)
     e = late_max(robust, 0.5)
     assert e[0] <= 0.62 and e[1] <= 0.26 and metrics(robust)['peak_torque'] <= 1.9
 
 
 def test_planar_rk4_plant_needs_no_euler_gain(planar_cfgs):
+    """Planar RK4 plant needs no euler gain."""
     cfg, _, ref = planar_cfgs
     law = cfg.with_overrides('plant', integrator='rk4').make_law(ref)
     assert law.discretisation == 'zoh'
@@ -364,6 +389,7 @@ def test_actuator_delay_in_the_loop_matches_a_delayed_law(acrobot):
 
 
 def test_paper_law_is_unchanged_by_the_new_options(acrobot):
+    """Paper law is unchanged by the new options."""
     cfg = load_config(CONFIG / 'acrobot.yaml')
     ref = cfg.make_reference()
     a = closed_loop(cfg.make_plant(), ref, cfg.make_law(ref), steps=200)

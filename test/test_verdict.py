@@ -16,10 +16,12 @@ def _judge(**stats):
 
 
 def test_a_run_that_made_its_steps_passes():
+    """A run that made its steps passes."""
     assert _judge().failed == []
 
 
 def test_a_run_that_made_fewer_steps_than_planned_fails():
+    """A run that made fewer steps than planned fails."""
     rep = _judge(steps=99)
     assert rep.failed == ['plant'] and 'took 99 steps, expected 3000' in rep.messages[0]
 
@@ -29,6 +31,7 @@ DIVERGED = {'t': 0.099, 'step': 99, 'reason': '|q| > 12.5664 rad'}
 
 @pytest.mark.parametrize('why', [{'late_steps': 40}, {'late_torques': 1}, {'gaps': {'count': 1}}])
 def test_a_realtime_divergence_after_the_loop_fell_behind_fails(why):
+    """A realtime divergence after the loop fell behind fails."""
     # the unexplained pass of test_realtime_run_keeps_pace_with_wall_time: 99 of 3000 steps, ok,
     # as the arm had "diverged" on a starved machine
     rep = _judge(steps=99, diverged=DIVERGED, **why)
@@ -37,6 +40,7 @@ def test_a_realtime_divergence_after_the_loop_fell_behind_fails(why):
 
 
 def test_a_divergence_of_the_law_is_a_result():
+    """A divergence of the law is a result."""
     # lockstep: the offline run's own result, however late the wall clock; real time: the loop kept pace
     assert _judge(mode='lockstep', steps=66, late_steps=60, diverged=DIVERGED).failed == []
     assert _judge(steps=99, late_steps=int(PACE_LATE * 99), diverged=DIVERGED).failed == []

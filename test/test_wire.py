@@ -17,6 +17,7 @@ from uaman_ros.wire import JointStateWire, float64, read_float64, read_joint_sta
 
 @pytest.mark.parametrize('model', sorted(JOINT_NAMES))
 def test_a_packed_joint_state_is_the_message_rclpy_reads(model):
+    """A packed joint state is the message rclpy reads."""
     names = JOINT_NAMES[model]
     wire = JointStateWire(names)
     rng = random.Random(7)
@@ -31,6 +32,7 @@ def test_a_packed_joint_state_is_the_message_rclpy_reads(model):
 
 
 def test_a_packed_float64():
+    """A Float64 packed from the template deserialises to the same value, inf and nan included."""
     for v in (0.0, -1.5, 3.25e-7, math.inf):
         assert deserialize_message(float64(v), Float64).data == v
     assert math.isnan(deserialize_message(float64(math.nan), Float64).data)
@@ -44,6 +46,7 @@ def _fields(m):
 
 @pytest.mark.parametrize('model', sorted(JOINT_NAMES))
 def test_a_raw_joint_state_reads_as_rclpy_reads_it(model):
+    """A raw joint state reads as rclpy reads it."""
     # the nodes subscribe raw: what they read from the bytes is what rclpy would have built, for
     # the loop's own messages (one unpack) and for any other publisher's (rclpy's serializer)
     names = JOINT_NAMES[model]
@@ -67,6 +70,7 @@ def test_a_raw_joint_state_reads_as_rclpy_reads_it(model):
 
 
 def test_a_raw_float64():
+    """read_float64 reads the template's bytes, rclpy's bytes and a Float64 message alike."""
     for v in (0.0, -1.5, 3.25e-7, -math.inf):
         assert read_float64(float64(v)) == v
         assert read_float64(serialize_message(Float64(data=v))) == v

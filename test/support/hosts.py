@@ -68,9 +68,11 @@ class Hosts:
         self._made: list[str] = []
 
     def address(self, name: str) -> str:
+        """Return the IP address of host ``name`` in the emulated subnet."""
         return SUBNET + str(self.names.index(name) + 1)
 
     def run_args(self, name: str) -> list[str]:
+        """Return the command prefix that runs a program inside host ``name``'s namespace."""
         return ['ip', 'netns', 'exec', self.namespaces[name]]
 
     def __enter__(self) -> 'Hosts':
@@ -120,7 +122,7 @@ class HostRun:
 
 
 def uaman_command() -> list[str]:
-    """The ``uaman`` console script next to this Python, else ``python -m uaman_tools.cli``."""
+    """Return the ``uaman`` console script next to this Python, else ``python -m uaman_tools.cli``."""
     script = Path(sys.executable).parent / 'uaman'
     return [str(script)] if script.exists() else [sys.executable, '-m', 'uaman_tools.cli']
 
