@@ -140,8 +140,11 @@ def _command_error(command: str) -> str | None:
         if word in ('|', '||', '&&', ';', '&', '>', '2>'):
             argv = argv[:k]
             break
-    missing = [w for w in argv
-               if re.match(r'(config|bench|scripts|docs|launch)/', w) and not (ROOT / w).exists()]
+    tail: list[str] = []
+    if argv[:2] == ['uaman', 'conform'] and '--' in argv:  # as uaman's main: the controller's command
+        argv, tail = argv[:argv.index('--')], argv[argv.index('--') + 1:]
+    missing = [w for w in argv + tail
+               if re.match(r'(config|bench|scripts|docs|launch|examples)/', w) and not (ROOT / w).exists()]
     if missing:
         return f'{missing} do not exist'
     if argv[0] != 'uaman':
@@ -209,6 +212,9 @@ def test_the_command_check_finds_commands_and_refuses_bad_ones(tmp_path):
     assert 'do not exist' in _command_error('uaman simulate config/nothing.yaml --out x')
     assert 'do not exist' in _command_error('python bench/bench_nothing.py --load 2')
     assert _command_error('bash scripts/test.sh -q') is None
+    assert _command_error('uaman conform config/acrobot.yaml -- python3 examples/pd_controller.py') is None
+    missing = _command_error('uaman conform config/acrobot.yaml -- python3 examples/nothing.py')
+    assert 'do not exist' in missing
     assert _command_error('uaman run CONFIG [--mode lockstep|realtime] [--duration S]') is None
     assert 'no option' in _command_error('uaman run CONFIG [--mode M] [--fast]')
     assert 'no command' in _command_error('uaman walk CONFIG [--mode M]')
