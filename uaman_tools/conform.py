@@ -220,7 +220,7 @@ def _over_limit(bag: Path, limit: float) -> int:
         torque = read_bag(bag).streams.get('torque')
     except BagError:
         return 0
-    if torque is None:
+    if torque is None or torque.values is None:
         return 0
     u = torque.values
     return int(np.sum(np.isfinite(u) & (np.abs(u) > limit)))

@@ -32,6 +32,7 @@ from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import yaml
 
@@ -370,7 +371,7 @@ def prepare(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float |
     params = write_params(cfg, out / 'params.yaml', mode=mode, duration=duration,
                           stats_file=stats_file, recorder=recorder, priority=priority,
                           torque_source=controller if external else None)
-    names = ('composed',) if composed else START_ORDER
+    names: tuple[str, ...] = ('composed',) if composed else START_ORDER
     if external:
         names = tuple(n for n in names if n != 'controller')
     if only is not None:
@@ -426,9 +427,9 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
         others = []
     else:  # another run's nodes there: refused; nodes of other names (observers): said
         others = check_domain(domain, started, discovery=discovery)
-    kw = dict(out=out, mode=mode, duration=duration, composed=composed, record=record, bag=bag,
-              storage=storage, only=only, startup_timeout=startup_timeout, priority=priority,
-              external=external, controller_cmd=command)
+    kw: dict[str, Any] = dict(out=out, mode=mode, duration=duration, composed=composed, record=record,
+                              bag=bag, storage=storage, only=only, startup_timeout=startup_timeout,
+                              priority=priority, external=external, controller_cmd=command)
     plan = prepare(cfg, controller=controller, **kw)
     env = node_env(domain, discovery)
     procs: dict[str, subprocess.Popen] = {}
@@ -504,6 +505,7 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
                                            + (f': {why}' if why else ''))
                 break
             if time.monotonic() - t0 > limit:
+                assert main is not None  # without a plant here the limit is infinite
                 report.failed.append(main)
                 report.messages.append(f'the run did not finish within {limit:.0f} s')
                 break
@@ -523,8 +525,9 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
             signal.signal(signal.SIGINT, old[signal.SIGINT])
             signal.signal(signal.SIGTERM, old_term if old_term is not None else old[signal.SIGTERM])
     for n, c1 in cpu1.items():
-        if c1 is not None and cpu0.get(n) is not None and wall > 0:
-            report.cpu_percent[n] = 100.0 * (c1 - cpu0[n]) / wall
+        c0 = cpu0.get(n)
+        if c1 is not None and c0 is not None and wall > 0:
+            report.cpu_percent[n] = 100.0 * (c1 - c0) / wall
     for n, code in report.exit_codes.items():
         if n == 'controller' and command:  # the user's process: how it ends on SIGINT is its own
             if code not in (0, None, -signal.SIGINT):
