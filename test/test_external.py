@@ -29,7 +29,7 @@ def _uaman(*args: str, timeout: float = 400) -> subprocess.CompletedProcess:
 
 
 def _errors(bag: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Times (s), errors q_r - q (N, 2) of every state in the bag, and applied - sent torque (N m).
+    """Return times (s), errors q_r - q (N, 2) of every state in the bag, and applied - sent torque (N m).
 
     The torque applied over step k is the effort of state k + 1 (docs/nodes.md); the i-th torque
     answers the i-th state in lockstep.

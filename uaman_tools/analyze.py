@@ -71,6 +71,7 @@ class Progress:
         self._dirty = False
 
     def __call__(self, text: str, *, final: bool = False) -> None:
+        """Show ``text`` (in place on a terminal, else at most every ``every`` s)."""
         if not self.enabled:
             return
         now = time.monotonic()
@@ -83,6 +84,7 @@ class Progress:
         self.stream.flush()
 
     def done(self) -> None:
+        """End the line rewritten in place, if one is open."""
         if self._dirty:
             self.stream.write('\n')
             self._dirty = False
@@ -140,7 +142,7 @@ def external_controller(doc: dict | None) -> str | None:
 
 
 def controller_label(rec: Recording, cfg: Config) -> str:
-    """What closed the loop: ``external (NAME)`` for an external controller, else uaman's law."""
+    """Name what closed the loop: ``external (NAME)`` for an external controller, else uaman's law."""
     name = external_controller(rec.config)
     return f'external ({name})' if name else str(cfg.controller['law'])
 

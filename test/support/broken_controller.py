@@ -38,7 +38,7 @@ BREACHES = {
 
 
 def stamp_ns(msg: JointState) -> int:
-    """The state's stamp in ns."""
+    """Return the state's stamp in ns."""
     return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
 
