@@ -245,6 +245,20 @@ def cmd_conform(args: argparse.Namespace) -> int:
     return 0 if all(r.ok for r in results) else 1
 
 
+def cmd_score(args: argparse.Namespace) -> int:
+    from uaman_tools.score import LAWS, score, table
+
+    laws = [x for x in args.laws.split(',') if x] if args.laws is not None else list(LAWS)
+    out = Path(args.out) if args.out else Path('runs') / f'score-{Path(args.config).stem}-{_stamp()}'
+    cases = [c.strip() for c in args.cases.split(',')] if args.cases else None
+    doc = score(args.config, out=out, laws=laws, controller_cmd=args.controller_cmd,
+                controller=args.controller, duration=args.duration, cases=cases,
+                log=lambda text: print(text, file=sys.stderr))
+    print(table(doc))
+    print(f"wrote {out / 'scorecard.json'}; the runs (logs, bags) in {out}")
+    return 0
+
+
 def _stamp() -> str:
     import time
     return time.strftime('%Y%m%d-%H%M%S')
@@ -329,6 +343,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--domain', type=int, help='ROS_DOMAIN_ID; default a free one per run')
     _add_set(p)
     p.set_defaults(func=cmd_conform)
+
+    p = sub.add_parser('score', help="a scorecard: uaman's laws and your controller over a fixed suite "
+                       'of runs through the nodes (nominal, model error, noise, delay, torque limit, real '
+                       'time), criteria and a weighted score (docs/scorecard.md)')
+    p.add_argument('config', help='config YAML, e.g. config/acrobot_tvlqr.yaml')
+    p.add_argument('--laws', help="uaman's entrants, comma-separated (default paper,tvlqr,tvlqr_smc; '' none)")
+    p.add_argument('--cases', help='the cases to run, comma-separated (default all)')
+    p.add_argument('--duration', type=_duration, help="s per run (default the config's)")
+    p.add_argument('--out', help='directory for scorecard.json and the runs; default runs/score-<config>-<time>')
+    _add_controller(p)
+    p.set_defaults(func=cmd_score)
 
     p = sub.add_parser('analyze', help='metrics, loop timing and figures of recorded runs (bags)')
     p.add_argument('bags', nargs='+', metavar='BAG', help='rosbag2 directories (or .mcap / .db3 files) '
