@@ -348,10 +348,12 @@ def build_parser() -> argparse.ArgumentParser:
                        'of runs through the nodes (nominal, model error, noise, delay, torque limit, real '
                        'time), criteria and a weighted score (docs/scorecard.md)')
     p.add_argument('config', help='config YAML, e.g. config/acrobot_tvlqr.yaml')
-    p.add_argument('--laws', help="uaman's entrants, comma-separated (default paper,tvlqr,tvlqr_smc; '' none)")
+    p.add_argument('--laws', help="uaman's entrants, comma-separated (default paper,tvlqr,tvlqr_smc; "
+                   "'' none)")
     p.add_argument('--cases', help='the cases to run, comma-separated (default all)')
     p.add_argument('--duration', type=_duration, help="s per run (default the config's)")
-    p.add_argument('--out', help='directory for scorecard.json and the runs; default runs/score-<config>-<time>')
+    p.add_argument('--out', help='directory for scorecard.json and the runs; default '
+                   'runs/score-<config>-<time>')
     _add_controller(p)
     p.set_defaults(func=cmd_score)
 

@@ -161,7 +161,8 @@ def table(doc: dict) -> str:
     head = ['entrant', 'case', 'max|e| t>0.5 s', 'settle (s)', 'peak |u|', 'int |u| (N m s)',
             'smoothness', 'bounded']
     rows = [head] + [[r['entrant'], r['case'], _cell(r['max_error'], '{:.4f}'), _cell(r['settle_time']),
-                      _cell(r['peak_torque']), _cell(r['integrated_torque']), _cell(r['smoothness'], '{:.4f}'),
+                      _cell(r['peak_torque']), _cell(r['integrated_torque']),
+                      _cell(r['smoothness'], '{:.4f}'),
                       'yes' if r['bounded'] else ('diverged' if r['diverged'] else 'FAILED run')]
                      for r in doc['rows']]
     lines = _lines(rows)
@@ -170,7 +171,8 @@ def table(doc: dict) -> str:
                                                                       key=lambda kv: -kv[1]['score'])]
     weights = ', '.join(f'{k} {w:g}' for k, w in doc['weights'].items())
     norms = ', '.join(f'{k} {v:g}' if v else f'{k} the duration' for k, v in doc['norms'].items())
-    return '\n'.join(lines + [''] + _lines(card) + [f'weights: {weights}; a criterion earns nothing at: {norms}'])
+    legend = f'weights: {weights}; a criterion earns nothing at: {norms}'
+    return '\n'.join(lines + [''] + _lines(card) + [legend])
 
 
 def _lines(rows: list[list[str]]) -> list[str]:
