@@ -26,14 +26,15 @@ from uaman_control.law import Law
 from uaman_sim.imperfections import Actuator, Sensor
 from uaman_sim.model import DEFAULTS, Model, make_model
 from uaman_sim.plant import Plant
+from uaman_config.files import FileRefused, read_text_file
 from uaman_config.params import MARKERS, NODES, SHARED, ParamError, check_combinations, check_value
 from uaman_traj.build import make_reference
 from uaman_traj.cache import reference_cache_dir
 from uaman_traj.reference import Reference
 
 __all__ = ['GAIN_LAWS', 'GAIN_REFERENCE_KEYS',
-           'Config', 'ConfigError', 'actuator_from', 'check_run_memory', 'gain_reference_from',
-           'law_from', 'load_config', 'model_from', 'plant_from', 'reference_from', 'reference_length',
+           'Config', 'ConfigError', 'actuator_from', 'check_run_length', 'check_run_memory', 'gain_reference_from',
+           'law_from', 'load_config', 'model_from', 'read_yaml', 'plant_from', 'reference_from', 'reference_length',
            'sensor_from']
 
 SECTIONS = ('/**', 'plant', 'trajectory', 'controller', 'run', 'markers')
@@ -122,6 +123,18 @@ def parse_yaml(text: str, source: str) -> Any:
         raise ConfigError(f'{source}: not a config: brackets or blocks nested too deeply') from None
     finally:
         loader.dispose()
+
+
+def read_yaml(path: str | Path, *, what: str = 'config') -> Any:
+    """Read and parse a YAML file a user named (files.read_text_file's checks, then parse_yaml).
+
+    ConfigError names the file: not a regular file, over files.MAX_FILE_BYTES, not text, not YAML.
+    """
+    try:
+        text = read_text_file(path, what=what)
+    except FileRefused as exc:
+        raise ConfigError(str(exc)) from None
+    return parse_yaml(text, str(path))
 
 
 # -- the parts, from one node's resolved parameter values (a config section or
@@ -386,6 +399,15 @@ BYTES_PER_STEP = {'paper': 500, 'gains': 1700}
 config/acrobot.yaml (485) and config/acrobot_tvlqr.yaml (1626, the gains along the reference)."""
 
 
+def check_run_length(cfg: Config, duration: float) -> int:
+    """Refuse (ConfigError) a run shorter than one plant step; returns its steps, round(duration / dt)."""
+    steps = round(duration / cfg.plant['dt'])
+    if steps < 1:
+        raise ConfigError(f"{cfg.source}: run: duration {duration:g} s is shorter than one plant step "
+                          f"(dt = {cfg.plant['dt']:g} s): give a duration of at least {cfg.plant['dt']:g} s")
+    return steps
+
+
 def check_run_memory(cfg: Config, duration: float, *, limit: int | None = None) -> int:
     """Refuse (ConfigError, with the estimate) a run whose traces would not fit in memory.
 
@@ -412,14 +434,12 @@ def load_config(path: str | Path, overrides: Sequence[str] = ()) -> Config:
     they are checked as the file is.
     """
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ConfigError(f'{path}: cannot read the config: {exc.strerror}') from None
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f'{path}: not a config: not UTF-8 text (byte {exc.start} is '
-                          f'0x{exc.object[exc.start]:02x}; a binary file?)') from None
-    raw = parse_yaml(text, str(path)) or {}
+    raw = read_yaml(path)
+    if raw is None:
+        if not overrides:
+            raise ConfigError(f'{path}: the config is empty (no section, or only comments): every node '
+                              'would run on its defaults; to do that on purpose write {} in it')
+        raw = {}
     if overrides and not isinstance(raw, dict):
         return resolve(raw, str(path))  # which names the problem
     for item in overrides:

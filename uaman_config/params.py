@@ -258,6 +258,8 @@ _ONLY_WITH = tuple((key, laws_with_option(key)) for key in dict.fromkeys(
 
 def check_combinations(node: str, values: dict[str, Any]) -> None:
     """Refuse combinations of valid values that make no sense together (ParamError)."""
+    if node == 'plant':
+        _check_initial_state(values)
     if node != 'controller':
         return
     law = values['law']
@@ -265,6 +267,17 @@ def check_combinations(node: str, values: dict[str, Any]) -> None:
         if values[key] > 0.0 and law not in laws:
             raise ParamError(f"{key} = {values[key]} applies only to {' or '.join(laws)}, "
                              f'not to law {law!r}: set it to 0.0 or choose law {laws[0]!r}')
+
+
+def _check_initial_state(values: dict[str, Any]) -> None:
+    """Refuse an initial state outside the plant's own bounds: the run would stop as diverged at t = 0."""
+    for key, bound_key in (('initial_position', 'position_bound'), ('initial_velocity', 'velocity_bound')):
+        bound = values.get(bound_key, 0.0)
+        state = values.get(key) or []
+        if bound and any(abs(v) > bound for v in state):
+            raise ParamError(f'{key} = {list(state)} lies outside {bound_key} = {bound:g}: the run would '
+                             f'stop as diverged at t = 0; give a {key} within +-{bound:g} '
+                             f'or raise {bound_key}')
 
 
 def _cell(v: Any) -> str:

@@ -49,7 +49,8 @@ from uaman_sim.metrics import DivergenceRule, metrics, percentiles
 from uaman_config.params import NODES
 from uaman_sim.trace import Trace
 
-__all__ = ['Analysis', 'Progress', 'analyze', 'analyze_bag', 'config_of', 'summary_table', 'trace_of']
+__all__ = ['Analysis', 'Progress', 'analyze', 'analyze_bag', 'check_timestamps', 'config_of', 'stray_spans',
+           'summary_table', 'trace_of']
 
 _NODES = ('plant', 'trajectory', 'controller')
 
@@ -244,6 +245,7 @@ def analyze_bag(path: str | Path, *, label: str | None = None, fallback: Config 
                    final=done == total)
     rec = read_bag(path, progress=on_read)
     left_out = owners_only(rec)
+    check_timestamps(rec)
     cfg = config_of(rec, fallback=fallback)
     tr, timing, latency = trace_of(rec, cfg, label=label)
     m = metrics(tr)
@@ -283,15 +285,12 @@ def owners_only(rec: Recording) -> dict[str, int]:
       spans missed: a span is what the recorder's graph showed when it took the message,
       which can lag the message).
     """
-    try:
-        spans = json.loads(rec.custom_data.get(STRAYS_KEY, '{}'))
-    except ValueError:
-        raise BagError(f'{rec.path}: {STRAYS_KEY} in the metadata is not JSON') from None
+    spans = stray_spans(rec)
     left_out = {}
     for role, stream in list(rec.streams.items()):
         keep = np.ones(len(stream), dtype=bool)
-        if spans.get(role):
-            s = np.asarray(spans[role], dtype=np.int64).reshape(-1, 2)
+        if role in spans:
+            s = spans[role]
             i = np.searchsorted(s[:, 0], stream.log_ns, side='right') - 1
             keep &= ~((i >= 0) & (stream.log_ns <= s[np.clip(i, 0, None), 1]))
         if role in ('state', 'reference') and stream.stamp_ns is not None and stream.values is not None:
@@ -303,6 +302,80 @@ def owners_only(rec: Recording) -> dict[str, int]:
                                    stamp_ns=None if stream.stamp_ns is None else stream.stamp_ns[keep],
                                    values=None if stream.values is None else stream.values[keep])
     return left_out
+
+
+NS_LIMIT = 2**63
+"""Receive times and stamps are ns since the epoch in [0, 2^63) (int64, as rosbag2 stores them)."""
+
+
+def stray_spans(rec: Recording) -> dict[str, np.ndarray]:
+    """The recorder's stray spans (custom_data ``uaman.strays``) per role, shape (K, 2) int64 ns.
+
+    BagError names the key when it is not JSON of {role: [[first_ns, last_ns], ...]} with
+    0 <= first <= last < 2^63.
+    """
+    try:
+        spans = json.loads(rec.custom_data.get(STRAYS_KEY, '{}'))
+    except ValueError:
+        raise BagError(f'{rec.path}: {STRAYS_KEY} in the metadata is not JSON') from None
+    if not isinstance(spans, dict):
+        raise BagError(f'{rec.path}: {STRAYS_KEY} in the metadata is not a mapping of roles to spans')
+    out = {}
+    for role, items in spans.items():
+        if not items:
+            continue
+        ok = isinstance(items, list) and all(
+            isinstance(p, list) and len(p) == 2 and all(type(v) is int and 0 <= v < NS_LIMIT for v in p)
+            and p[0] <= p[1] for p in items)
+        if not ok:
+            raise BagError(f'{rec.path}: {STRAYS_KEY} in the metadata holds an impossible span for {role} '
+                           f'({str(items)[:120]}): spans are [first, last] receive times, ns since the '
+                           'epoch in 0..2^63-1; the bag was changed, its stray messages cannot be told')
+        out[role] = np.asarray(items, dtype=np.int64).reshape(-1, 2)
+    return out
+
+
+SPAN_SLACK_NS = 1_000_000_000
+"""A receive time may lie this far (ns) outside the bag's metadata span before it is refused."""
+
+
+def _listed(idx: np.ndarray, what: np.ndarray, unit: str) -> str:
+    shown = ', '.join(f'{int(i)} ({int(w)} {unit})' for i, w in zip(idx[:5], what[:5]))
+    return shown + (f' and {len(idx) - 5} more' if len(idx) > 5 else '')
+
+
+def check_timestamps(rec: Recording) -> None:
+    """Refuse (BagError, naming the messages) a bag whose timestamps cannot be a run's.
+
+    Two checks, after ``owners_only``:
+
+    - every receive (log) time lies within the bag's metadata span (``rec.span_ns``, plus
+      SPAN_SLACK_NS either side): a time changed after the bag was closed falls outside;
+    - the state stream's header stamps never go back in receive order (the plant publishes
+      its steps in order and resends only the same stamp): a message whose receive time was
+      changed lands elsewhere in the order.
+
+    Messages are named by their index in the topic's receive order (from 0) with the time
+    that fails, so that a row can be found in the file by its timestamp.
+    """
+    problems = []
+    if rec.span_ns is not None and rec.span_ns[0] <= rec.span_ns[1]:
+        lo, hi = rec.span_ns[0] - SPAN_SLACK_NS, rec.span_ns[1] + SPAN_SLACK_NS
+        for role, stream in rec.streams.items():
+            bad = np.flatnonzero((stream.log_ns < lo) | (stream.log_ns > hi))
+            if bad.size:
+                problems.append(f'{len(bad)} of {len(stream)} {role} messages received outside the bag\'s '
+                                f'span {rec.span_ns[0]}..{rec.span_ns[1]} ns: '
+                                + _listed(bad, stream.log_ns[bad], 'ns'))
+    st = rec.streams.get('state')
+    if st is not None and st.stamp_ns is not None and len(st) > 1:
+        back = np.flatnonzero(np.diff(st.stamp_ns) < 0) + 1
+        if back.size:
+            problems.append(f'{len(back)} of {len(st)} state messages stamped before the state received '
+                            'ahead of them: ' + _listed(back, st.log_ns[back], 'ns received'))
+    if problems:
+        raise BagError(f'{rec.path}: the bag\'s timestamps are not those of a run (changed after it was '
+                       'recorded?): ' + '; '.join(problems) + '; its latency and timing cannot be trusted')
 
 
 def _conflicting(stamp_ns: np.ndarray, values: np.ndarray, keep: np.ndarray) -> np.ndarray:

@@ -42,10 +42,13 @@ from uaman_sim.trace import Trace
 if TYPE_CHECKING:
     from uaman_config.config import Config
 
-__all__ = ['AnimationError', 'SUFFIXES', 'add_arguments', 'add_simulate_arguments', 'animate',
-           'animate_simulation', 'cmd_animate', 'frame_indices', 'gif_fps', 'mp4_available', 'trace_from_bag']
+__all__ = ['AnimationError', 'HOLD_LIMIT', 'SUFFIXES', 'add_arguments', 'add_simulate_arguments', 'animate',
+           'animate_simulation', 'animation_target', 'check_output', 'check_simulation_options', 'cmd_animate',
+           'frame_indices', 'gif_fps', 'mp4_available', 'trace_from_bag']
 
 SUFFIXES = ('.gif', '.mp4')
+HOLD_LIMIT = 600.0
+"""Longest --hold (s): a GIF frame's delay is a 16-bit count of centiseconds (at most 655.35 s)."""
 
 
 class AnimationError(ValueError):
@@ -204,6 +207,28 @@ def _write_mp4(scene: _Scene, frames: np.ndarray, out: Path, fps: float, dpi: fl
             writer.grab_frame()
 
 
+def check_output(out: Path, *, model_name: str, lengths: Sequence[float] | None,
+                 hold: float) -> tuple[float, float]:
+    """Refuse (AnimationError) what ``animate`` would refuse, before anything is run or written.
+
+    Returns the drawn link lengths (m).
+    """
+    if out.suffix not in SUFFIXES:
+        raise AnimationError(f'{out}: write a .gif or an .mp4 file')
+    if model_name not in MODELS:
+        raise AnimationError(f'unknown model {model_name!r}; choose one of {sorted(MODELS)}')
+    try:
+        drawn = link_lengths(model_name, lengths=lengths)
+    except ValueError as exc:
+        raise AnimationError(str(exc)) from None
+    if out.suffix == '.mp4' and not mp4_available():
+        raise AnimationError(f'{out}: no MP4 writer on this machine (matplotlib finds no ffmpeg); '
+                             f'write a GIF instead: {out.with_suffix(".gif")}')
+    if not (math.isfinite(hold) and 0.0 <= hold <= HOLD_LIMIT):
+        raise AnimationError(f'hold must be 0 to {HOLD_LIMIT:g} s, got {hold}')
+    return drawn
+
+
 def animate(trace: Trace, *, model_name: str, out: str | Path, speed: float = 1.0, fps: float = 30.0,
             lengths: Sequence[float] | None = None, dpi: float = 80.0, title: str | None = None,
             hold: float = 0.0, progress: Callable[[int, int], None] | None = None) -> Path:
@@ -223,19 +248,7 @@ def animate(trace: Trace, *, model_name: str, out: str | Path, speed: float = 1.
         progress: called as progress(frame, n_frames) while rendering.
     """
     out = Path(out)
-    if out.suffix not in SUFFIXES:
-        raise AnimationError(f'{out}: write a .gif or an .mp4 file')
-    if model_name not in MODELS:
-        raise AnimationError(f'unknown model {model_name!r}; choose one of {sorted(MODELS)}')
-    try:
-        lengths = link_lengths(model_name, lengths=lengths)
-    except ValueError as exc:
-        raise AnimationError(str(exc)) from None
-    if out.suffix == '.mp4' and not mp4_available():
-        raise AnimationError(f'{out}: no MP4 writer on this machine (matplotlib finds no ffmpeg); '
-                             f'write a GIF instead: {out.with_suffix(".gif")}')
-    if not (math.isfinite(hold) and hold >= 0.0):
-        raise AnimationError(f'hold must be >= 0 s, got {hold}')
+    lengths = check_output(out, model_name=model_name, lengths=lengths, hold=hold)
     if out.suffix == '.gif':
         fps = gif_fps(fps)
     frames = frame_indices(trace.t, fps=fps, speed=speed)
@@ -280,15 +293,38 @@ def trace_from_bag(path: str | Path, *, fallback: Config | None = None) -> tuple
 
 # -- the command line ---------------------------------------------------------------
 
+def _positive(text: str) -> float:
+    """An option's value: a finite number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected a number, got {text[:40]!r}') from None
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f'must be a finite number > 0, got {text[:40]!r}')
+    return value
+
+
+def _hold(text: str) -> float:
+    """--hold: 0 to HOLD_LIMIT s."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected seconds, got {text[:40]!r}') from None
+    if not (math.isfinite(value) and 0.0 <= value <= HOLD_LIMIT):
+        raise argparse.ArgumentTypeError(f'must be 0 to {HOLD_LIMIT:g} s (a GIF frame lasts at most '
+                                         f'655 s), got {text[:40]!r}')
+    return value
+
+
 def _options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument('--speed', type=float, default=1.0,
+    parser.add_argument('--speed', type=_positive, default=1.0,
                         help='playback speed: 1 real time (default), 0.1 ten times slower')
-    parser.add_argument('--fps', type=float, default=30.0,
+    parser.add_argument('--fps', type=_positive, default=30.0,
                         help='frames per second (default 30; a GIF plays 100/round(100/fps))')
-    parser.add_argument('--lengths', type=float, nargs=2, metavar=('L1', 'L2'),
+    parser.add_argument('--lengths', type=_positive, nargs=2, metavar=('L1', 'L2'),
                         help='drawn link lengths (m); default 1 m each')
-    parser.add_argument('--dpi', type=float, default=80.0, help='resolution: 80 gives 384 x 288 pixels')
-    parser.add_argument('--hold', type=float, default=0.0,
+    parser.add_argument('--dpi', type=_positive, default=80.0, help='resolution: 80 gives 384 x 288 pixels')
+    parser.add_argument('--hold', type=_hold, default=0.0,
                         help='keep the last frame this long (s) before the end or the loop (default 0)')
     parser.add_argument('--title', help="heading (default: the model and the run's label)")
 
@@ -342,7 +378,22 @@ def animate_simulation(args: argparse.Namespace, trace: Trace, *, model: str, ou
 
     That is ``out``/animation.gif for a bare ``--animate``, or nothing without the option.
     """
+    target = animation_target(args, out=out)
+    if target is None:
+        return None
+    return _write(trace, model, target, args)
+
+
+def animation_target(args: argparse.Namespace, *, out: str | Path) -> Path | None:
+    """The file ``--animate`` asks for: ``out``/animation.gif for a bare ``--animate``, else None."""
     target = getattr(args, 'animate', None)
     if target is None:
         return None
-    return _write(trace, model, Path(target) if target else Path(out) / 'animation.gif', args)
+    return Path(target) if target else Path(out) / 'animation.gif'
+
+
+def check_simulation_options(args: argparse.Namespace, *, model: str, out: str | Path) -> None:
+    """Refuse ``uaman simulate``'s animation options (AnimationError) before the run writes anything."""
+    target = animation_target(args, out=out)
+    if target is not None:
+        check_output(target, model_name=model, lengths=args.lengths, hold=args.hold)

@@ -24,6 +24,8 @@ holds into a closed bag.
 from __future__ import annotations
 
 import json
+import os
+import shutil
 import sqlite3
 import struct
 import zlib
@@ -38,6 +40,7 @@ from rosbags.rosbag2 import Reader, StoragePlugin
 from rosbags.rosbag2.metadata import parse_qos
 from rosbags.typesys import Stores, get_typestore
 
+from uaman_config.files import os_cause
 from uaman_tools.rosbags_ext import ROS_DISTRO, Rosbag2Writer
 
 __all__ = ['BagError', 'BagWriter', 'CONFIG_TOPIC', 'ROS_DISTRO', 'Recording', 'STORAGES', 'TOPICS',
@@ -98,9 +101,13 @@ class BagWriter:
         storage: ``mcap`` or ``sqlite3``.
         flush_period: seconds of log time between flushes to the file (a
             SIGKILL loses at most this much); 0: only at close.
+        keep_going: on an OSError while writing (disk full, ENOSPC), keep its one-line cause in
+            ``error`` and drop what follows (``dropped`` counts the messages) instead of raising:
+            the recorder then says why it stopped. False: raise BagError with the cause.
     """
 
-    def __init__(self, path: str | Path, *, storage: str = 'mcap', flush_period: float = 1.0) -> None:
+    def __init__(self, path: str | Path, *, storage: str = 'mcap', flush_period: float = 1.0,
+                 keep_going: bool = False) -> None:
         if storage not in STORAGES:
             raise BagError(f'storage must be one of {list(STORAGES)}, got {storage!r}')
         self.path = Path(path)
@@ -108,12 +115,26 @@ class BagWriter:
             raise BagError(f'{self.path} exists already; a bag is never overwritten')
         self.storage = storage
         self._writer = Rosbag2Writer(self.path, version=9, storage_plugin=STORAGES[storage])
-        self._writer.open()
+        try:
+            self._writer.open()
+        except OSError as exc:
+            raise BagError(f'{self.path}: cannot create the bag: {os_cause(exc)}') from None
         self._connections: dict[str, Any] = {}
         self.counts: dict[str, int] = {}
         self._period_ns = int(flush_period * 1e9)
         self._last_flush = 0
         self.closed = False
+        self.keep_going = keep_going
+        self.error: str | None = None
+        self.dropped = 0
+
+    def _failed(self, exc: OSError, doing: str) -> None:
+        """Keep (keep_going) or raise the cause of a failed write, in one line with its errno name."""
+        message = f'{self.path}: cannot {doing} the bag: {os_cause(exc)}'
+        if not self.keep_going:
+            raise BagError(message) from None
+        if self.error is None:
+            self.error = message
 
     def add_topic(self, name: str, msgtype: str, *, offered_qos: Sequence[Qos] = (),
                   msgdef: str | None = None, rihs01: str | None = None) -> None:
@@ -129,15 +150,28 @@ class BagWriter:
         return name in self._connections
 
     def write(self, name: str, log_time_ns: int, data: bytes | memoryview) -> None:
-        """Write one serialized (CDR) message of a registered topic."""
-        self._writer.write(self._connections[name], log_time_ns, data)
+        """Write one serialized (CDR) message of a registered topic (dropped after a failed write)."""
+        if self.error is not None:
+            self.dropped += 1
+            return
+        try:
+            self._writer.write(self._connections[name], log_time_ns, data)
+        except OSError as exc:
+            self._failed(exc, 'write')
+            self.dropped += 1
+            return
         self.counts[name] += 1
         if self._period_ns and log_time_ns - self._last_flush >= self._period_ns:
             self.flush(log_time_ns)
 
     def flush(self, now_ns: int = 0) -> None:
         """Put everything written so far into the file (survives a SIGKILL)."""
-        self._writer.storage.flush()
+        if self.error is not None:
+            return
+        try:
+            self._writer.storage.flush()
+        except OSError as exc:
+            self._failed(exc, 'write')
         self._last_flush = now_ns
 
     def maybe_flush(self, now_ns: int) -> None:
@@ -152,7 +186,10 @@ class BagWriter:
         """Write the summary, footer and metadata.yaml."""
         if not self.closed:
             self.closed = True
-            self._writer.close()
+            try:
+                self._writer.close()
+            except OSError as exc:
+                self._failed(exc, 'close')
 
 
 # -- reading ----------------------------------------------------------------------
@@ -192,6 +229,8 @@ class Recording:
     custom_data: dict[str, str] = field(default_factory=dict)
     ros_distro: str | None = None
     closed: bool = True
+    span_ns: tuple[int, int] | None = None
+    """(first, after the last) receive time of the bag's messages by its metadata (ns), or None."""
 
     @property
     def name(self) -> str:
@@ -201,21 +240,28 @@ class Recording:
 
 
 def bag_files(path: Path) -> list[Path]:
-    """Return the storage files of a bag directory."""
-    return sorted([*path.glob('*.mcap'), *path.glob('*.db3')])
+    """Return the storage files of a bag directory; BagError names one that is not a regular file."""
+    files = sorted([*path.glob('*.mcap'), *path.glob('*.db3')])
+    for f in files:
+        if not f.is_file():
+            kind = 'a directory' if f.is_dir() else 'not a regular file'
+            raise BagError(f'{f}: the bag\'s storage file is {kind}; a bag holds one regular '
+                           '.mcap or .db3 file')
+    return files
 
 
 def _check(path: Path) -> None:
     if not path.exists():
         raise BagError(f'{path}: no such bag (the path does not exist)')
     if path.is_dir():
+        files = bag_files(path)
         if (path / 'metadata.yaml').exists():
             return
-        if bag_files(path):
+        if files:
             raise BagError(f'{path}: the bag was not closed (no metadata.yaml; was the recorder '
                            f'killed?); `uaman repair {path}` rewrites what it holds into a closed bag')
         raise BagError(f'{path}: not a rosbag2 bag (no metadata.yaml and no .mcap or .db3 file)')
-    if path.suffix not in ('.mcap', '.db3'):
+    if path.suffix not in ('.mcap', '.db3') or not path.is_file():
         raise BagError(f'{path}: not a bag (a rosbag2 directory, .mcap or .db3 file)')
 
 
@@ -257,6 +303,7 @@ def read_bag(path: str | Path, *, progress: Callable[[int, int], None] | None = 
         if reader.message_count == 0:
             raise BagError(f'{path}: the bag is empty (no messages)')
         custom = dict(reader.storage.metadata.custom or {})
+        span = (int(reader.start_time), int(reader.end_time))
         distro = reader.ros_distro
         config = None
         cfg_conns = [c for c in reader.connections if c.topic == CONFIG_TOPIC
@@ -325,10 +372,15 @@ def read_bag(path: str | Path, *, progress: Callable[[int, int], None] | None = 
             done += 1
             if progress is not None and done % 20000 == 0:
                 progress(done, total)
-        short = [f'{c.topic} {read[c.id]} of {c.msgcount}' for c in conns if read[c.id] != c.msgcount]
+        short = [f'{c.topic} {read[c.id]} of {c.msgcount}' for c in conns if read[c.id] < c.msgcount]
         if short:
             raise BagError(f'{path}: the bag does not hold the messages its metadata counts ('
                            + ', '.join(short) + '): rows are missing or the bag is damaged')
+        more = [f'{c.topic} {read[c.id]} for {c.msgcount}' for c in conns if read[c.id] > c.msgcount]
+        if more:
+            raise BagError(f'{path}: the bag holds more messages than its metadata counts ('
+                           + ', '.join(more) + '): rows were added after it was closed, or its '
+                           'metadata.yaml belongs to another bag; its numbers cannot be trusted')
         if progress is not None:
             progress(done, total)
     finally:
@@ -345,7 +397,7 @@ def read_bag(path: str | Path, *, progress: Callable[[int, int], None] | None = 
                                            else np.asarray(v, dtype=float)))
     return Recording(path=path, storage=storage, counts=counts, config=config, streams=streams,
                      parameter_events=events, diagnostics=diagnostics, custom_data=custom,
-                     ros_distro=distro)
+                     ros_distro=distro, span_ns=span)
 
 
 _CDR_LE = b'\x00\x01\x00\x00'
@@ -514,6 +566,15 @@ def _sqlite_rows(file: Path):
         topics = [(tid, name, typ, defs.get(typ, ''), digest, qos_text) for tid, name, typ, qos_text, digest
                   in con.execute('SELECT id, name, type, offered_qos_profiles, type_description_hash '
                                  'FROM topics ORDER BY id')]
+        bad = list(con.execute('SELECT id, timestamp FROM messages WHERE typeof(timestamp) != \'integer\' '
+                               'OR timestamp < 0 ORDER BY id LIMIT 6'))
+        if bad:
+            count = con.execute('SELECT COUNT(*) FROM messages WHERE typeof(timestamp) != \'integer\' '
+                                'OR timestamp < 0').fetchone()[0]
+            rows = ', '.join(f'{i} ({str(t)[:20]!r})' for i, t in bad[:5])
+            raise BagError(f'{file}: cannot be repaired: {count} rows of messages have a timestamp that is '
+                           f'not ns since the epoch (rows {rows}{" ..." if count > 5 else ""}); '
+                           'the file was changed, its times cannot be trusted')
         messages = list(con.execute('SELECT topic_id, timestamp, data FROM messages ORDER BY id'))
     finally:
         con.close()
@@ -541,6 +602,21 @@ def repair(path: str | Path, *, out: str | Path | None = None) -> tuple[Path, di
         raise BagError(f'{file}: nothing to repair: it holds no complete message '
                        f'({file.stat().st_size} bytes); no bag written')
     out = Path(out) if out is not None else path.with_name(path.name + '-repaired')
+    if out.exists():
+        raise BagError(f'{out} exists already; a bag is never overwritten: remove it or give --out')
+    # written next to it under a temporary name, renamed when whole: never a half bag at ``out``
+    partial = out.with_name(f'.{out.name}.partial-{os.getpid()}')
+    try:
+        counts = _write_repaired(partial, path, storage, topics, messages)
+        partial.rename(out)
+    except BaseException:
+        shutil.rmtree(partial, ignore_errors=True)
+        raise
+    return out, counts
+
+
+def _write_repaired(out: Path, path: Path, storage: str, topics: list, messages: list) -> dict[str, int]:
+    """Write the salvaged topics and messages as a closed bag at ``out``."""
     writer = BagWriter(out, storage=storage, flush_period=0.0)
     try:
         names = {}
@@ -558,4 +634,4 @@ def repair(path: str | Path, *, out: str | Path | None = None) -> tuple[Path, di
         writer.set_custom_data('uaman.repaired_from', str(path))
     finally:
         writer.close()
-    return out, dict(writer.counts)
+    return dict(writer.counts)

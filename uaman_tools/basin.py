@@ -30,7 +30,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 __all__ = ['OUTCOMES', 'basin_chunk', 'basin_map', 'figure', 'load_target']
 
@@ -43,13 +42,13 @@ def load_target(path: str | Path):
     """Read a study file (with laws) or a config file (its own law) as a Study."""
     from uaman_tools.study import Study, StudyError
 
+    from uaman_config.config import ConfigError, read_yaml
+
     path = Path(path)
     try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except OSError as exc:
-        raise StudyError(f'{path}: cannot read: {exc.strerror}') from None
-    except yaml.YAMLError as exc:
-        raise StudyError(f'{path}: not valid YAML: {exc}') from None
+        data = read_yaml(path, what='study or config') or {}
+    except ConfigError as exc:
+        raise StudyError(str(exc)) from None
     if isinstance(data, dict) and 'laws' in data:
         return Study(data, str(path))
     from uaman_config.config import resolve

@@ -22,6 +22,34 @@ def _duration(text: str) -> float:
     return value
 
 
+GRID_LIMIT = 1001
+"""Most points per axis of ``uaman basin`` (1001 x 1001: a million runs per law; about 1.5 h per law of
+6 s runs at the 190 runs/s measured on 2 cores, docs/studies.md)."""
+
+
+def _grid(text: str) -> int:
+    """--grid: 2..GRID_LIMIT points per axis."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected a whole number of points, got {text[:40]!r}') from None
+    if not 2 <= value <= GRID_LIMIT:
+        raise argparse.ArgumentTypeError(f'must be 2 to {GRID_LIMIT} points per axis (a grid of N x N runs '
+                                         f'per law), got {text[:40]!r}')
+    return value
+
+
+def _span(text: str) -> float:
+    """--span: a finite half-width > 0 (rad)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected radians, got {text[:40]!r}') from None
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f'must be a finite half-width > 0 rad, got {text[:40]!r}')
+    return value
+
+
 def _print_table(rows: list[dict]) -> None:
     cols = [('label', 'run', '{}'), ('max_abs_error_after_0_5s', 'max|e| t>0.5 s (rad)', None),
             ('settling_time_0_01', 'settle 0.01 (s)', '{:.3f}'),
@@ -46,8 +74,9 @@ def _print_table(rows: list[dict]) -> None:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from uaman_tools.animate import animate_simulation
-    from uaman_config.config import check_run_memory, load_config
+    from uaman_tools.animate import animate_simulation, check_simulation_options
+    from uaman_config.config import check_run_length, check_run_memory, load_config
+    from uaman_config.files import writable_dir
     from uaman_tools.figures import plot_traces
     from uaman_sim.metrics import metrics
     from uaman_tools.simulate import simulate
@@ -56,14 +85,16 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.integrator:
         cfg = cfg.with_overrides('plant', integrator=args.integrator)
     duration = args.duration if args.duration is not None else cfg.run['duration']
+    check_run_length(cfg, duration)
     check_run_memory(cfg, duration)
+    out = Path(args.out)
+    check_simulation_options(args, model=cfg.plant['model'], out=out)  # before anything is written
+    writable_dir(out)
     tr = simulate(cfg, duration=duration, label=Path(args.config).stem)
     m = metrics(tr)
     m['config'] = str(args.config)
     m['parameters'] = cfg.as_dict()
     m['reference'] = cfg.make_reference().info
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     (out / 'metrics.json').write_text(json.dumps(m, indent=2, default=float) + '\n')
     files = plot_traces([tr], out, model=cfg.plant['model'])
     _print_table([m])
@@ -104,7 +135,10 @@ def cmd_plan(args: argparse.Namespace) -> int:
 def cmd_study(args: argparse.Namespace) -> int:
     from uaman_tools.study import load_study, run_study
 
+    from uaman_config.files import writable_dir
+
     study = load_study(args.config)
+    writable_dir(args.out)
     report = run_study(study, args.out, workers=args.workers, scheduler=args.scheduler)
     print((Path(args.out) / 'study.md').read_text(), end='')
     print(f"wrote {Path(args.out) / 'study.md'}, study.json and study.png "
@@ -129,8 +163,13 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 def cmd_basin(args: argparse.Namespace) -> int:
     from uaman_tools.basin import basin_map, load_target, write
 
+    from uaman_config.files import writable_dir
+
+    for name, values in (('grid', args.grid), ('span', args.span)):
+        if len(values) > 2:
+            raise ValueError(f'--{name}: give one value for both axes or two (e1, e2), got {len(values)}')
     study = load_target(args.config)
-    out = Path(args.out)
+    out = writable_dir(args.out)
     report = basin_map(study, grid=(args.grid[0], args.grid[-1]), span=(args.span[0], args.span[-1]),
                        laws=args.laws.split(',') if args.laws else None, duration=args.duration,
                        chunk=args.chunk, scheduler=args.scheduler, workers=args.workers,
@@ -198,10 +237,15 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     from uaman_tools.analyze import Progress, analyze, summary_table
     from uaman_config.config import load_config
 
+    from uaman_config.files import writable_dir
+
     fallback = load_config(args.config) if args.config else None
     first = Path(args.bags[0])
     home = first.parent if first.is_dir() or not first.parent.name else first.parent.parent
     out = Path(args.out) if args.out else home / 'analysis'
+    for bag in args.bags:  # a missing or damaged bag is refused before the output directory is made
+        _check_bag_path(Path(bag))
+    writable_dir(out)
     results = analyze(args.bags, out=out, fallback=fallback, progress=Progress(enabled=not args.quiet))
     print(summary_table(results))
     for a in results:
@@ -217,6 +261,16 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     files = results[0].metrics['files']
     print(f"wrote {out / 'metrics.json'} and {', '.join(Path(f).name for f in files)} in {out}")
     return 0
+
+
+def _check_bag_path(path: Path) -> None:
+    """Refuse (BagError) a bag path that does not exist or whose storage file is not a regular file."""
+    from uaman_tools.bag import BagError, bag_files
+
+    if not path.exists():
+        raise BagError(f'{path}: no such bag (the path does not exist)')
+    if path.is_dir():
+        bag_files(path)
 
 
 def cmd_repair(args: argparse.Namespace) -> int:
@@ -333,12 +387,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('config', help='study YAML (its laws and base config) or a config YAML (its law), '
                    'e.g. config/study_acrobot.yaml')
     p.add_argument('--out', required=True, help='directory for basin.json and basin.png')
-    p.add_argument('--grid', type=int, nargs='+', default=[41], metavar='N',
+    p.add_argument('--grid', type=_grid, nargs='+', default=[41], metavar='N',
                    help='points per axis: N, or N1 N2 for e1 and e2 (default 41)')
-    p.add_argument('--span', type=float, nargs='+', default=[0.6, 1.2], metavar='S',
+    p.add_argument('--span', type=_span, nargs='+', default=[0.6, 1.2], metavar='S',
                    help='half-widths of the e1 and e2 axes (rad), S or S1 S2 (default 0.6 1.2)')
     p.add_argument('--laws', help='comma-separated laws of the study (default all)')
-    p.add_argument('--duration', type=float, help="s per run (default the study's basin duration)")
+    p.add_argument('--duration', type=_duration, help="s per run (default the study's basin duration)")
     p.add_argument('--chunk', type=int, default=256, help='runs per chunk (default 256)')
     p.add_argument('--workers', type=int, default=None, help='worker processes; default: all cores')
     _add_scheduler(p)
@@ -353,6 +407,11 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except (ValueError, RuntimeError) as exc:
         print(f'uaman {args.command}: error: {exc}', file=sys.stderr)
+        return 2
+    except OSError as exc:  # disk full, read-only file system, a path below a regular file ...
+        from uaman_config.files import describe_os_error
+
+        print(f'uaman {args.command}: error: {describe_os_error(exc)}', file=sys.stderr)
         return 2
 
 

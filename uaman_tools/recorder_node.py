@@ -58,6 +58,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 
+from uaman_config.files import os_cause
 from uaman_tools.bag import CONFIG_TOPIC, STORAGES, STRAYS_KEY, TOPICS, BagWriter
 from uaman_ros.messages import StreamPin
 from uaman_ros.node import UamanNode
@@ -220,7 +221,7 @@ class RecorderNode(UamanNode):
             raise ValueError(f'run must be JSON: {exc}') from None
         self.p = p
         path = Path(p['bag'] or time.strftime('bag_%Y%m%d-%H%M%S'))
-        self.writer = BagWriter(path, storage=p['storage'], flush_period=p['flush_period'])
+        self.writer = BagWriter(path, storage=p['storage'], flush_period=p['flush_period'], keep_going=True)
         self.names = {role: self.resolve_topic_name(role) for role in TOPICS}
         self.t_start = time.monotonic()
         self.cpu_start = time.process_time()
@@ -302,6 +303,9 @@ class RecorderNode(UamanNode):
         for pin in self._pins.values():
             pin.poll()  # the order in which endpoints appear, also while a stream is silent
         self.writer.maybe_flush(time.time_ns())
+        if self.writer.error and not self.done:  # (disk full): say why, and end the recording
+            self.get_logger().error(f'{self.writer.error}; the recording stops')
+            self.done = True
 
     # -- the configuration ------------------------------------------------------------
     def _write_config(self) -> None:
@@ -330,6 +334,7 @@ class RecorderNode(UamanNode):
                 'counts': dict(self.writer.counts), 'messages': sum(self.writer.counts.values()),
                 'stray_messages': dict(self.stray_counts),
                 'missing_nodes': (self.config or {}).get('missing_nodes'), 'wall_time_s': wall,
+                'write_error': self.writer.error,
                 'cpu_percent': 100.0 * (time.process_time() - self.cpu_start) / wall if wall > 0 else None}
 
     def drain(self, executor: Executor, stops: Sequence[int]) -> None:
@@ -349,9 +354,14 @@ class RecorderNode(UamanNode):
             self.get_logger().warn('messages taken while another endpoint published: ' + ', '.join(
                 f'{t} {n}' for t, n in self.stray_counts.items()) + ' (uaman analyze leaves them out)')
         self.writer.close()
+        if self.writer.error:
+            self.get_logger().error(f'{self.writer.error} ({self.writer.dropped} messages not written)')
         s = self.stats()
         if self.p['stats_file']:
-            Path(self.p['stats_file']).write_text(json.dumps(s, indent=2))
+            try:
+                Path(self.p['stats_file']).write_text(json.dumps(s, indent=2))
+            except OSError as exc:
+                self.get_logger().error(f"{self.p['stats_file']}: cannot write the statistics: {os_cause(exc)}")
         self.get_logger().info(f"closed {s['bag']}: {s['messages']} messages "
                                + ', '.join(f'{t} {n}' for t, n in s['counts'].items()))
 

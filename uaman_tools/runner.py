@@ -33,7 +33,9 @@ from pathlib import Path
 
 import yaml
 
-from uaman_config.config import Config, ConfigError, check_run_memory, reference_from, reference_length
+from uaman_config.config import (Config, ConfigError, check_run_length, check_run_memory, reference_from,
+                                  reference_length)
+from uaman_config.files import os_cause, writable_dir
 from uaman_ros.realtime import die_with_parent
 
 __all__ = ['NODE_MODULES', 'PACE_LATE', 'RunPlan', 'RunReport', 'check_domain', 'check_steps',
@@ -330,9 +332,14 @@ def prepare(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float |
         raise ValueError(f'duration must be a finite number of seconds > 0, got {duration}')
     if priority is not None and not 0 <= priority <= 99:
         raise ValueError(f'priority must be a SCHED_FIFO priority in 1..99 or 0 (off), got {priority}')
+    check_run_length(cfg, duration)
     check_run_memory(cfg, duration)
     _check_nodes_accept(cfg, duration)
-    out.mkdir(parents=True, exist_ok=True)
+    held = sorted(p.name for p in out.glob('*') if p.name in RUN_FILES or p.suffix == '.log') if out.is_dir() else []
+    if held:
+        raise ValueError(f'--out {out} holds a run already ({", ".join(held[:4])}): a run directory is '
+                         'never written into; choose another --out')
+    writable_dir(out)
     stats_file = out / 'plant_stats.json'
     stats_file.unlink(missing_ok=True)
     recorder_file = out / 'recorder_stats.json'
@@ -350,6 +357,37 @@ def prepare(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float |
         names = ('recorder',) + names  # first: the plant waits for it
     return RunPlan(names=names, params=params, duration=float(duration), bag=bag,
                    stats_file=stats_file, recorder_file=recorder_file)
+
+
+RUN_FILES = ('run.json', 'params.yaml', 'plant_stats.json', 'recorder_stats.json')
+"""Files of a run's directory (with the nodes' .log files): a directory holding one is not reused."""
+
+
+def _read_stats(path: Path, who: str, report: RunReport, out: Path | None) -> dict | None:
+    """A node's statistics file (JSON), or None with the failure in ``report`` when it is empty or cut."""
+    try:
+        doc = json.loads(path.read_text())
+        if isinstance(doc, dict):
+            return doc
+        why = 'not a JSON object'
+    except (OSError, ValueError) as exc:
+        why = os_cause(exc) if isinstance(exc, OSError) else f'empty or cut ({exc})'
+    if who not in report.failed:
+        report.failed.append(who)
+    report.messages.append(f"the {who}'s statistics {path} cannot be read: {why}" + _disk_full(out))
+    return None
+
+
+def _disk_full(out: Path | None) -> str:
+    """``'; the file system of OUT is full (ENOSPC)'`` when under 64 kB are free there, else ''."""
+    if out is None:
+        return ''
+    try:
+        st = os.statvfs(out)
+    except OSError:
+        return ''
+    free = st.f_bavail * st.f_frsize
+    return f'; the file system of {out} is full (ENOSPC: {free} bytes free)' if free < 65536 else ''
 
 
 def _check_nodes_accept(cfg: Config, duration: float) -> None:
@@ -464,25 +502,36 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
         if code not in (0, None, -signal.SIGINT) and n not in report.failed:
             report.failed.append(n)
             report.messages.append(f'{n} exited with code {code} when stopped')
-    if stats_file.exists():
-        report.stats = json.loads(stats_file.read_text())
+    if stats_file.exists() and (stats := _read_stats(stats_file, 'plant', report, out)) is not None:
+        report.stats = stats
         report.cpu_loop_percent = cpu_over(cpu_head + list(cpu_tail), report.stats.get('loop_monotonic_s'))
         check_steps(report, expected=int(round(duration / cfg.plant['dt'])))
         _check_control(report, cfg.plant['dt'])
     elif main is not None and 'plant' not in report.failed and main not in report.failed:
         report.failed.append(main)
-        report.messages.append('the plant wrote no statistics')
+        report.messages.append('the plant wrote no statistics' + _disk_full(out))
     if bag is not None:
-        _check_recording(report, recorder_file, lockstep=mode == 'lockstep')
+        _check_recording(report, recorder_file, lockstep=mode == 'lockstep', out=out)
     report.ok = not report.failed
-    (out / 'run.json').write_text(json.dumps({
+    _write_run_json(out / 'run.json', report, {
         'ok': report.ok, 'mode': mode, 'duration': duration, 'domain': domain,
         'failed': report.failed, 'messages': report.messages, 'exit_codes': report.exit_codes,
         'cpu_percent': report.cpu_percent, 'cpu_loop_percent': report.cpu_loop_percent,
         'plant': report.stats, 'diverged': report.diverged,
         'only': list(only) if only is not None else None,
-        'bag': str(bag) if bag else None, 'recorder': report.recorder}, indent=2))
+        'bag': str(bag) if bag else None, 'recorder': report.recorder})
     return report
+
+
+def _write_run_json(path: Path, report: RunReport, doc: dict) -> None:
+    """Write run.json; RuntimeError (with the run's verdict and messages) when it cannot be written."""
+    try:
+        path.write_text(json.dumps(doc, indent=2))
+    except OSError as exc:
+        path.unlink(missing_ok=True)  # no cut run.json that a reader would take for the run's
+        verdict = 'ok' if report.ok else f"FAILED ({', '.join(report.failed)})"
+        raise RuntimeError(f'{path}: cannot write run.json: {os_cause(exc)}; the run was {verdict}'
+                           + (f": {'; '.join(report.messages)}" if report.messages else '')) from None
 
 
 def _stop_all(procs: dict[str, subprocess.Popen], logs: dict, report: RunReport, *,
@@ -528,14 +577,21 @@ def _term_as_interrupt():
     return signal.signal(signal.SIGTERM, handler)
 
 
-def _check_recording(report: RunReport, stats_file: Path, *, lockstep: bool) -> None:
+def _check_recording(report: RunReport, stats_file: Path, *, lockstep: bool, out: Path | None = None) -> None:
     """Check that the bag holds every state (and, in lockstep, every /clock) the plant published."""
     if not stats_file.exists():
         if 'recorder' not in report.failed:
             report.failed.append('recorder')
-            report.messages.append('the recorder wrote no statistics (was the bag closed?)')
+            report.messages.append('the recorder wrote no statistics (was the bag closed?)' + _disk_full(out))
         return
-    report.recorder = json.loads(stats_file.read_text())
+    recorder = _read_stats(stats_file, 'recorder', report, out)
+    if recorder is None:
+        return
+    report.recorder = recorder
+    if recorder.get('write_error'):
+        if 'recorder' not in report.failed:
+            report.failed.append('recorder')
+        report.messages.append(f"the recorder stopped: {recorder['write_error']}")
     if report.recorder.get('missing_nodes'):
         report.messages.append('the bag holds no parameters of ' + ', '.join(report.recorder['missing_nodes'])
                                + ' (they did not answer the recorder in time)')

@@ -29,7 +29,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
+
+from uaman_config.config import ConfigError, read_yaml
 
 __all__ = ['Study', 'StudyError', 'basin_search', 'load_study', 'run_case', 'run_study']
 
@@ -68,8 +69,8 @@ class Study:
             raise StudyError(f'{source}: "base" (the config file the cases start from) is required')
         self.base_path = str((Path(source).parent / data['base']).resolve())
         try:
-            self.base = yaml.safe_load(Path(self.base_path).read_text()) or {}
-        except (OSError, yaml.YAMLError) as exc:
+            self.base = read_yaml(self.base_path) or {}
+        except ConfigError as exc:
             raise StudyError(f'{source}: cannot read the base config {self.base_path}: {exc}') from None
         self.duration = float(data.get('duration', 10.0))
         self.after = float(data.get('after', 2.0))
@@ -155,11 +156,9 @@ def load_study(path: str | Path) -> Study:
     """Read a study file (laws x scenarios); StudyError names the file and key of a bad one."""
     path = Path(path)
     try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise StudyError(f'{path}: cannot read the study: {exc.strerror}') from None
-    except yaml.YAMLError as exc:
-        raise StudyError(f'{path}: not valid YAML: {exc}') from None
+        data = read_yaml(path, what='study')
+    except ConfigError as exc:
+        raise StudyError(str(exc)) from None
     return Study(data or {}, str(path))
 
 
