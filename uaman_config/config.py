@@ -33,8 +33,9 @@ from uaman_traj.cache import reference_cache_dir
 from uaman_traj.reference import Reference
 
 __all__ = ['GAIN_LAWS', 'GAIN_REFERENCE_KEYS',
-           'Config', 'ConfigError', 'actuator_from', 'check_run_length', 'check_run_memory', 'gain_reference_from',
-           'law_from', 'load_config', 'model_from', 'read_yaml', 'plant_from', 'reference_from', 'reference_length',
+           'Config', 'ConfigError', 'actuator_from', 'check_run_length', 'check_run_memory',
+           'gain_reference_from', 'law_from', 'load_config', 'model_from', 'read_yaml', 'plant_from',
+           'reference_from', 'reference_length',
            'sensor_from']
 
 SECTIONS = ('/**', 'plant', 'trajectory', 'controller', 'run', 'markers')

@@ -15,8 +15,8 @@ import stat
 import tempfile
 from pathlib import Path
 
-__all__ = ['MAX_FILE_BYTES', 'FileRefused', 'OutputRefused', 'describe_os_error', 'os_cause', 'read_text_file',
-           'writable_dir']
+__all__ = ['MAX_FILE_BYTES', 'FileRefused', 'OutputRefused', 'describe_os_error', 'os_cause',
+           'read_text_file', 'writable_dir']
 
 MAX_FILE_BYTES = 1_000_000
 """Bytes a config or study file may hold (the largest shipped config: about 3 kB)."""
@@ -78,7 +78,8 @@ def read_text_file(path: str | Path, *, what: str = 'config', limit: int = MAX_F
     except OSError as exc:
         raise FileRefused(f'{path}: cannot read the {what}: {os_cause(exc)}') from None
     if not stat.S_ISREG(st.st_mode):
-        kind = ('a directory' if stat.S_ISDIR(st.st_mode) else 'a FIFO (named pipe)' if stat.S_ISFIFO(st.st_mode)
+        kind = ('a directory' if stat.S_ISDIR(st.st_mode)
+                else 'a FIFO (named pipe)' if stat.S_ISFIFO(st.st_mode)
                 else 'a device' if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode)
                 else 'a socket' if stat.S_ISSOCK(st.st_mode) else 'not a regular file')
         raise FileRefused(f'{path}: not a {what} file: it is {kind}; give a regular YAML file')

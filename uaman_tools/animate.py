@@ -43,8 +43,8 @@ if TYPE_CHECKING:
     from uaman_config.config import Config
 
 __all__ = ['AnimationError', 'HOLD_LIMIT', 'SUFFIXES', 'add_arguments', 'add_simulate_arguments', 'animate',
-           'animate_simulation', 'animation_target', 'check_output', 'check_simulation_options', 'cmd_animate',
-           'frame_indices', 'gif_fps', 'mp4_available', 'trace_from_bag']
+           'animate_simulation', 'animation_target', 'check_output', 'check_simulation_options',
+           'cmd_animate', 'frame_indices', 'gif_fps', 'mp4_available', 'trace_from_bag']
 
 SUFFIXES = ('.gif', '.mp4')
 HOLD_LIMIT = 600.0

@@ -361,7 +361,8 @@ class RecorderNode(UamanNode):
             try:
                 Path(self.p['stats_file']).write_text(json.dumps(s, indent=2))
             except OSError as exc:
-                self.get_logger().error(f"{self.p['stats_file']}: cannot write the statistics: {os_cause(exc)}")
+                self.get_logger().error(f"{self.p['stats_file']}: cannot write the statistics: "
+                                        f'{os_cause(exc)}')
         self.get_logger().info(f"closed {s['bag']}: {s['messages']} messages "
                                + ', '.join(f'{t} {n}' for t, n in s['counts'].items()))
 

@@ -34,7 +34,7 @@ from pathlib import Path
 import yaml
 
 from uaman_config.config import (Config, ConfigError, check_run_length, check_run_memory, reference_from,
-                                  reference_length)
+                                 reference_length)
 from uaman_config.files import os_cause, writable_dir
 from uaman_ros.realtime import die_with_parent
 
@@ -335,7 +335,8 @@ def prepare(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float |
     check_run_length(cfg, duration)
     check_run_memory(cfg, duration)
     _check_nodes_accept(cfg, duration)
-    held = sorted(p.name for p in out.glob('*') if p.name in RUN_FILES or p.suffix == '.log') if out.is_dir() else []
+    held = sorted(p.name for p in out.glob('*') if p.name in RUN_FILES or p.suffix == '.log') \
+        if out.is_dir() else []
     if held:
         raise ValueError(f'--out {out} holds a run already ({", ".join(held[:4])}): a run directory is '
                          'never written into; choose another --out')
