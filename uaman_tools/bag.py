@@ -609,6 +609,10 @@ def repair(path: str | Path, *, out: str | Path | None = None) -> tuple[Path, di
     try:
         counts = _write_repaired(partial, path, storage, topics, messages)
         partial.rename(out)
+    except BagError as exc:
+        shutil.rmtree(partial, ignore_errors=True)
+        raise BagError(str(exc).replace(str(partial), str(out)) + '; no bag written, nothing left behind'
+                       ) from None
     except BaseException:
         shutil.rmtree(partial, ignore_errors=True)
         raise

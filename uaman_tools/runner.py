@@ -375,7 +375,9 @@ def _read_stats(path: Path, who: str, report: RunReport, out: Path | None) -> di
         why = os_cause(exc) if isinstance(exc, OSError) else f'empty or cut ({exc})'
     if who not in report.failed:
         report.failed.append(who)
-    report.messages.append(f"the {who}'s statistics {path} cannot be read: {why}" + _disk_full(out))
+    said = any('(ENOSPC:' in m for m in report.messages)
+    report.messages.append(f"the {who}'s statistics {path} cannot be read: {why}"
+                           + ('' if said else _disk_full(out)))
     return None
 
 

@@ -109,7 +109,6 @@ class Study:
                           'tolerance': float(basin.get('tolerance', 0.01)),
                           'duration': float(basin.get('duration', self.duration))}
         # validate every case's parameters now, not in a worker
-        from uaman_config.config import ConfigError
         for law, scenario in itertools.product(self.laws, self.scenarios):
             try:
                 _config(self.case(law, scenario))
