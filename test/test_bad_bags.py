@@ -130,3 +130,100 @@ def test_a_truncated_mcap_with_its_metadata_says_to_run_repair(tmp_path, run, ca
     new, counts = repair(bag)  # which then rewrites what it holds
     assert 0 < counts['/state'] <= whole
     assert read_bag(new).counts == counts
+
+
+# -- issue 24: odd storage files, impossible stamps, changed timestamps, a full disk ----------------
+
+@pytest.mark.parametrize('command', ['analyze', 'repair'])
+def test_a_storage_file_that_is_a_directory_is_refused(tmp_path, capsys, command):
+    bag = tmp_path / 'bag'
+    (bag / 'bag.mcap').mkdir(parents=True)
+    argv = ['analyze', str(bag), '--out', str(tmp_path / 'an'), '--quiet'] if command == 'analyze' \
+        else ['repair', str(bag)]
+    err = _one_line_error(capsys, argv)
+    assert f"{bag / 'bag.mcap'}: the bag's storage file is a directory" in err
+    assert not (tmp_path / 'an').exists() and not (tmp_path / 'bag-repaired').exists()
+
+
+def _set_custom(bag: Path, key: str, value: str) -> None:
+    import yaml
+
+    meta = bag / 'metadata.yaml'
+    doc = yaml.safe_load(meta.read_text())
+    doc['rosbag2_bagfile_information'].setdefault('custom_data', {})
+    doc['rosbag2_bagfile_information']['custom_data'] = dict(
+        doc['rosbag2_bagfile_information']['custom_data'] or {}, **{key: value})
+    meta.write_text(yaml.safe_dump(doc))
+
+
+@pytest.mark.parametrize('spans', ['{"state": [[0, 9223372036854775808]]}', '{"state": [[5, 1]]}',
+                                   '{"state": [["a", 1]]}', '{"state": 3}', '[1, 2]'])
+def test_impossible_stray_spans_in_the_metadata_are_refused(tmp_path, run, capsys, spans):
+    bag, _ = _bag(tmp_path, run, 'sqlite3')
+    _set_custom(bag, 'uaman.strays', spans)
+    err = _one_line_error(capsys, ['analyze', str(bag), '--out', str(tmp_path / 'an'), '--quiet'])
+    assert 'uaman.strays in the metadata' in err and 'OverflowError' not in err
+
+
+def test_a_text_timestamp_in_a_sqlite3_bag_is_named_by_repair(tmp_path, run, capsys):
+    bag, file = _bag(tmp_path, run, 'sqlite3')
+    (bag / 'metadata.yaml').unlink()
+    _execute(file, "UPDATE messages SET timestamp = 'noon' WHERE id IN (7, 9)")
+    err = _one_line_error(capsys, ['repair', str(bag)])
+    assert ("2 rows of messages have a timestamp that is not ns since the epoch (rows 7 ('noon'), "
+            "9 ('noon'))") in err
+    assert not (tmp_path / 'bag-repaired').exists()
+
+
+@pytest.mark.parametrize('change,says', [
+    # every third row of the whole bag (here: every torque, a third of the reference): a random
+    # 63-bit number, years away from the run
+    ('UPDATE messages SET timestamp = abs(random()) WHERE id % 3 = 0',
+     "67 of 67 torque messages received outside the bag's span"),
+    # every third state 0.2 s earlier: inside the bag's span and its slack, out of the plant's order
+    ("UPDATE messages SET timestamp = timestamp - 200000000 WHERE id IN (SELECT id FROM (SELECT id, "
+     "ROW_NUMBER() OVER (ORDER BY id) AS n FROM messages WHERE topic_id = (SELECT id FROM topics "
+     "WHERE name = '/state')) WHERE n % 3 = 0)", 'state messages stamped before the state received ahead')])
+def test_changed_receive_timestamps_are_refused_naming_the_messages(tmp_path, run, capsys, change, says):
+    from uaman_tools.analyze import analyze_bag
+
+    bag, file = _bag(tmp_path, run, 'sqlite3')
+    clean = analyze_bag(bag).metrics  # the bag as written passes the checks
+    assert clean['bag']['samples'] > 50
+    _execute(file, change)
+    err = _one_line_error(capsys, ['analyze', str(bag), '--out', str(tmp_path / 'an'), '--quiet'])
+    assert "the bag's timestamps are not those of a run" in err
+    assert says in err and 'latency and timing cannot be trusted' in err
+    assert not (tmp_path / 'an' / 'metrics.json').exists()
+
+
+def test_more_rows_than_the_metadata_counts_are_said_as_such(tmp_path, run, capsys):
+    bag, file = _bag(tmp_path, run, 'sqlite3')
+    _execute(file, "INSERT INTO messages (topic_id, timestamp, data) SELECT topic_id, timestamp, data FROM "
+             "messages WHERE topic_id = (SELECT id FROM topics WHERE name = '/torque') AND id % 10 = 0")
+    err = _one_line_error(capsys, ['analyze', str(bag), '--out', str(tmp_path / 'an'), '--quiet'])
+    assert 'the bag holds more messages than its metadata counts (/torque' in err
+    assert 'rows are missing' not in err
+
+
+def test_repair_into_a_full_disk_names_enospc_and_leaves_nothing(tmp_path, run, capsys):
+    import subprocess
+
+    bag, _ = _bag(tmp_path, run)
+    (bag / 'metadata.yaml').unlink()
+    full = tmp_path / 'full'
+    full.mkdir()
+    done = subprocess.run(['mount', '-t', 'tmpfs', '-o', 'size=8k', 'tmpfs', str(full)],
+                          capture_output=True, text=True)
+    if done.returncode != 0:
+        pytest.skip(f'cannot mount a tmpfs here ({done.stderr.strip()}): the disk-full case needs one')
+    try:
+        err = _one_line_error(capsys, ['repair', str(bag), '--out', str(full / 'repaired')])
+        assert 'no space left on the device (ENOSPC)' in err and f"{full / 'repaired'}:" in err
+        assert list(full.iterdir()) == []  # no half bag, no temporary sibling
+        # room again: the same command now writes the bag
+        subprocess.run(['mount', '-o', 'remount,size=16m', str(full)], check=True)
+        assert uaman(['repair', str(bag), '--out', str(full / 'repaired')]) == 0
+        assert read_bag(full / 'repaired').counts['/state'] > 50
+    finally:
+        subprocess.run(['umount', '-l', str(full)], capture_output=True)
