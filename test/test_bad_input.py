@@ -376,3 +376,22 @@ def test_basin_options_are_refused_up_front(option, says, tmp_path, capsys):
     err = capsys.readouterr().err
     assert says in err and 'Traceback' not in err and 'NaN to integer' not in err, err
     assert not out.exists()
+
+
+@pytest.mark.nodes
+def test_a_run_on_a_full_disk_names_enospc_and_still_writes_run_json(tmp_path, capsys, mounts, domain):
+    # a 2 s lockstep run records about 0.4 MB: the 256 kB file system fills during the run
+    import json
+
+    full = mounts(tmp_path / 'full', size='256k')
+    out = full / 'run'
+    code = main(['run', str(CONFIG / 'acrobot_tvlqr.yaml'), '--out', str(out), '--duration', '2',
+                 '--domain', str(domain)])
+    printed = capsys.readouterr()
+    assert code == 1 and 'Traceback' not in printed.err, printed.err
+    assert 'Expecting value' not in printed.err  # (was the whole message)
+    doc = json.loads((out / 'run.json').read_text())  # over the placeholder reserved at the start
+    assert doc['ok'] is False and 'recorder' in doc['failed']
+    assert any('(ENOSPC' in m for m in doc['messages']), doc['messages']
+    assert 'run FAILED' in printed.out and 'ENOSPC' in printed.out
+    assert 'Traceback' not in (out / 'recorder.log').read_text()

@@ -309,7 +309,7 @@ NS_LIMIT = 2**63
 
 
 def stray_spans(rec: Recording) -> dict[str, np.ndarray]:
-    """The recorder's stray spans (custom_data ``uaman.strays``) per role, shape (K, 2) int64 ns.
+    """Return the recorder's stray spans (custom_data ``uaman.strays``) per role, shape (K, 2) int64 ns.
 
     BagError names the key when it is not JSON of {role: [[first_ns, last_ns], ...]} with
     0 <= first <= last < 2^63.

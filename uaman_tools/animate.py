@@ -294,7 +294,7 @@ def trace_from_bag(path: str | Path, *, fallback: Config | None = None) -> tuple
 # -- the command line ---------------------------------------------------------------
 
 def _positive(text: str) -> float:
-    """An option's value: a finite number > 0."""
+    """Parse an option's value: a finite number > 0."""
     try:
         value = float(text)
     except ValueError:
@@ -385,7 +385,7 @@ def animate_simulation(args: argparse.Namespace, trace: Trace, *, model: str, ou
 
 
 def animation_target(args: argparse.Namespace, *, out: str | Path) -> Path | None:
-    """The file ``--animate`` asks for: ``out``/animation.gif for a bare ``--animate``, else None."""
+    """Return the file ``--animate`` asks for: ``out``/animation.gif for a bare ``--animate``, else None."""
     target = getattr(args, 'animate', None)
     if target is None:
         return None

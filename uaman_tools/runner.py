@@ -365,7 +365,7 @@ RUN_FILES = ('run.json', 'params.yaml', 'plant_stats.json', 'recorder_stats.json
 
 
 def _read_stats(path: Path, who: str, report: RunReport, out: Path | None) -> dict | None:
-    """A node's statistics file (JSON), or None with the failure in ``report`` when it is empty or cut."""
+    """Read a node's statistics file (JSON); None, the failure in ``report``, when it is empty or cut."""
     try:
         doc = json.loads(path.read_text())
         if isinstance(doc, dict):
@@ -432,6 +432,7 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
                    bag=bag, storage=storage, only=only, startup_timeout=startup_timeout,
                    priority=priority)
     names, params, duration, bag = plan.names, plan.params, plan.duration, plan.bag
+    _reserve(out / 'run.json')  # so that the run's verdict fits on a disk the run fills
     stats_file, recorder_file = plan.stats_file, plan.recorder_file
     env = node_env(domain, discovery)
     report = RunReport(ok=False, out=out, mode=mode, bag=bag)
@@ -526,10 +527,28 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
     return report
 
 
-def _write_run_json(path: Path, report: RunReport, doc: dict) -> None:
-    """Write run.json; RuntimeError (with the run's verdict and messages) when it cannot be written."""
+RUN_JSON_RESERVE = 64 * 1024
+"""Bytes of run.json written (a placeholder) before the nodes start: the run's own run.json then
+overwrites them in place, which needs no free space (a run.json holds a few kB)."""
+
+
+def _reserve(path: Path) -> None:
+    """Write a placeholder run.json of RUN_JSON_RESERVE bytes (``{"ok": null, "running": true}``, spaces)."""
+    head = json.dumps({'ok': None, 'running': True})
     try:
-        path.write_text(json.dumps(doc, indent=2))
+        with open(path, 'w') as f:
+            f.write(head + ' ' * (RUN_JSON_RESERVE - len(head) - 1) + '\n')
+    except OSError:
+        path.unlink(missing_ok=True)  # too little room even for it: the end says why
+
+
+def _write_run_json(path: Path, report: RunReport, doc: dict) -> None:
+    """Write run.json over its placeholder; RuntimeError (the verdict, the messages) when it cannot be."""
+    text = json.dumps(doc, indent=2)
+    try:
+        with open(path, 'r+' if path.is_file() else 'w') as f:
+            f.write(text)
+            f.truncate()
     except OSError as exc:
         path.unlink(missing_ok=True)  # no cut run.json that a reader would take for the run's
         verdict = 'ok' if report.ok else f"FAILED ({', '.join(report.failed)})"
