@@ -165,6 +165,16 @@ def test_impossible_stray_spans_in_the_metadata_are_refused(tmp_path, run, capsy
     assert 'uaman.strays in the metadata' in err and 'OverflowError' not in err
 
 
+@pytest.mark.parametrize('value,says', [("'noon'", "its receive time 'noon' is not ns since the epoch"),
+                                        ('-5', "its receive time '-5' is not ns since the epoch")])
+def test_a_timestamp_that_is_not_an_integer_is_refused_by_analyze(tmp_path, run, capsys, value, says):
+    bag, file = _bag(tmp_path, run, 'sqlite3')
+    _execute(file, f"UPDATE messages SET timestamp = {value} WHERE id = (SELECT MIN(id) FROM messages WHERE "
+             "topic_id = (SELECT id FROM topics WHERE name = '/torque'))")
+    err = _one_line_error(capsys, ['analyze', str(bag), '--out', str(tmp_path / 'an'), '--quiet'])
+    assert 'the bag is damaged' in err and says in err
+
+
 def test_a_text_timestamp_in_a_sqlite3_bag_is_named_by_repair(tmp_path, run, capsys):
     bag, file = _bag(tmp_path, run, 'sqlite3')
     (bag / 'metadata.yaml').unlink()

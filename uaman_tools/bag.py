@@ -346,6 +346,8 @@ def read_bag(path: str | Path, *, progress: Callable[[int, int], None] | None = 
                     break
                 conn, t, raw = item
                 role = role_of[conn.id]
+                if type(t) is not int or not 0 <= t < 2**63:  # a sqlite3 row's text, real or NULL
+                    raise ValueError(f'its receive time {str(t)[:24]!r} is not ns since the epoch')
                 if bytes(raw[:4]) != _CDR_LE:
                     raise ValueError(f'not a CDR message (header {bytes(raw[:4]).hex()})')
                 if role in ('torque', 'switch_torque') and len(raw) != 12:
