@@ -395,3 +395,21 @@ def test_a_run_on_a_full_disk_names_enospc_and_still_writes_run_json(tmp_path, c
     assert any('(ENOSPC' in m for m in doc['messages']), doc['messages']
     assert 'run FAILED' in printed.out and 'ENOSPC' in printed.out
     assert 'Traceback' not in (out / 'recorder.log').read_text()
+
+
+@pytest.mark.nodes
+@pytest.mark.parametrize('module', ['uaman_ros.plant_node', 'uaman_tools.recorder_node'])
+def test_a_nodes_parameter_file_that_is_a_fifo_is_refused(module, tmp_path, domain):
+    # before: the node blocked in open() for ever (rcl would then block too)
+    import os
+    import subprocess
+    import sys
+
+    fifo = tmp_path / 'params.yaml'
+    os.mkfifo(fifo)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
+    res = subprocess.run([sys.executable, '-m', module, '--ros-args', '--params-file', str(fifo)],
+                         env=env, capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2, res.stderr
+    assert f'{fifo}: not a parameter file: it is a FIFO (named pipe)' in res.stderr
+    assert 'Traceback' not in res.stderr

@@ -76,7 +76,7 @@ def read_text_file(path: str | Path, *, what: str = 'config', limit: int = MAX_F
     try:
         st = os.stat(path)
     except OSError as exc:
-        raise FileRefused(f'{path}: cannot read the {what}: {os_cause(exc)}') from None
+        raise FileRefused(f'{path}: cannot read the {what} file: {os_cause(exc)}') from None
     if not stat.S_ISREG(st.st_mode):
         kind = ('a directory' if stat.S_ISDIR(st.st_mode)
                 else 'a FIFO (named pipe)' if stat.S_ISFIFO(st.st_mode)
@@ -84,24 +84,24 @@ def read_text_file(path: str | Path, *, what: str = 'config', limit: int = MAX_F
                 else 'a socket' if stat.S_ISSOCK(st.st_mode) else 'not a regular file')
         raise FileRefused(f'{path}: not a {what} file: it is {kind}; give a regular YAML file')
     if st.st_size > limit:
-        raise FileRefused(f'{path}: refused: {st.st_size} bytes, more than a {what} may hold '
+        raise FileRefused(f'{path}: refused: {st.st_size} bytes, more than a {what} file may hold '
                           f'({limit} bytes); is it the right file?')
     try:
         with open(path, 'rb') as f:
             data = f.read(limit + 1)
     except OSError as exc:
-        raise FileRefused(f'{path}: cannot read the {what}: {os_cause(exc)}') from None
+        raise FileRefused(f'{path}: cannot read the {what} file: {os_cause(exc)}') from None
     if len(data) > limit:  # grew since the stat
-        raise FileRefused(f'{path}: refused: more than a {what} may hold ({limit} bytes)')
+        raise FileRefused(f'{path}: refused: more than a {what} file may hold ({limit} bytes)')
     try:
         text = data.decode('utf-8')
     except UnicodeDecodeError as exc:
-        raise FileRefused(f'{path}: not a {what}: not UTF-8 text (byte {exc.start} is '
+        raise FileRefused(f'{path}: not a {what} file: not UTF-8 text (byte {exc.start} is '
                           f'0x{data[exc.start]:02x}; a binary file?)') from None
     nul = text.find('\0')
     if nul >= 0:
         line = text.count('\n', 0, nul) + 1
-        raise FileRefused(f'{path}: not a {what}: it holds a NUL byte (line {line}, character {nul}); '
+        raise FileRefused(f'{path}: not a {what} file: it holds a NUL byte (line {line}, character {nul}); '
                           'a binary file?')
     return text
 

@@ -196,13 +196,12 @@ def init(args: list[str] | None, files: Sequence[str]) -> dict[str, Any]:
     Raises ValueError with the reason.
     """
     import yaml
+
+    from uaman_config.files import read_text_file
     docs = {}
     for f in files:
-        try:
-            with open(f) as fh:
-                docs[f] = yaml.safe_load(fh) or {}
-        except OSError as exc:
-            raise ValueError(f'cannot read the parameter file {f}: {exc.strerror}') from None
+        try:  # a FIFO, a device, a directory, over 1 MB, NUL bytes: refused before rcl reads it (FileRefused)
+            docs[f] = yaml.safe_load(read_text_file(f, what='parameter')) or {}
         except yaml.YAMLError as exc:
             raise ValueError(f'the parameter file {f} is not valid YAML: {exc}'.replace('\n', ' ')) from None
     try:
