@@ -413,3 +413,16 @@ def test_a_nodes_parameter_file_that_is_a_fifo_is_refused(module, tmp_path, doma
     assert res.returncode == 2, res.stderr
     assert f'{fifo}: not a parameter file: it is a FIFO (named pipe)' in res.stderr
     assert 'Traceback' not in res.stderr
+
+
+@pytest.mark.parametrize('where,says', [('below-a-file', '(ENOTDIR)'), ('read-only', '(EROFS)')])
+@pytest.mark.parametrize('command', ['study', 'basin', 'animate'])
+def test_study_basin_and_animate_name_the_cause_of_an_unwritable_output(command, where, says, tmp_path,
+                                                                        capsys, mounts):
+    (tmp_path / 'file').write_text('x')
+    base = (tmp_path / 'file' if where == 'below-a-file'
+            else mounts(tmp_path / 'ro', size='1m', read_only=True))
+    argv = {'study': ['study', str(STUDY), '--out', str(base / 'out')],
+            'basin': ['basin', str(CONFIG / 'acrobot.yaml'), '--out', str(base / 'out'), '--grid', '3'],
+            'animate': ['animate', str(_bag_for_analyze(tmp_path)), '--out', str(base / 'out' / 'a.gif')]}
+    _refused_in_one_line(capsys, argv[command], names=says)
