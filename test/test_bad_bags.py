@@ -204,7 +204,7 @@ def test_changed_receive_timestamps_are_refused_naming_the_messages(tmp_path, ru
     err = _one_line_error(capsys, ['analyze', str(bag), '--out', str(tmp_path / 'an'), '--quiet'])
     assert "the bag's timestamps are not those of a run" in err
     assert says in err and 'latency and timing cannot be trusted' in err
-    assert not (tmp_path / 'an' / 'metrics.json').exists()
+    assert not (tmp_path / 'an').exists()  # (the output directory is made when results are written)
 
 
 def test_more_rows_than_the_metadata_counts_are_said_as_such(tmp_path, run, capsys):

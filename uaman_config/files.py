@@ -106,16 +106,18 @@ def read_text_file(path: str | Path, *, what: str = 'config', limit: int = MAX_F
     return text
 
 
-def writable_dir(path: str | Path, *, option: str = '--out') -> Path:
+def writable_dir(path: str | Path, *, option: str = '--out', keep: bool = True) -> Path:
     """Create the output directory ``path`` (and its parents) and check that a file can be made in it.
 
     Refused (OutputRefused, one line naming the cause: EROFS, ENOTDIR, ENOSPC, EACCES ...) before
     any result is computed: a read-only file system, a path below a regular file, a regular file,
-    ``/proc/self``. Leaves nothing in it.
+    ``/proc/self``. Leaves nothing in it; ``keep`` False: removes again the directories it made
+    (the caller makes them when it writes).
     """
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise OutputRefused(f'{option} {path}: it is a file, not a directory; give a directory')
+    made = [p for p in (path, *path.parents) if not p.exists()]
     try:
         path.mkdir(parents=True, exist_ok=True)
         fd, probe = tempfile.mkstemp(dir=path, prefix='.uaman-probe-')
@@ -123,4 +125,11 @@ def writable_dir(path: str | Path, *, option: str = '--out') -> Path:
         os.unlink(probe)
     except OSError as exc:
         raise OutputRefused(f'{option} {path}: cannot write there: {os_cause(exc)}') from None
+    finally:
+        if not keep:
+            for p in made:  # deepest first
+                try:
+                    p.rmdir()
+                except OSError:
+                    break
     return path

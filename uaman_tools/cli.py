@@ -133,9 +133,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
 
 def cmd_study(args: argparse.Namespace) -> int:
-    from uaman_tools.study import load_study, run_study
-
     from uaman_config.files import writable_dir
+    from uaman_tools.study import load_study, run_study
 
     study = load_study(args.config)
     writable_dir(args.out)
@@ -161,9 +160,8 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def cmd_basin(args: argparse.Namespace) -> int:
-    from uaman_tools.basin import basin_map, load_target, write
-
     from uaman_config.files import writable_dir
+    from uaman_tools.basin import basin_map, load_target, write
 
     for name, values in (('grid', args.grid), ('span', args.span)):
         if len(values) > 2:
@@ -236,16 +234,15 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_analyze(args: argparse.Namespace) -> int:
     from uaman_tools.analyze import Progress, analyze, summary_table
     from uaman_config.config import load_config
-
     from uaman_config.files import writable_dir
 
     fallback = load_config(args.config) if args.config else None
     first = Path(args.bags[0])
     home = first.parent if first.is_dir() or not first.parent.name else first.parent.parent
     out = Path(args.out) if args.out else home / 'analysis'
-    for bag in args.bags:  # a missing or damaged bag is refused before the output directory is made
+    for bag in args.bags:  # a missing bag, or one whose file is a directory: refused first
         _check_bag_path(Path(bag))
-    writable_dir(out)
+    writable_dir(out, keep=False)  # (made when the figures are written: none for a damaged bag)
     results = analyze(args.bags, out=out, fallback=fallback, progress=Progress(enabled=not args.quiet))
     print(summary_table(results))
     for a in results:
