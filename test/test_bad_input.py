@@ -320,8 +320,9 @@ def test_an_output_directory_that_cannot_be_written_is_refused_naming_the_cause(
 
 def test_simulate_into_a_full_disk_says_enospc_in_one_line(tmp_path, capsys, mounts):
     full = mounts(tmp_path / 'full', size='64k')
-    _refused_in_one_line(capsys, ['simulate', str(CONFIG / 'acrobot.yaml'), '--out', str(full / 'out'),
-                                  '--duration', '1'], names='no space left on the device (ENOSPC)')
+    line = _refused_in_one_line(capsys, ['simulate', str(CONFIG / 'acrobot.yaml'), '--out', str(full / 'out'),
+                                         '--duration', '1'], names='no space left on the device (ENOSPC)')
+    assert f"{full / 'out'}" in line and 'free some space' in line
 
 
 def test_a_run_directory_that_exists_is_never_written_into(tmp_path, capsys):

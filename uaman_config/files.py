@@ -53,6 +53,13 @@ def os_cause(exc: OSError) -> str:
     return cause
 
 
+def remedy(exc: OSError, *, option: str = '--out') -> str:
+    """Return what to do about an OSError of writing results: ``free some space or give another --out``."""
+    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        return f'free some space or give another {option}'
+    return f'give another {option}'
+
+
 def describe_os_error(exc: OSError, *, action: str = 'cannot write') -> str:
     """Return one line for an OSError: ``<path>: <action>: <cause> (<ERRNO>)``.
 
@@ -62,7 +69,23 @@ def describe_os_error(exc: OSError, *, action: str = 'cannot write') -> str:
     where = exc.filename if exc.filename is not None else ''
     if exc.filename2 is not None:
         where = f'{where} -> {exc.filename2}'
-    return f'{where}: {action}: {cause}' if where else f'{action}: {cause}'
+    hint = ('; free some space and run it again' if exc.errno in (errno.ENOSPC, errno.EDQUOT)
+            else '; write elsewhere' if exc.errno in (errno.EROFS, errno.EACCES, errno.EPERM, errno.ENOTDIR)
+            else '')
+    return (f'{where}: {action}: {cause}' if where else f'{action}: {cause}') + hint
+
+
+def _check_regular(path: Path, st: os.stat_result, what: str, limit: int) -> None:
+    """Refuse (FileRefused) a file that is not regular or holds more than ``limit`` bytes."""
+    if not stat.S_ISREG(st.st_mode):
+        kind = ('a directory' if stat.S_ISDIR(st.st_mode)
+                else 'a FIFO (named pipe)' if stat.S_ISFIFO(st.st_mode)
+                else 'a device' if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode)
+                else 'a socket' if stat.S_ISSOCK(st.st_mode) else 'not a regular file')
+        raise FileRefused(f'{path}: not a {what} file: it is {kind}; give a regular YAML file')
+    if st.st_size > limit:
+        raise FileRefused(f'{path}: refused: {st.st_size} bytes, more than a {what} file may hold '
+                          f'({limit} bytes); is it the right file?')
 
 
 def read_text_file(path: str | Path, *, what: str = 'config', limit: int = MAX_FILE_BYTES) -> str:
@@ -74,20 +97,14 @@ def read_text_file(path: str | Path, *, what: str = 'config', limit: int = MAX_F
     """
     path = Path(path)
     try:
-        st = os.stat(path)
+        _check_regular(path, os.stat(path), what, limit)
+        # O_NONBLOCK: a FIFO put in its place since the stat does not block the open; fstat sees it
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
     except OSError as exc:
         raise FileRefused(f'{path}: cannot read the {what} file: {os_cause(exc)}') from None
-    if not stat.S_ISREG(st.st_mode):
-        kind = ('a directory' if stat.S_ISDIR(st.st_mode)
-                else 'a FIFO (named pipe)' if stat.S_ISFIFO(st.st_mode)
-                else 'a device' if stat.S_ISCHR(st.st_mode) or stat.S_ISBLK(st.st_mode)
-                else 'a socket' if stat.S_ISSOCK(st.st_mode) else 'not a regular file')
-        raise FileRefused(f'{path}: not a {what} file: it is {kind}; give a regular YAML file')
-    if st.st_size > limit:
-        raise FileRefused(f'{path}: refused: {st.st_size} bytes, more than a {what} file may hold '
-                          f'({limit} bytes); is it the right file?')
     try:
-        with open(path, 'rb') as f:
+        with os.fdopen(fd, 'rb') as f:
+            _check_regular(path, os.fstat(f.fileno()), what, limit)
             data = f.read(limit + 1)
     except OSError as exc:
         raise FileRefused(f'{path}: cannot read the {what} file: {os_cause(exc)}') from None
@@ -124,7 +141,8 @@ def writable_dir(path: str | Path, *, option: str = '--out', keep: bool = True) 
         os.close(fd)
         os.unlink(probe)
     except OSError as exc:
-        raise OutputRefused(f'{option} {path}: cannot write there: {os_cause(exc)}') from None
+        raise OutputRefused(f'{option} {path}: cannot write there: {os_cause(exc)}; '
+                            f'{remedy(exc, option=option)}') from None
     finally:
         if not keep:
             for p in made:  # deepest first

@@ -613,8 +613,9 @@ def repair(path: str | Path, *, out: str | Path | None = None) -> tuple[Path, di
         partial.rename(out)
     except BagError as exc:
         shutil.rmtree(partial, ignore_errors=True)
-        raise BagError(str(exc).replace(str(partial), str(out)) + '; no bag written, nothing left behind'
-                       ) from None
+        hint = 'free some space or give another --out' if '(ENOSPC)' in str(exc) else 'give another --out'
+        raise BagError(str(exc).replace(str(partial), str(out))
+                       + f'; no bag written, nothing left behind; {hint}') from None
     except BaseException:
         shutil.rmtree(partial, ignore_errors=True)
         raise

@@ -408,6 +408,8 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:  # disk full, read-only file system, a path below a regular file ...
         from uaman_config.files import describe_os_error
 
+        if exc.filename is None and getattr(args, 'out', None):  # a failed write names no file
+            exc.filename = args.out
         print(f'uaman {args.command}: error: {describe_os_error(exc)}', file=sys.stderr)
         return 2
 
