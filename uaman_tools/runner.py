@@ -36,7 +36,9 @@ from typing import Any
 
 import yaml
 
-from uaman_config.config import Config, ConfigError, check_run_memory, reference_from, reference_length
+from uaman_config.config import (Config, ConfigError, check_run_length, check_run_memory, reference_from,
+                                 reference_length)
+from uaman_config.files import os_cause, writable_dir
 from uaman_ros.realtime import die_with_parent
 from uaman_tools.external import (check_name, find_controller, last_line, split_command, start_command,
                                   stop_group)
@@ -320,11 +322,12 @@ def prepare(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float |
             storage: str = 'mcap', only: list[str] | None = None,
             startup_timeout: float = 60.0, priority: int | None = None,
             controller: str | None = None, external: bool = False,
-            controller_cmd: Sequence[str] = ()) -> RunPlan:
+            controller_cmd: Sequence[str] = (), again: bool = False) -> RunPlan:
     """Check the run's options and write out/params.yaml (see ``run`` for the options).
 
     ``external``: an external controller replaces uaman's (named ``controller``, or not known
-    yet: found in the graph once its command runs, then prepared again with the name).
+    yet: found in the graph once its command runs, then prepared ``again`` with the name, in
+    the run directory this run has begun).
     """
     if mode not in ('lockstep', 'realtime'):
         raise ValueError(f'mode must be lockstep or realtime, got {mode!r}')
@@ -354,9 +357,15 @@ def prepare(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float |
         raise ValueError(f'duration must be a finite number of seconds > 0, got {duration}')
     if priority is not None and not 0 <= priority <= 99:
         raise ValueError(f'priority must be a SCHED_FIFO priority in 1..99 or 0 (off), got {priority}')
+    check_run_length(cfg, duration)
     check_run_memory(cfg, duration)
     _check_nodes_accept(cfg, duration)
-    out.mkdir(parents=True, exist_ok=True)
+    held = sorted(p.name for p in out.glob('*') if p.name in RUN_FILES or p.suffix == '.log') \
+        if out.is_dir() and not again else []
+    if held:
+        raise ValueError(f'--out {out} holds a run already ({", ".join(held[:4])}): a run directory is '
+                         'never written into; choose another --out')
+    writable_dir(out)
     stats_file = out / 'plant_stats.json'
     stats_file.unlink(missing_ok=True)
     recorder_file = out / 'recorder_stats.json'
@@ -380,6 +389,39 @@ def prepare(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float |
         names = ('recorder',) + names  # first: the plant waits for it
     return RunPlan(names=names, params=params, duration=float(duration), bag=bag,
                    stats_file=stats_file, recorder_file=recorder_file)
+
+
+RUN_FILES = ('run.json', 'params.yaml', 'plant_stats.json', 'recorder_stats.json')
+"""Files of a run's directory (with the nodes' .log files): a directory holding one is not reused."""
+
+
+def _read_stats(path: Path, who: str, report: RunReport, out: Path | None) -> dict | None:
+    """Read a node's statistics file (JSON); None, the failure in ``report``, when it is empty or cut."""
+    try:
+        doc = json.loads(path.read_text())
+        if isinstance(doc, dict):
+            return doc
+        why = 'not a JSON object'
+    except (OSError, ValueError) as exc:
+        why = os_cause(exc) if isinstance(exc, OSError) else f'empty or cut ({exc})'
+    if who not in report.failed:
+        report.failed.append(who)
+    said = any('(ENOSPC:' in m for m in report.messages)
+    report.messages.append(f"the {who}'s statistics {path} cannot be read: {why}"
+                           + ('' if said else _disk_full(out)))
+    return None
+
+
+def _disk_full(out: Path | None) -> str:
+    """``'; the file system of OUT is full (ENOSPC)'`` when under 64 kB are free there, else ''."""
+    if out is None:
+        return ''
+    try:
+        st = os.statvfs(out)
+    except OSError:
+        return ''
+    free = st.f_bavail * st.f_frsize
+    return f'; the file system of {out} is full (ENOSPC: {free} bytes free)' if free < 65536 else ''
 
 
 def _check_nodes_accept(cfg: Config, duration: float) -> None:
@@ -431,6 +473,7 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
                               bag=bag, storage=storage, only=only, startup_timeout=startup_timeout,
                               priority=priority, external=external, controller_cmd=command)
     plan = prepare(cfg, controller=controller, **kw)
+    _reserve(out / 'run.json')  # so that the run's verdict fits on a disk the run fills
     env = node_env(domain, discovery)
     procs: dict[str, subprocess.Popen] = {}
     logs = {}
@@ -446,7 +489,7 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
                 controller = find_controller(domain, discovery=discovery, proc=procs['controller'],
                                              log=ext_log)
                 log(f'uaman run: the controller command\'s node is {controller!r}')
-                plan = prepare(cfg, controller=controller, **kw)
+                plan = prepare(cfg, controller=controller, again=True, **kw)
         except (RuntimeError, ValueError) as exc:
             code = stop_group(procs['controller'], wait=_wait)
             report = RunReport(ok=False, out=out, mode=mode, failed=['controller'], messages=[str(exc)],
@@ -535,16 +578,16 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
         elif code not in (0, None, -signal.SIGINT) and n not in report.failed:
             report.failed.append(n)
             report.messages.append(f'{n} exited with code {code} when stopped')
-    if stats_file.exists():
-        report.stats = json.loads(stats_file.read_text())
+    if stats_file.exists() and (stats := _read_stats(stats_file, 'plant', report, out)) is not None:
+        report.stats = stats
         report.cpu_loop_percent = cpu_over(cpu_head + list(cpu_tail), report.stats.get('loop_monotonic_s'))
         check_steps(report, expected=int(round(duration / cfg.plant['dt'])))
         _check_control(report, cfg.plant['dt'])
     elif main is not None and 'plant' not in report.failed and main not in report.failed:
         report.failed.append(main)
-        report.messages.append('the plant wrote no statistics')
+        report.messages.append('the plant wrote no statistics' + _disk_full(out))
     if bag is not None:
-        _check_recording(report, recorder_file, lockstep=mode == 'lockstep')
+        _check_recording(report, recorder_file, lockstep=mode == 'lockstep', out=out)
     report.ok = not report.failed
     _write_report(report, domain=domain, duration=duration, only=only, command=command)
     return report
@@ -553,7 +596,7 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
 def _write_report(report: RunReport, *, domain: int, duration: float, only: list[str] | None,
                   command: Sequence[str]) -> None:
     """Write the run directory's run.json: what ``report`` holds, and the run's options."""
-    (report.out / 'run.json').write_text(json.dumps({
+    _write_run_json(report.out / 'run.json', report, {
         'ok': report.ok, 'mode': report.mode, 'duration': duration, 'domain': domain,
         'failed': report.failed, 'messages': report.messages, 'exit_codes': report.exit_codes,
         'cpu_percent': report.cpu_percent, 'cpu_loop_percent': report.cpu_loop_percent,
@@ -561,7 +604,36 @@ def _write_report(report: RunReport, *, domain: int, duration: float, only: list
         'only': list(only) if only is not None else None,
         'controller': f'external {report.controller}' if report.controller else 'uaman',
         'controller_command': shlex.join(command) if command else None,
-        'bag': str(report.bag) if report.bag else None, 'recorder': report.recorder}, indent=2))
+        'bag': str(report.bag) if report.bag else None, 'recorder': report.recorder})
+
+
+RUN_JSON_RESERVE = 64 * 1024
+"""Bytes of run.json written (a placeholder) before the nodes start: the run's own run.json then
+overwrites them in place, which needs no free space (a run.json holds a few kB)."""
+
+
+def _reserve(path: Path) -> None:
+    """Write a placeholder run.json of RUN_JSON_RESERVE bytes (``{"ok": null, "running": true}``, spaces)."""
+    head = json.dumps({'ok': None, 'running': True})
+    try:
+        with open(path, 'w') as f:
+            f.write(head + ' ' * (RUN_JSON_RESERVE - len(head) - 1) + '\n')
+    except OSError:
+        path.unlink(missing_ok=True)  # too little room even for it: the end says why
+
+
+def _write_run_json(path: Path, report: RunReport, doc: dict) -> None:
+    """Write run.json over its placeholder; RuntimeError (the verdict, the messages) when it cannot be."""
+    text = json.dumps(doc, indent=2)
+    try:
+        with open(path, 'r+' if path.is_file() else 'w') as f:
+            f.write(text)
+            f.truncate()
+    except OSError as exc:
+        path.unlink(missing_ok=True)  # no cut run.json that a reader would take for the run's
+        verdict = 'ok' if report.ok else f"FAILED ({', '.join(report.failed)})"
+        raise RuntimeError(f'{path}: cannot write run.json: {os_cause(exc)}; the run was {verdict}'
+                           + (f": {'; '.join(report.messages)}" if report.messages else '')) from None
 
 
 def _stop_all(procs: dict[str, subprocess.Popen], logs: dict, report: RunReport, *,
@@ -610,14 +682,21 @@ def _term_as_interrupt():
     return signal.signal(signal.SIGTERM, handler)
 
 
-def _check_recording(report: RunReport, stats_file: Path, *, lockstep: bool) -> None:
+def _check_recording(report: RunReport, stats_file: Path, *, lockstep: bool, out: Path | None = None) -> None:
     """Check that the bag holds every state (and, in lockstep, every /clock) the plant published."""
     if not stats_file.exists():
         if 'recorder' not in report.failed:
             report.failed.append('recorder')
-            report.messages.append('the recorder wrote no statistics (was the bag closed?)')
+            report.messages.append('the recorder wrote no statistics (was the bag closed?)' + _disk_full(out))
         return
-    report.recorder = json.loads(stats_file.read_text())
+    recorder = _read_stats(stats_file, 'recorder', report, out)
+    if recorder is None:
+        return
+    report.recorder = recorder
+    if recorder.get('write_error'):
+        if 'recorder' not in report.failed:
+            report.failed.append('recorder')
+        report.messages.append(f"the recorder stopped: {recorder['write_error']}")
     if report.recorder.get('missing_nodes'):
         report.messages.append('the bag holds no parameters of ' + ', '.join(report.recorder['missing_nodes'])
                                + ' (they did not answer the recorder in time)')
