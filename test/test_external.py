@@ -145,7 +145,7 @@ def test_a_controller_command_that_exits_at_once_fails_the_run_in_one_line(tmp_p
 def test_a_named_controller_whose_command_dies_fails_the_run_and_the_bag_is_closed(tmp_path, domain):
     """With --controller NAME the nodes start at once; the command's death ends the run cleanly."""
     out = tmp_path / 'run'
-    cmd = f'{sys.executable} -c "import time; time.sleep(2); raise SystemExit(4)"'
+    cmd = f'{sys.executable} -c "import time; time.sleep(10); raise SystemExit(4)"'  # the nodes are up
     done = _uaman('run', str(CONFIG), '--duration', '1', '--domain', str(domain), '--out', str(out),
                   '--controller', 'never_there', '--controller-cmd', cmd, timeout=120)
     assert done.returncode == 1, done.stdout + done.stderr

@@ -573,7 +573,7 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
             report.cpu_percent[n] = 100.0 * (c1 - c0) / wall
     for n, code in report.exit_codes.items():
         if n == 'controller' and command:  # the user's process: how it ends on SIGINT is its own
-            if code not in (0, None, -signal.SIGINT):
+            if code not in (0, None, -signal.SIGINT) and n not in report.failed:
                 report.messages.append(f'the controller command exited with code {code} when stopped')
         elif code not in (0, None, -signal.SIGINT) and n not in report.failed:
             report.failed.append(n)
