@@ -760,7 +760,11 @@ def check_steps(report: RunReport, *, expected: int) -> None:
     elif stalled:
         if 'plant' not in report.failed:
             report.failed.append('plant')
-        report.messages.append(f"stalled at t = {stalled['t']:.3f} s ({stalled['reason']}); "
+        refused = (s.get('rejected') or {}).get('rejected_torque_unpinned', 0)
+        why = (f"; {refused} torques refused while another endpoint published torque "
+               f"({', '.join(s.get('stray_torque_publishers') or []) or 'a stray'}: two nodes of the "
+               "controller's name, or another node publishing torque)" if refused else '')
+        report.messages.append(f"stalled at t = {stalled['t']:.3f} s ({stalled['reason']}){why}; "
                                'the run ended there')
     elif steps != expected and not report.failed:
         report.failed.append('plant')
