@@ -564,3 +564,42 @@ def test_the_recorder_asks_again_for_parameters_whose_answer_was_lost(ros, tmp_p
         rec.close()
         rec.destroy_node()
         arm.destroy_node()
+
+
+@pytest.mark.parametrize('declares', [False, True])
+def test_the_recorder_believes_only_the_runs_node_of_a_name(ros, tmp_path, declares):
+    """A node named controller that is not the run's (it lacks what the file gives the run's) is refused.
+
+    Issue 24, item 1: an idle stray named ``controller`` answered the recorder first and the bag
+    said law paper. With ``declares`` the node holds the file's values: it is believed.
+    """
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+
+    from uaman_tools.recorder_node import RecorderNode
+    ctx, ex = ros()
+    section = {'law': 'tvlqr', 'beta': 2.0, 'priority': 0}
+    node = Node('controller', context=ctx)
+    if declares:
+        for k, v in section.items():
+            node.declare_parameter(k, v)
+    docs = {'params.yaml': {'controller': {'ros__parameters': section}}}
+    rec = RecorderNode(context=ctx, param_docs=docs, parameter_overrides=[
+        Parameter('bag', value=str(tmp_path / 'bag')), Parameter('nodes', value=['controller'])])
+    ex.add_node(node)
+    ex.add_node(rec)
+    t0 = time.monotonic()
+    while rec.config is None and time.monotonic() - t0 < 60:
+        ex.spin_once(timeout_sec=0.01)
+    try:
+        got = rec.config['nodes']['controller']
+        assert {k: got[k] for k in section} == section
+        if declares:
+            assert rec.config['parameters_from'] == {} and 'use_sim_time' in got
+        else:
+            assert rec.config['parameters_from'] == {'controller': "the run's parameter file"}
+            assert got == section and rec._fetch[0].refused == rec._fetch[0].MAX_REFUSED
+    finally:
+        rec.close()
+        rec.destroy_node()
+        node.destroy_node()

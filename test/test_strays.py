@@ -309,3 +309,45 @@ def test_a_stray_torque_flood_neither_drives_the_arm_nor_ends_ok(domain, tmp_pat
     a = analyze([rep.bag], out=tmp_path / 'analysis')[0]
     assert a.metrics['stray_messages'].get('torque', 0) > 0
     assert a.metrics['rejected_messages'].get('plant/torque_unpinned', 0) > 0
+
+
+def test_a_strays_diagnostics_never_become_the_runs(domain, tmp_path):
+    """A stray's DiagnosticArray (uaman/controller: 999999 rejected, a law change) is left out, said.
+
+    Issue 24, item 2: analyze took /diagnostics from any node.
+    """
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml')
+    th, box = run_in_thread(cfg=cfg, out=tmp_path, mode='lockstep', duration=STRAY_RUN, domain=domain,
+                            log=lambda *a: None)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    sent = 0
+    try:
+        assert wait_for(lambda: started(tmp_path / 'plant.log'), 60.0)
+        stray = rclpy.create_node('diagnostician', context=ctx)
+        pub = stray.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        fake = DiagnosticArray(status=[DiagnosticStatus(name='uaman/controller', level=DiagnosticStatus.WARN,
+                                                        message='forged', values=[
+            KeyValue(key='rejected_state_malformed', value='999999'),
+            KeyValue(key='law_changes', value='1500:law=paper')])])
+        t0 = time.monotonic()
+        while pub.get_subscription_count() < 1 and time.monotonic() - t0 < 20.0:
+            time.sleep(0.01)
+        while th.is_alive() and time.monotonic() - t0 < 60.0:
+            pub.publish(fake)
+            sent += 1
+            time.sleep(0.05)
+        stray.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
+    th.join(120.0)
+    report = box['report']
+    assert report.ok, report.messages
+    assert sent > 10
+    [a] = analyze([report.bag], out=tmp_path / 'analysis')
+    m = a.metrics
+    assert 'uaman/controller/state_malformed' not in m['rejected_messages']
+    assert m['law_changes'] == [] and m['stray_messages'].get('/diagnostics', 0) > 0
+    assert m['controller'] == 'tvlqr'

@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 import time
 from collections import Counter
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
@@ -162,6 +162,9 @@ class StreamPin:
     same graph read are both refused until one has gone (which came first is
     not known).
 
+    ``owner`` may be several names (a topic of several nodes, such as
+    /diagnostics): the rule then holds for each name apart.
+
     Every endpoint not pinned, whatever its node name, is a stray: while one is
     in the graph or matched, and for ``quarantine`` s after the last has gone,
     ``admit`` is False for every message. A stray thus stops the stream, never
@@ -171,12 +174,13 @@ class StreamPin:
     endpoints appear is known on a silent stream too).
     """
 
-    def __init__(self, node: Node, sub, *, owner: str, quarantine: float = QUARANTINE,
+    def __init__(self, node: Node, sub, *, owner: str | Collection[str], quarantine: float = QUARANTINE,
                  period: float = 0.2) -> None:
         self._node = node
         self.sub = sub
         self.topic = sub.topic_name
-        self.owner = owner
+        self.owners = {owner} if isinstance(owner, str) else set(owner)
+        self.owner = ','.join(sorted(self.owners))
         self.quarantine = quarantine
         self.period = period
         self.pinned: set[bytes] = set()  # every endpoint ever pinned (GIDs)
@@ -192,6 +196,7 @@ class StreamPin:
         self._quarantine_until = 0.0
         self._stray_seen = 0.0
         self._waited: set[bytes] = set()  # endpoints whose node name was waited for
+        self._names: dict[bytes, str] = {}  # pinned GID -> its owner's name
 
     def _endpoints(self) -> dict[bytes, str]:
         infos = self._node.get_publishers_info_by_topic(self.topic)
@@ -203,20 +208,22 @@ class StreamPin:
         return set(self.strays.values())
 
     def _pin(self, seen: dict[bytes, str]) -> None:
-        """Apply the rule of the class docstring to one graph read."""
-        if any(g in self.pinned for g in seen):
-            return  # the owner (or an owner pinned before) is still there: nobody else is taken
-        named = [g for g, n in seen.items() if n == self.owner and g not in self.pinned]
-        if not named:
-            return
-        first = min(self._order[g] for g in named)
-        oldest = [g for g in named if self._order[g] == first]
-        if len(oldest) == 1:
-            if self.pinned:
-                self._node.get_logger().warn(
-                    f'{self.topic}: every endpoint of {self.owner!r} pinned before has left the graph; '
-                    f'its endpoint {oldest[0].hex()[:12]} is taken as the restarted owner')
-            self.pinned.add(oldest[0])
+        """Apply the rule of the class docstring to one graph read, for each owner's name."""
+        for owner in self.owners:
+            if any(g in self.pinned and n == owner for g, n in seen.items()):
+                continue  # the owner (or one pinned before) is still there: nobody else is taken
+            named = [g for g, n in seen.items() if n == owner and g not in self.pinned]
+            if not named:
+                continue
+            first = min(self._order[g] for g in named)
+            oldest = [g for g in named if self._order[g] == first]
+            if len(oldest) == 1:
+                if any(self._names.get(g) == owner for g in self.pinned):
+                    self._node.get_logger().warn(
+                        f'{self.topic}: every endpoint of {owner!r} pinned before has left the graph; '
+                        f'its endpoint {oldest[0].hex()[:12]} is taken as the restarted owner')
+                self.pinned.add(oldest[0])
+                self._names[oldest[0]] = owner
 
     def check(self, now: float | None = None) -> None:
         """Read the graph: pin the owner's endpoint (the rule above), name the strays."""

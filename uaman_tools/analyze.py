@@ -43,7 +43,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from uaman_control import LAW_KEYS
-from uaman_tools.bag import STRAYS_KEY, BagError, Recording, Stream, read_bag
+from uaman_tools.bag import BagError, Recording, Stream, in_spans, parse_stray_spans, read_bag
 from uaman_config.config import Config, ConfigError, resolve
 from uaman_sim.metrics import DivergenceRule, metrics, percentiles
 from uaman_config.params import NODES
@@ -278,7 +278,8 @@ def analyze_bag(path: str | Path, *, label: str | None = None, fallback: Config 
     m['law_changes'] = law_changes(rec.diagnostics, cfg.plant['dt'])
     m['diagnostics'] = rec.diagnostics  # each node's last status: level, message, counts
     m['rejected_messages'] = rejected_messages(rec.diagnostics)
-    m['stray_messages'] = left_out
+    m['stray_messages'] = left_out | ({'/diagnostics': rec.diagnostics_left_out}
+                                      if rec.diagnostics_left_out else {})
     doc = rec.config or {}
     m['bag'] = {'path': str(path), 'storage': rec.storage, 'ros_distro': rec.ros_distro,
                 'message_counts': rec.counts, 'samples': int(len(np.unique(rec.streams['state'].stamp_ns))),
@@ -310,9 +311,7 @@ def owners_only(rec: Recording) -> dict[str, int]:
     for role, stream in list(rec.streams.items()):
         keep = np.ones(len(stream), dtype=bool)
         if role in spans:
-            s = spans[role]
-            i = np.searchsorted(s[:, 0], stream.log_ns, side='right') - 1
-            keep &= ~((i >= 0) & (stream.log_ns <= s[np.clip(i, 0, None), 1]))
+            keep &= ~in_spans(spans[role], stream.log_ns)
         if role in ('state', 'reference') and stream.stamp_ns is not None and stream.values is not None:
             keep &= ~_conflicting(stream.stamp_ns, stream.values, keep)
         if keep.all():
@@ -324,35 +323,9 @@ def owners_only(rec: Recording) -> dict[str, int]:
     return left_out
 
 
-NS_LIMIT = 2**63
-"""Receive times and stamps are ns since the epoch in [0, 2^63) (int64, as rosbag2 stores them)."""
-
-
 def stray_spans(rec: Recording) -> dict[str, np.ndarray]:
-    """Return the recorder's stray spans (custom_data ``uaman.strays``) per role, shape (K, 2) int64 ns.
-
-    BagError names the key when it is not JSON of {role: [[first_ns, last_ns], ...]} with
-    0 <= first <= last < 2^63.
-    """
-    try:
-        spans = json.loads(rec.custom_data.get(STRAYS_KEY, '{}'))
-    except ValueError:
-        raise BagError(f'{rec.path}: {STRAYS_KEY} in the metadata is not JSON') from None
-    if not isinstance(spans, dict):
-        raise BagError(f'{rec.path}: {STRAYS_KEY} in the metadata is not a mapping of roles to spans')
-    out = {}
-    for role, items in spans.items():
-        if not items:
-            continue
-        ok = isinstance(items, list) and all(
-            isinstance(p, list) and len(p) == 2 and all(type(v) is int and 0 <= v < NS_LIMIT for v in p)
-            and p[0] <= p[1] for p in items)
-        if not ok:
-            raise BagError(f'{rec.path}: {STRAYS_KEY} in the metadata holds an impossible span for {role} '
-                           f'({str(items)[:120]}): spans are [first, last] receive times, ns since the '
-                           'epoch in 0..2^63-1; the bag was changed, its stray messages cannot be told')
-        out[role] = np.asarray(items, dtype=np.int64).reshape(-1, 2)
-    return out
+    """Return the recorder's stray spans (custom_data ``uaman.strays``) per role (bag.parse_stray_spans)."""
+    return parse_stray_spans(rec.custom_data, rec.path)
 
 
 SPAN_SLACK_NS = 1_000_000_000

@@ -29,7 +29,7 @@ import shutil
 import sqlite3
 import struct
 import zlib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -44,7 +44,7 @@ from uaman_config.files import os_cause
 from uaman_tools.rosbags_ext import ROS_DISTRO, Rosbag2Writer
 
 __all__ = ['BagError', 'BagWriter', 'CONFIG_TOPIC', 'ROS_DISTRO', 'Recording', 'STORAGES', 'TOPICS',
-           'STRAYS_KEY', 'Stream', 'bag_files', 'qos', 'read_bag', 'repair']
+           'STRAYS_KEY', 'Stream', 'bag_files', 'in_spans', 'parse_stray_spans', 'qos', 'read_bag', 'repair']
 
 STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
 SUFFIX = {'mcap': '.mcap', 'sqlite3': '.db3'}
@@ -232,6 +232,8 @@ class Recording:
     ros_distro: str | None = None
     closed: bool = True
     span_ns: tuple[int, int] | None = None
+    diagnostics_left_out: int = 0
+    """/diagnostics messages taken while a stray published there (uaman.strays): not read."""
     """(first, after the last) receive time of the bag's messages by its metadata (ns), or None."""
 
     @property
@@ -305,6 +307,8 @@ def read_bag(path: str | Path, *, progress: Callable[[int, int], None] | None = 
         if reader.message_count == 0:
             raise BagError(f'{path}: the bag is empty (no messages)')
         custom = dict(reader.storage.metadata.custom or {})
+        diagnostics_strays = parse_stray_spans(custom, path).get('/diagnostics')
+        left_out = 0
         span = (int(reader.start_time), int(reader.end_time))
         distro = reader.ros_distro
         config = None
@@ -363,6 +367,9 @@ def read_bag(path: str | Path, *, progress: Callable[[int, int], None] | None = 
                     values[role].append(f64.unpack_from(raw, 4)[0])  # CDR header, then the double
                 elif role == '/parameter_events':
                     events.extend(_changes(ts.deserialize_cdr(raw, TOPICS[role]), t))
+                elif role == '/diagnostics' and diagnostics_strays is not None and \
+                        in_spans(diagnostics_strays, np.asarray([t]))[0]:
+                    left_out += 1  # taken while another endpoint published there: not the run's word
                 elif role == '/diagnostics':
                     for st in ts.deserialize_cdr(raw, TOPICS[role]).status:
                         diagnostics[st.name] = {'level': _LEVELS.get(int(st.level), str(st.level)),
@@ -401,7 +408,40 @@ def read_bag(path: str | Path, *, progress: Callable[[int, int], None] | None = 
                                            else np.asarray(v, dtype=float)))
     return Recording(path=path, storage=storage, counts=counts, config=config, streams=streams,
                      parameter_events=events, diagnostics=diagnostics, custom_data=custom,
-                     ros_distro=distro, span_ns=span)
+                     ros_distro=distro, span_ns=span, diagnostics_left_out=left_out)
+
+
+def parse_stray_spans(custom: Mapping[str, str], path: Path | str) -> dict[str, np.ndarray]:
+    """Return the recorder's stray spans (custom_data ``uaman.strays``) per role, shape (K, 2) int64 ns.
+
+    BagError names the key when it is not JSON of {role: [[first_ns, last_ns], ...]} with
+    0 <= first <= last < 2^63.
+    """
+    try:
+        spans = json.loads(custom.get(STRAYS_KEY, '{}'))
+    except ValueError:
+        raise BagError(f'{path}: {STRAYS_KEY} in the metadata is not JSON') from None
+    if not isinstance(spans, dict):
+        raise BagError(f'{path}: {STRAYS_KEY} in the metadata is not a mapping of roles to spans')
+    out = {}
+    for role, items in spans.items():
+        if not items:
+            continue
+        ok = isinstance(items, list) and all(
+            isinstance(p, list) and len(p) == 2 and all(type(v) is int and 0 <= v < 2**63 for v in p)
+            and p[0] <= p[1] for p in items)
+        if not ok:
+            raise BagError(f'{path}: {STRAYS_KEY} in the metadata holds an impossible span for {role} '
+                           f'({str(items)[:120]}): spans are [first, last] receive times, ns since the '
+                           'epoch in 0..2^63-1; the bag was changed, its stray messages cannot be told')
+        out[role] = np.asarray(items, dtype=np.int64).reshape(-1, 2)
+    return out
+
+
+def in_spans(spans: np.ndarray, log_ns: np.ndarray) -> np.ndarray:
+    """Mask (N,) of the receive times ``log_ns`` (N,) that lie in one of ``spans`` (K, 2), ns."""
+    i = np.searchsorted(spans[:, 0], log_ns, side='right') - 1
+    return (i >= 0) & (log_ns <= spans[np.clip(i, 0, None), 1])
 
 
 _CDR_LE = b'\x00\x01\x00\x00'

@@ -40,7 +40,7 @@ import functools
 import json
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any, cast
@@ -60,6 +60,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 
 from uaman_config.files import os_cause
+from uaman_config.params import NODES
 from uaman_tools.bag import CONFIG_TOPIC, STORAGES, STRAYS_KEY, TOPICS, BagWriter
 from uaman_ros.messages import StreamPin
 from uaman_ros.node import UamanNode
@@ -67,8 +68,10 @@ from uaman_ros.ros_common import check_sections, run_nodes
 
 __all__ = ['CONFIG_QOS', 'OWNERS', 'RecorderNode', 'main', 'subscription_qos', 'versions']
 
-OWNERS = {'state': 'plant', 'reference': 'trajectory', 'torque': 'controller', 'switch_torque': 'controller'}
-"""Role -> the node whose endpoint owns it (torque: the plant's torque_source when set)."""
+OWNERS: dict[str, str | tuple[str, ...]] = {
+    'state': 'plant', 'reference': 'trajectory', 'torque': 'controller', 'switch_torque': 'controller',
+    '/diagnostics': ('plant', 'trajectory', 'controller', 'markers', 'view')}
+"""Role -> the node(s) whose endpoints own it (controller: the plant's torque_source when set)."""
 _CLASSES = {'sensor_msgs/msg/JointState': JointState, 'std_msgs/msg/Float64': Float64,
             'rosgraph_msgs/msg/Clock': Clock, 'rcl_interfaces/msg/ParameterEvent': ParameterEvent,
             'diagnostic_msgs/msg/DiagnosticArray': DiagnosticArray}
@@ -114,6 +117,16 @@ def _offered(profile) -> Qos:
                bool(profile.avoid_ros_namespace_conventions))
 
 
+def _section(docs: Mapping[str, Any], name: str) -> dict[str, Any]:
+    """The values the run's parameter files give node ``name`` in its own section (flat names)."""
+    out: dict[str, Any] = {}
+    for doc in docs.values():
+        for section, body in doc.items() if isinstance(doc, dict) else ():
+            if str(section).lstrip('/') == name and isinstance(body, dict):
+                out.update(body.get('ros__parameters') or {})
+    return out
+
+
 class _Parameters:
     """Fetches all parameters of one node through its parameter services.
 
@@ -122,14 +135,28 @@ class _Parameters:
     client's response reader has not matched within 100 ms of the request
     (rmw_fastrtps' send_response timeout), which a busy machine's discovery
     can take. The three requests only read, so a repeat is harmless.
+
+    Only the run's node is believed: with ``started`` (the values the run's
+    parameter file gives this node) an answer that lacks one of those
+    parameters, or holds another value of a read-only one, is another node's
+    of the same name (a stray: every server of a service name may answer) and
+    is refused, counted and asked again; after MAX_REFUSED refusals the file's
+    values are taken (``source`` says so).
     """
 
     RETRY_MAX = 4.0  # s
+    MAX_REFUSED = 3
 
     def __init__(self, node: Node, name: str, *, retry: float = 0.5,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, started: dict[str, Any] | None = None) -> None:
         self.name = name
         self.client = AsyncParameterClient(node, name)
+        self._log = node.get_logger()
+        self.started = started or {}
+        table = {p.name: p for p in NODES.get(name, ())}
+        self._fixed = {k: v for k, v in self.started.items() if k in table and table[k].read_only}
+        self.refused = 0
+        self.source = 'its parameter services'
         self.values: dict | None = None
         self.resent = 0
         self._step = 0
@@ -139,6 +166,20 @@ class _Parameters:
         self._retry = self._wait = retry
         self._clock = clock
         self._sent_at = 0.0
+
+    def _refuse(self, why: str) -> bool:
+        """Refuse an answer that is not the run's node's; the file's values after MAX_REFUSED."""
+        self.refused += 1
+        self._step, self._future, self._wait = 0, None, self._retry
+        if self.refused < self.MAX_REFUSED:
+            self._log.warn(f'an answer for {self.name!r} is not the run\'s {self.name} ({why}): another node '
+                           'of that name? asking again')
+            return False
+        self.values = dict(self.started)
+        self.source = 'the run\'s parameter file'
+        self._log.warn(f'{self.refused} answers for {self.name!r} were not the run\'s {self.name} ({why}): '
+                       'the configuration takes the values the run started it with, from the parameter file')
+        return True
 
     def _request(self):
         if self._step == 0:
@@ -169,12 +210,18 @@ class _Parameters:
         res = self._future.result()
         if self._step == 0:
             self._names = sorted(res.result.names)
+            lacks = sorted(set(self.started) - set(self._names))
+            if lacks:
+                return self._refuse(f'it has no parameter {", ".join(lacks[:4])}')
         elif self._step == 1:
             # the service answers nothing at all for a request that holds a
             # declared but unset parameter (such as an empty array): leave those out
             self._set = [n for n, t in zip(self._names, res.types) if t != ParameterType.PARAMETER_NOT_SET]
         else:
             got = dict(zip(self._set, (parameter_value_to_python(v) for v in res.values)))
+            other = sorted(k for k, v in self._fixed.items() if got.get(k) != v)
+            if other:
+                return self._refuse(f'read-only {", ".join(other[:4])} not as the run started it')
             self.values = {n: got.get(n) for n in self._names}
             return True
         self._step += 1
@@ -236,7 +283,7 @@ class RecorderNode(UamanNode):
         self.config: dict | None = None
         self.controller = p['controller'] or 'controller'
         nodes = [n for n in p['nodes'] if n and not (p['external'] and n in ('controller', self.controller))]
-        self._fetch = [_Parameters(self, n) for n in nodes]
+        self._fetch = [_Parameters(self, n, started=_section(self.param_docs, n)) for n in nodes]
         # an external controller's parameters: taken when it offers them, never waited for
         self._external = _Parameters(self, self.controller) if p['external'] else None
         self._config_pub = self.create_publisher(String, CONFIG_TOPIC, CONFIG_QOS)
@@ -273,10 +320,11 @@ class RecorderNode(UamanNode):
         """Return the pin of ``role``, made at its subscription (torque: once the torque_source is known)."""
         pin = self._pins.get(role)
         if pin is None:
+            plant = (self.config or {}).get('nodes', {}).get('plant') or {}
+            controller = plant.get('torque_source') or self.controller
             owner = OWNERS[role]
-            if role in ('torque', 'switch_torque'):
-                plant = (self.config or {}).get('nodes', {}).get('plant') or {}
-                owner = plant.get('torque_source') or self.controller
+            owner = (controller if owner == 'controller' else owner) if isinstance(owner, str) else \
+                tuple(controller if n == 'controller' else n for n in owner)
             pin = self._pins[role] = StreamPin(self, self._subs[role], owner=owner)
             pin.check()
         return pin
@@ -337,6 +385,8 @@ class RecorderNode(UamanNode):
             'run': self.run_section, 'topics': self.names,
             'nodes': {f.name: f.values for f in self._fetch if f.values is not None},
             'missing_nodes': missing,
+            # where the values came from, when not the node's own services (a stray answered)
+            'parameters_from': {f.name: f.source for f in self._fetch if f.refused},
             'controller': f'external {self.controller}' if self._external is not None else 'uaman',
             'recorder': {k: self.p[k] for k in ('bag', 'storage', 'flush_period', 'config_timeout')}}
         if self._external is not None:
