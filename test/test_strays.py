@@ -328,10 +328,10 @@ def test_a_strays_diagnostics_never_become_the_runs(domain, tmp_path):
         assert wait_for(lambda: started(tmp_path / 'plant.log'), 60.0)
         stray = rclpy.create_node('diagnostician', context=ctx)
         pub = stray.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        forged = [KeyValue(key='rejected_state_malformed', value='999999'),
+                  KeyValue(key='law_changes', value='1500:law=paper')]
         fake = DiagnosticArray(status=[DiagnosticStatus(name='uaman/controller', level=DiagnosticStatus.WARN,
-                                                        message='forged', values=[
-            KeyValue(key='rejected_state_malformed', value='999999'),
-            KeyValue(key='law_changes', value='1500:law=paper')])])
+                                                        message='forged', values=forged)])
         t0 = time.monotonic()
         while pub.get_subscription_count() < 1 and time.monotonic() - t0 < 20.0:
             time.sleep(0.01)
