@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from uaman_config.config import Config, load_config
-from uaman_tools.analyze import analyze_bag
+from uaman_tools.analyze import Analysis, analyze_bag
 from uaman_tools.bag import BagError
 from uaman_tools.runner import run
 
@@ -70,15 +70,25 @@ def case_config(path: str | Path, *, law: str | None, changes: dict[str, Any]) -
     return cfg
 
 
-def criteria_of(metrics: dict, trace, *, dt: float) -> dict[str, float | None]:
-    """The criteria of one analysed run (see the module docstring); None where not defined."""
-    u = trace.u[np.isfinite(trace.u)]
-    err = metrics.get('max_abs_error_after_0_5s')
+def criteria_of(a: Analysis) -> dict[str, float | None]:
+    """Return the criteria of one analysed run (see the module docstring); None where not defined.
+
+    The torque criteria take the applied torque of every recorded state up to the trace's end
+    (the state's effort: in real time the plant publishes its latest state, not every one), the
+    integral over the time between states, the smoothness over consecutive steps only.
+    """
+    st, dt = a.recording.streams['state'], a.config.plant['dt']
+    ks, first = np.unique(st.stamp_ns // int(round(dt * 1e9)), return_index=True)
+    end = round(a.trace.t[-1] / dt) if a.trace.t.size else -1
+    keep = ks <= end
+    ks, u = ks[keep], st.values[first[keep], 4 + a.config.model().actuated]
+    err = a.metrics.get('max_abs_error_after_0_5s')
     return {'max_error': max(err) if err and None not in err else None,
-            'settle_time': metrics.get('settling_time_0_01'),
+            'settle_time': a.metrics.get('settling_time_0_01'),
             'peak_torque': float(np.abs(u).max()) if u.size else None,
-            'integrated_torque': float(np.abs(u).sum() * dt) if u.size else None,
-            'smoothness': float(np.std(np.diff(u))) if u.size > 2 else None}
+            'integrated_torque': float(np.sum(np.abs(u[1:]) * np.diff(ks)) * dt) if u.size > 1 else None,
+            'smoothness': float(np.std(np.diff(u)[np.diff(ks) == 1])) if np.sum(np.diff(ks) == 1) > 1
+            else None}
 
 
 def scorecard(rows: Sequence[dict], *, duration: float) -> dict[str, dict]:
@@ -133,8 +143,8 @@ def score(config: str | Path, *, out: Path, laws: Sequence[str] = LAWS,
                 a, row['error'] = None, str(exc)
             if a is not None:
                 if law is None:
-                    row['entrant'] = name = a.metrics['controller']
-                row |= criteria_of(a.metrics, a.trace, dt=a.config.plant['dt'])
+                    row['entrant'] = a.metrics['controller']  # external (NAME)
+                row |= criteria_of(a)
                 row['diverged'] = bool(a.metrics['diverged'])
             else:
                 row |= {c: None for c in CRITERIA}
