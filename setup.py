@@ -19,7 +19,7 @@ setup(
     # ROS 2 packages (rclpy, sensor_msgs, ...) come from the ROS installation or
     # from the ros-jazzy-* wheels (requirements.txt); see package.xml.
     install_requires=['setuptools', 'numpy', 'scipy', 'matplotlib', 'pyyaml', 'rosbags>=0.11.9,<0.12',
-                      'dask[distributed]'],
+                      'dask[distributed]', 'foxglove-sdk'],
     zip_safe=True,
     maintainer='uaman developers',
     maintainer_email='dev@uaman.invalid',
@@ -34,6 +34,7 @@ setup(
             'controller = uaman_ros.controller_node:main',
             'recorder = uaman_tools.recorder_node:main',
             'markers = uaman_ros.markers_node:main',
+            'view = uaman_ros.view_node:main',
         ],
     },
 )

@@ -243,6 +243,22 @@ MARKERS = (
 )
 """The markers node's own parameters (beyond the shared keys of /**)."""
 
+VIEW = (
+    Param('port', 8765, 'TCP port of the Foxglove WebSocket server (the app\'s default 8765)',
+          range=(1, 65535), read_only=True),
+    Param('host', '127.0.0.1', 'address the server listens on (127.0.0.1: this machine only)',
+          read_only=True),
+    Param('scene_rate', 50.0, 'arm scenes (SceneUpdate, FrameTransforms) per simulated second at most '
+          '(Hz)', range=(0.1, 1000.0), read_only=True),
+    Param('plot_rate', 100.0, 'samples of q, q_r, e, u and the switching term per simulated second at '
+          'most (Hz)', range=(0.1, 1000.0), read_only=True),
+    Param('backlog', 1024, 'messages the server buffers per client; a client that does not read loses '
+          'the oldest', range=(16, 1000000), read_only=True),
+    Param('controller_name', 'controller', 'the node whose run-time parameters the view serves',
+          read_only=True),
+)
+"""The view node's own parameters (besides the shared keys and MARKERS' frame_id, link_lengths, ghost_alpha)."""
+
 NODES: dict[str, tuple[Param, ...]] = {
     'plant': SHARED + PLANT + IMPERFECTIONS + PLANT_NODE + REALTIME,
     'trajectory': SHARED + TRAJECTORY + TRAJECTORY_NODE + REALTIME,

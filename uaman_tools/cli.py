@@ -165,7 +165,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     rep = run(cfg, out=out, mode=args.mode, duration=args.duration, composed=args.composed,
               domain=args.domain, discovery=args.discovery, record=not args.no_bag, bag=bag,
               storage=args.storage, only=args.only.split(',') if args.only else None,
-              priority=args.priority)
+              priority=args.priority, view=args.view)
     s = rep.stats
     if s:
         print(f"plant: {s['steps']} steps, {s['sim_time_s']:.3f} s simulated in {s['wall_time_s']:.3f} s "
@@ -192,6 +192,57 @@ def cmd_run(args: argparse.Namespace) -> int:
         verdict = f"run ok, the arm diverged at t = {rep.diverged['t']:.3f} s"
     print(verdict + f'; logs and run.json in {out}')
     return 0 if rep.ok else 1
+
+
+# -- uaman view -------------------------------------------------------------------
+
+def add_view_arguments(sub) -> None:
+    """The ``uaman view`` subcommand: a running domain (CONFIG --domain N) or a bag (BAG)."""
+    p = sub.add_parser('view', help='serve a running run (CONFIG --domain N) or a recorded one (BAG) on a '
+                       'Foxglove WebSocket server (docs/seeing.md)')
+    p.add_argument('source', metavar='CONFIG|BAG', help="a config file (the running run's: model, dt) "
+                   'with --domain, or a bag directory (or .mcap / .db3 file) to play')
+    p.add_argument('--domain', type=int, help="the running run's ROS_DOMAIN_ID (with a CONFIG)")
+    p.add_argument('--discovery', default='LOCALHOST', choices=('LOCALHOST', 'SUBNET', 'OFF'),
+                   help='ROS_AUTOMATIC_DISCOVERY_RANGE (with --domain; default LOCALHOST)')
+    p.add_argument('--port', type=int, default=8765, help='TCP port of the server (default 8765)')
+    p.add_argument('--host', default='127.0.0.1', help='address to listen on (default 127.0.0.1)')
+    p.add_argument('--speed', type=float, default=1.0, help='BAG: playback speed, 1 real time (default 1)')
+    p.add_argument('--loop', action='store_true', help='BAG: start again at the end (until Ctrl-C)')
+    p.add_argument('--config', dest='bag_config', help='BAG: config for a bag that holds none')
+    p.set_defaults(func=cmd_view)
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    """``uaman view``: the view node on a domain, or a bag played to the same channels."""
+    source = Path(args.source)
+    if source.is_dir() or source.suffix in ('.mcap', '.db3'):
+        if args.domain is not None:
+            raise ValueError('--domain is for a running run (a CONFIG), not for a bag')
+        from uaman_tools.view_bag import play
+        return play(source, host=args.host, port=args.port, speed=args.speed, loop=args.loop,
+                    config=args.bag_config)
+    if args.domain is None:
+        raise ValueError(f'{source}: give --domain N, the running run\'s ROS_DOMAIN_ID (or a bag to play)')
+    import subprocess
+    from uaman_config.config import load_config
+    from uaman_tools.runner import check_view_port, node_env, view_parameters
+    cfg = load_config(source)
+    check_view_port(args.port, args.host)
+    if not 0 <= args.domain <= 232:
+        raise ValueError(f'domain must be a ROS_DOMAIN_ID in 0..232, got {args.domain}')
+    import tempfile
+    with tempfile.TemporaryDirectory(prefix='uaman-view-') as tmp:
+        params = view_parameters(cfg, Path(tmp) / 'view.yaml', port=args.port, host=args.host)
+        env = node_env(args.domain, args.discovery)
+        print(f'uaman view: ROS_DOMAIN_ID={args.domain}, ws://{args.host}:{args.port}; Ctrl-C ends it',
+              file=sys.stderr)
+        proc = subprocess.Popen([sys.executable, '-m', 'uaman_ros.view_node', '--ros-args',
+                                 '--params-file', str(params)], env=env)
+        try:
+            return proc.wait()
+        except KeyboardInterrupt:  # the node got the terminal's SIGINT too: it stops cleanly
+            return 0 if proc.wait(10) in (0, -2) else 1
 
 
 def cmd_analyze(args: argparse.Namespace) -> int:
@@ -277,8 +328,13 @@ def build_parser() -> argparse.ArgumentParser:
                    'permitted each node warns once with the fix and runs on (docs/realtime.md)')
     p.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap',
                    help='storage of the bag (default mcap, as ROS 2 Jazzy)')
+    p.add_argument('--view', type=int, nargs='?', const=8765, metavar='PORT',
+                   help='serve the run live on a Foxglove WebSocket server, ws://127.0.0.1:PORT (default '
+                   "8765), the controller's run-time parameters editable (docs/seeing.md)")
     _add_set(p)
     p.set_defaults(func=cmd_run)
+
+    add_view_arguments(sub)
 
     p = sub.add_parser('analyze', help='metrics, loop timing and figures of recorded runs (bags)')
     p.add_argument('bags', nargs='+', metavar='BAG', help='rosbag2 directories (or .mcap / .db3 files) '

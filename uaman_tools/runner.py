@@ -36,9 +36,9 @@ import yaml
 from uaman_config.config import Config, ConfigError, check_run_memory, reference_from, reference_length
 from uaman_ros.realtime import die_with_parent
 
-__all__ = ['NODE_MODULES', 'PACE_LATE', 'RunPlan', 'RunReport', 'check_domain', 'check_steps',
+__all__ = ['NODE_MODULES', 'PACE_LATE', 'RunPlan', 'RunReport', 'check_domain', 'check_steps', 'check_view_port',
            'cpu_over', 'domain_participants', 'node_env', 'pick_domain', 'prepare', 'run',
-           'write_params']
+           'start_view', 'view_parameters', 'write_params']
 
 NODE_MODULES = {
     'recorder': 'uaman_tools.recorder_node',
@@ -369,7 +369,7 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
         composed: bool = False, domain: int | None = None, discovery: str = 'LOCALHOST',
         startup_timeout: float = 60.0, record: bool = True, bag: Path | None = None,
         storage: str = 'mcap', only: list[str] | None = None, priority: int | None = None,
-        log=print) -> RunReport:
+        view: int | None = None, log=print) -> RunReport:
     """Run the three nodes on a config and return what happened.
 
     With ``record`` (the default) a recorder process writes every message to
@@ -377,8 +377,11 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
     ``storage`` (mcap or sqlite3). ``only``: the subset of plant, trajectory,
     controller and recorder to start here (record then only when it holds the
     plant or the recorder). ``priority``: SCHED_FIFO priority of the nodes in
-    realtime (None: the config's ``priority``, default 50; 0: off).
+    realtime (None: the config's ``priority``, default 50; 0: off). ``view``: also serve
+    the run on a Foxglove WebSocket server on this port (the view node; see ``start_view``).
     """
+    if view is not None:  # --view: refused before anything starts when the port is taken
+        check_view_port(view)
     if domain is not None and not 0 <= domain <= 232:
         raise ValueError(f'domain must be a ROS_DOMAIN_ID in 0..232 (0..101 on Linux to be safe), '
                          f'got {domain}')
@@ -403,6 +406,10 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
         f'{f", recorded to {bag} ({storage})" if bag else ""}; logs in {out}')
     if others:
         log(f'other nodes on ROS_DOMAIN_ID={domain}: {", ".join(others)}')
+    if view is not None:  # --view: one more process, started first (subscribed before the plant
+        # starts), stopped after the others
+        procs['view'], logs['view'] = start_view(cfg, out=out, port=view, env=env)
+        log(f'view: ws://127.0.0.1:{view} (Foxglove WebSocket; log {out / "view.log"})')
     for name in names:
         module = 'uaman_tools.composed' if name == 'composed' else NODE_MODULES[name]
         logs[name] = open(out / f'{name}.log', 'w')
@@ -426,6 +433,8 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
             time.sleep(0.05)
             sample = (time.monotonic(), {n: _cpu_seconds(p.pid) for n, p in procs.items()})
             (cpu_head if len(cpu_head) < CPU_HEAD else cpu_tail).append(sample)
+            if 'view' in procs and procs['view'].poll() is not None:  # the run goes on without it
+                _view_ended(procs, logs, report, out, log)
             dead = [n for n, p in procs.items() if p.poll() is not None]
             if main in dead:
                 if procs[main].returncode != 0:
@@ -483,6 +492,56 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
         'only': list(only) if only is not None else None,
         'bag': str(bag) if bag else None, 'recorder': report.recorder}, indent=2))
     return report
+
+
+# -- the view (uaman run --view) ----------------------------------------------------
+
+def check_view_port(port: int, host: str = '127.0.0.1') -> None:
+    """Refuse (ValueError, one line) a view port outside 1..65535 or one that something listens on."""
+    import socket
+    if not 1 <= port <= 65535:
+        raise ValueError(f'--view: the port must be in 1..65535, got {port}')
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        try:
+            sock.bind((host, port))
+        except OSError as exc:
+            raise ValueError(f'--view: {host}:{port} is in use ({exc.strerror}); nothing was started: '
+                             f'give another port (--view PORT) or stop what listens there') from None
+
+
+def view_parameters(cfg: Config, path: Path, *, port: int, host: str = '127.0.0.1') -> Path:
+    """Write the view node's parameter file: the config's shared keys (model, dt, ...), host, port."""
+    from uaman_config.params import SHARED
+    values = {p.name: cfg.controller[p.name] for p in SHARED if p.name in cfg.controller}
+    values = {k: v for k, v in values.items() if not (isinstance(v, list) and not v)}
+    path.write_text(yaml.safe_dump({'view': {'ros__parameters': values | {'port': int(port), 'host': host}}},
+                                   sort_keys=False))
+    return path
+
+
+def start_view(cfg: Config, *, out: Path, port: int, env: dict[str, str]):
+    """Start the view node on the run's config and domain; (process, its log file).
+
+    Its parameters (out/view.yaml): the config's shared keys (model, dt, ...), the port, and its
+    ``view`` section's keys if the config has one.
+    """
+    path = view_parameters(cfg, out / 'view.yaml', port=port)
+    log = open(out / 'view.log', 'w')
+    proc = subprocess.Popen([sys.executable, '-m', 'uaman_ros.view_node', '--ros-args', '--params-file',
+                             str(path)], env=env, stdout=log, stderr=subprocess.STDOUT,
+                            preexec_fn=_die_with(os.getpid()))
+    return proc, log
+
+
+def _view_ended(procs: dict, logs: dict, report: RunReport, out: Path, log) -> None:
+    """The view process ended during the run: say why once; the run goes on without it."""
+    proc = procs.pop('view')
+    logs.pop('view').close()
+    why = _reason(out / 'view.log')
+    text = (f'the view ended during the run (exit code {proc.returncode}); the run goes on without it'
+            + (f': {why}' if why else ''))
+    report.messages.append(text)
+    log(text)
 
 
 def _stop_all(procs: dict[str, subprocess.Popen], logs: dict, report: RunReport, *,

@@ -1,0 +1,339 @@
+"""The view node: the run on a Foxglove WebSocket server, with the controller's parameters.
+
+Subscribes to ``state``, ``reference``, ``torque``, ``switch_torque``,
+``/diagnostics`` and ``/clock`` and serves them, decimated on the samples' own
+clock, on the channels of uaman_ros.view (foxglove-sdk; ``host``:``port``,
+default 127.0.0.1:8765). QoS: ``state``, ``torque``, ``switch_torque`` and
+``/clock`` BEST_EFFORT, KEEP_LAST 100 (a display must never hold up the
+loop's reliable publishers); ``reference`` as every reader of it
+(QOS_REFERENCE); ``/diagnostics`` RELIABLE, KEEP_LAST 10; ``/parameter_events``
+as rclpy's.
+
+A due state waits for the controller's answer to it (the next ``torque`` and
+``switch_torque``), then goes, as a uaman_ros.view.Frame, to a thread of its
+own that logs it (uaman_ros.view.Sink): the callbacks never wait for the
+server, whose clients each have ``backlog`` messages of buffer.
+
+Parameters (the protocol's Parameters capability): the run-time parameters of
+``controller_name`` (the parameter table's controller parameters that are not
+read-only), named ``/controller.<name>``. A get answers the values the view
+holds (fetched from the controller's parameter services at start, kept by
+``/parameter_events``); a set is refused with its reason when it names another
+node, an unknown or read-only parameter or a value of the wrong kind;
+otherwise it goes to the controller's SetParameters service, so that its own
+validation applies, and a refusal's reason comes back to the clients as an
+error status, the old value staying. Accepted changes reach the bag as any
+other (``/parameter_events``, the controller's ``law_changes``).
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import ParameterEvent
+from rclpy.parameter import Parameter, parameter_value_to_python
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+
+from uaman_config.params import MARKERS, SHARED, VIEW
+from uaman_ros.messages import Diagnostics
+from uaman_ros.node import UamanNode
+from uaman_ros.ros_common import JOINT_NAMES, QOS_REFERENCE, run_nodes, stamp_ns
+from uaman_ros.ros_params import ParameterSet
+from uaman_ros.view import Channels, Decimator, Frame, ParameterGate, Sink, start_server, statuses_json, \
+    to_foxglove
+from uaman_sim.kinematics import link_lengths
+from uaman_sim.model import MODELS
+
+__all__ = ['QOS_VIEW', 'TABLE', 'ViewNode', 'main']
+
+TABLE = SHARED + tuple(p for p in MARKERS if p.name != 'display_rate') + VIEW
+
+QOS_VIEW = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.VOLATILE)
+"""state, torque, switch_torque, /clock: best effort, so that the view never holds up a publisher."""
+
+REQUEST_TIMEOUT = 5.0
+"""Seconds a client's get or set waits for the controller's parameter services."""
+
+_REFERENCE_LIMIT = 5000
+
+
+class _Listener:
+    """The server's callbacks (called on the server's threads): parameters and clients."""
+
+    def __init__(self, node: 'ViewNode') -> None:
+        self.node = node
+
+    def on_get_parameters(self, client, param_names: list[str], request_id: str | None = None) -> list:
+        return self.node.get_for_client(param_names)
+
+    def on_set_parameters(self, client, parameters: list, request_id: str | None = None) -> list:
+        return self.node.set_for_client(parameters)
+
+    def on_subscribe(self, client, channel) -> None:
+        self.node.counts['subscriptions'] += 1
+
+    def on_unsubscribe(self, client, channel) -> None:
+        self.node.counts['unsubscriptions'] += 1
+
+
+class ViewNode(UamanNode):
+    """See the module docstring. Refuses to start (RuntimeError, one line) when the port is in use."""
+
+    DELIVERS = False
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('view', **kwargs)
+        import foxglove
+
+        self.params = ParameterSet(self, TABLE)
+        p = self.params.values
+        self.model = p['model']
+        self.names = JOINT_NAMES[self.model]
+        self.actuated = MODELS[self.model].actuated
+        self.dt_ns = int(round(p['dt'] * 1e9))
+        self.gate = ParameterGate(p['controller_name'])
+        self.counts: Counter[str] = Counter()
+        self.values: dict[str, Any] = {}  # the controller's run-time parameters, as it holds them
+        self._values_lock = threading.Lock()
+        self.references: dict[int, list[float]] = {}
+        self.pending: dict | None = None
+        self.clock_ns = 0
+        self.scene = Decimator(p['scene_rate'])
+        self.plot = Decimator(p['plot_rate'])
+        self.fox = foxglove.Context()
+        self.channels = Channels(self.fox, model=self.model,
+                                 lengths=link_lengths(self.model, lengths=p['link_lengths']),
+                                 frame_id=p['frame_id'], ghost_alpha=p['ghost_alpha'])
+        self.client = AsyncParameterClient(self, p['controller_name'])
+        self.server = start_server(host=p['host'], port=p['port'], listener=_Listener(self), time=True,
+                                   backlog=p['backlog'], context=self.fox)
+        self.sink = Sink(self._log)
+        self.diagnostics = Diagnostics(self, values=lambda: {
+            **self.counts, 'logged': self.sink.done, 'dropped_before_logging': self.sink.dropped,
+            'log_errors': self.sink.errors, 'port': self.server.port}, rejections=self.rejected)
+        self.create_subscription(JointState, 'state', self.on_state, QOS_VIEW)
+        self.create_subscription(JointState, 'reference', self.on_reference, QOS_REFERENCE)
+        self.create_subscription(Float64, 'torque', self.on_torque, QOS_VIEW)
+        self.create_subscription(Float64, 'switch_torque', self.on_switch, QOS_VIEW)
+        self.create_subscription(Clock, '/clock', self.on_clock, QOS_VIEW)
+        self.create_subscription(DiagnosticArray, '/diagnostics', self.on_diagnostics, 10)
+        self.create_subscription(ParameterEvent, '/parameter_events', self.on_parameter_event, 100)
+        self._fetch = None
+        self._fetch_timer = self.create_timer(0.5, self._fetch_values)
+        self.get_logger().info(
+            f"serving the run on ws://{p['host']}:{self.server.port} (Foxglove WebSocket, "
+            f"scene {p['scene_rate']:g} Hz, plots {p['plot_rate']:g} Hz of the run's clock; "
+            f"parameters of /{self.gate.node})")
+
+    # -- samples ------------------------------------------------------------------
+
+    def _take(self, stream: str, msg: JointState) -> list[float] | None:
+        got = self.rejected.take(stream, msg, names=self.names, dt_ns=self.dt_ns, last=-1)
+        return None if got is None else got[1]
+
+    def on_reference(self, msg: JointState) -> None:
+        row = self._take('reference', msg)
+        if row is None:
+            return
+        self.references[stamp_ns(msg)] = row[:4]
+        if len(self.references) > _REFERENCE_LIMIT:
+            del self.references[next(iter(self.references))]
+
+    def on_state(self, msg: JointState) -> None:
+        row = self._take('state', msg)
+        if row is None:
+            return
+        self.counts['states'] += 1
+        t = stamp_ns(msg)
+        self._flush()
+        refs = self.references
+        while refs:  # samples before this state are no longer needed
+            first = next(iter(refs))
+            if first >= t:
+                break
+            del refs[first]
+        if t > self.clock_ns or t < self.clock_ns - 10 * self.scene.period_ns:
+            self.clock_ns = t
+        scene, plot = self.scene.due(t), self.plot.due(t)
+        if scene or plot:
+            self.pending = {'t_ns': t, 'x': tuple(row[:4]), 'r': tuple(refs[t]) if t in refs else None,
+                            'u': float(row[4 + self.actuated]), 'switching': None, 'torque': False,
+                            'scene': scene, 'plot': plot}
+
+    def on_torque(self, msg: Float64) -> None:
+        if self.pending is not None:
+            self.pending['torque'] = True
+            self._flush(complete=False)
+
+    def on_switch(self, msg: Float64) -> None:
+        if self.pending is not None:
+            self.pending['switching'] = float(msg.data)
+            self._flush(complete=False)
+
+    def _flush(self, *, complete: bool = True) -> None:
+        """Hand the pending frame to the sink: now (``complete``) or once the controller answered it."""
+        f = self.pending
+        if f is None or (not complete and not (f['torque'] and f['switching'] is not None)):
+            return
+        self.pending = None
+        self.sink.put(Frame(t_ns=f['t_ns'], x=f['x'], r=f['r'], u=f['u'], switching=f['switching'],
+                            scene=f['scene'], plot=f['plot']))
+        self.counts['frames'] += 1
+
+    def on_clock(self, msg: Clock) -> None:
+        self.clock_ns = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
+
+    def on_diagnostics(self, msg: DiagnosticArray) -> None:
+        self.sink.put(('diagnostics', self.clock_ns, statuses_json(msg.status)))
+
+    def _log(self, item) -> None:
+        """On the sink's thread: log a frame or a diagnostics array, broadcast the run's time."""
+        if isinstance(item, Frame):
+            self.channels.log_frame(item)
+            if item.scene:
+                self.server.broadcast_time(item.t_ns)
+        else:
+            self.channels.log_diagnostics(item[1], item[2])
+
+    # -- parameters -----------------------------------------------------------------
+
+    def _fetch_values(self) -> None:
+        """Timer: ask the controller for its run-time parameters until it has answered once."""
+        if self.values:
+            self.destroy_timer(self._fetch_timer)
+            return
+        if (self._fetch is None or self._fetch.done()) and self.client.services_are_ready():
+            self._fetch = self.client.get_parameters(list(self.gate.params))
+            self._fetch.add_done_callback(self._fetched)
+
+    def _fetched(self, future) -> None:
+        res = future.result()
+        if res is None or len(res.values) != len(self.gate.params):
+            return
+        with self._values_lock:
+            for name, v in zip(self.gate.params, res.values):
+                self.values[name] = parameter_value_to_python(v)
+        self.get_logger().info(f'parameters of /{self.gate.node}: {len(self.values)} run-time ones served')
+
+    def on_parameter_event(self, msg: ParameterEvent) -> None:
+        if msg.node.lstrip('/') != self.gate.node:
+            return
+        changed = []
+        with self._values_lock:
+            for prm in list(msg.changed_parameters) + list(msg.new_parameters):
+                if prm.name in self.gate.params:
+                    self.values[prm.name] = parameter_value_to_python(prm.value)
+                    changed.append(prm.name)
+            values = {n: self.values[n] for n in changed}
+        if changed:
+            self.server.publish_parameter_values([to_foxglove(self.gate.full_name(n), v)
+                                                  for n, v in values.items()])
+
+    def _call(self, request: Callable[[], Any], *, timeout: float = REQUEST_TIMEOUT):
+        """Call a parameter service from a server thread (the executor completes it); None on timeout.
+
+        Waits for the services first, and sends again a request unanswered after 1 s (Fast DDS
+        drops a response whose reader has not matched yet; gets and sets of a value are
+        idempotent).
+        """
+        end = time.monotonic() + timeout
+        while not self.client.services_are_ready():
+            if time.monotonic() > end:
+                return None
+            time.sleep(0.05)
+        while time.monotonic() < end:
+            future = request()
+            done = threading.Event()
+            future.add_done_callback(lambda _f: done.set())
+            if done.wait(min(1.0, max(end - time.monotonic(), 0.01))):
+                return future.result()
+            future.cancel()
+        return None
+
+    def get_for_client(self, names: list[str]) -> list:
+        """The served parameters (all when ``names`` is empty), as foxglove Parameters."""
+        self.counts['parameter_gets'] += 1
+        with self._values_lock:
+            values = dict(self.values)
+        if not values:
+            res = self._call(lambda: self.client.get_parameters(list(self.gate.params)))
+            if res is not None and len(res.values) == len(self.gate.params):
+                values = {n: parameter_value_to_python(v) for n, v in zip(self.gate.params, res.values)}
+                with self._values_lock:
+                    self.values.update(values)
+        out = []
+        for name, value in values.items():
+            full = self.gate.full_name(name)
+            if not names or full in names:
+                out.append(to_foxglove(full, value))
+        return out
+
+    def set_for_client(self, parameters: list) -> list:
+        """Set through the controller's SetParameters service; refusals as one error status."""
+        from foxglove import Parameter as FoxParameter, StatusLevel
+        refusals: list[str] = []
+        accepted: list[tuple[str, str, Any]] = []
+        for prm in parameters:
+            checked = self.gate.check(prm.name, prm.get_value())
+            if isinstance(checked, str):
+                refusals.append(checked)
+            else:
+                accepted.append((prm.name, *checked))
+        if accepted:
+            res = self._call(lambda: self.client.set_parameters([Parameter(n, value=v) for _, n, v in accepted]))
+            if res is None:
+                refusals += [f'{full}: /{self.gate.node} did not answer within {REQUEST_TIMEOUT:g} s'
+                             for full, _, _ in accepted]
+            else:
+                for (full, name, value), result in zip(accepted, res.results):
+                    if result.successful:
+                        self.counts['parameter_sets'] += 1
+                        with self._values_lock:
+                            self.values[name] = value
+                        self.get_logger().info(f'{full} = {value!r} set from the view')
+                    else:
+                        refusals.append(f'{full} = {value!r} refused by /{self.gate.node}: {result.reason}')
+        if refusals:
+            self.counts['parameter_refusals'] += len(refusals)
+            text = '; '.join(refusals)
+            self.get_logger().warn(f'from the view: {text}')
+            self.server.publish_status(text, StatusLevel.Error, id='uaman-parameters')
+        with self._values_lock:
+            values = dict(self.values)
+        out = []
+        for prm in parameters:
+            node, name = self.gate.split(prm.name)
+            if node == self.gate.node and name in values:
+                out.append(to_foxglove(prm.name, values[name]))
+            else:
+                out.append(FoxParameter(prm.name))  # no value: nothing is published for it
+        return out
+
+    def close(self) -> None:
+        self._flush()
+        self.sink.close()
+        self.diagnostics.publish()
+        self.server.stop()
+        counts = sorted({**self.counts, 'logged': self.sink.done, 'dropped_before_logging': self.sink.dropped,
+                         **self.rejected.counts}.items())
+        self.get_logger().info('; '.join(f'{k} {v}' for k, v in counts))
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the view node until Ctrl-C or SIGTERM; the exit code (2: refused, such as a port in use)."""
+    return run_nodes([ViewNode], args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
