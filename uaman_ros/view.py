@@ -22,7 +22,7 @@ lockstep):
   state's effort), switching the controller's switching term answering that
   state (null when none came).
 - ``/uaman/diagnostics`` {t, name, level, message, values}: every
-  /diagnostics status of the run's nodes (level 0 OK, 1 WARN, 2 ERROR).
+  /diagnostics status of the run's nodes (level OK, WARN, ERROR or STALE).
 
 Logging never waits for a client: ``Sink`` hands the messages to a thread of
 its own through a bounded queue (the oldest dropped and counted when it is
@@ -80,7 +80,7 @@ SCHEMAS: dict[str, dict] = {
     '/uaman/diagnostics': {
         'title': 'uaman.Diagnostics', 'type': 'object',
         'properties': {'t': {'type': 'number'}, 'name': {'type': 'string'},
-                       'level': {'type': 'integer', 'description': '0 OK, 1 WARN, 2 ERROR, 3 STALE'},
+                       'level': {'type': 'string', 'enum': ['OK', 'WARN', 'ERROR', 'STALE']},
                        'message': {'type': 'string'},
                        'values': {'type': 'object', 'additionalProperties': {'type': 'string'}}},
         'required': ['t', 'name', 'level', 'message', 'values']},
@@ -435,17 +435,21 @@ def start_server(*, host: str, port: int, listener=None, parameters: bool = True
         raise RuntimeError(f'cannot serve the view on {host}:{port}: {text}') from None
 
 
+LEVELS = {0: 'OK', 1: 'WARN', 2: 'ERROR', 3: 'STALE'}
+"""diagnostic_msgs levels by number, as the bag's reader names them."""
+
+
 def statuses_json(statuses) -> list[dict]:
-    """diagnostic_msgs DiagnosticStatus objects (or their dicts) as the /uaman/diagnostics fields."""
+    """diagnostic_msgs DiagnosticStatus objects (or the bag's dicts) as the /uaman/diagnostics fields."""
     out = []
     for st in statuses:
         if isinstance(st, dict):
-            out.append({'name': str(st.get('name', '')), 'level': int(st.get('level', 0)),
+            out.append({'name': str(st.get('name', '')), 'level': str(st.get('level', 'OK')),
                         'message': str(st.get('message', '')),
                         'values': {str(k): str(v) for k, v in (st.get('values') or {}).items()}})
         else:
-            out.append({'name': st.name, 'level': int.from_bytes(st.level, 'little')
-                        if isinstance(st.level, bytes) else int(st.level),
+            level = int.from_bytes(st.level, 'little') if isinstance(st.level, bytes) else int(st.level)
+            out.append({'name': st.name, 'level': LEVELS.get(level, str(level)),
                         'message': st.message, 'values': {kv.key: kv.value for kv in st.values}})
     return out
 

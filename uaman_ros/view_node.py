@@ -36,6 +36,7 @@ from collections.abc import Callable
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
+from foxglove.websocket import ServerListener
 from rcl_interfaces.msg import ParameterEvent
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
@@ -62,13 +63,13 @@ QOS_VIEW = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=Re
                       durability=DurabilityPolicy.VOLATILE)
 """state, torque, switch_torque, /clock: best effort, so that the view never holds up a publisher."""
 
-REQUEST_TIMEOUT = 5.0
+REQUEST_TIMEOUT = 10.0
 """Seconds a client's get or set waits for the controller's parameter services."""
 
 _REFERENCE_LIMIT = 5000
 
 
-class _Listener:
+class _Listener(ServerListener):
     """The server's callbacks (called on the server's threads): parameters and clients."""
 
     def __init__(self, node: 'ViewNode') -> None:

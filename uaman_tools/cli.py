@@ -209,6 +209,8 @@ def add_view_arguments(sub) -> None:
     p.add_argument('--host', default='127.0.0.1', help='address to listen on (default 127.0.0.1)')
     p.add_argument('--speed', type=float, default=1.0, help='BAG: playback speed, 1 real time (default 1)')
     p.add_argument('--loop', action='store_true', help='BAG: start again at the end (until Ctrl-C)')
+    p.add_argument('--once', action='store_true', help='BAG: end once played to the end (default: serve '
+                   'until Ctrl-C, so that the timeline can go back)')
     p.add_argument('--config', dest='bag_config', help='BAG: config for a bag that holds none')
     p.set_defaults(func=cmd_view)
 
@@ -221,7 +223,7 @@ def cmd_view(args: argparse.Namespace) -> int:
             raise ValueError('--domain is for a running run (a CONFIG), not for a bag')
         from uaman_tools.view_bag import play
         return play(source, host=args.host, port=args.port, speed=args.speed, loop=args.loop,
-                    config=args.bag_config)
+                    config=args.bag_config, once=args.once)
     if args.domain is None:
         raise ValueError(f'{source}: give --domain N, the running run\'s ROS_DOMAIN_ID (or a bag to play)')
     import subprocess

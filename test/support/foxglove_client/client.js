@@ -4,8 +4,10 @@
 //
 // node client.js URL OUT.json [--seconds S] [--malformed] [--set NAME=JSON ...]
 //
-// It retries the connection for 30 s, and ends when the server closes the connection, after S
-// seconds (default 120), or 2 s after the last set was answered when --until-sets is given.
+// It retries the connection for 30 s; once the first /uaman/state message is in (the run goes), it
+// gets all parameters, then sends each --set in turn, the next once the last was answered. It ends
+// when the server closes the connection, after S seconds (default 120), or 2 s after the last set
+// was answered when --until-sets is given.
 "use strict";
 const fs = require("fs");
 const WebSocket = require("ws");
@@ -96,10 +98,6 @@ function connect() {
       out.messages[ch.topic] = [];
       out.counts[ch.topic] = 0;
     }
-    if (!paramsStarted) {
-      paramsStarted = true;
-      client.getParameters([], "get-all");
-    }
   });
   client.on("parameterValues", (ev) => {
     out.parameterValues.push({ id: ev.id, parameters: ev.parameters });
@@ -109,6 +107,11 @@ function connect() {
     const ch = byId.get(ev.subscriptionId);
     if (!ch) return;
     out.counts[ch.topic]++;
+    // parameters once the run goes (its first state): the controller is up then
+    if (!paramsStarted && ch.topic === "/uaman/state" && out.serverInfo.capabilities.includes("parameters")) {
+      paramsStarted = true;
+      client.getParameters([], "get-all");
+    }
     const logTime = ev.timestamp.toString();
     if (ch.encoding === "json") {
       out.messages[ch.topic].push({ logTime, data: JSON.parse(decoder.decode(ev.data)) });

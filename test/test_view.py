@@ -1,0 +1,413 @@
+"""The Foxglove view: scene, decimation, parameters, the sink, bags, and a run seen by a real client.
+
+The real client is @foxglove/ws-protocol's FoxgloveClient (npm, run by node),
+installed by .ci/run with ``npm ci --prefix test/support/foxglove_client``;
+without node or that folder the tests that need it skip and say why.
+"""
+
+import json
+import math
+import shutil
+import socket
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from uaman_ros.view import (CHANNELS, SCHEMAS, Decimator, Frame, ParameterGate, Sink, arm_transforms,
+                            run_time_parameters, scene_points, start_server)
+from uaman_sim.kinematics import chain, to_world
+
+ROOT = Path(__file__).resolve().parents[1]
+CLIENT = ROOT / 'test' / 'support' / 'foxglove_client'
+CONFIG = ROOT / 'config' / 'acrobot_tvlqr.yaml'
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(('127.0.0.1', 0))
+        return s.getsockname()[1]
+
+
+def _client_missing() -> str:
+    if shutil.which('node') is None:
+        return 'node is not on the PATH: the real Foxglove client (@foxglove/ws-protocol) runs on node'
+    if not (CLIENT / 'node_modules' / '@foxglove' / 'ws-protocol').is_dir():
+        return (f'@foxglove/ws-protocol is not installed: npm ci --prefix {CLIENT.relative_to(ROOT)} '
+                '(.ci/run does it)')
+    return ''
+
+
+# -- the mathematics of the picture and the decimation (no ROS, no server) ------------------
+
+@pytest.mark.parametrize('rate, expected', [(50.0, 50), (100.0, 100), (1000.0, 1000), (33.0, 33)])
+def test_the_decimator_passes_one_sample_per_period_of_the_samples_clock(rate, expected):
+    d = Decimator(rate)
+    passed = [k for k in range(1000) if d.due(k * 1_000_000)]  # 1 s at 1 kHz
+    assert len(passed) == expected
+    assert passed[0] == 0
+
+
+def test_the_decimator_starts_over_when_the_stamps_go_back():
+    d = Decimator(10.0)
+    assert d.due(0) and not d.due(50_000_000) and d.due(100_000_000)
+    assert d.due(0)  # the next run
+
+
+@pytest.mark.parametrize('rate', [0.0, -1.0, math.nan, math.inf])
+def test_a_decimation_rate_must_be_positive(rate):
+    with pytest.raises(ValueError, match='> 0 Hz'):
+        Decimator(rate)
+
+
+def _rotate(q: tuple[float, float, float, float], v: np.ndarray) -> np.ndarray:
+    x, y, z, w = q
+    u = np.array([x, y, z])
+    return v + 2.0 * np.cross(u, np.cross(u, v) + w * v)
+
+
+@pytest.mark.parametrize('model, along2', [('acrobot', np.array([0.0, 0.0, -1.0])),
+                                           ('planar', np.array([1.0, 0.0, 0.0]))])
+@pytest.mark.parametrize('q', [(0.0, 0.0), (0.3, 2.9), (-1.2, 0.7), (3.0, -2.5)])
+def test_the_joint_frames_put_the_elbow_and_the_tip_where_the_kinematics_does(model, along2, q):
+    lengths = (0.8, 1.3)
+    (_, c1, t1, r1), (_, c2, t2, r2) = arm_transforms(q, model=model, lengths=lengths)
+    assert (c1, c2) == ('link1', 'link2')
+    elbow = np.array(t1) + _rotate(r1, np.array(t2))  # frame 2's origin in the world
+    tip = elbow + _rotate(r1, _rotate(r2, lengths[1] * along2))
+    pts = to_world(chain(np.array(q), model=model, lengths=lengths), model=model)
+    np.testing.assert_allclose(elbow, pts[1], atol=1e-12)
+    np.testing.assert_allclose(tip, pts[2], atol=1e-12)
+    np.testing.assert_allclose(scene_points(q, model=model, lengths=lengths), pts, atol=0)
+
+
+def test_the_served_parameters_are_the_controllers_run_time_ones():
+    served = run_time_parameters()
+    assert {'law', 'gamma', 'alpha', 'eta', 'torque_limit', 'boundary_layer', 'q_weights', 'r_weight'} <= set(served)
+    assert not {'dt', 'model', 'priority', 'model_error'} & set(served)
+    assert all(not p.read_only for p in served.values())
+
+
+@pytest.mark.parametrize('name, value, reason', [
+    ('/plant.dt', 0.002, 'only /controller parameters can be set from the view'),
+    ('/recorder.bag', 'x', 'not /recorder'),
+    ('eta', 1.0, 'a name without a node'),
+    ('/controller.gama', 1.0, "no run-time parameter 'gama' (did you mean 'gamma'?)"),
+    ('/controller.dt', 0.002, 'read-only at run time'),
+    ('/controller.eta', 'fast', 'eta must be a float, got str'),
+    ('/controller.eta', True, 'eta must be a float, got bool'),
+    ('/controller.q_weights', [1, 'a', 0, 0], 'must be a list of numbers'),
+    ('/controller.eta', None, 'no value given'),
+])
+def test_the_gate_refuses_what_is_not_the_controllers_with_the_reason(name, value, reason):
+    got = ParameterGate().check(name, value)
+    assert isinstance(got, str) and reason in got and got.startswith(name)
+
+
+@pytest.mark.parametrize('name, value, expected', [
+    ('/controller.eta', 2, ('eta', 2.0)),  # JSON has no 2.0: an integer for a double is that double
+    ('/controller.eta', -1.0, ('eta', -1.0)),  # ranges are the controller's to refuse
+    ('/controller.law', 'paper', ('law', 'paper')),
+    ('/controller.q_weights', [1, 1, 0.5, 0], ('q_weights', [1.0, 1.0, 0.5, 0.0])),
+])
+def test_the_gate_passes_the_rest_on_as_the_controller_declares_it(name, value, expected):
+    got = ParameterGate().check(name, value)
+    assert got == expected and type(got[1]) is type(expected[1])
+
+
+def test_the_sink_never_makes_the_caller_wait_for_a_stuck_logger():
+    release = threading.Event()
+    logged = []
+
+    def stuck(item):
+        release.wait()
+        logged.append(item)
+    sink = Sink(stuck, limit=100)
+    putter = threading.Thread(target=lambda: [sink.put(i) for i in range(10_000)])
+    putter.start()
+    putter.join(timeout=20.0)
+    assert not putter.is_alive(), 'put waited for the logger'
+    assert sink.dropped >= 10_000 - 100 - 1
+    release.set()
+    sink.close()
+    assert logged[-1] == 9_999 and len(logged) == 10_000 - sink.dropped
+
+
+def test_the_sink_counts_a_failing_log_and_goes_on():
+    done = []
+
+    def log(item):
+        if item == 1:
+            raise TypeError('not a frame')
+        done.append(item)
+    sink = Sink(log)
+    for i in range(3):
+        sink.put(i)
+    sink.close()
+    assert done == [0, 2] and sink.errors == 1 and 'not a frame' in sink.error
+
+
+def test_the_json_schemas_describe_every_json_channel():
+    assert set(SCHEMAS) | {'/uaman/scene', '/uaman/tf'} == set(CHANNELS)
+    for topic, schema in SCHEMAS.items():
+        assert schema['type'] == 'object' and 't' in schema['required'], topic
+
+
+# -- the server: a port in use --------------------------------------------------------------
+
+def test_a_port_in_use_is_one_clear_line():
+    foxglove = pytest.importorskip('foxglove')
+    port = _free_port()
+    first = start_server(host='127.0.0.1', port=port, context=foxglove.Context())
+    try:
+        with pytest.raises(RuntimeError) as exc:
+            start_server(host='127.0.0.1', port=port, context=foxglove.Context())
+        text = str(exc.value)
+        assert '\n' not in text and f'127.0.0.1:{port}' in text and 'in use' in text
+    finally:
+        first.stop()
+
+
+def test_uaman_run_view_on_a_port_in_use_refuses_before_starting_anything(tmp_path):
+    from uaman_tools.cli import main
+    with socket.socket() as busy:
+        busy.bind(('127.0.0.1', 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        code = main(['run', str(CONFIG), '--view', str(port), '--out', str(tmp_path / 'run')])
+    assert code == 2
+    assert not (tmp_path / 'run').exists()  # nothing started, nothing written
+
+
+@pytest.mark.parametrize('argv, message', [
+    (['view', str(CONFIG)], 'give --domain N'),
+    (['run', str(CONFIG), '--view', '70000'], 'the port must be in 1..65535'),
+])
+def test_view_arguments_that_cannot_work_are_refused(argv, message, capsys, tmp_path):
+    from uaman_tools.cli import main
+    assert main(argv + (['--out', str(tmp_path / 'r')] if argv[0] == 'run' else [])) == 2
+    assert message in capsys.readouterr().err
+
+
+# -- a run seen and tuned by the real client ------------------------------------------------
+
+SETS = ['/controller.eta=2.0', '/controller.eta=-1', '/plant.dt=0.002', '/controller.gama=1',
+        '/controller.dt=0.01']
+
+
+@pytest.fixture(scope='module')
+def served(tmp_path_factory):
+    """One lockstep run with --view, and three clients: a tuner, a malformed one, one that never reads."""
+    why = _client_missing()
+    if why:
+        pytest.skip(why)
+    from conftest import _DOMAINS
+    from support.ws_raw import connect_and_stall
+    tmp = tmp_path_factory.mktemp('view')
+    port = _free_port()
+    out = tmp / 'run'
+    run = subprocess.Popen([sys.executable, '-m', 'uaman_tools.cli', 'run', str(CONFIG), '--duration', '6',
+                            '--view', str(port), '--out', str(out), '--domain', str(next(_DOMAINS))],
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
+    url = f'ws://127.0.0.1:{port}'
+    node = [shutil.which('node'), str(CLIENT / 'client.js'), url]
+    tuner = subprocess.Popen(node + [str(tmp / 'tuner.json'), '--seconds', '400']
+                             + [a for s in SETS for a in ('--set', s)])
+    bad = subprocess.Popen(node + [str(tmp / 'bad.json'), '--seconds', '400', '--malformed'])
+    stalled = connect_and_stall('127.0.0.1', port, channels=len(CHANNELS))
+    try:
+        printed, _ = run.communicate(timeout=600)
+        tuner.wait(timeout=60)
+        bad.wait(timeout=60)
+    finally:
+        stalled.close()
+        for p in (run, tuner, bad):
+            if p.poll() is None:
+                p.kill()
+    from uaman_tools.bag import read_bag
+    return {'code': run.returncode, 'printed': printed, 'out': out, 'rec': read_bag(out / 'bag'),
+            'tuner': json.loads((tmp / 'tuner.json').read_text()),
+            'bad': json.loads((tmp / 'bad.json').read_text()), 'view_log': (out / 'view.log').read_text()}
+
+
+@pytest.mark.nodes
+def test_the_run_is_unharmed_by_its_clients(served):
+    assert served['code'] == 0, served['printed']
+    assert 'run ok' in served['printed']
+    rec = served['rec']
+    assert rec.counts['/state'] == 6001  # every state recorded: the view held nothing up
+
+
+@pytest.mark.nodes
+def test_the_client_sees_every_channel_with_its_schema(served):
+    got = served['tuner']
+    assert got['connected'] and got['protocol'] == 'foxglove.sdk.v1'
+    assert 'parameters' in got['serverInfo']['capabilities']
+    chans = {c['topic']: c for c in got['channels']}
+    assert set(chans) == set(CHANNELS)
+    assert (chans['/uaman/scene']['schemaName'], chans['/uaman/scene']['encoding']) == ('foxglove.SceneUpdate',
+                                                                                       'protobuf')
+    assert chans['/uaman/tf']['schemaName'] == 'foxglove.FrameTransforms'
+    for topic, schema in SCHEMAS.items():
+        assert chans[topic]['encoding'] == 'json' and chans[topic]['schemaEncoding'] == 'jsonschema'
+        assert json.loads(chans[topic]['schema']) == schema
+    assert got['counts']['/uaman/scene'] > 0 and got['counts']['/uaman/tf'] > 0
+
+
+@pytest.mark.nodes
+def test_the_messages_are_the_runs_own_samples(served):
+    rec, got = served['rec'], served['tuner']
+    st, sw = rec.streams['state'], rec.streams['switch_torque']
+    first: dict[int, int] = {}
+    for i, s in enumerate(st.stamp_ns.tolist()):
+        first.setdefault(int(s), i)
+    ref = {int(s): row for s, row in zip(rec.streams['reference'].stamp_ns.tolist(),
+                                         rec.streams['reference'].values.tolist())}
+    states = got['messages']['/uaman/state']
+    assert len(states) > 100  # 100 Hz of a 6 s run, from when the client subscribed
+    for m in states:
+        t = int(m['logTime'])
+        assert t in first and math.isclose(m['data']['t'], t * 1e-9, rel_tol=0, abs_tol=1e-12)
+        row = st.values[first[t]]
+        assert m['data']['q'] == list(row[:2]) and m['data']['dq'] == list(row[2:4])
+    for m in got['messages']['/uaman/reference']:
+        assert m['data']['q_r'] == ref[int(m['logTime'])][:2]
+    for m in got['messages']['/uaman/error']:
+        t = int(m['logTime'])
+        assert m['data']['e'] == [st.values[first[t]][j] - ref[t][j] for j in range(2)]
+    paired = 0
+    for m in got['messages']['/uaman/torque']:
+        i = first[int(m['logTime'])]
+        assert m['data']['u'] == st.values[i][4 + 1]  # the Acrobot's actuated joint 2
+        if m['data']['switching'] is not None:
+            assert m['data']['switching'] == sw.values[i]  # the controller's answer to this state
+            paired += 1
+    assert paired > 0.9 * len(got['messages']['/uaman/torque'])
+    assert {d['data']['name'] for d in got['messages']['/uaman/diagnostics']} >= {'uaman/plant',
+                                                                                 'uaman/controller'}
+
+
+@pytest.mark.nodes
+def test_eta_set_from_the_client_is_taken_and_recorded(served):
+    rec, got = served['rec'], served['tuner']
+    answers = {p['id']: {q['name']: q.get('value') for q in p['parameters']} for p in got['parameterValues']}
+    assert answers['get-all']['/controller.eta'] == 1.0 and '/controller.law' in answers['get-all']
+    assert answers['set0'] == {'/controller.eta': 2.0}
+    events = [e for e in rec.parameter_events if e['node'].lstrip('/') == 'controller' and e['name'] == 'eta']
+    assert [e['value'] for e in events] == [2.0]
+    assert 'eta=2.0' in rec.diagnostics['uaman/controller']['values']['law_changes']
+
+
+@pytest.mark.nodes
+def test_a_refused_value_comes_back_with_the_controllers_reason_and_the_old_value_stays(served):
+    got = served['tuner']
+    answers = {p['id']: {q['name']: q.get('value') for q in p['parameters']} for p in got['parameterValues']}
+    errors = [s['message'] for s in got['statuses'] if s['level'] == 2 and s.get('id') == 'uaman-parameters']
+    assert any(m.startswith('/controller.eta = -1.0 refused by /controller:') and 'out of range' in m
+               for m in errors), errors
+    assert answers['set1'] == {'/controller.eta': 2.0}
+
+
+@pytest.mark.nodes
+@pytest.mark.parametrize('index, reason', [
+    (2, '/plant.dt: only /controller parameters can be set from the view'),
+    (3, "/controller.gama: /controller has no run-time parameter 'gama' (did you mean 'gamma'?)"),
+    (4, '/controller.dt: read-only at run time'),
+])
+def test_a_set_of_another_nodes_or_an_unknown_parameter_is_refused_with_the_reason(served, index, reason):
+    got = served['tuner']
+    errors = [s['message'] for s in got['statuses'] if s.get('id') == 'uaman-parameters']
+    assert any(m.startswith(reason) for m in errors), errors
+    answer = next(p for p in got['parameterValues'] if p['id'] == f'set{index}')
+    assert all(q.get('value') is None for q in answer['parameters'])  # nothing set, nothing published
+    assert served['rec'].config['plant']['dt'] == 0.001
+
+
+@pytest.mark.nodes
+def test_malformed_protocol_messages_get_an_error_status_and_the_client_is_served_on(served):
+    bad = served['bad']
+    assert bad['malformedSent'] == 4
+    invalid = [s for s in bad['statuses'] if s['level'] == 2 and s['message'].startswith('Invalid message')]
+    assert len(invalid) == 4, bad['statuses']
+    assert bad['counts']['/uaman/state'] > 100 and bad['closed'] == 'server closed'
+
+
+@pytest.mark.nodes
+def test_a_client_that_never_reads_holds_up_neither_the_loop_nor_the_view(served):
+    log = served['view_log']
+    counts = dict(kv.rsplit(' ', 1) for kv in log.strip().splitlines()[-1].split('] ', 1)[1].split('; '))
+    frames = int(counts['frames'])
+    assert frames >= 600  # 100 Hz of 6 s: every due state became a frame
+    assert int(counts['dropped_before_logging']) == 0  # logging never waited for that client
+    assert int(counts['logged']) >= frames
+
+
+# -- a bag played to the same view ----------------------------------------------------------
+
+@pytest.mark.nodes
+def test_a_bag_plays_to_the_same_channels_with_its_timeline(served, tmp_path):
+    from uaman_tools.view_bag import frames_of
+    rec = served['rec']
+    frames = frames_of(rec, model='acrobot')
+    assert [f.t_ns for f in frames if f.plot] == [k * 10_000_000 for k in range(601)]
+    live = {int(m['logTime']): m['data'] for m in served['tuner']['messages']['/uaman/torque']}
+    for f in frames:
+        if f.t_ns in live and live[f.t_ns]['switching'] is not None:
+            assert (f.u, f.switching) == (live[f.t_ns]['u'], live[f.t_ns]['switching'])
+    port = _free_port()
+    play = subprocess.Popen([sys.executable, '-m', 'uaman_tools.cli', 'view', str(served['out'] / 'bag'),
+                             '--port', str(port), '--speed', '4', '--once'], cwd=ROOT,
+                            stderr=subprocess.PIPE, text=True)
+    client = subprocess.run([shutil.which('node'), str(CLIENT / 'client.js'), f'ws://127.0.0.1:{port}',
+                             str(tmp_path / 'bag.json'), '--seconds', '120'], timeout=180)
+    _, err = play.communicate(timeout=60)
+    assert play.returncode == 0 and client.returncode == 0, err
+    got = json.loads((tmp_path / 'bag.json').read_text())
+    assert {'time', 'playbackControl'} <= set(got['serverInfo']['capabilities'])
+    assert {c['topic'] for c in got['channels']} == set(CHANNELS)
+    bag_states = {f.t_ns: f.x for f in frames if f.plot}
+    assert len(got['messages']['/uaman/state']) > 300
+    for m in got['messages']['/uaman/state']:
+        assert m['data']['q'] + m['data']['dq'] == list(bag_states[int(m['logTime'])])
+
+
+def test_the_player_seeks_pauses_and_ends():
+    from uaman_tools.view_bag import Player
+    frames = [Frame(t_ns=k * 10_000_000, x=(0.0,) * 4, r=None, u=0.0, switching=None, scene=False, plot=True)
+              for k in range(101)]
+    sent, times = [], []
+    p = Player(frames, log=lambda f: sent.append(f.t_ns), broadcast=times.append, speed=2.0)
+    p.advance(0.25)  # 0.5 s of the bag
+    assert sent == [k * 10_000_000 for k in range(51)] and times[-1] == 500_000_000
+    p.seek(200_000_000)
+    sent.clear()
+    p.advance(0.0)
+    assert sent == [200_000_000] and p.seeks == 1
+    p.playing = False
+    p.advance(10.0)
+    assert p.now == 200_000_000
+    p.playing = True
+    p.advance(10.0)
+    assert p.ended and sent[-1] == 1_000_000_000
+    with pytest.raises(ValueError, match='--speed'):
+        Player(frames, log=print, broadcast=print, speed=0.0)
+
+
+def test_uaman_view_of_a_missing_bag_is_one_line(tmp_path, capsys):
+    from uaman_tools.cli import main
+    missing = tmp_path / 'nope.mcap'
+    assert main(['view', str(missing)]) == 2
+    err = capsys.readouterr().err
+    assert 'no such bag' in err and len(err.strip().splitlines()) == 1
+
+
+def test_the_layout_names_the_views_channels():
+    layout = json.loads((ROOT / 'docs' / 'foxglove-layout.json').read_text())
+    text = json.dumps(layout)
+    for topic in ('/uaman/scene', '/uaman/error', '/uaman/torque'):
+        assert topic in text
+    kinds = {k.split('!')[0] for k in layout['configById']}
+    assert {'3D', 'Plot'} <= kinds
