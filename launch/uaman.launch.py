@@ -7,7 +7,8 @@ trajectory, controller, recorder: the others run on other hosts), record
 it), storage (mcap or sqlite3), out (the run directory: params.yaml, stats;
 default runs/<config>-<time>-launch), markers (true: the markers node for
 RViz/Foxglove) and priority (realtime: SCHED_FIFO priority of the nodes, 0 off;
-default '': the config's, 50). The parameters are those `uaman run` writes
+default '': the config's, 50) and view (a port: the view node serves the run on a
+Foxglove WebSocket server there, docs/seeing.md; default '': none). The parameters are those `uaman run` writes
 (uaman_tools.launch_plan); when the plant has run the config's duration
 (or any node exits) the others are stopped in uaman run's order, the
 recorder last, and the launch ends. Like `uaman run`, set ROS_DOMAIN_ID and
@@ -38,7 +39,8 @@ def _nodes(context):
                              record=arg('record').lower() == 'true', bag=arg('bag'),
                              storage=arg('storage'), out=arg('out'),
                              markers=arg('markers').lower() == 'true',
-                             priority=int(arg('priority')) if arg('priority') else None)
+                             priority=int(arg('priority')) if arg('priority') else None,
+                             view=int(arg('view')) if arg('view') else None)
     nodes = {}
     for spec in specs:
         # the recorder drains and closes the bag: give it uaman run's 30 s before SIGTERM
@@ -69,5 +71,8 @@ def generate_launch_description():
         DeclareLaunchArgument('markers', default_value='false'),
         DeclareLaunchArgument('priority', default_value='',
                               description="realtime: SCHED_FIFO priority 1..99, 0 off; '': the config's"),
+        DeclareLaunchArgument('view', default_value='',
+                              description="a port: serve the run on a Foxglove WebSocket server (8765 is "
+                              "the app's default); '': no view"),
         OpaqueFunction(function=_nodes),
     ])

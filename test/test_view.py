@@ -323,7 +323,10 @@ def test_a_set_of_another_nodes_or_an_unknown_parameter_is_refused_with_the_reas
     assert any(m.startswith(reason) for m in errors), errors
     answer = next(p for p in got['parameterValues'] if p['id'] == f'set{index}')
     assert all(q.get('value') is None for q in answer['parameters'])  # nothing set, nothing published
-    assert served['rec'].config['plant']['dt'] == 0.001
+    name = SETS[index].split('=')[0].split('.')
+    changed = [e for e in served['rec'].parameter_events
+               if e['node'] == name[0] and e['name'] == name[1]]
+    assert not changed  # no node changed it
 
 
 @pytest.mark.nodes
@@ -411,3 +414,20 @@ def test_the_layout_names_the_views_channels():
         assert topic in text
     kinds = {k.split('!')[0] for k in layout['configById']}
     assert {'3D', 'Plot'} <= kinds
+
+
+def test_the_launch_argument_view_adds_the_view_node_with_its_port(tmp_path):
+    import yaml
+    from uaman_tools.launch_plan import launch_plan, stop_chain
+    port = _free_port()
+    specs, out = launch_plan(config=CONFIG, view=port, out=str(tmp_path / 'l'))
+    assert specs[0].name == 'view' and specs[0].executable == 'view'
+    params = yaml.safe_load(Path(specs[0].parameters[0]).read_text())['view']['ros__parameters']
+    assert params['port'] == port and params['model'] == 'acrobot' and params['dt'] == 0.001
+    chain = dict(stop_chain([s.name for s in specs]))
+    assert chain['view'] == 'recorder' and chain['trajectory'] == 'view'  # stopped after the loop
+    with socket.socket() as busy:
+        busy.bind(('127.0.0.1', 0))
+        busy.listen()
+        with pytest.raises(ValueError, match='is in use'):
+            launch_plan(config=CONFIG, view=busy.getsockname()[1], out=str(tmp_path / 'm'))

@@ -17,7 +17,7 @@ from uaman_tools import runner
 
 __all__ = ['STOP_ORDER', 'NodeSpec', 'launch_plan', 'stop_chain']
 
-STOP_ORDER = runner.STOP_ORDER + ('markers', 'recorder')
+STOP_ORDER = runner.STOP_ORDER + ('markers', 'view', 'recorder')
 """As ``uaman run`` stops its nodes: the recorder last, so the bag holds what the others sent."""
 
 
@@ -37,7 +37,8 @@ def _only(only: str) -> list[str] | None:
 
 def launch_plan(*, config: str | Path, mode: str = 'lockstep', only: str = '', record: bool = True,
                 bag: str = '', storage: str = 'mcap', out: str = '',
-                markers: bool = False, priority: int | None = None) -> tuple[list[NodeSpec], Path]:
+                markers: bool = False, priority: int | None = None,
+                view: int | None = None) -> tuple[list[NodeSpec], Path]:
     """Return the nodes to launch for a config, and the run directory.
 
     The parameter file is ``uaman run``'s (runner.prepare, written to
@@ -47,9 +48,13 @@ def launch_plan(*, config: str | Path, mode: str = 'lockstep', only: str = '', r
     ``only``: comma-separated subset of plant, trajectory, controller,
     recorder ('' or 'all': every node). ``markers`` adds the markers node on
     the config file itself. ``priority``: SCHED_FIFO priority of the nodes in
-    realtime (None: the config's, default 50; 0: off), as ``uaman run --priority``.
+    realtime (None: the config's, default 50; 0: off), as ``uaman run --priority``. ``view``: add
+    the view node serving on this port (out/view.yaml, as ``uaman run --view``; a port in use is
+    refused here, ValueError).
     """
     cfg = load_config(config)
+    if view is not None:
+        runner.check_view_port(view)
     stamp = time.strftime('%Y%m%d-%H%M%S')
     run_dir = Path(out) if out else Path('runs') / f'{Path(config).stem}-{stamp}-launch'
     plan = runner.prepare(cfg, out=run_dir, mode=mode, record=record, bag=Path(bag) if bag else None,
@@ -57,6 +62,9 @@ def launch_plan(*, config: str | Path, mode: str = 'lockstep', only: str = '', r
     specs = [NodeSpec(executable=n, name=n, parameters=(str(plan.params),)) for n in plan.names]
     if markers:
         specs.append(NodeSpec(executable='markers', name='markers', parameters=(str(config),)))
+    if view is not None:
+        params = runner.view_parameters(cfg, run_dir / 'view.yaml', port=view)
+        specs.insert(0, NodeSpec(executable='view', name='view', parameters=(str(params),)))
     return specs, run_dir
 
 
