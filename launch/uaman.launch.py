@@ -7,10 +7,10 @@ trajectory, controller, recorder: the others run on other hosts), record
 it), storage (mcap or sqlite3), out (the run directory: params.yaml, stats;
 default runs/<config>-<time>-launch), markers (true: the markers node for
 RViz/Foxglove) and priority (realtime: SCHED_FIFO priority of the nodes, 0 off;
-default '': the config's, 50) and view (a port: the view node serves the run on a
-Foxglove WebSocket server there, docs/seeing.md; default '': none). The parameters are those `uaman run` writes
-(uaman_tools.launch_plan); when the plant has run the config's duration
-(or any node exits) the others are stopped in uaman run's order, the
+default '': the config's, 50) and view (a port: the view node serves the run on
+a Foxglove WebSocket server there, docs/seeing.md; default '': none). The
+parameters are those `uaman run` writes (uaman_tools.launch_plan); when the
+plant has run the config's duration (or any node exits) the others are stopped in uaman run's order, the
 recorder last, and the launch ends. Like `uaman run`, set ROS_DOMAIN_ID and
 ROS_AUTOMATIC_DISCOVERY_RANGE (LOCALHOST on one machine, SUBNET across hosts)
 in the shell to isolate the run.

@@ -12,6 +12,7 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -86,7 +87,8 @@ def test_the_joint_frames_put_the_elbow_and_the_tip_where_the_kinematics_does(mo
 
 def test_the_served_parameters_are_the_controllers_run_time_ones():
     served = run_time_parameters()
-    assert {'law', 'gamma', 'alpha', 'eta', 'torque_limit', 'boundary_layer', 'q_weights', 'r_weight'} <= set(served)
+    expected = {'law', 'gamma', 'alpha', 'eta', 'torque_limit', 'boundary_layer', 'q_weights', 'r_weight'}
+    assert expected <= set(served)
     assert not {'dt', 'model', 'priority', 'model_error'} & set(served)
     assert all(not p.read_only for p in served.values())
 
@@ -248,8 +250,8 @@ def test_the_client_sees_every_channel_with_its_schema(served):
     assert 'parameters' in got['serverInfo']['capabilities']
     chans = {c['topic']: c for c in got['channels']}
     assert set(chans) == set(CHANNELS)
-    assert (chans['/uaman/scene']['schemaName'], chans['/uaman/scene']['encoding']) == ('foxglove.SceneUpdate',
-                                                                                       'protobuf')
+    scene = chans['/uaman/scene']
+    assert (scene['schemaName'], scene['encoding']) == ('foxglove.SceneUpdate', 'protobuf')
     assert chans['/uaman/tf']['schemaName'] == 'foxglove.FrameTransforms'
     for topic, schema in SCHEMAS.items():
         assert chans[topic]['encoding'] == 'json' and chans[topic]['schemaEncoding'] == 'jsonschema'
@@ -286,8 +288,8 @@ def test_the_messages_are_the_runs_own_samples(served):
             assert m['data']['switching'] == sw.values[i]  # the controller's answer to this state
             paired += 1
     assert paired > 0.9 * len(got['messages']['/uaman/torque'])
-    assert {d['data']['name'] for d in got['messages']['/uaman/diagnostics']} >= {'uaman/plant',
-                                                                                 'uaman/controller'}
+    names = {d['data']['name'] for d in got['messages']['/uaman/diagnostics']}
+    assert names >= {'uaman/plant', 'uaman/controller'}
 
 
 @pytest.mark.nodes
@@ -341,11 +343,43 @@ def test_malformed_protocol_messages_get_an_error_status_and_the_client_is_serve
 @pytest.mark.nodes
 def test_a_client_that_never_reads_holds_up_neither_the_loop_nor_the_view(served):
     log = served['view_log']
-    counts = dict(kv.rsplit(' ', 1) for kv in log.strip().splitlines()[-1].split('] ', 1)[1].split('; '))
+    counts = dict(kv.rsplit(' ', 1) for kv in log.strip().splitlines()[-1].split(']: ', 1)[1].split('; '))
     frames = int(counts['frames'])
     assert frames >= 600  # 100 Hz of 6 s: every due state became a frame
     assert int(counts['dropped_before_logging']) == 0  # logging never waited for that client
     assert int(counts['logged']) >= frames
+
+
+def test_the_server_drops_for_a_client_that_never_reads_and_the_logging_goes_on():
+    foxglove = pytest.importorskip('foxglove')
+    from support.ws_raw import connect_and_stall
+    ctx = foxglove.Context()
+    channel = foxglove.Channel('/flood', schema={'type': 'object'}, context=ctx)
+    port = _free_port()
+    server = start_server(host='127.0.0.1', port=port, context=ctx, backlog=16, parameters=False)
+    stalled = connect_and_stall('127.0.0.1', port, channels=1)
+    payload = {'data': 'x' * 1000}
+    sent = 50_000  # 50 MB: far more than the kernel's buffers and the server's 16 messages
+    try:
+        time.sleep(0.5)  # the subscription is in
+        logger = threading.Thread(target=lambda: [channel.log(payload, log_time=i) for i in range(sent)])
+        logger.start()
+        logger.join(timeout=120.0)
+        assert not logger.is_alive(), 'log() waited for a client that does not read'
+        stalled.settimeout(2.0)
+        received = 0
+        try:
+            while True:
+                chunk = stalled.recv(1 << 20)
+                if not chunk:
+                    break
+                received += len(chunk)
+        except OSError:  # timed out: nothing more queued for it (or dropped by the server)
+            pass
+        assert received < sent * 1000 / 5, f'{received} bytes of {sent * 1000} reached the stalled client'
+    finally:
+        stalled.close()
+        server.stop()
 
 
 # -- a bag played to the same view ----------------------------------------------------------

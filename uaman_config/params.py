@@ -257,7 +257,7 @@ VIEW = (
     Param('controller_name', 'controller', 'the node whose run-time parameters the view serves',
           read_only=True),
 )
-"""The view node's own parameters (besides the shared keys and MARKERS' frame_id, link_lengths, ghost_alpha)."""
+"""The view node's own parameters (besides the shared keys and frame_id, link_lengths, ghost_alpha)."""
 
 NODES: dict[str, tuple[Param, ...]] = {
     'plant': SHARED + PLANT + IMPERFECTIONS + PLANT_NODE + REALTIME,

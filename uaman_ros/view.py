@@ -135,7 +135,7 @@ class Decimator:
 
 
 def scene_points(q: Sequence[float], *, model: str, lengths: tuple[float, float]) -> np.ndarray:
-    """Base, elbow and tip of the arm at ``q`` in the world frame (m), shape (3, 3)."""
+    """Return base, elbow and tip of the arm at ``q`` in the world frame (m), shape (3, 3)."""
     return to_world(chain(np.asarray(q[:2], dtype=float), model=model, lengths=lengths), model=model)
 
 
@@ -152,7 +152,7 @@ def _about(axis: np.ndarray, angle: float) -> tuple[float, float, float, float]:
 def arm_transforms(q: Sequence[float], *, model: str, lengths: tuple[float, float],
                    prefix: str = '') -> list[tuple[str, str, tuple[float, float, float],
                                                    tuple[float, float, float, float]]]:
-    """The joint frames of the arm at ``q``: (parent, child, translation (m), rotation (x, y, z, w)).
+    """Return the joint frames at ``q``: (parent, child, translation (m), rotation (x, y, z, w)).
 
     ``world`` -> ``{prefix}link1`` at the base turned by q1 about the joint
     axis, -> ``{prefix}link2`` at the elbow (l1 along link 1) turned by q2.
@@ -166,7 +166,7 @@ def arm_transforms(q: Sequence[float], *, model: str, lengths: tuple[float, floa
 
 
 def run_time_parameters(table: Sequence[Param] = NODES['controller']) -> dict[str, Param]:
-    """The parameters a node accepts at run time (not read-only), by name."""
+    """Return the parameters a node accepts at run time (not read-only), by name."""
     return {p.name: p for p in table if not p.read_only}
 
 
@@ -198,8 +198,9 @@ class ParameterGate:
         """Return (parameter, value as the node declares it), or the refusal's reason (a str)."""
         node, name = self.split(full)
         if node != self.node:
+            other = f'/{node}' if node else 'a name without a node'
             return (f'{full}: only /{self.node} parameters can be set from the view '
-                    f"(names /{self.node}.<parameter>), not {('/' + node) if node else 'a name without a node'}")
+                    f'(names /{self.node}.<parameter>), not {other}')
         p = self.params.get(name)
         if p is None:
             if name in self._all:
@@ -216,7 +217,7 @@ class ParameterGate:
 
 
 def _as_kind(p: Param, value: Any) -> Any:
-    """The value as the parameter's kind (an integer for a double made that double).
+    """Return the value as the parameter's kind (an integer for a double made that double).
 
     Ranges and choices are the node's to check (its reason goes back to the client).
     """
@@ -233,7 +234,7 @@ def _as_kind(p: Param, value: Any) -> Any:
 
 
 def to_foxglove(name: str, value: Any):
-    """A foxglove.Parameter of a ROS parameter's value (floats keep their type on the wire)."""
+    """Return a foxglove.Parameter of a ROS parameter's value (floats keep their type on the wire)."""
     from foxglove import Parameter, ParameterType
     if isinstance(value, float):
         return Parameter(name, value=value, type=ParameterType.Float64)
@@ -261,7 +262,8 @@ class Channels:
         self.actuated = MODELS[model].actuated
         self.scene = SceneUpdateChannel('/uaman/scene', context=context)
         self.tf = FrameTransformsChannel('/uaman/tf', context=context)
-        self.json = {topic: Channel(topic, schema=schema, context=context) for topic, schema in SCHEMAS.items()}
+        self.json = {topic: Channel(topic, schema=schema, context=context)
+                     for topic, schema in SCHEMAS.items()}
         self.logged = 0
 
     def log_frame(self, f: Frame) -> None:
@@ -303,7 +305,8 @@ class Channels:
             joints = [SpherePrimitive(pose=Pose(position=Vector3(x=p[0], y=p[1], z=p[2]),
                                                 orientation=Quaternion(w=1.0)),
                                       size=Vector3(x=2.5 * width, y=2.5 * width, z=2.5 * width),
-                                      color=Color(r=0.15, g=0.15, b=0.15, a=alpha) if id_ == 'arm' else colour)
+                                      color=(Color(r=0.15, g=0.15, b=0.15, a=alpha) if id_ == 'arm'
+                                             else colour))
                       for p in pts]
             return SceneEntity(timestamp=stamp, frame_id=self.frame_id, id=id_, lines=[line], spheres=joints)
 
@@ -321,7 +324,8 @@ class Channels:
         x_to = _rotation_x_to(axis)
         red = u < 0.0
         arrow = ArrowPrimitive(pose=Pose(position=Vector3(x=joint[0], y=joint[1], z=joint[2]),
-                                         orientation=Quaternion(x=x_to[0], y=x_to[1], z=x_to[2], w=x_to[3])),
+                                         orientation=Quaternion(x=x_to[0], y=x_to[1], z=x_to[2],
+                                                                w=x_to[3])),
                                shaft_length=abs(u) * TORQUE_SCALE, shaft_diameter=0.5 * width,
                                head_length=1.5 * width if u else 0.0, head_diameter=1.2 * width,
                                color=Color(r=0.85 if red else 0.2, g=0.2 if red else 0.7, b=0.2, a=1.0))
@@ -329,7 +333,8 @@ class Channels:
         high = (0.0, 0.0, 1.15 * reach) if self.model == 'acrobot' else (0.0, 0.3 * reach, 0.3 * reach)
         text = TextPrimitive(pose=Pose(position=Vector3(x=high[0], y=high[1], z=high[2]),
                                        orientation=Quaternion(w=1.0)),
-                             billboard=True, font_size=0.08 * reach, color=Color(r=0.95, g=0.95, b=0.95, a=1.0),
+                             billboard=True, font_size=0.08 * reach,
+                             color=Color(r=0.95, g=0.95, b=0.95, a=1.0),
                              text=f't = {f.t_ns * 1e-9:.3f} s, u = {u:+.3f} N m')
         entities.append(SceneEntity(timestamp=stamp, frame_id=self.frame_id, id='label', texts=[text]))
         return SceneUpdate(deletions=deletions, entities=entities)

@@ -263,7 +263,7 @@ class ViewNode(UamanNode):
         return None
 
     def get_for_client(self, names: list[str]) -> list:
-        """The served parameters (all when ``names`` is empty), as foxglove Parameters."""
+        """Return the served parameters (all when ``names`` is empty) as foxglove Parameters."""
         self.counts['parameter_gets'] += 1
         with self._values_lock:
             values = dict(self.values)
@@ -292,7 +292,8 @@ class ViewNode(UamanNode):
             else:
                 accepted.append((prm.name, *checked))
         if accepted:
-            res = self._call(lambda: self.client.set_parameters([Parameter(n, value=v) for _, n, v in accepted]))
+            res = self._call(lambda: self.client.set_parameters([Parameter(n, value=v)
+                                                                 for _, n, v in accepted]))
             if res is None:
                 refusals += [f'{full}: /{self.gate.node} did not answer within {REQUEST_TIMEOUT:g} s'
                              for full, _, _ in accepted]

@@ -197,7 +197,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 # -- uaman view -------------------------------------------------------------------
 
 def add_view_arguments(sub) -> None:
-    """The ``uaman view`` subcommand: a running domain (CONFIG --domain N) or a bag (BAG)."""
+    """Add the ``uaman view`` subcommand: a running domain (CONFIG --domain N) or a bag (BAG)."""
     p = sub.add_parser('view', help='serve a running run (CONFIG --domain N) or a recorded one (BAG) on a '
                        'Foxglove WebSocket server (docs/seeing.md)')
     p.add_argument('source', metavar='CONFIG|BAG', help="a config file (the running run's: model, dt) "

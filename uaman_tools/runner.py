@@ -36,8 +36,8 @@ import yaml
 from uaman_config.config import Config, ConfigError, check_run_memory, reference_from, reference_length
 from uaman_ros.realtime import die_with_parent
 
-__all__ = ['NODE_MODULES', 'PACE_LATE', 'RunPlan', 'RunReport', 'check_domain', 'check_steps', 'check_view_port',
-           'cpu_over', 'domain_participants', 'node_env', 'pick_domain', 'prepare', 'run',
+__all__ = ['NODE_MODULES', 'PACE_LATE', 'RunPlan', 'RunReport', 'check_domain', 'check_steps',
+           'check_view_port', 'cpu_over', 'domain_participants', 'node_env', 'pick_domain', 'prepare', 'run',
            'start_view', 'view_parameters', 'write_params']
 
 NODE_MODULES = {
@@ -534,7 +534,7 @@ def start_view(cfg: Config, *, out: Path, port: int, env: dict[str, str]):
 
 
 def _view_ended(procs: dict, logs: dict, report: RunReport, out: Path, log) -> None:
-    """The view process ended during the run: say why once; the run goes on without it."""
+    """Say once why the view process ended during the run; the run goes on without it."""
     proc = procs.pop('view')
     logs.pop('view').close()
     why = _reason(out / 'view.log')

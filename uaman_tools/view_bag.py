@@ -32,7 +32,7 @@ __all__ = ['Player', 'frames_of', 'play']
 
 def frames_of(rec: Recording, *, model: str, scene_rate: float = 50.0,
               plot_rate: float = 100.0) -> list[Frame]:
-    """The frames of a recording, in stamp order, decimated as the view node decimates.
+    """Return the frames of a recording, in stamp order, decimated as the view node decimates.
 
     BagError when the bag holds no ``state`` message.
     """
