@@ -19,8 +19,9 @@ lockstep):
   switching}: JSON with a JSON schema, at most ``plot_rate`` per simulated
   second. t in s; angles in rad, rates in rad/s, torques in N m; u is the
   torque applied on the actuated joint over the step that ended at t (the
-  state's effort), switching the controller's switching term answering that
-  state (null when none came).
+  state's effort), switching the first switching term the view received after
+  that state and before the next one (in lockstep the controller's answer to
+  it; null when the answer reached the view before its state did).
 - ``/uaman/diagnostics`` {t, name, level, message, values}: every
   /diagnostics status of the run's nodes (level OK, WARN, ERROR or STALE).
 
