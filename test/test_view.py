@@ -8,6 +8,7 @@ without node or that folder the tests that need it skip and say why.
 import json
 import math
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -214,8 +215,15 @@ def served(tmp_path_factory):
     run = subprocess.Popen([sys.executable, '-m', 'uaman_tools.cli', 'run', str(CONFIG), '--duration', '6',
                             '--view', str(port), '--out', str(out), '--domain', str(next(_DOMAINS))],
                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
+    domain = run.args[run.args.index('--domain') + 1]
+    # a second view of the same run, joining its domain as `uaman view CONFIG --domain N`
+    port2 = _free_port()
+    viewer = subprocess.Popen([sys.executable, '-m', 'uaman_tools.cli', 'view', str(CONFIG),
+                               '--domain', domain, '--port', str(port2)], cwd=ROOT)
     url = f'ws://127.0.0.1:{port}'
     node = [shutil.which('node'), str(CLIENT / 'client.js'), url]
+    watcher = subprocess.Popen([node[0], node[1], f'ws://127.0.0.1:{port2}', str(tmp / 'domain.json'),
+                                '--seconds', '400'])
     tuner = subprocess.Popen(node + [str(tmp / 'tuner.json'), '--seconds', '400']
                              + [a for s in SETS for a in ('--set', s)])
     bad = subprocess.Popen(node + [str(tmp / 'bad.json'), '--seconds', '400', '--malformed'])
@@ -224,15 +232,19 @@ def served(tmp_path_factory):
         printed, _ = run.communicate(timeout=600)
         tuner.wait(timeout=60)
         bad.wait(timeout=60)
+        viewer.send_signal(signal.SIGINT)
+        viewer.wait(timeout=30)
+        watcher.wait(timeout=30)
     finally:
         stalled.close()
-        for p in (run, tuner, bad):
+        for p in (run, tuner, bad, viewer, watcher):
             if p.poll() is None:
                 p.kill()
     from uaman_tools.bag import read_bag
     return {'code': run.returncode, 'printed': printed, 'out': out, 'rec': read_bag(out / 'bag'),
             'tuner': json.loads((tmp / 'tuner.json').read_text()),
-            'bad': json.loads((tmp / 'bad.json').read_text()), 'view_log': (out / 'view.log').read_text()}
+            'bad': json.loads((tmp / 'bad.json').read_text()), 'view_log': (out / 'view.log').read_text(),
+            'domain': json.loads((tmp / 'domain.json').read_text()), 'viewer_code': viewer.returncode}
 
 
 @pytest.mark.nodes
@@ -381,6 +393,21 @@ def test_the_server_drops_for_a_client_that_never_reads_and_the_logging_goes_on(
     finally:
         stalled.close()
         server.stop()
+
+
+@pytest.mark.nodes
+def test_uaman_view_joins_a_running_domain_and_serves_the_same_samples(served):
+    rec, got = served['rec'], served['domain']
+    assert served['viewer_code'] == 0 and got['closed'] == 'server closed'
+    st = rec.streams['state']
+    first = {}
+    for i, s in enumerate(st.stamp_ns.tolist()):
+        first.setdefault(int(s), i)
+    states = got['messages']['/uaman/state']
+    assert len(states) > 100
+    for m in states:
+        row = st.values[first[int(m['logTime'])]]
+        assert m['data']['q'] + m['data']['dq'] == list(row[:4])
 
 
 # -- a bag played to the same view ----------------------------------------------------------

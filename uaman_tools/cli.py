@@ -226,25 +226,41 @@ def cmd_view(args: argparse.Namespace) -> int:
                     config=args.bag_config, once=args.once)
     if args.domain is None:
         raise ValueError(f'{source}: give --domain N, the running run\'s ROS_DOMAIN_ID (or a bag to play)')
+    import os
+    import signal
     import subprocess
     from uaman_config.config import load_config
+    from uaman_ros.realtime import die_with_parent
     from uaman_tools.runner import check_view_port, node_env, view_parameters
+    parent = os.getpid()
     cfg = load_config(source)
     check_view_port(args.port, args.host)
     if not 0 <= args.domain <= 232:
         raise ValueError(f'domain must be a ROS_DOMAIN_ID in 0..232, got {args.domain}')
     import tempfile
     with tempfile.TemporaryDirectory(prefix='uaman-view-') as tmp:
-        params = view_parameters(cfg, Path(tmp) / 'view.yaml', port=args.port, host=args.host)
+        # a name of its own: the run may have its view node (uaman run --view) on that domain too
+        name = f'view_{os.getpid()}'
+        params = view_parameters(cfg, Path(tmp) / 'view.yaml', port=args.port, host=args.host, name=name)
         env = node_env(args.domain, args.discovery)
         print(f'uaman view: ROS_DOMAIN_ID={args.domain}, ws://{args.host}:{args.port}; Ctrl-C ends it',
               file=sys.stderr)
-        proc = subprocess.Popen([sys.executable, '-m', 'uaman_ros.view_node', '--ros-args',
-                                 '--params-file', str(params)], env=env)
+        proc = subprocess.Popen([sys.executable, '-m', 'uaman_ros.view_node', '--ros-args', '-r',
+                                 f'__node:={name}', '--params-file', str(params)], env=env,
+                                preexec_fn=lambda: die_with_parent(parent, signal.SIGINT))
+
+        def stop(signum, frame):
+            raise KeyboardInterrupt
+        signal.signal(signal.SIGTERM, stop)
         try:
             return proc.wait()
-        except KeyboardInterrupt:  # the node got the terminal's SIGINT too: it stops cleanly
-            return 0 if proc.wait(10) in (0, -2) else 1
+        except KeyboardInterrupt:  # Ctrl-C or SIGTERM: the node stops cleanly on SIGINT
+            proc.send_signal(signal.SIGINT)
+            try:
+                return 0 if proc.wait(10) in (0, -signal.SIGINT) else 1
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                return 1
 
 
 def cmd_analyze(args: argparse.Namespace) -> int:

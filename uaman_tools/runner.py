@@ -509,12 +509,16 @@ def check_view_port(port: int, host: str = '127.0.0.1') -> None:
                              f'give another port (--view PORT) or stop what listens there') from None
 
 
-def view_parameters(cfg: Config, path: Path, *, port: int, host: str = '127.0.0.1') -> Path:
-    """Write the view node's parameter file: the config's shared keys (model, dt, ...), host, port."""
+def view_parameters(cfg: Config, path: Path, *, port: int, host: str = '127.0.0.1',
+                    name: str = 'view') -> Path:
+    """Write the view node's parameter file: the config's shared keys (model, dt, ...), host, port.
+
+    ``name``: the node's name (its section of the file).
+    """
     from uaman_config.params import SHARED
     values = {p.name: cfg.controller[p.name] for p in SHARED if p.name in cfg.controller}
     values = {k: v for k, v in values.items() if not (isinstance(v, list) and not v)}
-    path.write_text(yaml.safe_dump({'view': {'ros__parameters': values | {'port': int(port), 'host': host}}},
+    path.write_text(yaml.safe_dump({name: {'ros__parameters': values | {'port': int(port), 'host': host}}},
                                    sort_keys=False))
     return path
 
