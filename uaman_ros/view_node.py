@@ -1,15 +1,17 @@
 """The view node: the run on a Foxglove WebSocket server, with the controller's parameters.
 
-Subscribes to ``state``, ``reference``, ``torque``, ``switch_torque``,
-``/diagnostics`` and ``/clock`` and serves them, decimated on the samples' own
+Subscribes to ``state``, ``reference``, ``switch_torque``, ``/diagnostics``
+and ``/clock`` and serves them, decimated on the samples' own
 clock, on the channels of uaman_ros.view (foxglove-sdk; ``host``:``port``,
-default 127.0.0.1:8765). QoS: ``state``, ``torque``, ``switch_torque`` and
+default 127.0.0.1:8765). Not ``torque``: the torque shown is the one applied,
+the state's effort, and every reader of a 1 kHz stream costs its publisher,
+the loop. QoS: ``state``, ``switch_torque`` and
 ``/clock`` BEST_EFFORT, KEEP_LAST 100 (a display must never hold up the
 loop's reliable publishers); ``reference`` as every reader of it
 (QOS_REFERENCE); ``/diagnostics`` RELIABLE, KEEP_LAST 10; ``/parameter_events``
 as rclpy's.
 
-A due state waits for the controller's answer to it (the next ``torque`` and
+A due state waits for the controller's answer to it (the next
 ``switch_torque``), then goes, as a uaman_ros.view.Frame, to a thread of its
 own that logs it (uaman_ros.view.Sink): the callbacks never wait for the
 server, whose clients each have ``backlog`` messages of buffer.
@@ -61,7 +63,7 @@ TABLE = SHARED + tuple(p for p in MARKERS if p.name != 'display_rate') + VIEW
 
 QOS_VIEW = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.BEST_EFFORT,
                       durability=DurabilityPolicy.VOLATILE)
-"""state, torque, switch_torque, /clock: best effort, so that the view never holds up a publisher."""
+"""state, switch_torque, /clock: best effort, so that the view never holds up a publisher."""
 
 REQUEST_TIMEOUT = 10.0
 """Seconds a client's get or set waits for the controller's parameter services."""
@@ -125,7 +127,6 @@ class ViewNode(UamanNode):
             'log_errors': self.sink.errors, 'port': self.server.port}, rejections=self.rejected)
         self.create_subscription(JointState, 'state', self.on_state, QOS_VIEW)
         self.create_subscription(JointState, 'reference', self.on_reference, QOS_REFERENCE)
-        self.create_subscription(Float64, 'torque', self.on_torque, QOS_VIEW)
         self.create_subscription(Float64, 'switch_torque', self.on_switch, QOS_VIEW)
         self.create_subscription(Clock, '/clock', self.on_clock, QOS_VIEW)
         self.create_subscription(DiagnosticArray, '/diagnostics', self.on_diagnostics, 10)
@@ -169,13 +170,8 @@ class ViewNode(UamanNode):
         scene, plot = self.scene.due(t), self.plot.due(t)
         if scene or plot:
             self.pending = {'t_ns': t, 'x': tuple(row[:4]), 'r': tuple(refs[t]) if t in refs else None,
-                            'u': float(row[4 + self.actuated]), 'switching': None, 'torque': False,
+                            'u': float(row[4 + self.actuated]), 'switching': None,
                             'scene': scene, 'plot': plot}
-
-    def on_torque(self, msg: Float64) -> None:
-        if self.pending is not None:
-            self.pending['torque'] = True
-            self._flush(complete=False)
 
     def on_switch(self, msg: Float64) -> None:
         if self.pending is not None:
@@ -185,7 +181,7 @@ class ViewNode(UamanNode):
     def _flush(self, *, complete: bool = True) -> None:
         """Hand the pending frame to the sink: now (``complete``) or once the controller answered it."""
         f = self.pending
-        if f is None or (not complete and not (f['torque'] and f['switching'] is not None)):
+        if f is None or (not complete and f['switching'] is None):
             return
         self.pending = None
         self.sink.put(Frame(t_ns=f['t_ns'], x=f['x'], r=f['r'], u=f['u'], switching=f['switching'],
