@@ -52,6 +52,7 @@ from uaman_ros.messages import Diagnostics
 from uaman_ros.node import UamanNode
 from uaman_ros.ros_common import JOINT_NAMES, QOS_REFERENCE, run_nodes, stamp_ns
 from uaman_ros.ros_params import ParameterSet
+from uaman_ros.wire import JointStateWire, read_float64
 from uaman_ros.view import Channels, Decimator, Frame, ParameterGate, Sink, start_server, statuses_json, \
     to_foxglove
 from uaman_sim.kinematics import link_lengths
@@ -125,9 +126,11 @@ class ViewNode(UamanNode):
         self.diagnostics = Diagnostics(self, values=lambda: {
             **self.counts, 'logged': self.sink.done, 'dropped_before_logging': self.sink.dropped,
             'log_errors': self.sink.errors, 'port': self.server.port}, rejections=self.rejected)
-        self.create_subscription(JointState, 'state', self.on_state, QOS_VIEW)
-        self.create_subscription(JointState, 'reference', self.on_reference, QOS_REFERENCE)
-        self.create_subscription(Float64, 'switch_torque', self.on_switch, QOS_VIEW)
+        # raw bytes, read by uaman_ros.wire as the controller reads them: no rclpy message built
+        self._wire = JointStateWire(self.names)
+        self.create_subscription(JointState, 'state', self.on_state, QOS_VIEW, raw=True)
+        self.create_subscription(JointState, 'reference', self.on_reference, QOS_REFERENCE, raw=True)
+        self.create_subscription(Float64, 'switch_torque', self.on_switch, QOS_VIEW, raw=True)
         self.create_subscription(Clock, '/clock', self.on_clock, QOS_VIEW)
         self.create_subscription(DiagnosticArray, '/diagnostics', self.on_diagnostics, 10)
         self.create_subscription(ParameterEvent, '/parameter_events', self.on_parameter_event, 100)
@@ -140,22 +143,26 @@ class ViewNode(UamanNode):
 
     # -- samples ------------------------------------------------------------------
 
-    def _take(self, stream: str, msg: JointState) -> list[float] | None:
+    def _take(self, stream: str, raw: bytes):
+        """(message, row) of a well-formed JointState (raw bytes), else None (counted)."""
+        msg = self._wire.read(raw)
         got = self.rejected.take(stream, msg, names=self.names, dt_ns=self.dt_ns, last=-1)
-        return None if got is None else got[1]
+        return None if got is None else (msg, got[1])
 
-    def on_reference(self, msg: JointState) -> None:
-        row = self._take('reference', msg)
-        if row is None:
+    def on_reference(self, raw: bytes) -> None:
+        got = self._take('reference', raw)
+        if got is None:
             return
+        msg, row = got
         self.references[stamp_ns(msg)] = row[:4]
         if len(self.references) > _REFERENCE_LIMIT:
             del self.references[next(iter(self.references))]
 
-    def on_state(self, msg: JointState) -> None:
-        row = self._take('state', msg)
-        if row is None:
+    def on_state(self, raw: bytes) -> None:
+        got = self._take('state', raw)
+        if got is None:
             return
+        msg, row = got
         self.counts['states'] += 1
         t = stamp_ns(msg)
         self._flush()
@@ -173,9 +180,9 @@ class ViewNode(UamanNode):
                             'u': float(row[4 + self.actuated]), 'switching': None,
                             'scene': scene, 'plot': plot}
 
-    def on_switch(self, msg: Float64) -> None:
+    def on_switch(self, raw: bytes) -> None:
         if self.pending is not None:
-            self.pending['switching'] = float(msg.data)
+            self.pending['switching'] = float(read_float64(raw))
             self._flush(complete=False)
 
     def _flush(self, *, complete: bool = True) -> None:
