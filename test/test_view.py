@@ -493,3 +493,20 @@ def test_the_launch_argument_view_adds_the_view_node_with_its_port(tmp_path):
         busy.listen()
         with pytest.raises(ValueError, match='is in use'):
             launch_plan(config=CONFIG, view=busy.getsockname()[1], out=str(tmp_path / 'm'))
+
+
+def test_a_view_that_ends_during_a_run_is_said_once_and_the_run_goes_on(tmp_path):
+    from uaman_tools.runner import RunReport, _view_ended
+    (tmp_path / 'view.log').write_text('[INFO] serving\nerror: cannot serve the view on 127.0.0.1:8765: '
+                                       'the port is in use\n')
+    proc = subprocess.Popen([sys.executable, '-c', 'raise SystemExit(2)'])
+    proc.wait()
+    procs = {'plant': None, 'view': proc}
+    logs = {'view': open(tmp_path / 'log', 'w')}
+    report = RunReport(ok=False, out=tmp_path, mode='realtime')
+    said = []
+    _view_ended(procs, logs, report, tmp_path, said.append)
+    assert list(procs) == ['plant'] and not logs and not report.failed  # not a failure of the run
+    assert said == report.messages and len(said) == 1
+    assert said[0].startswith('the view ended during the run (exit code 2); the run goes on without it: '
+                              'error: cannot serve the view')
