@@ -234,7 +234,7 @@ def cmd_view(args: argparse.Namespace) -> int:
     from uaman_tools.runner import check_view_port, node_env, view_parameters
     parent = os.getpid()
     cfg = load_config(source)
-    check_view_port(args.port, args.host)
+    check_view_port(args.port, args.host, option='--port')
     if not 0 <= args.domain <= 232:
         raise ValueError(f'domain must be a ROS_DOMAIN_ID in 0..232, got {args.domain}')
     import tempfile

@@ -496,17 +496,20 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
 
 # -- the view (uaman run --view) ----------------------------------------------------
 
-def check_view_port(port: int, host: str = '127.0.0.1') -> None:
-    """Refuse (ValueError, one line) a view port outside 1..65535 or one that something listens on."""
+def check_view_port(port: int, host: str = '127.0.0.1', *, option: str = '--view') -> None:
+    """Refuse (ValueError, one line) a view port outside 1..65535 or one that something listens on.
+
+    ``option``: the command-line option that gave the port (named in the message).
+    """
     import socket
     if not 1 <= port <= 65535:
-        raise ValueError(f'--view: the port must be in 1..65535, got {port}')
+        raise ValueError(f'{option}: the port must be in 1..65535, got {port}')
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
         try:
             sock.bind((host, port))
         except OSError as exc:
-            raise ValueError(f'--view: {host}:{port} is in use ({exc.strerror}); nothing was started: '
-                             f'give another port (--view PORT) or stop what listens there') from None
+            raise ValueError(f'{option}: {host}:{port} is in use ({exc.strerror}); nothing was started: '
+                             f'give another port ({option} PORT) or stop what listens there') from None
 
 
 def view_parameters(cfg: Config, path: Path, *, port: int, host: str = '127.0.0.1',
@@ -526,8 +529,8 @@ def view_parameters(cfg: Config, path: Path, *, port: int, host: str = '127.0.0.
 def start_view(cfg: Config, *, out: Path, port: int, env: dict[str, str]):
     """Start the view node on the run's config and domain; (process, its log file).
 
-    Its parameters (out/view.yaml): the config's shared keys (model, dt, ...), the port, and its
-    ``view`` section's keys if the config has one.
+    Its parameters (out/view.yaml, view_parameters): the config's shared keys (model, dt, ...)
+    and the port; the others keep their defaults.
     """
     path = view_parameters(cfg, out / 'view.yaml', port=port)
     log = open(out / 'view.log', 'w')
