@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from uaman_ros.view import (CHANNELS, SCHEMAS, Decimator, Frame, ParameterGate, Sink, arm_transforms,
-                            run_time_parameters, scene_points, start_server)
+from uaman_ros.view import (CHANNELS, SCHEMAS, TORQUE_SCALE, Decimator, Frame, ParameterGate, Sink,
+                            arm_transforms, run_time_parameters, scene_points, start_server, torque_arrow)
 from uaman_sim.kinematics import chain, to_world
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -84,6 +84,30 @@ def test_the_joint_frames_put_the_elbow_and_the_tip_where_the_kinematics_does(mo
     np.testing.assert_allclose(elbow, pts[1], atol=1e-12)
     np.testing.assert_allclose(tip, pts[2], atol=1e-12)
     np.testing.assert_allclose(scene_points(q, model=model, lengths=lengths), pts, atol=0)
+
+
+@pytest.mark.parametrize('model, joint', [('acrobot', 1), ('planar', 0)])
+@pytest.mark.parametrize('u', [1.5, -0.4, 0.0])
+def test_the_torque_arrow_starts_at_the_actuated_joint_along_its_axis(model, joint, u):
+    x = (0.4, 2.6, 0.0, 0.0)
+    origin, direction, length, q = torque_arrow(x, u, model=model, lengths=(1.0, 0.7))
+    np.testing.assert_allclose(origin, scene_points(x, model=model, lengths=(1.0, 0.7))[joint], atol=0)
+    axis = np.array([0.0, 1.0, 0.0]) if model == 'acrobot' else np.array([0.0, 0.0, 1.0])
+    np.testing.assert_allclose(direction, axis if u >= 0 else -axis)
+    np.testing.assert_allclose(_rotate(q, np.array([1.0, 0.0, 0.0])), direction, atol=1e-12)
+    assert length == abs(u) * TORQUE_SCALE
+
+
+def test_a_frame_is_logged_on_its_channels_and_a_broken_one_is_refused():
+    foxglove = pytest.importorskip('foxglove')
+    from uaman_ros.view import Channels
+    ch = Channels(foxglove.Context(), model='planar', lengths=(1.0, 1.0))
+    for r in ((0.1, 0.2, 0.0, 0.0), None):
+        ch.log_frame(Frame(t_ns=7, x=(0.0, 0.1, 0.0, 0.0), r=r, u=math.nan, switching=None, scene=True,
+                           plot=True))
+    assert ch.logged == 2
+    with pytest.raises(TypeError):
+        ch.log_frame(Frame(t_ns=7, x=None, r=None, u=0.0, switching=None, scene=False, plot=True))
 
 
 def test_the_served_parameters_are_the_controllers_run_time_ones():

@@ -49,7 +49,7 @@ from uaman_sim.kinematics import chain, to_world
 from uaman_sim.model import MODELS
 
 __all__ = ['CHANNELS', 'TORQUE_SCALE', 'Channels', 'Decimator', 'Frame', 'ParameterGate', 'Sink',
-           'arm_transforms', 'run_time_parameters', 'scene_points', 'start_server']
+           'arm_transforms', 'run_time_parameters', 'scene_points', 'start_server', 'torque_arrow']
 
 TORQUE_SCALE = 0.25
 """Length of the torque arrow per N m of torque (m)."""
@@ -164,6 +164,20 @@ def arm_transforms(q: Sequence[float], *, model: str, lengths: tuple[float, floa
     along = (0.0, 0.0, lengths[0]) if model == 'acrobot' else (lengths[0], 0.0, 0.0)
     return [('world', f'{prefix}link1', (0.0, 0.0, 0.0), _about(axis, float(q[0]))),
             (f'{prefix}link1', f'{prefix}link2', along, _about(axis, float(q[1])))]
+
+
+def torque_arrow(x: Sequence[float], u: float, *, model: str, lengths: tuple[float, float]
+                 ) -> tuple[np.ndarray, np.ndarray, float, tuple[float, float, float, float]]:
+    """Return the torque arrow at state ``x``: origin (m), direction, length (m), orientation.
+
+    The arrow starts at the actuated joint and points along its rotation axis
+    (the right-hand rule: +axis for u >= 0, -axis for u < 0), ``TORQUE_SCALE``
+    m per N m long; the orientation (x, y, z, w) turns the arrow's own +x onto
+    that direction.
+    """
+    origin = scene_points(x, model=model, lengths=lengths)[MODELS[model].actuated]
+    direction = _AXES[model] * (1.0 if u >= 0.0 else -1.0)
+    return origin, direction, abs(u) * TORQUE_SCALE, _rotation_x_to(direction)
 
 
 def run_time_parameters(table: Sequence[Param] = NODES['controller']) -> dict[str, Param]:
@@ -317,17 +331,13 @@ class Channels:
             entities.append(entity('reference', f.r, (1.0, 0.5, 0.05), self.ghost_alpha))
         else:
             deletions.append(SceneEntityDeletion(timestamp=stamp, id='reference'))
-        pts = scene_points(f.x, model=self.model, lengths=self.lengths)
-        joint = pts[self.actuated]
         u = f.u if math.isfinite(f.u) else 0.0
-        axis = _AXES[self.model] * (1.0 if u >= 0.0 else -1.0)
-        # the arrow points along its pose's +x: turn +x onto the (signed) joint axis
-        x_to = _rotation_x_to(axis)
+        joint, _, length, x_to = torque_arrow(f.x, u, model=self.model, lengths=self.lengths)
         red = u < 0.0
         arrow = ArrowPrimitive(pose=Pose(position=Vector3(x=joint[0], y=joint[1], z=joint[2]),
                                          orientation=Quaternion(x=x_to[0], y=x_to[1], z=x_to[2],
                                                                 w=x_to[3])),
-                               shaft_length=abs(u) * TORQUE_SCALE, shaft_diameter=0.5 * width,
+                               shaft_length=length, shaft_diameter=0.5 * width,
                                head_length=1.5 * width if u else 0.0, head_diameter=1.2 * width,
                                color=Color(r=0.85 if red else 0.2, g=0.2 if red else 0.7, b=0.2, a=1.0))
         entities.append(SceneEntity(timestamp=stamp, frame_id=self.frame_id, id='torque', arrows=[arrow]))
