@@ -45,9 +45,8 @@ def _nodes(context):
     for spec in specs:
         # the recorder drains and closes the bag: give it uaman run's 30 s before SIGTERM
         timeout = {'sigterm_timeout': '30'} if spec.name == 'recorder' else {}
-        env = {'additional_env': dict(spec.env)} if spec.env else {}
         nodes[spec.name] = Node(package='uaman', executable=spec.executable, name=spec.name,
-                                parameters=list(spec.parameters), output='screen', **timeout, **env)
+                                parameters=list(spec.parameters), output='screen', **timeout)
     actions = list(nodes.values())
     # as uaman run: once a node exits (the plant after its duration), the others stop in order
     for name, following in stop_chain(list(nodes)):

@@ -508,7 +508,6 @@ def test_the_launch_argument_view_adds_the_view_node_with_its_port(tmp_path):
     port = _free_port()
     specs, out = launch_plan(config=CONFIG, view=port, out=str(tmp_path / 'l'))
     assert specs[0].name == 'view' and specs[0].executable == 'view'
-    assert dict(specs[0].env) == {'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4'} and not specs[1].env
     params = yaml.safe_load(Path(specs[0].parameters[0]).read_text())['view']['ros__parameters']
     assert params['port'] == port and params['model'] == 'acrobot' and params['dt'] == 0.001
     chain = dict(stop_chain([s.name for s in specs]))

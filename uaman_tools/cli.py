@@ -231,7 +231,7 @@ def cmd_view(args: argparse.Namespace) -> int:
     import subprocess
     from uaman_config.config import load_config
     from uaman_ros.realtime import die_with_parent
-    from uaman_tools.runner import check_view_port, node_env, view_env, view_parameters
+    from uaman_tools.runner import check_view_port, node_env, view_parameters
     parent = os.getpid()
     cfg = load_config(source)
     check_view_port(args.port, args.host, option='--port')
@@ -242,7 +242,7 @@ def cmd_view(args: argparse.Namespace) -> int:
         # a name of its own: the run may have its view node (uaman run --view) on that domain too
         name = f'view_{os.getpid()}'
         params = view_parameters(cfg, Path(tmp) / 'view.yaml', port=args.port, host=args.host, name=name)
-        env = view_env(node_env(args.domain, args.discovery))
+        env = node_env(args.domain, args.discovery)
         print(f'uaman view: ROS_DOMAIN_ID={args.domain}, ws://{args.host}:{args.port}; Ctrl-C ends it',
               file=sys.stderr)
         proc = subprocess.Popen([sys.executable, '-m', 'uaman_ros.view_node', '--ros-args', '-r',

@@ -23,12 +23,11 @@ STOP_ORDER = runner.STOP_ORDER + ('markers', 'view', 'recorder')
 
 @dataclass(frozen=True)
 class NodeSpec:
-    """One node to launch: its executable, node name, parameter files and environment additions."""
+    """One node to launch: its executable, node name and parameter files."""
 
     executable: str
     name: str
     parameters: tuple[str, ...]
-    env: tuple[tuple[str, str], ...] = ()
 
 
 def _only(only: str) -> list[str] | None:
@@ -65,8 +64,7 @@ def launch_plan(*, config: str | Path, mode: str = 'lockstep', only: str = '', r
         specs.append(NodeSpec(executable='markers', name='markers', parameters=(str(config),)))
     if view is not None:
         params = runner.view_parameters(cfg, run_dir / 'view.yaml', port=view)
-        env = tuple(runner.view_env({}).items())  # as uaman run starts it (runner.VIEW_TRANSPORTS)
-        specs.insert(0, NodeSpec(executable='view', name='view', parameters=(str(params),), env=env))
+        specs.insert(0, NodeSpec(executable='view', name='view', parameters=(str(params),)))
     return specs, run_dir
 
 

@@ -38,7 +38,7 @@ from uaman_ros.realtime import die_with_parent
 
 __all__ = ['NODE_MODULES', 'PACE_LATE', 'RunPlan', 'RunReport', 'check_domain', 'check_steps',
            'check_view_port', 'cpu_over', 'domain_participants', 'node_env', 'pick_domain', 'prepare', 'run',
-           'start_view', 'view_env', 'view_parameters', 'write_params']
+           'start_view', 'view_parameters', 'write_params']
 
 NODE_MODULES = {
     'recorder': 'uaman_tools.recorder_node',
@@ -526,17 +526,6 @@ def view_parameters(cfg: Config, path: Path, *, port: int, host: str = '127.0.0.
     return path
 
 
-VIEW_TRANSPORTS = 'UDPv4'
-"""The view's Fast DDS transports (FASTDDS_BUILTIN_TRANSPORTS, unless set): UDP on loopback, not
-shared memory, so that the loop's publishers hand the view's readers datagrams and share no
-memory segment with it (bench/bench_view.py: the plant's CPU and late steps a little lower)."""
-
-
-def view_env(env: dict[str, str]) -> dict[str, str]:
-    """Return the view node's environment: ``env``, with VIEW_TRANSPORTS unless it sets its own."""
-    return {'FASTDDS_BUILTIN_TRANSPORTS': VIEW_TRANSPORTS} | dict(env)
-
-
 def start_view(cfg: Config, *, out: Path, port: int, env: dict[str, str]):
     """Start the view node on the run's config and domain; (process, its log file).
 
@@ -546,7 +535,7 @@ def start_view(cfg: Config, *, out: Path, port: int, env: dict[str, str]):
     path = view_parameters(cfg, out / 'view.yaml', port=port)
     log = open(out / 'view.log', 'w')
     proc = subprocess.Popen([sys.executable, '-m', 'uaman_ros.view_node', '--ros-args', '--params-file',
-                             str(path)], env=view_env(env), stdout=log, stderr=subprocess.STDOUT,
+                             str(path)], env=env, stdout=log, stderr=subprocess.STDOUT,
                             preexec_fn=_die_with(os.getpid()))
     return proc, log
 
