@@ -8,8 +8,9 @@ it), storage (mcap or sqlite3), out (the run directory: params.yaml, stats;
 default runs/<config>-<time>-launch), markers (true: the markers node for
 RViz/Foxglove) and priority (realtime: SCHED_FIFO priority of the nodes, 0 off;
 default '': the config's, 50), controller (the node name of your own
-controller, which you start: uaman's controller is then not launched; docs/contract.md).
-The parameters are those `uaman run` writes
+controller, which you start: uaman's controller is then not launched; docs/contract.md)
+and view (a port: the view node serves the run on a Foxglove WebSocket server there,
+docs/seeing.md; default '': none). The parameters are those `uaman run` writes
 (uaman_tools.launch_plan); when the plant has run the config's duration
 (or any node exits) the others are stopped in uaman run's order, the
 recorder last, and the launch ends. Like `uaman run`, set ROS_DOMAIN_ID and
@@ -41,7 +42,8 @@ def _nodes(context):
                              storage=arg('storage'), out=arg('out'),
                              markers=arg('markers').lower() == 'true',
                              priority=int(arg('priority')) if arg('priority') else None,
-                             controller=arg('controller'))
+                             controller=arg('controller'),
+                             view=int(arg('view')) if arg('view') else None)
     nodes = {}
     for spec in specs:
         # the recorder drains and closes the bag: give it uaman run's 30 s before SIGTERM
@@ -75,5 +77,8 @@ def generate_launch_description():
         DeclareLaunchArgument('controller', default_value='',
                               description="the node name of your own controller (docs/contract.md), "
                               "started by you; '': uaman's controller"),
+        DeclareLaunchArgument('view', default_value='',
+                              description="a port: serve the run on a Foxglove WebSocket server (8765 is "
+                              "the app's default); '': no view"),
         OpaqueFunction(function=_nodes),
     ])
