@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from uaman_control import PaperLaw
+from uaman_control import make_law
 from uaman_sim import Plant, make_model
 
 
@@ -32,7 +32,7 @@ def main() -> None:
     print(f"{'model':8} {'what':18} {'fast (us)':>10} {'matrix (us)':>12} {'ratio':>6}")
     for name, gains in (('acrobot', (30.0, 15.0)), ('planar', (7.0, 25.0))):
         model = make_model(name)
-        law = PaperLaw(model, gamma=gains[0], alpha=gains[1], eta=1.0)
+        law = make_law(model, law='paper', gamma=gains[0], alpha=gains[1], eta=1.0)
         x = [0.5, 2.9, 0.1, -0.2]
         r = [0.3, 2.5, 0.0, 0.0, -4.4, 8.8, 0.0]
 

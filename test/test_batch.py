@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from uaman_config.config import load_config
-from uaman_sim.batch import BatchActuator, BatchSensor, check_property1
-from uaman_sim.imperfections import Actuator, Sensor
+from uaman_sim.batch import check_property1
+from uaman_sim.imperfections import Actuator, BatchActuator, BatchSensor, Sensor
 from uaman_sim.model import UnphysicalModelError
 from uaman_tools.batch import Runs, simulate_batch
 from uaman_sim.metrics import metrics
@@ -116,7 +116,7 @@ def test_batch_sensor_draws_the_single_sensors_noise(seed):
     x = (0.3, -0.2, 0.1, 0.4)
     single = Sensor(1e-3, position_noise_std=0.01, velocity_filter=20.0, seed=seed)
     batch = BatchSensor(1e-3, n=2, position_noise_std=np.array([0.01, 0.0]),
-                        velocity_filter=np.array([20.0, 0.0]), seeds=np.array([seed, 7]))
+                        velocity_filter=np.array([20.0, 0.0]), seed=np.array([seed, 7]))
     batch.draw(50)
     xs = tuple(np.full(2, v) for v in x)
     for _ in range(50):

@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from uaman_control import PaperLaw, make_law
+from uaman_control import make_law
 from uaman_sim import make_model
 
 from conftest import assert_printed, random_states
@@ -17,14 +17,14 @@ def _case(model, q, dq, e, ddq_r):
 
 
 def test_acrobot_controller_reference_values(acrobot):
-    law = PaperLaw(acrobot, gamma=30, alpha=15, eta=1)
+    law = make_law(acrobot, law='paper', gamma=30, alpha=15, eta=1)
     x, r = _case(acrobot, (0.3, math.pi - 0.6), (0.5, -0.7), (0.2, 0.4), (-4.4328, 8.8656))
     assert_printed(law.torque(0, x, r), ['-1.6058191085'])
     assert_printed(law.internals(x, r)['omega'], ['-0.84050537', '-0.54180322'])
 
 
 def test_planar_controller_reference_values(planar):
-    law = PaperLaw(planar, gamma=7, alpha=25, eta=1)
+    law = make_law(planar, law='paper', gamma=7, alpha=25, eta=1)
     x, r = _case(planar, (0.2, 0.7), (1.0, -0.5), (0.1, 0.1), (1.0, -2.0))
     assert_printed(law.torque(0, x, r), ['-1.5468701759'])
     assert_printed(law.internals(x, r)['omega'], ['0.95869515', '0.28443560'])
@@ -34,7 +34,7 @@ def test_planar_controller_reference_values(planar):
 @pytest.mark.parametrize('eps', [0.0, 0.05])
 def test_fast_and_matrix_forms_agree(name, eps):
     model = make_model(name)
-    law = PaperLaw(model, gamma=7, alpha=25, eta=0.7, boundary_layer=eps)
+    law = make_law(model, law='paper', gamma=7, alpha=25, eta=0.7, boundary_layer=eps)
     q, dq = random_states(5, 300)
     rng = np.random.default_rng(6)
     for k in range(300):
@@ -50,7 +50,7 @@ def test_fast_and_matrix_forms_agree(name, eps):
 @pytest.mark.parametrize('name', ['acrobot', 'planar'])
 def test_coupling_matrix_is_a_rank_one_projector(name):
     model = make_model(name)
-    law = PaperLaw(model, gamma=30, alpha=15, eta=1)
+    law = make_law(model, law='paper', gamma=30, alpha=15, eta=1)
     q, dq = random_states(7, 100)
     for k in range(100):
         D = law.internals(list(q[k]) + list(dq[k]), [0.0] * 7)['D']
@@ -64,7 +64,7 @@ def test_closed_loop_error_dynamics_eqs_10_and_18(name):
     """e'' from the plant under the law equals D v + (D - I)(q_r'' + M^-1 h) (eq. 10)
     and phi + D omega + delta (eq. 18)."""
     model = make_model(name)
-    law = PaperLaw(model, gamma=30, alpha=15, eta=2)
+    law = make_law(model, law='paper', gamma=30, alpha=15, eta=2)
     q, dq = random_states(8, 100)
     rng = np.random.default_rng(9)
     for k in range(100):
@@ -82,14 +82,14 @@ def test_closed_loop_error_dynamics_eqs_10_and_18(name):
 
 
 def test_omega_is_zero_on_the_surface(acrobot):
-    law = PaperLaw(acrobot, gamma=30, alpha=15, eta=1)
+    law = make_law(acrobot, law='paper', gamma=30, alpha=15, eta=1)
     x = [0.3, 2.5, 0.1, -0.2]
     law.torque(0, x, x + [0.0, 0.0, 0.0])
     assert law.switch_torque == 0.0
 
 
 def test_torque_limit_saturates(acrobot):
-    law = PaperLaw(acrobot, gamma=30, alpha=15, eta=1, torque_limit=0.5)
+    law = make_law(acrobot, law='paper', gamma=30, alpha=15, eta=1, torque_limit=0.5)
     x, r = _case(acrobot, (0.3, math.pi - 0.6), (0.5, -0.7), (0.2, 0.4), (-4.4328, 8.8656))
     assert law.torque(0, x, r) == -0.5
 

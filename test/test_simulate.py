@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from uaman_control import PaperLaw
+from uaman_control import make_law
 from uaman_sim import Plant
 from uaman_tools.cli import main
 from uaman_config.config import load_config
@@ -22,7 +22,7 @@ def test_closed_loop_is_the_plant_stepped_with_the_law(acrobot):
     tr = closed_loop(cfg.make_plant(), ref, cfg.make_law(ref), steps=30)
     # replay by hand with the matrix forms
     plant = Plant(acrobot, dt=1e-3, state=tr.x[0])
-    law = PaperLaw(acrobot, gamma=30, alpha=15, eta=1)
+    law = make_law(acrobot, law='paper', gamma=30, alpha=15, eta=1)
     for k in range(30):
         u = law.torque_matrix(k, tr.x[k], ref.sample(k))
         assert u == pytest.approx(tr.u[k], rel=1e-11)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 
-from uaman_control import TVLQR, TVLQRSMC, PaperLaw, make_law
+from uaman_control import make_law
 from uaman_control import tvlqr as tv
 from uaman_sim import Plant, make_model
 from uaman_sim.imperfections import Actuator
@@ -89,8 +89,8 @@ def _static(model, q, seconds):
 def test_riccati_on_a_static_reference_is_the_dare_gain(acrobot, method, beta):
     # the Acrobot's upright equilibrium, q = (0, pi), u = 0
     ref = _static(acrobot, (0.0, math.pi), 20.0)
-    law = TVLQR(acrobot, ref, q_weights=ACRO_Q, r_weight=100.0, beta=beta, horizon_extension=0.0,
-                discretisation=method)
+    law = make_law(acrobot, ref, law='tvlqr', q_weights=ACRO_Q, r_weight=100.0, beta=beta,
+                   horizon_extension=0.0, discretisation=method)
     a, b = tv.linearise(acrobot, [0.0, math.pi, 0.0, 0.0], 0.0)
     ad, bd = tv.discretise(a, b, DT, method, beta)
     q = np.diag(ACRO_Q) * DT
@@ -105,17 +105,17 @@ def test_gains_are_cached_in_memory_and_on_disk(acrobot, tmp_path):
     ref = _static(acrobot, (0.0, math.pi), 1.0)
     kw = dict(q_weights=ACRO_Q, r_weight=100.0, beta=1.0, horizon_extension=0.5)
     cache = tv.GainCache(tmp_path)
-    a = TVLQR(acrobot, ref, cache=cache, **kw)
-    assert TVLQR(acrobot, ref, cache=cache, **kw).gains is a.gains  # from memory
+    a = make_law(acrobot, ref, law='tvlqr', cache=cache, **kw)
+    assert make_law(acrobot, ref, law='tvlqr', cache=cache, **kw).gains is a.gains  # from memory
     files = list(tmp_path.glob('tvlqr-*.npz'))
     assert len(files) == 1
-    b = TVLQR(acrobot, ref, cache=tv.GainCache(tmp_path), **kw)  # another process: from disk
+    b = make_law(acrobot, ref, law='tvlqr', cache=tv.GainCache(tmp_path), **kw)  # another process: from disk
     assert b.gains is not a.gains
     np.testing.assert_array_equal(b.gains, a.gains)
     assert len(a.gains) == len(ref) + 500  # the held extension
-    c = TVLQR(acrobot, ref, cache=cache, **dict(kw, beta=1.5))
+    c = make_law(acrobot, ref, law='tvlqr', cache=cache, **dict(kw, beta=1.5))
     assert len(list(tmp_path.glob('tvlqr-*.npz'))) == 2 and not np.array_equal(c.gains, a.gains)
-    d = TVLQR(acrobot, ref, cache=tv.GainCache(), **kw)  # memory only: nothing written
+    d = make_law(acrobot, ref, law='tvlqr', cache=tv.GainCache(), **kw)  # memory only: nothing written
     np.testing.assert_array_equal(d.gains, a.gains)
     assert len(list(tmp_path.glob('tvlqr-*.npz'))) == 2
 
@@ -127,16 +127,17 @@ def test_the_config_layer_chooses_the_gain_cache(acrobot, tmp_path, monkeypatch)
     assert gain_cache() is tv.MEMORY
     kw = dict(q_weights=ACRO_Q, r_weight=100.0, beta=1.0, horizon_extension=0.5)
     ref = _static(acrobot, (0.0, 3.0), 0.5)
-    a = TVLQR(acrobot, ref, cache=gain_cache(), **kw)  # before a directory is named
+    a = make_law(acrobot, ref, law='tvlqr', cache=gain_cache(), **kw)  # before a directory is named
     monkeypatch.setenv(tv.CACHE_ENV, str(tmp_path))
     assert gain_cache().directory == tmp_path and gain_cache() is gain_cache()
     # named later (the controller's worker): the gains computed in memory before are reused
-    assert TVLQR(acrobot, ref, cache=gain_cache(), **kw).gains is a.gains
+    assert make_law(acrobot, ref, law='tvlqr', cache=gain_cache(), **kw).gains is a.gains
 
 
 def test_per_step_torque_is_the_matrix_form(acrobot):
     ref = acrobot_orbit(acrobot, duration=1.0, dt=DT)
-    law = TVLQR(acrobot, ref, q_weights=ACRO_Q, r_weight=100.0, beta=2.0, horizon_extension=1.0)
+    law = make_law(acrobot, ref, law='tvlqr', q_weights=ACRO_Q, r_weight=100.0, beta=2.0,
+                   horizon_extension=1.0)
     assert all(type(v) is float for v in law._K[0]) and type(law._uff[0]) is float
     rng = np.random.default_rng(3)
     for k in (0, 10, 999, 5000):
@@ -150,9 +151,9 @@ def test_per_step_torque_is_the_matrix_form(acrobot):
 def test_smc_switches_on_the_lqr_surface(acrobot):
     ref = acrobot_orbit(acrobot, duration=1.0, dt=DT)
     kw = dict(q_weights=ACRO_Q, r_weight=100.0, beta=2.0)
-    lqr = TVLQR(acrobot, ref, **kw)
-    smc = TVLQRSMC(acrobot, ref, smc_eta=0.2, **kw)
-    bl = TVLQRSMC(acrobot, ref, smc_eta=0.2, smc_boundary_layer=0.5, **kw)
+    lqr = make_law(acrobot, ref, law='tvlqr', **kw)
+    smc = make_law(acrobot, ref, law='tvlqr_smc', smc_eta=0.2, **kw)
+    bl = make_law(acrobot, ref, law='tvlqr_smc', smc_eta=0.2, smc_boundary_layer=0.5, **kw)
     x = tuple(ref.state(0) + np.array([0.01, 0.02, 0.0, 0.0]))
     r = ref.sample(0)
     s = float(lqr.gains[0] @ (np.array(x) - ref.state(0)))
@@ -165,8 +166,8 @@ def test_smc_switches_on_the_lqr_surface(acrobot):
 
 def test_integral_action_augments_the_state(planar):
     ref = _static(planar, (0.0, 0.0), 2.0)
-    law = TVLQR(planar, ref, q_weights=(100, 100, 1, 1), r_weight=1.0, integral_weight=50.0,
-                horizon_extension=0.0)
+    law = make_law(planar, ref, law='tvlqr', q_weights=(100, 100, 1, 1), r_weight=1.0,
+                   integral_weight=50.0, horizon_extension=0.0)
     assert law.gains.shape == (len(ref), 5)
     x = (0.01, 0.0, 0.0, 0.0)
     r = ref.sample(0)
@@ -350,7 +351,8 @@ def test_planar_rk4_plant_needs_no_euler_gain(planar_cfgs):
 def test_actuator_delay_in_the_loop_matches_a_delayed_law(acrobot):
     """The Actuator's one-step delay is the loop u_k = law(k - 1, x_k-1)."""
     ref = acrobot_orbit(acrobot, duration=0.2, dt=DT)
-    law = TVLQR(acrobot, ref, q_weights=ACRO_Q, r_weight=100.0, beta=2.0, horizon_extension=0.0)
+    law = make_law(acrobot, ref, law='tvlqr', q_weights=ACRO_Q, r_weight=100.0, beta=2.0,
+                   horizon_extension=0.0)
     x0 = (0.35, math.pi - 0.5, 0.0, 0.0)
     tr = closed_loop(Plant(acrobot, state=x0), ref, law, steps=100, actuator=Actuator(delay_steps=1))
     plant = Plant(acrobot, state=x0)
@@ -367,7 +369,7 @@ def test_paper_law_is_unchanged_by_the_new_options(acrobot):
     cfg = load_config(CONFIG / 'acrobot.yaml')
     ref = cfg.make_reference()
     a = closed_loop(cfg.make_plant(), ref, cfg.make_law(ref), steps=200)
-    b = closed_loop(cfg.make_plant(), ref, PaperLaw(acrobot, gamma=30, alpha=15, eta=1), steps=200,
-                    sensor=None, actuator=None)
+    paper = make_law(acrobot, law='paper', gamma=30, alpha=15, eta=1)
+    b = closed_loop(cfg.make_plant(), ref, paper, steps=200, sensor=None, actuator=None)
     np.testing.assert_array_equal(a.x, b.x)
     assert cfg.make_sensor() is None and cfg.make_actuator() is None

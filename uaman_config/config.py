@@ -23,7 +23,7 @@ import yaml
 from uaman_control import GAIN_LAWS, LAW_KEYS, make_law
 from uaman_control.tvlqr import CACHE_ENV, MEMORY, GainCache
 from uaman_control.law import Law
-from uaman_sim.imperfections import Actuator, Sensor
+from uaman_sim.imperfections import Actuator, Sensor, imperfection_from
 from uaman_sim.model import DEFAULTS, Model, make_model
 from uaman_sim.plant import Plant
 from uaman_config.params import MARKERS, NODES, SHARED, ParamError, check_combinations, check_value
@@ -148,15 +148,12 @@ def plant_from(p: dict[str, Any]) -> Plant:
 
 def sensor_from(p: dict[str, Any]) -> Sensor | None:
     """Return the plant's measurement imperfections, or None when all are off."""
-    s = Sensor(p['dt'], position_noise_std=p['position_noise_std'],
-               velocity_filter=p['velocity_filter'], seed=p['noise_seed'])
-    return s if s.active else None
+    return imperfection_from('sensor', p)
 
 
 def actuator_from(p: dict[str, Any]) -> Actuator | None:
     """Return the plant's actuator delay and saturation, or None when both are off."""
-    a = Actuator(delay_steps=p['delay_steps'], torque_limit=p['actuator_torque_limit'])
-    return a if a.active else None
+    return imperfection_from('actuator', p)
 
 
 UNBOUNDED_LENGTH = 10.0

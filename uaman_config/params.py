@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass, replace
 from typing import Any
 
-from uaman_control.registry import LAWS, laws_with_option
+from uaman_control.registry import DEFAULT_LAW, LAW_DEFAULTS, LAWS, laws_with_option
 
 __all__ = ['GAIN_REFERENCE', 'NODES', 'REALTIME', 'SHARED', 'Param', 'ParamError', 'check_combinations',
            'check_value']
@@ -160,6 +160,13 @@ PLANT_NODE = (
           read_only=True),
 )
 
+
+def _law(name: str, description: str, **limits: Any) -> Param:
+    """A law key's parameter, its default the registry's (uaman_control.registry.LAW_DEFAULTS)."""
+    default = LAW_DEFAULTS[name]
+    return Param(name, list(default) if isinstance(default, list) else default, description, **limits)
+
+
 TRAJECTORY = (
     Param('kind', 'acrobot_orbit', 'reference: acrobot_orbit (eqs. 33-36) or transfers '
           '(eqs. 38-41)', choices=('acrobot_orbit', 'transfers'), read_only=True),
@@ -175,30 +182,30 @@ TRAJECTORY = (
 )
 
 CONTROLLER = (
-    Param('law', 'paper', 'control law: ' + ', '.join(f'{n} ({spec.summary})' for n, spec in LAWS.items()),
+    Param('law', DEFAULT_LAW, 'control law: ' + ', '.join(f'{n} ({s.summary})' for n, s in LAWS.items()),
           choices=tuple(LAWS)),
-    Param('gamma', 30.0, 'paper law: error gain gamma in s = e\' + gamma e (1/s)', range=(0.0, _BIG)),
-    Param('alpha', 15.0, 'paper law: surface gain alpha (1/s)', range=(0.0, _BIG)),
-    Param('eta', 1.0, 'paper law: switching gain eta (rad/s^2)', range=(0.0, _BIG)),
-    Param('torque_limit', 0.0, 'saturate the torque to +-limit (N m); 0: no limit',
-          range=(0.0, _BIG)),
-    Param('boundary_layer', 0.0, 'paper law: epsilon of sat(z / epsilon) instead of z / |z|; '
-          '0: the paper\'s discontinuous law', range=(0.0, _BIG)),
-    Param('q_weights', [1.0, 1.0, 0.01, 0.01], 'tvlqr: state weights (q1, q2, dq1, dq2) of '
-          'Q = diag(q_weights) dt', range=(0.0, _BIG), length=4),
-    Param('r_weight', 100.0, 'tvlqr: torque weight of R = r_weight dt (> 0)', range=(1e-9, _BIG)),
-    Param('beta', 0.0, 'tvlqr: prescribed decay rate (1/s), the model scaled by exp(beta dt); '
-          'needs a stabilisable linearisation (0 for class II, which loses controllability at rest)',
-          range=(0.0, 100.0)),
-    Param('horizon_extension', 5.0, 'tvlqr: the Riccati horizon runs this long past the '
-          "reference's last sample, held (s)", range=(0.0, 600.0)),
-    Param('discretisation', 'auto', "tvlqr: discrete model, euler (I + dt A) or zoh (exact hold, "
-          "for rk4); auto: match the plant's integrator", choices=('auto', 'euler', 'zoh')),
-    Param('integral_weight', 0.0, "tvlqr: weight of the integral of the actuated joint's error "
-          '(integral action); 0: off', range=(0.0, _BIG)),
-    Param('smc_eta', 0.1, 'tvlqr_smc: switching gain eta of -eta sign(K e) (N m)', range=(0.0, _BIG)),
-    Param('smc_boundary_layer', 0.0, 'tvlqr_smc: phi of sat(K e / phi) instead of sign (N m); '
-          '0: discontinuous', range=(0.0, _BIG)),
+    _law('gamma', 'paper law: error gain gamma in s = e\' + gamma e (1/s)', range=(0.0, _BIG)),
+    _law('alpha', 'paper law: surface gain alpha (1/s)', range=(0.0, _BIG)),
+    _law('eta', 'paper law: switching gain eta (rad/s^2)', range=(0.0, _BIG)),
+    _law('torque_limit', 'saturate the torque to +-limit (N m); 0: no limit',
+         range=(0.0, _BIG)),
+    _law('boundary_layer', 'paper law: epsilon of sat(z / epsilon) instead of z / |z|; '
+         '0: the paper\'s discontinuous law', range=(0.0, _BIG)),
+    _law('q_weights', 'tvlqr: state weights (q1, q2, dq1, dq2) of '
+         'Q = diag(q_weights) dt', range=(0.0, _BIG), length=4),
+    _law('r_weight', 'tvlqr: torque weight of R = r_weight dt (> 0)', range=(1e-9, _BIG)),
+    _law('beta', 'tvlqr: prescribed decay rate (1/s), the model scaled by exp(beta dt); '
+         'needs a stabilisable linearisation (0 for class II, which loses controllability at rest)',
+         range=(0.0, 100.0)),
+    _law('horizon_extension', 'tvlqr: the Riccati horizon runs this long past the '
+         "reference's last sample, held (s)", range=(0.0, 600.0)),
+    _law('discretisation', "tvlqr: discrete model, euler (I + dt A) or zoh (exact hold, "
+         "for rk4); auto: match the plant's integrator", choices=('auto', 'euler', 'zoh')),
+    _law('integral_weight', "tvlqr: weight of the integral of the actuated joint's error "
+         '(integral action); 0: off', range=(0.0, _BIG)),
+    _law('smc_eta', 'tvlqr_smc: switching gain eta of -eta sign(K e) (N m)', range=(0.0, _BIG)),
+    _law('smc_boundary_layer', 'tvlqr_smc: phi of sat(K e / phi) instead of sign (N m); '
+         '0: discontinuous', range=(0.0, _BIG)),
     Param('model_error', [], "relative errors of the controller's model parameters, "
           'a_i (1 + model_error_i), one per parameter (the plant keeps its own); empty: none',
           range=(-0.9, 10.0), read_only=True),

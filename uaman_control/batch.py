@@ -38,29 +38,39 @@ class BatchPaperLaw:
     """The paper's discontinuous law (eqs. 4-15) of ``PaperLaw`` on N states.
 
     Args:
+        law: the single-run law whose gains and torque limit it takes.
         model: the controller's model (parameters float or shape (N,), e.g. per-run model errors).
-        gamma, alpha, eta, boundary_layer: shared floats; torque_limit: float or shape (N,).
         n: number of runs (the size of the workspaces).
     """
 
     name = 'paper'
 
-    def __init__(self, model: BatchModel, *, gamma: float, alpha: float, eta: float,
-                 torque_limit: Param = 0.0, boundary_layer: float = 0.0, n: int = 1) -> None:
-        PaperLaw(None, gamma=gamma, alpha=alpha, eta=eta,  # type: ignore[arg-type]
-                 boundary_layer=boundary_layer)  # the same checks of the gains
+    def __init__(self, law: PaperLaw, model: BatchModel, *, n: int) -> None:
         self.model = model
-        self.gamma = float(gamma)
-        self.alpha = float(alpha)
-        self.eta = float(eta)
-        self.torque_limit = torque_limit
-        self.boundary_layer = float(boundary_layer)
+        self.gamma, self.alpha, self.eta = law.gamma, law.alpha, law.eta
+        self.torque_limit: Param = law.torque_limit
+        self.boundary_layer = law.boundary_layer
         self.resize(n)
 
     @classmethod
-    def of(cls, law: PaperLaw, model: BatchModel | None = None, *, n: int = 1) -> 'BatchPaperLaw':
-        return cls(model or BatchModel.of(law.model), gamma=law.gamma, alpha=law.alpha, eta=law.eta,
-                   torque_limit=law.torque_limit, boundary_layer=law.boundary_layer, n=n)
+    def of(cls, laws: Sequence[PaperLaw], *, n: int, group: np.ndarray | None = None,
+           plant_model: BatchModel | None = None) -> 'BatchPaperLaw':
+        """The batch of one law per controller model (the registry's batch form).
+
+        laws: all of one config but their models; group: shape (N,) of int, the law
+        (index into laws) of each run (None: one law for every run); plant_model: shared
+        where the law's model is the plant's.
+        """
+        first = laws[0]
+        if len(laws) == 1:
+            same = plant_model is not None and first.model.params == plant_model.params
+            model = plant_model if same else BatchModel.of(first.model)
+        else:
+            if group is None or len(group) != n:
+                raise ValueError('several controller models need a group index per run')
+            params = np.array([law.model.params for law in laws])[np.asarray(group)]   # (N, n_params)
+            model = BatchModel(first.model.name, list(params.T.copy()))
+        return cls(first, model, n=n)  # type: ignore[arg-type]
 
     def resize(self, n: int) -> None:
         """Workspaces for n runs."""
@@ -147,11 +157,9 @@ class BatchTVLQR:
             one class and options but their models.
         group: shape (N,) of int, the gain set (index into laws) of each run;
             None: one set for every run.
-        torque_limit: float or shape (N,) (N m); default the laws'.
     """
 
-    def __init__(self, laws: Sequence[TVLQR], *, n: int, group: np.ndarray | None = None,
-                 torque_limit: Param | None = None) -> None:
+    def __init__(self, laws: Sequence[TVLQR], *, n: int, group: np.ndarray | None = None) -> None:
         first = laws[0]
         self.name = first.name
         self.smc = isinstance(first, TVLQRSMC)
@@ -162,7 +170,7 @@ class BatchTVLQR:
         self._ia = first.model.actuated
         self._integral = first._integral
         self._last = first._last
-        self.torque_limit = first.torque_limit if torque_limit is None else torque_limit
+        self.torque_limit = first.torque_limit
         if isinstance(first, TVLQRSMC):  # self.smc: the attributes only TVLQRSMC has
             self.smc_eta = first.smc_eta
             self.smc_boundary_layer = first.smc_boundary_layer
@@ -179,6 +187,12 @@ class BatchTVLQR:
             self._uff = np.ascontiguousarray(np.stack([law.u_ff for law in laws], axis=-1))
             self._group = np.asarray(group, dtype=np.int64)
         self.resize(n)
+
+    @classmethod
+    def of(cls, laws: Sequence[TVLQR], *, n: int, group: np.ndarray | None = None,
+           plant_model: BatchModel | None = None) -> 'BatchTVLQR':
+        """The batch of one law per controller model (the registry's batch form; as BatchPaperLaw.of)."""
+        return cls(laws, n=n, group=group)
 
     def resize(self, n: int) -> None:
         """Workspaces for n runs (one gain set: a batch of any size)."""

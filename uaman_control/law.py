@@ -88,15 +88,15 @@ class PaperLaw:
     with D = M^-1 B B_bar M (eq. 7). With B = e_j, B_bar M v = M[j, :] v and
     z = M[:, j] sigma, sigma = (M^-1 s)_j, which the fast form uses.
 
-    Options beyond the paper, both off by default: ``torque_limit`` (N m,
-    saturation of u) and ``boundary_layer`` (epsilon > 0 replaces z / |z| by
-    sat(z / epsilon)).
+    Options beyond the paper, both off at 0 (their defaults in uaman_control.registry):
+    ``torque_limit`` (N m, saturation of u) and ``boundary_layer`` (epsilon > 0
+    replaces z / |z| by sat(z / epsilon)).
     """
 
     name = 'paper'
 
     def __init__(self, model: Model, *, gamma: float, alpha: float, eta: float,
-                 torque_limit: float = 0.0, boundary_layer: float = 0.0) -> None:
+                 torque_limit: float, boundary_layer: float) -> None:
         for key, value in (('gamma', gamma), ('alpha', alpha), ('eta', eta),
                            ('torque_limit', torque_limit), ('boundary_layer', boundary_layer)):
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0.0):

@@ -298,15 +298,15 @@ class TVLQR:
             (rad s); 0 turns integral action off.
         torque_limit: saturate u to +-limit (N m); 0: no limit.
         cache: where the gains are kept (default: the process's memory, MEMORY).
+
+    The keys' defaults are the registry's (uaman_control.registry; ``make_law`` fills them).
     """
 
     name = 'tvlqr'
 
-    def __init__(self, model: Model, reference: Reference, *,
-                 q_weights: Sequence[float] = (1.0, 1.0, 0.01, 0.01), r_weight: float = 100.0,
-                 beta: float = 0.0, horizon_extension: float = 5.0, discretisation: str = 'euler',
-                 integral_weight: float = 0.0, torque_limit: float = 0.0,
-                 cache: GainCache = MEMORY) -> None:
+    def __init__(self, model: Model, reference: Reference, *, q_weights: Sequence[float],
+                 r_weight: float, beta: float, horizon_extension: float, discretisation: str,
+                 integral_weight: float, torque_limit: float, cache: GainCache = MEMORY) -> None:
         if reference is None:
             raise ValueError(f'law {self.name} computes its gains along the reference: pass one')
         if isinstance(q_weights, (str, bytes)) or len(q_weights) != 4:
@@ -373,8 +373,8 @@ class TVLQRSMC(TVLQR):
 
     name = 'tvlqr_smc'
 
-    def __init__(self, model: Model, reference: Reference, *, smc_eta: float = 0.1,
-                 smc_boundary_layer: float = 0.0, **kwargs: Any) -> None:
+    def __init__(self, model: Model, reference: Reference, *, smc_eta: float,
+                 smc_boundary_layer: float, **kwargs: Any) -> None:
         self.smc_eta = _check('smc_eta', smc_eta)
         self.smc_boundary_layer = _check('smc_boundary_layer', smc_boundary_layer)
         super().__init__(model, reference, **kwargs)

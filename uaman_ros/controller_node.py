@@ -45,7 +45,7 @@ from rclpy.clock import Clock, ClockType
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
-from uaman_control import LAW_KEYS
+from uaman_control.registry import LAW_KEYS, gains_reusable
 from uaman_config.config import GAIN_LAWS, GAIN_REFERENCE_KEYS, gain_reference_from, law_from
 from uaman_control.tvlqr import CACHE_ENV
 from uaman_traj.reference import Reference
@@ -73,10 +73,6 @@ the trajectory node's lookahead, 500 by default)."""
 
 REFERENCE_TOLERANCE = 1e-6
 """Largest difference (rad, rad/s) between a streamed sample and the gains' reference."""
-
-
-_GAIN_KEYS = ('q_weights', 'r_weight', 'beta', 'horizon_extension', 'discretisation', 'integral_weight')
-"""tvlqr keys the gains depend on (besides the reference's): a change of another key reuses them."""
 
 
 WORKER_NICE = 10
@@ -179,9 +175,8 @@ class ControllerNode(UamanNode):
 
     def _check(self, values: dict) -> None:
         check_combinations('controller', values)  # these raise ValueError with the reason
-        same_gains = (self.law is not None and not self.computing and values['law'] in GAIN_LAWS
-                      and self.params.values['law'] in GAIN_LAWS
-                      and all(values[k] == self.params.values[k] for k in _GAIN_KEYS))
+        same_gains = (self.law is not None and not self.computing
+                      and gains_reusable(self.params.values, values))
         if self.law is None or values['law'] not in GAIN_LAWS or same_gains:
             # at start, a law without gains, or the gains in use (kept in memory): milliseconds
             self._candidate = self._make_law(values)

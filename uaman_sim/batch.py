@@ -1,7 +1,7 @@
 """Vectorised plant parts: N runs of one arm stepped together as numpy arrays (beyond the paper).
 
 Each function repeats the floating-point operations of its per-step
-counterpart (``uaman_sim.model``, ``integrators``, ``imperfections``) in the
+counterpart (``uaman_sim.model``, ``integrators``) in the
 same order, so that each run of a batch equals the single run: numpy's
 float64 +, -, *, /, sqrt, sin and cos round as Python's do (the batch tests
 check the whole loop to 1e-12); a negation moved onto a product or a sum,
@@ -10,23 +10,22 @@ exact). The states of N runs are one array of shape (4, N), rows
 (q1, q2, q1', q2') (rad, rad/s); a parameter is a float (shared by every
 run) or an array of shape (N,) (one value per run). The functions write
 into workspaces allocated once per batch (``out=``), each numpy call on a
-whole row or a stack of rows: a step of the plant, the sensor and the laws
-allocates no array of N values but the actuator's delay-line gather, the
-gather of per-run TVLQR gain sets and the masks of per-run limits.
+whole row or a stack of rows: a step of the plant and the laws allocates
+no array of N values but the gather of per-run TVLQR gain sets and the
+masks of per-run limits. The imperfections' batch forms stand next to their
+single-run forms (``uaman_sim.imperfections``).
 """
 
 from __future__ import annotations
 
 import math
-import random
 from collections.abc import Sequence
 
 import numpy as np
 
 from uaman_sim.model import Model, UnphysicalModelError
 
-__all__ = ['BatchActuator', 'BatchModel', 'BatchPlant', 'BatchSensor', 'Terms', 'Trig',
-           'check_property1']
+__all__ = ['BatchModel', 'BatchPlant', 'Param', 'Terms', 'Trig', 'check_property1']
 
 Param = float | np.ndarray
 
@@ -283,173 +282,3 @@ class BatchPlant:
         np.add(d, k[3], out=d)
         np.multiply(d, dt / 6.0, out=d)
         return np.add(x, d, out=out)   # x + w (k1 + 2 (k2 + k3) + k4), w = dt / 6
-
-
-_TWOPI = 2.0 * math.pi  # random.TWOPI
-
-
-class BatchSensor:
-    """N sensors (``imperfections.Sensor``): seeded angle noise and filtered velocities.
-
-    Each run's noise is the stream of random.Random(seed).gauss that the
-    single-run Sensor draws (two Box-Muller values per step, q1 then q2): the
-    Mersenne Twister state of random.Random(seed) is handed to numpy's
-    RandomState, whose uniforms are Python's bit for bit; the logarithm is
-    math.log's (numpy's may differ in the last bit).
-
-    Args:
-        dt: control period (s). n: number of runs.
-        position_noise_std: sigma per run (rad), float or shape (N,).
-        velocity_filter: cut-off f_c per run (Hz), float or shape (N,); 0: exact velocities.
-        seeds: noise seed per run, shape (N,) of int.
-    """
-
-    def __init__(self, dt: float, *, n: int, position_noise_std: Param = 0.0,
-                 velocity_filter: Param = 0.0, seeds: Sequence[int] | np.ndarray = ()) -> None:
-        self.dt = float(dt)
-        self.n = int(n)
-        self.sd = np.broadcast_to(np.asarray(position_noise_std, dtype=float), (n,)).copy()
-        self.fc = np.broadcast_to(np.asarray(velocity_filter, dtype=float), (n,)).copy()
-        if (self.sd < 0).any() or (self.fc < 0).any() or not (
-                np.isfinite(self.sd).all() and np.isfinite(self.fc).all()):
-            raise ValueError('position_noise_std and velocity_filter must be finite and >= 0')
-        seeds = np.broadcast_to(np.asarray(seeds if len(seeds) else 0, dtype=np.int64), (n,))
-        self.seeds = [int(s) for s in seeds]
-        w = 2.0 * math.pi * self.fc * self.dt
-        self._a = w / (1.0 + w)
-        self._filtered = self.fc > 0.0
-        self._any_filter = bool(self._filtered.any())
-        self._all_filtered = bool(self._filtered.all())
-        self._noisy = np.flatnonzero(self.sd > 0.0)
-        self.reset()
-
-    @property
-    def active(self) -> bool:
-        return bool(len(self._noisy)) or self._any_filter
-
-    def reset(self) -> None:
-        """Restart every run's noise stream and velocity filter."""
-        self._rngs = []
-        for i in self._noisy:
-            mt = random.Random(self.seeds[i]).getstate()[1]
-            rs = np.random.RandomState()
-            # the legacy 3-tuple form: no cached Gaussian (has_gauss 0, gauss 0.0)
-            rs.set_state(('MT19937', np.array(mt[:624], dtype=np.uint32), int(mt[624]), 0, 0.0))
-            self._rngs.append(rs)
-        n = self.n
-        self._started = False
-        self._v = np.empty((2, n))      # filtered velocities
-        self._prev = np.empty((2, n))   # the last measured angles
-        self._t = np.empty((2, n))
-        self._out = np.empty((4, n))
-        self._noise: np.ndarray | None = None
-        self._row = 0
-
-    def draw(self, steps: int) -> None:
-        """Draw the noise of the next ``steps`` calls of ``measure``, shape (steps, 2, N)."""
-        noise = np.zeros((steps, 2, self.n))
-        if len(self._noisy):
-            uni = np.stack([rs.random_sample(2 * steps) for rs in self._rngs])  # (noisy, 2 steps)
-            x2pi = uni[:, 0::2] * _TWOPI
-            one_minus = (1.0 - uni[:, 1::2]).ravel()
-            log = np.fromiter(map(math.log, one_minus.tolist()), float, len(one_minus))
-            g2rad = np.sqrt(-2.0 * log.reshape(x2pi.shape))
-            sd = self.sd[self._noisy][:, None]
-            noise[:, 0, self._noisy] = (0.0 + np.cos(x2pi) * g2rad * sd).T  # mu + z sigma, mu = 0
-            noise[:, 1, self._noisy] = (0.0 + np.sin(x2pi) * g2rad * sd).T
-        self._noise = noise
-        self._row = 0
-
-    def measure(self, x: np.ndarray) -> np.ndarray:
-        """Return the measured states, shape (4, N), of the exact states x, shape (4, N).
-
-        Call once per step, after ``draw``; the result is a workspace that the
-        next call overwrites.
-        """
-        x = np.asarray(x)
-        out = self._out
-        q = out[0:2]
-        if len(self._noisy):
-            noise = self._noise
-            if noise is None:
-                raise TypeError('measure needs draw first')
-            np.add(x[0:2], noise[self._row], out=q)
-            self._row += 1
-        else:
-            q[...] = x[0:2]
-        if not self._any_filter:
-            out[2:4] = x[2:4]
-            return out
-        v = self._v
-        if not self._started:
-            v[...] = x[2:4]
-            self._started = True
-        else:
-            t = self._t
-            np.subtract(q, self._prev, out=t)
-            np.multiply(t, 1.0 / self.dt, out=t)
-            np.subtract(t, v, out=t)
-            np.multiply(t, self._a, out=t)
-            np.add(v, t, out=v)      # v + a ((q - q_prev) / dt - v)
-        self._prev[...] = q
-        if self._all_filtered:
-            out[2:4] = v
-        else:
-            out[2:4] = x[2:4]
-            np.copyto(out[2:4], v, where=self._filtered)
-        return out
-
-
-class BatchActuator:
-    """N actuators (``imperfections.Actuator``): a delay of d_i steps and a saturation per run.
-
-    Args:
-        n: number of runs. delay_steps: int or shape (N,) of int >= 0.
-        torque_limit: +-limit per run (N m), float or shape (N,); 0: none.
-    """
-
-    def __init__(self, *, n: int, delay_steps: int | np.ndarray = 0,
-                 torque_limit: Param = 0.0) -> None:
-        d = np.broadcast_to(np.asarray(delay_steps), (n,))
-        if d.dtype.kind not in 'iu' or (d < 0).any():
-            raise ValueError('delay_steps must be integers >= 0')
-        self.delay = d.astype(np.int64)
-        self.limit = np.broadcast_to(np.asarray(torque_limit, dtype=float), (n,)).copy()
-        if not np.isfinite(self.limit).all() or (self.limit < 0).any():
-            raise ValueError('torque_limit must be finite and >= 0 N m')
-        self._cols = np.arange(n)
-        self._len = int(self.delay.max(initial=0)) + 1
-        self._limited = self.limit > 0.0
-        self._any_limit = bool(self._limited.any())
-        self.reset()
-
-    @property
-    def active(self) -> bool:
-        return self._len > 1 or self._any_limit
-
-    def reset(self) -> None:
-        """Empty the delay lines (zero torques); zero the counts of saturated steps."""
-        self._line = np.zeros((self._len, len(self.delay)))
-        self.saturated_steps = np.zeros(len(self.delay), dtype=np.int64)
-
-    def apply(self, k: int, u: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        """Push the torques commanded at step k, return those applied at step k (N m).
-
-        out: where to write them, shape (N,) (default a new array); u is not changed.
-        """
-        if self._len > 1:
-            n = self._len
-            self._line[k % n] = u
-            u = self._line[(k - self.delay) % n, self._cols]  # slots not yet written hold 0
-        if out is None:
-            out = np.array(u, dtype=float)
-        elif out is not u:
-            out[...] = u
-        if self._any_limit:
-            lim = self.limit
-            hi = self._limited & (out > lim)
-            lo = self._limited & (out < -lim)
-            self.saturated_steps += hi | lo
-            np.copyto(out, lim, where=hi)
-            np.copyto(out, -lim, where=lo)
-        return out

@@ -25,8 +25,9 @@ import numpy as np
 
 from uaman_config.config import Config, law_from
 from uaman_control.batch import BatchPaperLaw, BatchTVLQR
-from uaman_control.tvlqr import TVLQR
-from uaman_sim.batch import BatchActuator, BatchModel, BatchPlant, BatchSensor, check_property1
+from uaman_control.registry import LAWS
+from uaman_sim.batch import BatchModel, BatchPlant, check_property1
+from uaman_sim.imperfections import BatchActuator, BatchSensor, imperfection_from
 from uaman_sim.metrics import DivergenceRule
 from uaman_sim.model import DEFAULTS
 from uaman_sim.trace import Trace
@@ -452,48 +453,36 @@ def batch_loop(plant: BatchPlant, reference: Reference, law: BatchPaperLaw | Bat
 
 
 def make_batch(cfg: Config, runs: Runs) -> dict[str, Any]:
-    """Build the batch parts of a config (as ``simulate``): plant, reference, law, sensor, actuator."""
+    """Build the batch parts of a config (as ``simulate``): plant, reference, law, sensor, actuator.
+
+    The law is its registry entry's batch form (uaman_control.registry), built from one
+    single-run law per distinct controller model error of the runs.
+    """
     n = len(runs)
     p, c = cfg.plant, cfg.controller
     plant_model = BatchModel.of(cfg.model('plant'))
     plant = BatchPlant(plant_model, integrator=p['integrator'], dt=p['dt'], friction=p['friction'],
                        n=n)
     reference = cfg.make_reference()
-    law_cfg = dict(c)
+    sections: list[dict[str, Any]] = [c]
+    group = None
     if runs.model_error is not None:
         rows, group = np.unique(runs.model_error, axis=0, return_inverse=True)
         group = np.asarray(group).reshape(-1)
-    else:
-        rows, group = None, None
-    if c['law'] == 'paper':
-        base = law_from(law_cfg, reference, plant_integrator=p['integrator'])
-        if rows is None:
-            model = plant_model if base.model.params == plant_model.params else BatchModel.of(base.model)
-        else:
-            nominal = list(c['model_parameters'] or DEFAULTS[c['model']])
-            if runs.model_error.shape[1] != len(nominal):
-                raise ValueError(f'model_error must hold {len(nominal)} relative errors per run, '
-                                 f'got {runs.model_error.shape[1]}')
-            params = [a * (1.0 + runs.model_error[:, j]) for j, a in enumerate(nominal)]
-            if not c['allow_unphysical']:
-                check_property1(c['model'], params)
-            model = BatchModel(c['model'], params)
-        law: BatchPaperLaw | BatchTVLQR = BatchPaperLaw.of(base, model, n=n)
-    else:
-        sets: list[TVLQR] = []
-        for row in ([None] if rows is None else rows):
-            lc = law_cfg if row is None else law_cfg | {'model_error': [float(v) for v in row]}
-            sets.append(law_from(lc, reference, plant_integrator=p['integrator']))  # type: ignore
-        law = BatchTVLQR(sets, n=n, group=group)
-    sensor = BatchSensor(p['dt'], n=n, position_noise_std=p['position_noise_std'],
-                         velocity_filter=p['velocity_filter'],
-                         seeds=runs.noise_seed if runs.noise_seed is not None else [p['noise_seed']])
-    actuator = BatchActuator(
-        n=n, delay_steps=runs.delay_steps if runs.delay_steps is not None else p['delay_steps'],
-        torque_limit=runs.torque_limit if runs.torque_limit is not None else p['actuator_torque_limit'])
+        nominal = list(c['model_parameters'] or DEFAULTS[c['model']])
+        if runs.model_error.shape[1] != len(nominal):
+            raise ValueError(f'model_error must hold {len(nominal)} relative errors per run, '
+                             f'got {runs.model_error.shape[1]}')
+        if not c['allow_unphysical']:  # every run at once, naming the first bad one
+            check_property1(c['model'], [a * (1.0 + runs.model_error[:, j]) for j, a in enumerate(nominal)])
+        sections = [c | {'model_error': [float(v) for v in row], 'allow_unphysical': True} for row in rows]
+    laws = [law_from(s, reference, plant_integrator=p['integrator']) for s in sections]
+    law = LAWS[c['law']].batch.of(laws, n=n, group=group, plant_model=plant_model)
+    over = {'noise_seed': runs.noise_seed, 'delay_steps': runs.delay_steps,
+            'actuator_torque_limit': runs.torque_limit}
     return {'plant': plant, 'reference': reference, 'law': law,
-            'sensor': sensor if sensor.active else None,
-            'actuator': actuator if actuator.active else None}
+            'sensor': imperfection_from('sensor', p, n=n, per_run=over),
+            'actuator': imperfection_from('actuator', p, n=n, per_run=over)}
 
 
 def default_state(cfg: Config) -> list[float]:

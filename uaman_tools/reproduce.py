@@ -33,7 +33,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from uaman_config.config import Config, load_config
-from uaman_control.law import PaperLaw
+from uaman_control import make_law
 from uaman_sim.model import make_model
 from uaman_sim.metrics import metrics
 from uaman_tools.simulate import simulate
@@ -153,7 +153,7 @@ def _coupling(traces: dict[str, Trace], cfgs: dict[str, Config]) -> list[dict]:
     for case, tr in traces.items():
         c = cfgs[case].controller
         model = cfgs[case].model('controller')
-        law = PaperLaw(model, gamma=c['gamma'], alpha=c['alpha'], eta=c['eta'])
+        law = make_law(model, law='paper', gamma=c['gamma'], alpha=c['alpha'], eta=c['eta'])
         g, a = c['gamma'], c['alpha']
         for k in range(0, len(tr.t) - 1, 10):
             x, r = tr.x[k], tr.r[k]
