@@ -56,7 +56,8 @@ def _sensor(rng, n):
 
 
 def _actuator(rng, n):
-    return {'delay_steps': rng.integers(0, 6, n), 'torque_limit': rng.uniform(0.0, 1.5, n) * (rng.random(n) < 0.6)}
+    return {'delay_steps': rng.integers(0, 6, n),
+            'torque_limit': rng.uniform(0.0, 1.5, n) * (rng.random(n) < 0.6)}
 
 
 IMPERFECTION_CASES = {'sensor': _sensor, 'actuator': _actuator}
@@ -89,15 +90,15 @@ def test_the_batch_form_of_every_law_is_its_single_form(name, arm, seed):
     """N runs, each with one of 3 controller models: batch torques = single torques, step by step."""
     rng = np.random.default_rng([seed, list(LAWS).index(name), arm == 'planar'])
     plant = make_model(arm)
-    models = [plant] + [make_model(arm, [a * (1.0 + e) for a, e in zip(plant.params, rng.uniform(-0.1, 0.1, 5))])
-                        for _ in range(2)]
+    errors = rng.uniform(-0.1, 0.1, (2, 5))
+    models = [plant] + [make_model(arm, [a * (1.0 + e) for a, e in zip(plant.params, err)]) for err in errors]
     ref = _reference(plant, rng)
     params = LAW_CASES[name](rng)
     laws = [make_law(m, ref, law=name, **params) for m in models]
     group = rng.integers(0, len(models), N)
     group[:len(models)] = np.arange(len(models))   # every model in use
     batch = LAWS[name].batch.of(laws, n=N, group=group, plant_model=BatchModel.of(plant))
-    singles = [make_law(models[g], ref, law=name, **params) for g in group]  # one state (integral) per run
+    singles = [make_law(models[g], ref, law=name, **params) for g in group]  # a state (integral) each
     u, sw = np.empty(N), np.empty(N)
     for k in range(STEPS):
         r = ref.sample(k)
