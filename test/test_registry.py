@@ -79,8 +79,9 @@ def _reference(model, rng, samples=STEPS + 1):
 
 def _close(a, b):
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    return np.array_equal(np.isnan(a), np.isnan(b)) and bool(
-        (np.abs(np.nan_to_num(a) - np.nan_to_num(b)) <= TOL * np.maximum(1.0, np.abs(np.nan_to_num(b)))).all())
+    same_nan = np.array_equal(np.isnan(a), np.isnan(b))
+    a, b = np.nan_to_num(a), np.nan_to_num(b)
+    return same_nan and bool((np.abs(a - b) <= TOL * np.maximum(1.0, np.abs(b))).all())
 
 
 @pytest.mark.parametrize('seed', [0, 1])
