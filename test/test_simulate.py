@@ -9,7 +9,7 @@ from uaman_control import make_law
 from uaman_sim import Plant
 from uaman_tools.cli import main
 from uaman_config.config import load_config
-from uaman_sim.metrics import metrics, settling_time
+from uaman_sim.metrics import metrics
 from uaman_tools.simulate import closed_loop, simulate
 from uaman_sim.trace import Trace
 
@@ -70,9 +70,15 @@ def test_metrics_on_a_constructed_trace():
 
 
 def test_settling_never():
-    t = np.arange(10.0)
-    assert settling_time(t, np.ones((10, 2)), 0.01) is None
-    assert settling_time(t, np.zeros((10, 2)), 0.01) == 0.0
+    t = np.arange(2.0, 12.0)
+
+    def settling(x):
+        return metrics(Trace(t=t, x=x, r=np.zeros((10, 6)), u=np.zeros(10)))['settling_time_0_01']
+    assert settling(np.ones((10, 4))) is None
+    assert settling(np.zeros((10, 4))) == 2.0   # the first sample's time
+    x = np.zeros((10, 4))
+    x[6, 1] = 0.01                              # at the threshold counts as over
+    assert settling(x) == 9.0
 
 
 @pytest.mark.parametrize('name', ['acrobot', 'planar'])

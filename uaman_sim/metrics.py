@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 
 from uaman_sim.trace import Trace
 
-__all__ = ['DIVERGENCE_ERROR', 'DivergenceRule', 'metrics', 'percentiles', 'settling_time']
+__all__ = ['DIVERGENCE_ERROR', 'SETTLE_THRESHOLDS', 'DivergenceRule', 'RunningMetrics', 'metrics',
+           'percentiles']
 
 DIVERGENCE_ERROR = 1.0
 """A run has diverged once any joint's |error| exceeds this (rad), unless configured."""
@@ -78,18 +79,197 @@ def percentiles(values: Sequence[float] | np.ndarray, *, scale: float = 1.0) -> 
             'max': float(a.max()), 'mean': float(a.mean())}
 
 
-def settling_time(t: np.ndarray, error: np.ndarray, threshold: float) -> float | None:
-    """Return the time after which every joint's |error| stays below threshold, or None."""
-    over = np.any(~(np.abs(error) < threshold), axis=1)
-    if not over.any():
-        return float(t[0])
-    last = int(np.flatnonzero(over)[-1])
-    if last + 1 >= len(t):
-        return None
-    return float(t[last + 1])
+SETTLE_THRESHOLDS = (0.01, 0.05)
+"""rad: the settling times of the metrics (settling_time_0_01, settling_time_0_05)."""
 
 
-def _round(v):
+class RunningMetrics:
+    """Tracking, torque and chattering figures of N runs, taken chunk by chunk (rad, N m, s).
+
+    The one implementation of the metrics: ``metrics`` hands it a whole trace as one
+    chunk of one run, the batch (uaman_tools.batch) chunks of N runs as they step. Per
+    run: max and RMS |e| per joint, max |e| per joint over each window t >= t_from,
+    the last sample at or above each settling threshold, peak and RMS of the finite
+    torques, and the sign changes of the finite non-zero switch torques.
+
+    Args:
+        n: number of runs. windows: name -> t_from (s) (``window_max``).
+    """
+
+    def __init__(self, n: int, *, windows: dict[str, float]) -> None:
+        self.n = n
+        self.windows = dict(windows)
+        self.emax = np.full((2, n), -np.inf)
+        self.wmax = {k: np.full((2, n), -np.inf) for k in self.windows}
+        self.wcount = {k: np.zeros(n, dtype=np.int64) for k in self.windows}
+        self.esq = np.zeros((2, n))
+        self.last_over = {t: np.full(n, -1, dtype=np.int64) for t in SETTLE_THRESHOLDS}
+        self.upeak = np.full(n, -np.inf)
+        self.usq = np.zeros(n)
+        self.ucount = np.zeros(n, dtype=np.int64)
+        self.sign = np.zeros(n)
+        self.changes = np.zeros(n, dtype=np.int64)
+
+    def add(self, idx: np.ndarray | slice, ks: np.ndarray, t: np.ndarray, e: np.ndarray, u: np.ndarray,
+            sw: np.ndarray | None, nvalid: np.ndarray | None = None) -> None:
+        """Take the samples ks (m,) at times t (m,) (s) of the runs idx.
+
+        e: errors (m, 2, n) (rad); u, sw: torques and switch torques (mu, n), mu <= m
+        (N m; sw None: none). All m samples count (nvalid None) or the first nvalid[i]
+        of run i, and then its first nvalid[i] - 1 torques.
+        """
+        m, mu = len(ks), len(u)
+        a = np.abs(e)
+        amax = np.maximum(a[:, 0], a[:, 1])               # (m, n), NaN where either is
+        nv: int | np.ndarray = m
+        if nvalid is None:
+            valid = None
+            uu = u[:mu]
+            ss = None if sw is None else sw[:mu]
+        else:
+            rows = np.arange(m)[:, None]
+            valid = rows < nvalid[None, :]
+            uvalid = rows[:mu] < (nvalid - 1)[None, :]
+            nv = nvalid
+            a = np.where(valid[:, None], a, -np.inf)
+            e = np.where(valid[:, None], e, 0.0)
+            uu = np.where(uvalid, u[:mu], np.nan)
+            ss = None if sw is None else np.where(uvalid, sw[:mu], np.nan)
+        self.emax[:, idx] = np.maximum(self.emax[:, idx], a.max(axis=0))
+        self.esq[:, idx] += np.einsum('ijk,ijk->jk', e, e)
+        for name, t_from in self.windows.items():
+            j0 = int(np.searchsorted(t >= t_from, True))  # t increases: the late rows are j0..
+            if j0 >= m:
+                continue
+            self.wmax[name][:, idx] = np.maximum(self.wmax[name][:, idx], a[j0:].max(axis=0))
+            self.wcount[name][idx] += np.maximum(nv - j0, 0)
+        self._settling(idx, ks, amax, valid)
+        if len(uu):
+            if math.isfinite(uu.sum()):
+                peak = np.maximum(uu.max(axis=0), -uu.min(axis=0))
+                nu: int | np.ndarray = len(uu)
+            else:
+                fin = np.isfinite(uu)
+                peak = np.where(fin, np.abs(uu), -np.inf).max(axis=0)
+                uu = np.where(fin, uu, 0.0)
+                nu = fin.sum(axis=0)
+            self.upeak[idx] = np.maximum(self.upeak[idx], peak)
+            self.usq[idx] += np.einsum('ij,ij->j', uu, uu)
+            self.ucount[idx] += nu
+            if ss is not None and ss.any():
+                self._switches(idx, ss)
+
+    def _settling(self, idx: np.ndarray | slice, ks: np.ndarray, amax: np.ndarray,
+                  valid: np.ndarray | None) -> None:
+        """Move each threshold's last sample with max |e| >= thr to the chunk's last such."""
+        for thr in SETTLE_THRESHOLDS:
+            if valid is None:
+                # the chunk's last sample where it is over there, else looked for only in
+                # the runs over somewhere in the chunk
+                top, last_row = amax.max(axis=0), amax[-1]
+                last = np.where(last_row < thr, -1, ks[-1])
+                some = np.flatnonzero(~(top < thr) & (last_row < thr))
+                if len(some):
+                    rev = ~(amax[::-1, some] < thr)
+                    last[some] = ks[-1] - rev.argmax(axis=0)
+            else:
+                rev = (~(amax < thr) & valid)[::-1]
+                last = np.where(rev.any(axis=0), ks[-1] - rev.argmax(axis=0), -1)
+            self.last_over[thr][idx] = np.maximum(self.last_over[thr][idx], last)
+
+    def _switches(self, idx: np.ndarray | slice, ss: np.ndarray) -> None:
+        """Count the sign changes of the switch torques ss (mu, n).
+
+        Between consecutive non-zero finite signs, carried over chunks.
+        """
+        carry = self.sign[idx]
+        if np.count_nonzero(ss) == ss.size and math.isfinite(ss.sum()):  # every sign is +-1
+            neg = np.signbit(ss)
+            first = np.where(neg[0], -1.0, 1.0)
+            n = np.count_nonzero(neg[1:] != neg[:-1], axis=0) + ((carry != 0.0) & (carry != first))
+            self.changes[idx] += n
+            self.sign[idx] = np.where(neg[-1], -1.0, 1.0)
+            return
+        sg = np.sign(ss)
+        sg = np.where(np.isfinite(sg), sg, 0.0)
+        if not sg.any():
+            return
+        ext = np.vstack([carry[None, :], sg])
+        rows = np.arange(len(ext))[:, None]
+        ff = np.maximum.accumulate(np.where(ext != 0.0, rows, 0), axis=0)
+        c = np.arange(ext.shape[1])
+        prev = ext[ff[:-1], c]
+        cur = ext[1:]
+        self.changes[idx] += ((cur != 0.0) & (prev != 0.0) & (cur != prev)).sum(axis=0)
+        self.sign[idx] = ext[ff[-1], c]
+
+    def settle(self, end: np.ndarray, time_of: Callable[[np.ndarray], np.ndarray],
+               diverged: np.ndarray) -> dict[float, np.ndarray]:
+        """Threshold -> settling time (s) per run, NaN where none (or diverged).
+
+        end: each run's last sample, shape (N,); time_of: sample indices -> times (s).
+        """
+        out = {}
+        for thr, lo in self.last_over.items():
+            after = np.minimum(lo + 1, end)
+            st = np.where(lo < 0, time_of(np.zeros_like(lo)), time_of(after))
+            out[thr] = np.where(diverged | (lo + 1 > end), np.nan, st)
+        return out
+
+    def window_max(self) -> dict[str, np.ndarray]:
+        """Name -> max |e| per joint over t >= t_from per run, shape (N, 2); NaN where no sample."""
+        return {name: np.where(self.wcount[name][None, :] > 0, v, np.nan).T for name, v in self.wmax.items()}
+
+    def result(self, labels: list[str], end: np.ndarray, time_of: Callable[[np.ndarray], np.ndarray],
+               diverged: np.ndarray, reasons: list[str], switch: bool = True) -> list[dict[str, Any]]:
+        """One dict per run with the keys of ``metrics`` (plain floats, None where not finite).
+
+        end, time_of, diverged: as ``settle``; reasons: why each run diverged ('' if not);
+        switch: False: no switch torques were given (switches_per_second None).
+        """
+        samples = end + 1
+        with np.errstate(invalid='ignore', divide='ignore'):
+            rms = np.sqrt(self.esq / samples)
+            urms = np.sqrt(self.usq / self.ucount)
+        settle = self.settle(end, time_of, diverged)
+        t0, t_end = time_of(np.zeros_like(end)), time_of(end)
+        duration = (t_end - t0).tolist()
+        emax, rmsl = _floats(self.emax.T), _floats(rms.T)
+        late, late_n = _floats(self.wmax['after_0_5s'].T), self.wcount['after_0_5s'].tolist()
+        s01, s05 = _floats(settle[0.01]), _floats(settle[0.05])
+        peak, urmsl, ucount = _floats(self.upeak), _floats(urms), self.ucount.tolist()
+        ends, changes, div, t_div = samples.tolist(), self.changes.tolist(), diverged.tolist(), t_end.tolist()
+        return [{
+            'label': labels[i],
+            'samples': ends[i],
+            'duration_s': duration[i],
+            'max_abs_error': emax[i],
+            'max_abs_error_after_0_5s': late[i] if late_n[i] else [None, None],
+            'rms_error': rmsl[i],
+            'settling_time_0_01': s01[i],
+            'settling_time_0_05': s05[i],
+            'diverged': div[i],
+            'divergence_time': t_div[i] if div[i] else None,
+            'divergence_reason': reasons[i] or None,
+            'peak_torque': peak[i] if ucount[i] else None,
+            'rms_torque': urmsl[i] if ucount[i] else None,
+            'switches_per_second': (None if not switch else _finite(changes[i] / duration[i])
+                                    if duration[i] > 0 else 0.0),
+        } for i in range(self.n)]
+
+
+def _finite(v: float) -> float | None:
+    return v if math.isfinite(v) else None
+
+
+def _floats(a: np.ndarray) -> list:
+    """a.tolist() with None for every non-finite value (shape (N,) or (N, 2))."""
+    if a.ndim == 1:
+        return [v if math.isfinite(v) else None for v in a.tolist()]
+    return [[v if math.isfinite(v) else None for v in row] for row in a.tolist()]
+
+
+def _round(v: Any) -> Any:
     if isinstance(v, (list, tuple, np.ndarray)):
         return [_round(x) for x in v]
     if v is None or isinstance(v, (bool, str, int)):
@@ -99,33 +279,13 @@ def _round(v):
 
 
 def metrics(tr: Trace, *, after: float = 0.5) -> dict[str, Any]:
-    """Tracking, torque and chattering figures of a trace (rad, N m, s)."""
-    e = tr.error
-    t = tr.t
-    late = t >= after
-    u = tr.u[np.isfinite(tr.u)]
-    duration = float(t[-1] - t[0]) if len(t) > 1 else 0.0
-    switches = None
-    if tr.switch is not None:
-        s = np.sign(tr.switch[np.isfinite(tr.switch)])
-        s = s[s != 0]
-        n = int(np.count_nonzero(s[1:] != s[:-1]))
-        switches = n / duration if duration > 0 else 0.0
-    out = {
-        'label': tr.label,
-        'samples': int(len(t)),
-        'duration_s': duration,
-        'max_abs_error': np.abs(e).max(axis=0),
-        'max_abs_error_after_0_5s': np.abs(e[late]).max(axis=0) if late.any() else [None, None],
-        'rms_error': np.sqrt(np.mean(e ** 2, axis=0)),
-        'settling_time_0_01': None if tr.diverged else settling_time(t, e, 0.01),
-        'settling_time_0_05': None if tr.diverged else settling_time(t, e, 0.05),
-        'diverged': bool(tr.diverged),
-        'divergence_time': tr.divergence_time,
-        'divergence_reason': tr.divergence_reason or None,
-        'peak_torque': float(np.abs(u).max()) if len(u) else None,
-        'rms_torque': float(np.sqrt(np.mean(u ** 2))) if len(u) else None,
-        'switches_per_second': switches,
-    }
-    out.update(tr.extra)
-    return {k: _round(v) for k, v in out.items()}
+    """Tracking, torque and chattering figures of a trace (rad, N m, s), by RunningMetrics."""
+    n = len(tr.t)
+    acc = RunningMetrics(1, windows={'after_0_5s': after})
+    sw = None if tr.switch is None else tr.switch[:, None]
+    acc.add(slice(None), np.arange(n), tr.t, tr.error[:, :, None], tr.u[:, None], sw)
+    out = acc.result([tr.label], np.array([n - 1]), lambda k: tr.t[k], np.array([bool(tr.diverged)]),
+                     [tr.divergence_reason], switch=tr.switch is not None)[0]
+    out['divergence_time'] = tr.divergence_time
+    out.update({k: _round(v) for k, v in tr.extra.items()})
+    return out

@@ -28,16 +28,13 @@ from uaman_control.batch import BatchPaperLaw, BatchTVLQR
 from uaman_control.registry import LAWS
 from uaman_sim.batch import BatchModel, BatchPlant, check_property1
 from uaman_sim.imperfections import BatchActuator, BatchSensor, imperfection_from
-from uaman_sim.metrics import DivergenceRule
+from uaman_sim.metrics import DivergenceRule, RunningMetrics
 from uaman_sim.model import DEFAULTS
 from uaman_sim.trace import Trace
 from uaman_tools.kernel import KERNELS, PaperChunk, usable
 from uaman_traj.reference import Reference
 
 __all__ = ['BatchResult', 'Runs', 'batch_loop', 'make_batch', 'simulate_batch']
-
-SETTLE_THRESHOLDS = (0.01, 0.05)
-"""rad: the settling times of ``metrics`` (settling_time_0_01, settling_time_0_05)."""
 
 
 @dataclass
@@ -115,25 +112,15 @@ class BatchResult:
 
 
 class _Stats:
-    """Per-run divergence rule and metrics, accumulated over chunks of samples."""
+    """Per-run divergence rule and metrics (uaman_sim.metrics.RunningMetrics), over chunks of samples."""
 
     def __init__(self, n: int, *, steps: int, dt: float, bound: float,
                  windows: dict[str, float], record: bool) -> None:
         self.n, self.steps, self.dt, self.bound = n, steps, dt, bound
         self.rule = DivergenceRule(bound)
-        self.windows = dict(windows)
+        self.metrics = RunningMetrics(n, windows=windows)
         self.end = np.full(n, -1, dtype=np.int64)         # -1: still running
         self.reason = [''] * n
-        self.emax = np.full((2, n), -np.inf)
-        self.wmax = {k: np.full((2, n), -np.inf) for k in self.windows}
-        self.wcount = {k: np.zeros(n, dtype=np.int64) for k in self.windows}
-        self.esq = np.zeros((2, n))
-        self.last_over = {t: np.full(n, -1, dtype=np.int64) for t in SETTLE_THRESHOLDS}
-        self.upeak = np.full(n, -np.inf)
-        self.usq = np.zeros(n)
-        self.ucount = np.zeros(n, dtype=np.int64)
-        self.sign = np.zeros(n)
-        self.changes = np.zeros(n, dtype=np.int64)
         self.cols = np.arange(n)
         self.chunks: list | None = [] if record else None
 
@@ -151,6 +138,7 @@ class _Stats:
         m = xs.shape[0]
         mu = len(us)                                      # samples with a torque (m or m - 1)
         ks = np.arange(k0, k0 + m)
+        t = ks * self.dt
         running = self.running
         full = bool(running.all())
         cols = self.cols if full else np.flatnonzero(running)   # the runs still counting
@@ -163,15 +151,13 @@ class _Stats:
         else:
             q, u, u_law, sw = xs[..., cols], us[:, cols], laws[:, cols], sws[:, cols]
         e = q[:, 0:2] - rows[:, 0:2, None]                # (m, 2, N): e1, e2
-        a = np.abs(e)
-        amax = np.maximum(a[:, 0], a[:, 1])               # (m, N), NaN where either is
         # candidates of the divergence rule (a superset: a sum of finite values may
         # overflow), then the exact rule per candidate
-        ok = (amax.max() <= self.bound and math.isfinite(q[:, 2:4].sum())
+        ok = (np.abs(e).max() <= self.bound and math.isfinite(q[:, 2:4].sum())
               and math.isfinite(u_law.sum()))
         end = np.full(len(cols), -1, dtype=np.int64)
         if not ok:
-            flag = ~(amax <= self.bound) | ~np.isfinite(q[:, 2] + q[:, 3])
+            flag = ~(np.abs(e) <= self.bound).all(axis=1) | ~np.isfinite(q[:, 2] + q[:, 3])
             flag[:mu] |= ~np.isfinite(u_law)
             for c in np.flatnonzero(flag.any(axis=0)):
                 j, why = self.rule.first(q[:, :, c], rows, u_law[:, c])
@@ -182,150 +168,25 @@ class _Stats:
             end[end < 0] = self.steps
         stopping = end >= 0
         if not stopping.any():   # every sample of the chunk counts for every run
-            self._accumulate(slice(None) if full else cols, m, mu, ks, e, a, amax, u, sw, None)
+            self.metrics.add(slice(None) if full else cols, ks, t, e, u, sw)
             return cols[stopping]
         go = ~stopping
         if go.any():
-            self._accumulate(cols[go], m, mu, ks, e[..., go], a[..., go], amax[:, go], u[:, go],
-                             sw[:, go], None)
+            self.metrics.add(cols[go], ks, t, e[..., go], u[:, go], sw[:, go])
         # samples up to each run's end count, its end has no torque
         s_ = stopping
-        self._accumulate(cols[s_], m, mu, ks, e[..., s_], a[..., s_], amax[:, s_], u[:, s_],
-                         sw[:, s_], end[s_] - k0 + 1)
+        self.metrics.add(cols[s_], ks, t, e[..., s_], u[:, s_], sw[:, s_], nvalid=end[s_] - k0 + 1)
         self.end[cols[s_]] = end[s_]
         return cols[stopping]
 
-    def _accumulate(self, idx: np.ndarray | slice, m: int, mu: int, ks: np.ndarray,
-                    e: np.ndarray, a: np.ndarray, amax: np.ndarray, u: np.ndarray,
-                    sw: np.ndarray, nvalid: np.ndarray | None) -> None:
-        """Add the metrics of the chunk's samples for the runs idx.
-
-        All m samples (nvalid None) or the first nvalid[i] of each (then
-        torques of the first nvalid[i] - 1). e, a: errors and |errors|
-        (m, 2, n); amax (m, n); u, sw (mu, n).
-        """
-        t = ks * self.dt
-        nv: int | np.ndarray
-        if nvalid is None:
-            valid = None
-            nv = m
-            nu: int | np.ndarray = mu
-            uu, ss = u[:mu], sw[:mu]
-        else:
-            rows = np.arange(m)[:, None]
-            valid = rows < nvalid[None, :]
-            uvalid = rows[:mu] < (nvalid - 1)[None, :]
-            nv = nvalid
-            a = np.where(valid[:, None], a, -np.inf)
-            e = np.where(valid[:, None], e, 0.0)
-            uu = np.where(uvalid, u[:mu], np.nan)
-            ss = np.where(uvalid, sw[:mu], np.nan)
-            nu = uvalid.sum(axis=0)
-        self.emax[:, idx] = np.maximum(self.emax[:, idx], a.max(axis=0))
-        self.esq[:, idx] += np.einsum('ijk,ijk->jk', e, e)
-        for name, t_from in self.windows.items():
-            j0 = int(np.searchsorted(t >= t_from, True))  # t increases: the late rows are j0..
-            if j0 >= m:
-                continue
-            self.wmax[name][:, idx] = np.maximum(self.wmax[name][:, idx], a[j0:].max(axis=0))
-            self.wcount[name][idx] += np.maximum(nv - j0, 0)
-        if valid is None:
-            # the last sample with max |e| >= thr: the chunk's last where it is over
-            # there, else looked for only in the runs over somewhere in the chunk
-            top, last_row = amax.max(axis=0), amax[-1]
-            for thr in SETTLE_THRESHOLDS:
-                last = np.where(last_row < thr, -1, ks[-1])
-                some = np.flatnonzero(~(top < thr) & (last_row < thr))
-                if len(some):
-                    rev = ~(amax[::-1, some] < thr)
-                    last[some] = ks[-1] - rev.argmax(axis=0)
-                self.last_over[thr][idx] = np.maximum(self.last_over[thr][idx], last)
-        else:
-            for thr in SETTLE_THRESHOLDS:
-                over = ~(amax < thr) & valid
-                rev = over[::-1]
-                last = np.where(rev.any(axis=0), ks[-1] - rev.argmax(axis=0), -1)
-                self.last_over[thr][idx] = np.maximum(self.last_over[thr][idx], last)
-        if len(uu):
-            if valid is None:   # every torque of the chunk is finite (else the run stopped)
-                peak = np.maximum(uu.max(axis=0), -uu.min(axis=0))
-            else:
-                fin = np.isfinite(uu)
-                peak = np.where(fin, np.abs(uu), -np.inf).max(axis=0)
-                uu = np.where(fin, uu, 0.0)
-            self.upeak[idx] = np.maximum(self.upeak[idx], peak)
-            self.usq[idx] += np.einsum('ij,ij->j', uu, uu)
-            self.ucount[idx] += nu
-            if ss.any():
-                self._switches(idx, ss)
-
-    def _switches(self, idx: np.ndarray | slice, ss: np.ndarray) -> None:
-        """Count the sign changes of the switch torques ss (mu, n).
-
-        Between consecutive non-zero finite signs, carried over chunks.
-        """
-        carry = self.sign[idx]
-        if np.count_nonzero(ss) == ss.size and math.isfinite(ss.sum()):  # every sign is +-1
-            neg = np.signbit(ss)
-            first = np.where(neg[0], -1.0, 1.0)
-            n = np.count_nonzero(neg[1:] != neg[:-1], axis=0) + ((carry != 0.0) & (carry != first))
-            self.changes[idx] += n
-            self.sign[idx] = np.where(neg[-1], -1.0, 1.0)
-            return
-        sg = np.sign(ss)
-        sg = np.where(np.isfinite(sg), sg, 0.0)
-        if not sg.any():
-            return
-        ext = np.vstack([carry[None, :], sg])
-        rows = np.arange(len(ext))[:, None]
-        ff = np.maximum.accumulate(np.where(ext != 0.0, rows, 0), axis=0)
-        c = np.arange(ext.shape[1])
-        prev = ext[ff[:-1], c]
-        cur = ext[1:]
-        self.changes[idx] += ((cur != 0.0) & (prev != 0.0) & (cur != prev)).sum(axis=0)
-        self.sign[idx] = ext[ff[-1], c]
-
     def result(self, labels: list[str], wall_s: float) -> BatchResult:
-        dt = self.dt
-        end = self.end
         diverged = np.array([bool(r) for r in self.reason])
-        samples = end + 1
-        with np.errstate(invalid='ignore', divide='ignore'):
-            rms = np.sqrt(self.esq / samples)
-            urms = np.sqrt(self.usq / self.ucount)
-        settle = {}
-        for thr, lo in self.last_over.items():
-            st = np.where(lo < 0, 0.0, (lo + 1) * dt)
-            settle[thr] = np.where(diverged | (lo + 1 >= samples), np.nan, st)
-        wmax = {name: np.where(self.wcount[name][None, :] > 0, v, np.nan).T
-                for name, v in self.wmax.items()}
-        # plain floats, None for non-finite values (as metrics' _round), built column-wise
-        emax, rmsl = _floats(self.emax.T), _floats(rms.T)
-        late, late_n = _floats(self.wmax['after_0_5s'].T), self.wcount['after_0_5s'].tolist()
-        s01, s05 = _floats(settle[0.01]), _floats(settle[0.05])
-        peak, urmsl, ucount = _floats(self.upeak), _floats(urms), self.ucount.tolist()
-        ends, changes, div = end.tolist(), self.changes.tolist(), diverged.tolist()
-        out = []
-        for i in range(self.n):
-            duration = float(ends[i]) * dt
-            out.append({
-                'label': labels[i],
-                'samples': ends[i] + 1,
-                'duration_s': duration,
-                'max_abs_error': emax[i],
-                'max_abs_error_after_0_5s': late[i] if late_n[i] else [None, None],
-                'rms_error': rmsl[i],
-                'settling_time_0_01': s01[i],
-                'settling_time_0_05': s05[i],
-                'diverged': div[i],
-                'divergence_time': float(ends[i] * dt) if div[i] else None,
-                'divergence_reason': self.reason[i] or None,
-                'peak_torque': peak[i] if ucount[i] else None,
-                'rms_torque': urmsl[i] if ucount[i] else None,
-                'switches_per_second': _finite(changes[i] / duration) if duration > 0 else 0.0,
-            })
-        res = BatchResult(metrics=out, end=end.copy(), diverged=diverged, window_max=wmax,
-                          settle=settle, steps=self.steps, wall_s=wall_s)
+        time_of = lambda k: k * self.dt  # noqa: E731
+        out = self.metrics.result(labels, self.end, time_of, diverged, self.reason)
+        res = BatchResult(metrics=out, end=self.end.copy(), diverged=diverged,
+                          window_max=self.metrics.window_max(),
+                          settle=self.metrics.settle(self.end, time_of, diverged), steps=self.steps,
+                          wall_s=wall_s)
         if self.chunks is not None:
             res.traces = self._traces(labels, diverged)
         return res
@@ -346,17 +207,6 @@ class _Stats:
                                 divergence_time=float(t[-1]) if diverged[i] else None,
                                 divergence_reason=self.reason[i], label=labels[i]))
         return traces
-
-
-def _finite(v: float) -> float | None:
-    return v if math.isfinite(v) else None
-
-
-def _floats(a: np.ndarray) -> list:
-    """a.tolist() with None for every non-finite value (shape (N,) or (N, 2))."""
-    if a.ndim == 1:
-        return [v if math.isfinite(v) else None for v in a.tolist()]
-    return [[v if math.isfinite(v) else None for v in row] for row in a.tolist()]
 
 
 def batch_loop(plant: BatchPlant, reference: Reference, law: BatchPaperLaw | BatchTVLQR,
