@@ -53,10 +53,9 @@ def test_fast_and_matrix_forms_agree(name):
     q, dq = random_states(1, 200)
     tau = np.random.default_rng(2).uniform(-1, 1, (200, 2))
     for k in range(200):
-        m11, m12, m22 = m.inertia_terms(q[k, 1])
+        m11, m12, m22, h1, h2 = m.terms(*q[k], *dq[k])
         np.testing.assert_allclose([[m11, m12], [m12, m22]], m.inertia(q[k]), rtol=1e-12, atol=1e-15)
-        np.testing.assert_allclose(m.bias_terms(*q[k], *dq[k]), m.bias(q[k], dq[k]),
-                                   rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose((h1, h2), m.bias(q[k], dq[k]), rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(m.accel(*q[k], *dq[k], *tau[k]),
                                    m.accel_matrix(q[k], dq[k], tau[k]), rtol=1e-10, atol=1e-12)
 

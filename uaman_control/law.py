@@ -111,8 +111,7 @@ class PaperLaw:
 
     def torque(self, k: int, x: Sequence[float], r: Sequence[float]) -> float:
         m = self.model
-        m11, m12, m22 = m.inertia_terms(x[1])
-        h1, h2 = m.bias_terms(x[0], x[1], x[2], x[3])
+        m11, m12, m22, h1, h2 = m.terms(x[0], x[1], x[2], x[3])
         u, self.switch_torque = paper_torque(m.actuated, x[0], x[1], x[2], x[3], r, self.gamma, self.alpha,
                                              self.eta, self.boundary_layer, self.torque_limit,
                                              m11, m12, m22, h1, h2)

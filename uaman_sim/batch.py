@@ -23,18 +23,11 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from uaman_sim.model import Model, UnphysicalModelError
+from uaman_sim.model import ACROBOT, MODELS, Model, UnphysicalModelError, terms_of
 
 __all__ = ['BatchModel', 'BatchPlant', 'Param', 'Terms', 'Trig', 'check_property1']
 
 Param = float | np.ndarray
-
-
-def _rows(a: Param, b: Param) -> np.ndarray:
-    """Two coefficients as rows: shape (2, 1) for floats, (2, N) if either is per run."""
-    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
-        return np.ascontiguousarray(np.stack(np.broadcast_arrays(a, b)), dtype=float)
-    return np.array([[a], [b]], dtype=float)
 
 
 class Trig:
@@ -67,10 +60,6 @@ class Terms:
         self.mm[0] = self.mm[3] = model.m22
         self.h = np.empty((2, n))
         self.det = np.empty(n)
-        self._t2 = np.empty((2, n))   # scratch
-        self._a = np.empty((2, n))
-        self._t1 = np.empty(n)
-        self._g = np.empty(n)
 
 
 class BatchModel:
@@ -78,7 +67,7 @@ class BatchModel:
 
     The state of N runs is an array of shape (4, N): rows q1, q2, q1', q2'
     (rad, rad/s). ``trig`` and ``terms`` write into preallocated workspaces
-    (``Trig``, ``Terms``), each numpy call on whole rows.
+    (``Trig``, ``Terms``); the terms are the single run's ``terms_of`` on rows.
 
     Args:
         name: 'acrobot' or 'planar'.
@@ -86,29 +75,14 @@ class BatchModel:
     """
 
     def __init__(self, name: str, params: Sequence[Param]) -> None:
-        if name not in ('acrobot', 'planar'):
+        if name not in MODELS:
             raise ValueError(f'unknown model {name!r}; choose acrobot or planar')
-        n = 5 if name == 'acrobot' else 3
-        if len(params) != n:
-            raise ValueError(f'{name} takes {n} parameters, got {len(params)}')
-        self.name = name
-        self.actuated = 1 if name == 'acrobot' else 0
+        single = MODELS[name]
+        if len(params) != single.n_params:
+            raise ValueError(f'{name} takes {single.n_params} parameters, got {len(params)}')
+        self.name, self.kind, self.actuated = name, single.kind, single.actuated
         self.params = tuple(p if isinstance(p, np.ndarray) else float(p) for p in params)
-        if name == 'acrobot':
-            a1, a2, a3, a4, a5 = self.params
-            # (M11, M12) = (a1 + a2, a2) - (2 a3, a3) cos q2, as Acrobot.inertia_terms
-            self._ca = _rows(a1 + a2, a2)
-            self._cb = _rows(2.0 * a3, a3)
-            self._a43 = _rows(a4, a3)   # (a4, a3) * (sin q1, sin q2)
-            self._a5 = a5
-            self.m22: Param = a2
-        else:
-            a1, a2, a3 = self.params
-            # (M11, M12) = (a1, a3) + (2 a2, a2) cos q2: 2 (a2 c) = (2 a2) c exactly
-            self._ca = _rows(a1, a3)
-            self._cb = _rows(2.0 * a2, a2)
-            self._a2 = a2
-            self.m22 = a3
+        self.m22: Param = self.params[1 if self.kind == ACROBOT else 2]
 
     @classmethod
     def of(cls, model: Model) -> 'BatchModel':
@@ -117,7 +91,7 @@ class BatchModel:
 
     def trig(self, x: np.ndarray, out: Trig) -> Trig:
         """Write the sines and cosines of the states x, shape (4, N), into ``out``."""
-        if self.name == 'acrobot':
+        if self.kind == ACROBOT:
             np.sin(x[0:2], out=out.s)
             np.add(x[0], x[1], out=out.q12)
             np.sin(out.q12, out=out.s12)
@@ -129,39 +103,13 @@ class BatchModel:
     def terms(self, x: np.ndarray, trig: Trig, out: Terms) -> Terms:
         """M, h and det M at the states x, shape (4, N), whose ``trig`` is given, into ``out``.
 
-        The operations of ``inertia_terms``, ``bias_terms`` and ``accel``, in
-        their order (a negation moved onto a product or a sum, which is exact).
+        ``terms_of`` on rows (the single run's operations) and det M as ``accel_of``'s.
         """
-        m = out.mm[1:3]
-        h, a, t = out.h, out._a, out._t1
-        np.multiply(self._cb, trig.c2, out=m)
-        dq1, dq2 = x[2], x[3]
-        np.multiply(dq1, 2.0, out=t)
-        np.add(t, dq2, out=t)                           # 2 q1' + q2'
-        if self.name == 'acrobot':
-            np.subtract(self._ca, m, out=m)              # (M11, M12)
-            g12 = out._g
-            np.multiply(trig.s12, self._a5, out=g12)     # a5 sin(q1 + q2)
-            na = out._t2
-            np.multiply(self._a43, trig.s, out=na)       # (a4 sin q1, a3 sin q2)
-            np.multiply(x[2:4], na[1], out=a)            # a3 s2 (q1', q2')
-            np.multiply(a[1], t, out=h[0])
-            np.subtract(h[0], na[0], out=h[0])
-            np.add(h[0], g12, out=h[0])                  # a3 s2 q2' (2 q1' + q2') - a4 s1 + g12
-            np.multiply(a[0], dq1, out=h[1])
-            np.subtract(g12, h[1], out=h[1])             # -a3 s2 q1' q1' + g12
-        else:
-            np.add(self._ca, m, out=m)                   # (M11, M12)
-            a2s = out._g
-            np.multiply(trig.s[1], self._a2, out=a2s)    # a2 sin q2
-            np.multiply(x[2:4], a2s, out=a)              # a2 s2 (q1', q2')
-            np.multiply(a[1], t, out=h[0])
-            np.negative(h[0], out=h[0])                  # -a2 s2 q2' (2 q1' + q2')
-            np.multiply(a[0], dq1, out=h[1])             # a2 s2 q1' q1'
-        mm = out.mm
-        np.multiply(mm[1], mm[0], out=out.det)
-        np.multiply(mm[2], mm[2], out=t)
-        np.subtract(out.det, t, out=out.det)             # M11 M22 - M12 M12
+        m11, m12, m22, out.h[0], out.h[1] = terms_of(self.kind, self.params, trig.s[0], trig.s[1],
+                                                     trig.s12, trig.c2, x[2], x[3])
+        out.mm[1], out.mm[2] = m11, m12
+        np.multiply(m11, m22, out=out.det)
+        np.subtract(out.det, np.multiply(m12, m12), out=out.det)  # M11 M22 - M12 M12
         return out
 
     def workspaces(self, n: int) -> tuple[Trig, Terms]:
@@ -176,15 +124,8 @@ def check_property1(name: str, params: Sequence[np.ndarray], *, samples: int = 3
     """
     c = np.cos(np.linspace(-math.pi, math.pi, samples))[:, None]
     p = [np.asarray(a, dtype=float)[None, :] for a in params]
-    if name == 'acrobot':
-        a1, a2, a3 = p[0], p[1], p[2]
-        det = a1 * a2 - a3 ** 2 * c ** 2
-        m11 = a1 + a2 - 2.0 * a3 * c
-    else:
-        a1, a2, a3 = p
-        det = (a1 + 2 * a2 * c) * a3 - (a3 + a2 * c) ** 2
-        m11 = a1 + 2.0 * a2 * c
-    bad = ((det <= 0.0) | (m11 <= 0.0)).any(axis=0)
+    m11, m12, m22 = terms_of(MODELS[name].kind, p, 0.0, 0.0, 0.0, c, 0.0, 0.0)[:3]
+    bad = ((m11 * m22 - m12 * m12 <= 0.0) | (m11 <= 0.0)).any(axis=0)
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
         raise UnphysicalModelError(

@@ -5,8 +5,9 @@ M(q) q'' + C(q, q') q' + G(q) = tau, with tau = B u for the actuated arm
 
 - a matrix form (``inertia``, ``bias``, ``accel_matrix``) in numpy, for
   analysis and tests;
-- a fast per-step form (``accel``, ``inertia_terms``, ``bias_terms``) on
-  Python floats with hand-expanded 2x2 algebra, for the 1 kHz loop.
+- a fast form (``terms``, ``accel``: the functions ``trig_of``, ``terms_of``,
+  ``accel_of``) with hand-expanded 2x2 algebra, on Python floats for the 1 kHz
+  loop, on arrays for a batch of runs, compiled by numba for the batch kernel.
 
 Angles in rad, velocities in rad/s, torques in N m, lumped parameters in
 kg m^2 (inertial) and N m (gravity).
@@ -16,25 +17,76 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
 __all__ = [
+    'ACROBOT',
     'ACROBOT_DEFAULT',
     'ACROBOT_PRINTED',
+    'PLANAR',
     'PLANAR_DEFAULT',
     'Acrobot',
     'Model',
     'PhysicalParams',
     'Planar',
     'UnphysicalModelError',
+    'accel_of',
     'make_model',
+    'terms_of',
+    'trig_of',
 ]
 
 
 class UnphysicalModelError(ValueError):
     """The inertia matrix is not positive definite (Property 1 fails)."""
+
+
+ACROBOT = 0
+"""Model kind of eq. 31 (actuated joint 2), the first argument of ``trig_of`` and ``terms_of``."""
+PLANAR = 1
+"""Model kind of eq. 37 (actuated joint 1)."""
+
+
+# -- the fast form, written once: the single run calls these on floats, the batch
+#    (uaman_sim.batch) on arrays of N states, numba compiles them (uaman_sim.compiled)
+def trig_of(kind: int, q1: float, q2: float) -> tuple[float, float, float, float]:
+    """Return (sin q1, sin q2, sin(q1 + q2), cos q2) (the planar arm: 0, sin q2, 0, cos q2)."""
+    if kind == ACROBOT:
+        return math.sin(q1), math.sin(q2), math.sin(q1 + q2), math.cos(q2)
+    return 0.0, math.sin(q2), 0.0, math.cos(q2)
+
+
+def terms_of(kind: int, p: Any, s1: Any, s2: Any, s12: Any, c2: Any, dq1: Any,
+             dq2: Any) -> tuple[Any, Any, Any, Any, Any]:
+    """Return (M11, M12, M22, h1, h2) (kg m^2, N m) of eq. 31 (ACROBOT) or 37 (PLANAR).
+
+    p: the lumped parameters a1..a5 (the planar arm reads a1..a3); s1..c2 as ``trig_of``.
+    Every argument a float, or an array (shape (N,), broadcast) for N states at once: the
+    same operations in the same order either way.
+    """
+    if kind == ACROBOT:
+        a1, a2, a3, a4, a5 = p[0], p[1], p[2], p[3], p[4]
+        m12 = a2 - a3 * c2
+        m11 = a1 + a2 - 2.0 * a3 * c2
+        g12 = a5 * s12
+        a3s2 = a3 * s2
+        return (m11, m12, a2, a3s2 * dq2 * (2.0 * dq1 + dq2) - a4 * s1 + g12,
+                -a3s2 * dq1 * dq1 + g12)
+    a1, a2, a3 = p[0], p[1], p[2]
+    a2c = a2 * c2
+    a2s = a2 * s2
+    return (a1 + 2.0 * a2c, a3 + a2c, a3, -a2s * dq2 * (2.0 * dq1 + dq2), a2s * dq1 * dq1)
+
+
+def accel_of(m11: float, m12: float, m22: float, h1: float, h2: float, tau1: float,
+             tau2: float) -> tuple[float, float]:
+    """Return q'' = M^-1 (tau - h) (rad/s^2) of the terms M, h at a state."""
+    r1 = tau1 - h1
+    r2 = tau2 - h2
+    det = m11 * m22 - m12 * m12
+    return (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
 
 
 @dataclass(frozen=True)
@@ -80,6 +132,7 @@ class Model:
     """
 
     name: ClassVar[str]
+    kind: ClassVar[int]
     n_params: ClassVar[int]
     actuated: ClassVar[int]
     passive: ClassVar[int]
@@ -104,25 +157,17 @@ class Model:
     def _set_constants(self) -> None:
         raise NotImplementedError
 
-    # -- interface, fast form ------------------------------------------------
-    def inertia_terms(self, q2: float) -> tuple[float, float, float]:
-        """(M11, M12, M22) at the configuration (depends on q2 only)."""
-        raise NotImplementedError
-
-    def bias_terms(self, q1: float, q2: float, dq1: float,
-                   dq2: float) -> tuple[float, float]:
-        """Return h = C q' + G, as two floats."""
-        raise NotImplementedError
+    # -- interface, fast form (terms_of, accel_of) ---------------------------
+    def terms(self, q1: float, q2: float, dq1: float, dq2: float) -> tuple[float, float, float, float, float]:
+        """(M11, M12, M22, h1, h2) at the state (kg m^2, N m), h = C q' + G."""
+        s1, s2, s12, c2 = trig_of(self.kind, q1, q2)
+        return terms_of(self.kind, self.params, s1, s2, s12, c2, dq1, dq2)
 
     def accel(self, q1: float, q2: float, dq1: float, dq2: float,
               tau1: float, tau2: float) -> tuple[float, float]:
         """Return q'' = M^-1 (tau - h) for the generalised torque (tau1, tau2)."""
-        m11, m12, m22 = self.inertia_terms(q2)
-        h1, h2 = self.bias_terms(q1, q2, dq1, dq2)
-        r1 = tau1 - h1
-        r2 = tau2 - h2
-        det = m11 * m22 - m12 * m12
-        return ((m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det)
+        m11, m12, m22, h1, h2 = self.terms(q1, q2, dq1, dq2)
+        return accel_of(m11, m12, m22, h1, h2, tau1, tau2)
 
     def potential(self, q1: float, q2: float) -> float:
         """V(q) with G = dV/dq (N m)."""
@@ -164,7 +209,8 @@ class Model:
 
     def det_inertia(self, q2: np.ndarray | float) -> np.ndarray | float:
         """Return det M as a function of q2 (vectorised)."""
-        raise NotImplementedError
+        m11, m12, m22 = terms_of(self.kind, self.params, 0.0, 0.0, 0.0, np.cos(q2), 0.0, 0.0)[:3]
+        return m11 * m22 - m12 * m12
 
     def check_property1(self, samples: int = 3601) -> None:
         """Refuse a non-positive-definite inertia matrix (Property 1).
@@ -174,7 +220,7 @@ class Model:
         """
         q2 = np.linspace(-math.pi, math.pi, samples)
         det = np.asarray(self.det_inertia(q2))
-        m11 = np.array([self.inertia_terms(float(x))[0] for x in q2])
+        m11 = terms_of(self.kind, self.params, 0.0, 0.0, 0.0, np.cos(q2), 0.0, 0.0)[0]
         bad = (det <= 0.0) | (m11 <= 0.0)
         if bad.any():
             k = int(np.argmin(det))
@@ -201,26 +247,13 @@ class Acrobot(Model):
     """
 
     name = 'acrobot'
+    kind = ACROBOT
     n_params = 5
     actuated = 1
     passive = 0
 
     def _set_constants(self) -> None:
         self.a1, self.a2, self.a3, self.a4, self.a5 = self.params
-
-    def inertia_terms(self, q2: float) -> tuple[float, float, float]:
-        c2 = math.cos(q2)
-        a2 = self.a2
-        m12 = a2 - self.a3 * c2
-        return (self.a1 + a2 - 2.0 * self.a3 * c2, m12, a2)
-
-    def bias_terms(self, q1: float, q2: float, dq1: float,
-                   dq2: float) -> tuple[float, float]:
-        s2 = math.sin(q2)
-        g12 = self.a5 * math.sin(q1 + q2)
-        a3s2 = self.a3 * s2
-        return (a3s2 * dq2 * (2.0 * dq1 + dq2) - self.a4 * math.sin(q1) + g12,
-                -a3s2 * dq1 * dq1 + g12)
 
     def potential(self, q1: float, q2: float) -> float:
         return self.a4 * math.cos(q1) - self.a5 * math.cos(q1 + q2)
@@ -252,29 +285,18 @@ class Acrobot(Model):
                            [-2.0 * a3 * s2 * dq[0], 0.0]])
         return dh_dq, dh_ddq
 
-    def det_inertia(self, q2: np.ndarray | float) -> np.ndarray | float:
-        return self.a1 * self.a2 - self.a3 ** 2 * np.cos(q2) ** 2
-
 
 class Planar(Model):
     """Planar class-II arm (eq. 37): q = (q_a, q_u), torque on q_a, G = 0."""
 
     name = 'planar'
+    kind = PLANAR
     n_params = 3
     actuated = 0
     passive = 1
 
     def _set_constants(self) -> None:
         self.a1, self.a2, self.a3 = self.params
-
-    def inertia_terms(self, q2: float) -> tuple[float, float, float]:
-        a2c = self.a2 * math.cos(q2)
-        return (self.a1 + 2.0 * a2c, self.a3 + a2c, self.a3)
-
-    def bias_terms(self, q1: float, q2: float, dq1: float,
-                   dq2: float) -> tuple[float, float]:
-        a2s = self.a2 * math.sin(q2)
-        return (-a2s * dq2 * (2.0 * dq1 + dq2), a2s * dq1 * dq1)
 
     def potential(self, q1: float, q2: float) -> float:
         return 0.0
@@ -301,10 +323,6 @@ class Planar(Model):
         dh_ddq = np.array([[-2.0 * a2 * s * dq[1], -2.0 * a2 * s * (dq[0] + dq[1])],
                            [2.0 * a2 * s * dq[0], 0.0]])
         return dh_dq, dh_ddq
-
-    def det_inertia(self, q2: np.ndarray | float) -> np.ndarray | float:
-        c = np.cos(q2)
-        return (self.a1 + 2 * self.a2 * c) * self.a3 - (self.a3 + self.a2 * c) ** 2
 
 
 ACROBOT_DEFAULT = (0.0043, 0.00506, 0.00338, 0.0493, 0.0379)
