@@ -162,7 +162,7 @@ PLANT_NODE = (
 
 
 def _law(name: str, description: str, **limits: Any) -> Param:
-    """A law key's parameter, its default the registry's (uaman_control.registry.LAW_DEFAULTS)."""
+    """Return a law key's parameter, its default the registry's (uaman_control.registry.LAW_DEFAULTS)."""
     default = LAW_DEFAULTS[name]
     return Param(name, list(default) if isinstance(default, list) else default, description, **limits)
 

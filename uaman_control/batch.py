@@ -55,7 +55,7 @@ class BatchPaperLaw:
     @classmethod
     def of(cls, laws: Sequence[PaperLaw], *, n: int, group: np.ndarray | None = None,
            plant_model: BatchModel | None = None) -> 'BatchPaperLaw':
-        """The batch of one law per controller model (the registry's batch form).
+        """Return the batch of one law per controller model (the registry's batch form).
 
         laws: all of one config but their models; group: shape (N,) of int, the law
         (index into laws) of each run (None: one law for every run); plant_model: shared
@@ -191,7 +191,7 @@ class BatchTVLQR:
     @classmethod
     def of(cls, laws: Sequence[TVLQR], *, n: int, group: np.ndarray | None = None,
            plant_model: BatchModel | None = None) -> 'BatchTVLQR':
-        """The batch of one law per controller model (the registry's batch form; as BatchPaperLaw.of)."""
+        """Return the batch of one law per controller model (as BatchPaperLaw.of)."""
         return cls(laws, n=n, group=group)
 
     def resize(self, n: int) -> None:
