@@ -166,7 +166,11 @@ class BatchPlant:
             self._xs = np.empty((4, n))
 
     def accel(self, x: np.ndarray, u: np.ndarray, terms: Terms, out: np.ndarray) -> np.ndarray:
-        """Write q'' = M^-1 (tau - h) (Plant.derivative, Model.accel) at x (4, N) into out (2, N)."""
+        """Write q'' = M^-1 (tau - h) at x (4, N) into out (2, N).
+
+        ``plant.derivative_at``'s operations into workspaces (its own lines, in place: the
+        same code on rows would allocate a dozen rows a step; the batch tests hold it equal).
+        """
         r, h = self._r, terms.h
         ia = self.model.actuated
         for i in (0, 1):

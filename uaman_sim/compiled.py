@@ -2,10 +2,10 @@
 
 Scalar functions for one run, compiled by ``numba.njit`` when numba is
 installed (``AVAILABLE``): the model's fast form is ``uaman_sim.model``'s
-own functions compiled (one source); ``derivative`` and ``derivative_at``
-repeat the floating-point operations of ``Plant.derivative`` and the
-integrators in the same order (the batch tests hold the compiled runs equal
-to the single-run simulator). Compiled without fast-math (no reassociation, no
+own functions compiled, and so is ``uaman_sim.plant.derivative_at`` (one
+source); the kernel's integrator steps (uaman_tools.kernel) repeat the
+integrators' operations in the same order (the batch tests hold the compiled
+runs equal to the single-run simulator). Compiled without fast-math (no reassociation, no
 fused multiply-add) and with Intel SVML off: sin and cos are libm's, as
 Python's ``math`` and numpy's are here. Model kinds: ACROBOT (eq. 31,
 actuated joint 2) and PLANAR (eq. 37, actuated joint 1); parameters p are
@@ -15,9 +15,10 @@ a1..a5 (the planar arm uses a1..a3), shape (5,).
 from __future__ import annotations
 
 import os
+import types
 from typing import Any, Callable
 
-from uaman_sim import model
+from uaman_sim import model, plant
 from uaman_sim.model import ACROBOT, MODELS, PLANAR
 
 os.environ.setdefault('NUMBA_DISABLE_INTEL_SVML', '1')  # libm's sin and cos, not SVML's
@@ -35,10 +36,17 @@ AVAILABLE = numba is not None
 """True when numba is installed and the compiled batch kernel can be used."""
 
 
-def jit(fn: Callable[..., Any]) -> Callable[..., Any]:
-    """Compile fn with ``numba.njit`` (cached, no fast-math); without numba, return it as it is."""
+def jit(fn: Callable[..., Any], **calls: Callable[..., Any]) -> Callable[..., Any]:
+    """Compile fn with ``numba.njit`` (cached, no fast-math); without numba, return it as it is.
+
+    calls: global name -> the compiled function that fn calls under that name (numba
+    calls compiled functions only).
+    """
     if numba is None:
         return fn
+    if calls:
+        fn = types.FunctionType(fn.__code__, fn.__globals__ | calls, fn.__name__, fn.__defaults__,
+                                fn.__closure__)
     return numba.njit(cache=True, fastmath=False, error_model='numpy')(fn)
 
 
@@ -71,15 +79,5 @@ def derivative(kind: int, p: Any, f1: float, f2: float, q1: float, q2: float, dq
     return derivative_at(kind, f1, f2, dq1, dq2, u, m11, m12, m22, h1, h2)
 
 
-@jit
-def derivative_at(kind: int, f1: float, f2: float, dq1: float, dq2: float, u: float, m11: float,
-                  m12: float, m22: float, h1: float, h2: float) -> tuple[float, float, float, float]:
-    """Return ``derivative``'s x' where the model's terms at the state are known."""
-    tau1 = -f1 * dq1
-    tau2 = -f2 * dq2
-    if kind == PLANAR:
-        tau1 += u
-    else:
-        tau2 += u
-    dd1, dd2 = accel(m11, m12, m22, h1, h2, tau1, tau2)
-    return dq1, dq2, dd1, dd2
+derivative_at = jit(plant.derivative_at, accel_of=accel)
+"""``uaman_sim.plant.derivative_at`` compiled."""

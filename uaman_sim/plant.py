@@ -7,13 +7,32 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
 from uaman_sim.integrators import INTEGRATORS, State
-from uaman_sim.model import Model
+from uaman_sim.model import PLANAR, Model, accel_of
 
-__all__ = ['Plant']
+__all__ = ['Plant', 'derivative_at']
+
+
+def derivative_at(kind: int, f1: Any, f2: Any, dq1: Any, dq2: Any, u: Any, m11: Any, m12: Any, m22: Any,
+                  h1: Any, h2: Any) -> tuple[Any, Any, Any, Any]:
+    """Return x' = (q', q'') for the torque u (N m) where the model's terms at the state are known.
+
+    kind: the model's (uaman_sim.model.ACROBOT or PLANAR); f1, f2: viscous friction
+    (N m s/rad). Floats (the single run), rows of N states (the batch) or compiled
+    (uaman_sim.compiled): the same operations.
+    """
+    tau1 = -f1 * dq1
+    tau2 = -f2 * dq2
+    if kind == PLANAR:
+        tau1 += u
+    else:
+        tau2 += u
+    dd1, dd2 = accel_of(m11, m12, m22, h1, h2, tau1, tau2)
+    return dq1, dq2, dd1, dd2
 
 
 class Plant:
@@ -49,14 +68,9 @@ class Plant:
     def derivative(self, q1: float, q2: float, dq1: float, dq2: float,
                    u: float) -> State:
         """Return x' = (q', q'') for the torque u on the actuated joint (N m)."""
-        tau1 = -self.friction[0] * dq1
-        tau2 = -self.friction[1] * dq2
-        if self.model.actuated == 0:
-            tau1 += u
-        else:
-            tau2 += u
-        dd1, dd2 = self.model.accel(q1, q2, dq1, dq2, tau1, tau2)
-        return (dq1, dq2, dd1, dd2)
+        m11, m12, m22, h1, h2 = self.model.terms(q1, q2, dq1, dq2)
+        return derivative_at(self.model.kind, self.friction[0], self.friction[1], dq1, dq2, u,
+                             m11, m12, m22, h1, h2)
 
     def derivative_matrix(self, x: np.ndarray, u: float) -> np.ndarray:
         """Matrix form of ``derivative``, shape (4,)."""
