@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from uaman_config.config import load_config
-from uaman_sim.batch import check_property1
 from uaman_sim.imperfections import Actuator, BatchActuator, BatchSensor, Sensor
 from uaman_sim.model import UnphysicalModelError
 from uaman_tools.batch import Runs, simulate_batch
@@ -140,11 +139,14 @@ def test_batch_actuator_delays_and_saturates_per_run():
     assert batch.saturated_steps.tolist() == [a.saturated_steps for a in singles]
 
 
-def test_unphysical_model_errors_are_refused_per_run():
-    a = np.array([0.0043, 0.0043])
-    with pytest.raises(UnphysicalModelError, match='run 1'):
-        check_property1('acrobot', [a, np.array([0.00506, 0.00506]), np.array([0.00338, 0.0338]),
-                                    a, a])
+def test_unphysical_model_errors_are_refused_naming_the_run():
+    cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml', ['controller.law=paper'])
+    err = np.zeros((3, 5))
+    err[2, 2] = 9.0   # a3 ten times: the printed eq. 32, unphysical
+    with pytest.raises(UnphysicalModelError, match='run 2: .*Property 1'):
+        simulate_batch(cfg, Runs(initial_state=np.zeros((3, 4)), model_error=err), duration=0.01)
+    with pytest.raises(ValueError, match='model_error must hold one relative error per parameter'):
+        simulate_batch(cfg, Runs(initial_state=np.zeros((3, 4)), model_error=np.zeros((3, 2))), duration=0.01)
 
 
 def test_runs_refuse_bad_shapes():

@@ -18,14 +18,13 @@ single-run forms (``uaman_sim.imperfections``).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import numpy as np
 
-from uaman_sim.model import ACROBOT, MODELS, Model, UnphysicalModelError, terms_of
+from uaman_sim.model import ACROBOT, MODELS, Model, terms_of
 
-__all__ = ['BatchModel', 'BatchPlant', 'Param', 'Terms', 'Trig', 'check_property1']
+__all__ = ['BatchModel', 'BatchPlant', 'Param', 'Terms', 'Trig']
 
 Param = float | np.ndarray
 
@@ -115,22 +114,6 @@ class BatchModel:
     def workspaces(self, n: int) -> tuple[Trig, Terms]:
         """Fresh workspaces for N states."""
         return Trig(n), Terms(self, n)
-
-
-def check_property1(name: str, params: Sequence[np.ndarray], *, samples: int = 3601) -> None:
-    """Refuse any run whose parameters give a non-positive-definite M (Model.check_property1).
-
-    params: a1..an, each shape (N,). Raises UnphysicalModelError naming the first bad run.
-    """
-    c = np.cos(np.linspace(-math.pi, math.pi, samples))[:, None]
-    p = [np.asarray(a, dtype=float)[None, :] for a in params]
-    m11, m12, m22 = terms_of(MODELS[name].kind, p, 0.0, 0.0, 0.0, c, 0.0, 0.0)[:3]
-    bad = ((m11 * m22 - m12 * m12 <= 0.0) | (m11 <= 0.0)).any(axis=0)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        raise UnphysicalModelError(
-            f'{name} run {i} with parameters {[float(a[0, i]) for a in p]}: the inertia matrix is '
-            f'not positive definite (Property 1 fails); {int(bad.sum())} of {bad.size} runs do so')
 
 
 class BatchPlant:

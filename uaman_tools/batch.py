@@ -26,10 +26,10 @@ import numpy as np
 from uaman_config.config import Config, law_from
 from uaman_control.batch import BatchPaperLaw, BatchTVLQR
 from uaman_control.registry import LAWS
-from uaman_sim.batch import BatchModel, BatchPlant, check_property1
+from uaman_sim.batch import BatchModel, BatchPlant
 from uaman_sim.imperfections import BatchActuator, BatchSensor, imperfection_from
 from uaman_sim.metrics import DivergenceRule, RunningMetrics
-from uaman_sim.model import DEFAULTS
+from uaman_sim.model import UnphysicalModelError
 from uaman_sim.trace import Trace
 from uaman_tools.kernel import KERNELS, PaperChunk, usable
 from uaman_traj.reference import Reference
@@ -315,19 +315,18 @@ def make_batch(cfg: Config, runs: Runs) -> dict[str, Any]:
                        n=n)
     reference = cfg.make_reference()
     sections: list[dict[str, Any]] = [c]
-    group = None
+    group = np.zeros(n, dtype=np.int64)
     if runs.model_error is not None:
         rows, group = np.unique(runs.model_error, axis=0, return_inverse=True)
         group = np.asarray(group).reshape(-1)
-        nominal = list(c['model_parameters'] or DEFAULTS[c['model']])
-        if runs.model_error.shape[1] != len(nominal):
-            raise ValueError(f'model_error must hold {len(nominal)} relative errors per run, '
-                             f'got {runs.model_error.shape[1]}')
-        if not c['allow_unphysical']:  # every run at once, naming the first bad one
-            check_property1(c['model'], [a * (1.0 + runs.model_error[:, j]) for j, a in enumerate(nominal)])
-        sections = [c | {'model_error': [float(v) for v in row], 'allow_unphysical': True} for row in rows]
-    laws = [law_from(s, reference, plant_integrator=p['integrator']) for s in sections]
-    law = LAWS[c['law']].batch.of(laws, n=n, group=group, plant_model=plant_model)
+        sections = [c | {'model_error': [float(v) for v in row]} for row in rows]
+    laws = []
+    for i, section in enumerate(sections):
+        try:
+            laws.append(law_from(section, reference, plant_integrator=p['integrator']))
+        except UnphysicalModelError as e:
+            raise UnphysicalModelError(f'run {int(np.flatnonzero(group == i)[0])}: {e}') from None
+    law = LAWS[c['law']].batch.of(laws, n=n, group=group if len(laws) > 1 else None, plant_model=plant_model)
     over = {'noise_seed': runs.noise_seed, 'delay_steps': runs.delay_steps,
             'actuator_torque_limit': runs.torque_limit}
     return {'plant': plant, 'reference': reference, 'law': law,
