@@ -9,13 +9,13 @@ Python floats; laws also give a numpy matrix form for analysis.
 from __future__ import annotations
 
 import math
-from typing import ClassVar, Protocol, Sequence
+from typing import Any, ClassVar, Protocol, Sequence
 
 import numpy as np
 
 from uaman_sim.model import Model
 
-__all__ = ['Law', 'PaperLaw', 'clip', 'paper_torque']
+__all__ = ['Law', 'PaperLaw', 'clip', 'gain', 'paper_torque']
 
 
 class Law(Protocol):
@@ -33,6 +33,17 @@ def clip(u: float, limit: float) -> float:
     if limit > 0.0:
         return limit if u > limit else (-limit if u < -limit else u)
     return u
+
+
+def gain(name: str, value: Any, *, positive: bool = False) -> float:
+    """Return a law parameter as a float: a finite number >= 0 (> 0 if positive), else ValueError."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ValueError(f'{name} must be a finite number, got {value!r}')
+    if positive and not value > 0.0:
+        raise ValueError(f'{name} must be > 0, got {value!r}')
+    if value < 0.0:
+        raise ValueError(f'{name} must be >= 0, got {value!r}')
+    return float(value)
 
 
 def paper_torque(actuated: int, x0: float, x1: float, x2: float, x3: float, r: Sequence[float],
@@ -97,16 +108,10 @@ class PaperLaw:
 
     def __init__(self, model: Model, *, gamma: float, alpha: float, eta: float,
                  torque_limit: float, boundary_layer: float) -> None:
-        for key, value in (('gamma', gamma), ('alpha', alpha), ('eta', eta),
-                           ('torque_limit', torque_limit), ('boundary_layer', boundary_layer)):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0.0):
-                raise ValueError(f'{key} must be a finite number >= 0, got {value!r}')
         self.model = model
-        self.gamma = float(gamma)
-        self.alpha = float(alpha)
-        self.eta = float(eta)
-        self.torque_limit = float(torque_limit)
-        self.boundary_layer = float(boundary_layer)
+        self.gamma, self.alpha, self.eta = gain('gamma', gamma), gain('alpha', alpha), gain('eta', eta)
+        self.torque_limit = gain('torque_limit', torque_limit)
+        self.boundary_layer = gain('boundary_layer', boundary_layer)
         self.switch_torque = 0.0
 
     def torque(self, k: int, x: Sequence[float], r: Sequence[float]) -> float:

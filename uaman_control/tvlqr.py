@@ -43,7 +43,7 @@ from typing import Any, Sequence
 import numpy as np
 import scipy.linalg
 
-from uaman_control.law import clip
+from uaman_control.law import clip, gain
 from uaman_sim.model import Model
 from uaman_traj.cache import write_atomically
 from uaman_traj.reference import Reference, feedforward
@@ -273,16 +273,6 @@ def tracking_gains(model: Model, reference: Reference, *, q_weights: Sequence[fl
 
 
 # -- laws ----------------------------------------------------------------------
-def _check(name: str, value: Any, *, positive: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ValueError(f'{name} must be a finite number, got {value!r}')
-    if positive and not value > 0.0:
-        raise ValueError(f'{name} must be > 0, got {value!r}')
-    if value < 0.0:
-        raise ValueError(f'{name} must be >= 0, got {value!r}')
-    return float(value)
-
-
 class TVLQR:
     """Time-varying LQR about the reference: u = u_ff,k - K_k (x - x_r,k).
 
@@ -311,19 +301,19 @@ class TVLQR:
             raise ValueError(f'law {self.name} computes its gains along the reference: pass one')
         if isinstance(q_weights, (str, bytes)) or len(q_weights) != 4:
             raise ValueError(f'q_weights must hold 4 weights (q1, q2, dq1, dq2), got {q_weights!r}')
-        qw = [_check('q_weights entry', w) for w in q_weights]
+        qw = [gain('q_weights entry', w) for w in q_weights]
         if not any(w > 0.0 for w in qw):
             raise ValueError(f'q_weights must have at least one positive entry, got {qw}')
         self.q_weights = qw
-        self.r_weight = _check('r_weight', r_weight, positive=True)
-        self.beta = _check('beta', beta)
-        self.horizon_extension = _check('horizon_extension', horizon_extension)
+        self.r_weight = gain('r_weight', r_weight, positive=True)
+        self.beta = gain('beta', beta)
+        self.horizon_extension = gain('horizon_extension', horizon_extension)
         if discretisation not in DISCRETISATIONS:
             raise ValueError(f'discretisation must be one of {list(DISCRETISATIONS)}, '
                              f'got {discretisation!r}')
         self.discretisation = discretisation
-        self.integral_weight = _check('integral_weight', integral_weight)
-        self.torque_limit = _check('torque_limit', torque_limit)
+        self.integral_weight = gain('integral_weight', integral_weight)
+        self.torque_limit = gain('torque_limit', torque_limit)
         self.model = model
         self.reference = reference
         self.dt = float(reference.dt)
@@ -375,8 +365,8 @@ class TVLQRSMC(TVLQR):
 
     def __init__(self, model: Model, reference: Reference, *, smc_eta: float,
                  smc_boundary_layer: float, **kwargs: Any) -> None:
-        self.smc_eta = _check('smc_eta', smc_eta)
-        self.smc_boundary_layer = _check('smc_boundary_layer', smc_boundary_layer)
+        self.smc_eta = gain('smc_eta', smc_eta)
+        self.smc_boundary_layer = gain('smc_boundary_layer', smc_boundary_layer)
         super().__init__(model, reference, **kwargs)
 
     def torque(self, k: int, x: Sequence[float], r: Sequence[float]) -> float:
