@@ -3,8 +3,8 @@
 ``batch_loop`` (uaman_tools.batch) steps N runs of the paper's law chunk by
 chunk; with numba installed and neither a sensor nor an actuator model in
 the loop, ``paper_chunk`` makes the chunk's steps run by run, each step the
-single run's arithmetic (``uaman_control.law.paper_torque`` compiled,
-``uaman_sim.compiled``): the law at x_k (sharing the plant's sines and
+single run's arithmetic (``uaman_control.law.paper_torque`` compiled here,
+the model's in ``uaman_sim.compiled``): the law at x_k (sharing the plant's sines and
 cosines, and its terms where the models are equal), then one Euler or RK4
 step. The divergence rule and the metrics stay the batch's (numpy, per
 chunk). ``usable`` says when the kernel applies.
@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from uaman_control.compiled import paper_torque
+from uaman_control.law import paper_torque as single_paper_torque
 from uaman_control.batch import BatchPaperLaw
 from uaman_sim.compiled import (AVAILABLE, PLANAR, derivative, derivative_at, jit, kind_of, terms, trig,
                                 using_svml)
@@ -25,6 +25,9 @@ __all__ = ['EULER', 'KERNELS', 'RK4', 'PaperChunk', 'paper_chunk', 'usable']
 
 EULER = 0
 RK4 = 1
+
+paper_torque = jit(single_paper_torque)
+"""``uaman_control.law.paper_torque`` (the arithmetic of ``PaperLaw.torque``) compiled: one source."""
 
 KERNELS = ('auto', 'numba', 'numpy')
 """batch_loop's kernel choices: numba where usable (auto), numba or fail, the numpy steps."""
