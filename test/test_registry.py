@@ -100,6 +100,7 @@ def test_the_batch_form_of_every_law_is_its_single_form(name, arm, seed):
     group[:len(models)] = np.arange(len(models))   # every model in use
     batch = LAWS[name].batch.of(laws, n=N, group=group, plant_model=BatchModel.of(plant))
     singles = [make_law(models[g], ref, law=name, **params) for g in group]  # a state (integral) each
+    assert batch.name == singles[0].name == name   # the name is the registry's
     u, sw = np.empty(N), np.empty(N)
     for k in range(STEPS):
         r = ref.sample(k)

@@ -43,9 +43,8 @@ class BatchPaperLaw:
         n: number of runs (the size of the workspaces).
     """
 
-    name = 'paper'
-
     def __init__(self, law: PaperLaw, model: BatchModel, *, n: int) -> None:
+        self.name = law.name
         self.model = model
         self.gamma, self.alpha, self.eta = law.gamma, law.alpha, law.eta
         self.torque_limit: Param = law.torque_limit

@@ -9,7 +9,7 @@ Python floats; laws also give a numpy matrix form for analysis.
 from __future__ import annotations
 
 import math
-from typing import Any, ClassVar, Protocol, Sequence
+from typing import Any, Protocol, Sequence
 
 import numpy as np
 
@@ -21,7 +21,8 @@ __all__ = ['Law', 'PaperLaw', 'clip', 'gain', 'paper_torque']
 class Law(Protocol):
     """What every control law offers the loop: u_k = torque(k, x_k, r_k) (N m)."""
 
-    name: ClassVar[str]
+    name: str
+    """The law's registry name (set by ``make_law``)."""
     switch_torque: float
     """Torque contribution of the discontinuous term at the last step (N m)."""
 
@@ -104,7 +105,7 @@ class PaperLaw:
     replaces z / |z| by sat(z / epsilon)).
     """
 
-    name = 'paper'
+    name: str  # its registry name, set by make_law
 
     def __init__(self, model: Model, *, gamma: float, alpha: float, eta: float,
                  torque_limit: float, boundary_layer: float) -> None:

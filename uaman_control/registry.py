@@ -111,9 +111,10 @@ def make_law(model: Model, reference: Reference | None = None, *, law: str,
              plant_integrator: str = 'euler', **params: Any) -> Law:
     """Build a law by name from plain parameters (config files, ROS parameters).
 
-    A key not given takes its default (LAWS). ``reference`` is the reference the law
-    will track (laws with gains precomputed along it need it). ``plant_integrator``
-    resolves the TVLQR option discretisation = 'auto' (euler -> 'euler', rk4 -> 'zoh').
+    A key not given takes its default (LAWS); the law's ``name`` is set to ``law``.
+    ``reference`` is the reference the law will track (laws with gains precomputed along
+    it need it). ``plant_integrator`` resolves the TVLQR option discretisation = 'auto'
+    (euler -> 'euler', rk4 -> 'zoh').
     """
     spec = LAWS.get(law)
     if spec is None:
@@ -124,9 +125,12 @@ def make_law(model: Model, reference: Reference | None = None, *, law: str,
         raise ValueError(f'law {law} has no parameters {sorted(unknown)}; it takes {sorted(keys)}')
     params = spec.defaults | params
     if not spec.gains:
-        return spec.cls(model, **params)
-    if reference is None:
+        built = spec.cls(model, **params)
+    elif reference is None:
         raise ValueError(f'law {law} computes its gains along the reference: pass one')
-    if params['discretisation'] == 'auto':
-        params['discretisation'] = 'zoh' if plant_integrator == 'rk4' else 'euler'
-    return spec.cls(model, reference, **params)
+    else:
+        if params['discretisation'] == 'auto':
+            params['discretisation'] = 'zoh' if plant_integrator == 'rk4' else 'euler'
+        built = spec.cls(model, reference, **params)
+    built.name = law
+    return built

@@ -292,13 +292,11 @@ class TVLQR:
     The keys' defaults are the registry's (uaman_control.registry; ``make_law`` fills them).
     """
 
-    name = 'tvlqr'
+    name: str  # its registry name, set by make_law
 
     def __init__(self, model: Model, reference: Reference, *, q_weights: Sequence[float],
                  r_weight: float, beta: float, horizon_extension: float, discretisation: str,
                  integral_weight: float, torque_limit: float, cache: GainCache = MEMORY) -> None:
-        if reference is None:
-            raise ValueError(f'law {self.name} computes its gains along the reference: pass one')
         if isinstance(q_weights, (str, bytes)) or len(q_weights) != 4:
             raise ValueError(f'q_weights must hold 4 weights (q1, q2, dq1, dq2), got {q_weights!r}')
         qw = [gain('q_weights entry', w) for w in q_weights]
@@ -360,8 +358,6 @@ class TVLQRSMC(TVLQR):
     ``switch_torque`` is the switching term. Args as ``TVLQR`` plus
     smc_eta (N m) and smc_boundary_layer phi (N m, the units of K e).
     """
-
-    name = 'tvlqr_smc'
 
     def __init__(self, model: Model, reference: Reference, *, smc_eta: float,
                  smc_boundary_layer: float, **kwargs: Any) -> None:
