@@ -3,6 +3,7 @@ import math
 import numpy as np
 import pytest
 
+from uaman_sim.model import accel_of
 from uaman_sim import (ACROBOT_PRINTED, PhysicalParams, Plant, UnphysicalModelError,
                        make_model)
 
@@ -56,7 +57,7 @@ def test_fast_and_matrix_forms_agree(name):
         m11, m12, m22, h1, h2 = m.terms(*q[k], *dq[k])
         np.testing.assert_allclose([[m11, m12], [m12, m22]], m.inertia(q[k]), rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose((h1, h2), m.bias(q[k], dq[k]), rtol=1e-12, atol=1e-15)
-        np.testing.assert_allclose(m.accel(*q[k], *dq[k], *tau[k]),
+        np.testing.assert_allclose(accel_of(m11, m12, m22, h1, h2, *tau[k]),
                                    m.accel_matrix(q[k], dq[k], tau[k]), rtol=1e-10, atol=1e-12)
 
 

@@ -19,7 +19,7 @@ import types
 from typing import Any, Callable
 
 from uaman_sim import model, plant
-from uaman_sim.model import ACROBOT, MODELS, PLANAR
+from uaman_sim.model import ACROBOT, PLANAR
 
 os.environ.setdefault('NUMBA_DISABLE_INTEL_SVML', '1')  # libm's sin and cos, not SVML's
 
@@ -29,8 +29,8 @@ try:
 except ImportError:  # the numpy batch (uaman_sim.batch) does everything without it
     numba = None
 
-__all__ = ['ACROBOT', 'AVAILABLE', 'PLANAR', 'accel', 'derivative', 'derivative_at', 'jit', 'kind_of',
-           'terms', 'trig', 'using_svml']
+__all__ = ['ACROBOT', 'AVAILABLE', 'PLANAR', 'accel', 'derivative', 'derivative_at', 'jit', 'terms',
+           'trig', 'using_svml']
 
 AVAILABLE = numba is not None
 """True when numba is installed and the compiled batch kernel can be used."""
@@ -53,13 +53,6 @@ def jit(fn: Callable[..., Any], **calls: Callable[..., Any]) -> Callable[..., An
 def using_svml() -> bool:
     """Tell whether numba compiles with Intel SVML (then sin and cos are not libm's)."""
     return numba is not None and bool(getattr(numba.config, 'USING_SVML', False))
-
-
-def kind_of(name: str) -> int:
-    """Return the kind code of a model name ('acrobot' or 'planar')."""
-    if name not in MODELS:
-        raise ValueError(f'unknown model {name!r}; choose acrobot or planar')
-    return MODELS[name].kind
 
 
 trig = jit(model.trig_of)

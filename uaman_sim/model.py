@@ -5,7 +5,7 @@ M(q) q'' + C(q, q') q' + G(q) = tau, with tau = B u for the actuated arm
 
 - a matrix form (``inertia``, ``bias``, ``accel_matrix``) in numpy, for
   analysis and tests;
-- a fast form (``terms``, ``accel``: the functions ``trig_of``, ``terms_of``,
+- a fast form (``terms``, through the functions ``trig_of``, ``terms_of``, and
   ``accel_of``) with hand-expanded 2x2 algebra, on Python floats for the 1 kHz
   loop, on arrays for a batch of runs, compiled by numba for the batch kernel.
 
@@ -162,12 +162,6 @@ class Model:
         """(M11, M12, M22, h1, h2) at the state (kg m^2, N m), h = C q' + G."""
         s1, s2, s12, c2 = trig_of(self.kind, q1, q2)
         return terms_of(self.kind, self.params, s1, s2, s12, c2, dq1, dq2)
-
-    def accel(self, q1: float, q2: float, dq1: float, dq2: float,
-              tau1: float, tau2: float) -> tuple[float, float]:
-        """Return q'' = M^-1 (tau - h) for the generalised torque (tau1, tau2)."""
-        m11, m12, m22, h1, h2 = self.terms(q1, q2, dq1, dq2)
-        return accel_of(m11, m12, m22, h1, h2, tau1, tau2)
 
     def potential(self, q1: float, q2: float) -> float:
         """V(q) with G = dV/dq (N m)."""

@@ -18,7 +18,7 @@ import numpy as np
 
 from uaman_control.law import paper_torque as single_paper_torque
 from uaman_control.batch import BatchPaperLaw
-from uaman_sim.compiled import (AVAILABLE, PLANAR, derivative, derivative_at, jit, kind_of, terms, trig,
+from uaman_sim.compiled import (AVAILABLE, PLANAR, derivative, derivative_at, jit, terms, trig,
                                 using_svml)
 
 __all__ = ['EULER', 'KERNELS', 'RK4', 'PaperChunk', 'paper_chunk', 'usable']
@@ -65,8 +65,8 @@ class PaperChunk:
     """
 
     def __init__(self, plant: Any, law: Any, n: int) -> None:
-        self.kind = kind_of(plant.model.name)
-        if kind_of(law.model.name) != self.kind:
+        self.kind = plant.model.kind
+        if law.model.kind != self.kind:
             raise ValueError('the law and the plant model different arms')
         self.pp = _params(plant.model, n)
         self.same = law.model is plant.model  # make_batch shares the plant's model where equal
