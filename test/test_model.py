@@ -3,7 +3,6 @@ import math
 import numpy as np
 import pytest
 
-from uaman_sim.model import accel_of
 from uaman_sim import (ACROBOT_PRINTED, PhysicalParams, Plant, UnphysicalModelError,
                        make_model)
 
@@ -53,12 +52,14 @@ def test_fast_and_matrix_forms_agree(name):
     m = make_model(name)
     q, dq = random_states(1, 200)
     tau = np.random.default_rng(2).uniform(-1, 1, (200, 2))
+    plant = Plant(m, friction=(0.01, 0.02))
     for k in range(200):
         m11, m12, m22, h1, h2 = m.terms(*q[k], *dq[k])
         np.testing.assert_allclose([[m11, m12], [m12, m22]], m.inertia(q[k]), rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose((h1, h2), m.bias(q[k], dq[k]), rtol=1e-12, atol=1e-15)
-        np.testing.assert_allclose(accel_of(m11, m12, m22, h1, h2, *tau[k]),
-                                   m.accel_matrix(q[k], dq[k], tau[k]), rtol=1e-10, atol=1e-12)
+        x = np.concatenate([q[k], dq[k]])
+        np.testing.assert_allclose(plant.derivative(*x, tau[k, 0]), plant.derivative_matrix(x, tau[k, 0]),
+                                   rtol=1e-10, atol=1e-12)
 
 
 @pytest.mark.parametrize('name', ['acrobot', 'planar'])

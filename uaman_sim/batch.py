@@ -102,7 +102,7 @@ class BatchModel:
     def terms(self, x: np.ndarray, trig: Trig, out: Terms) -> Terms:
         """M, h and det M at the states x, shape (4, N), whose ``trig`` is given, into ``out``.
 
-        ``terms_of`` on rows (the single run's operations) and det M as ``accel_of``'s.
+        ``terms_of`` on rows (the single run's operations) and det M as ``plant.derivative_at``'s.
         """
         m11, m12, m22, out.h[0], out.h[1] = terms_of(self.kind, self.params, trig.s[0], trig.s[1],
                                                      trig.s12, trig.c2, x[2], x[3])

@@ -1,4 +1,4 @@
-"""The plant's per-run arithmetic compiled with numba (beyond the paper): model terms, accel, steps.
+"""The plant's per-run arithmetic compiled with numba (beyond the paper): model terms, derivatives.
 
 Scalar functions for one run, compiled by ``numba.njit`` when numba is
 installed (``AVAILABLE``): the model's fast form is ``uaman_sim.model``'s
@@ -15,7 +15,6 @@ a1..a5 (the planar arm uses a1..a3), shape (5,).
 from __future__ import annotations
 
 import os
-import types
 from typing import Any, Callable
 
 from uaman_sim import model, plant
@@ -29,24 +28,17 @@ try:
 except ImportError:  # the numpy batch (uaman_sim.batch) does everything without it
     numba = None
 
-__all__ = ['ACROBOT', 'AVAILABLE', 'PLANAR', 'accel', 'derivative', 'derivative_at', 'jit', 'terms',
+__all__ = ['ACROBOT', 'AVAILABLE', 'PLANAR', 'derivative', 'derivative_at', 'jit', 'terms',
            'trig', 'using_svml']
 
 AVAILABLE = numba is not None
 """True when numba is installed and the compiled batch kernel can be used."""
 
 
-def jit(fn: Callable[..., Any], **calls: Callable[..., Any]) -> Callable[..., Any]:
-    """Compile fn with ``numba.njit`` (cached, no fast-math); without numba, return it as it is.
-
-    calls: global name -> the compiled function that fn calls under that name (numba
-    calls compiled functions only).
-    """
+def jit(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """Compile fn with ``numba.njit`` (cached, no fast-math); without numba, return it as it is."""
     if numba is None:
         return fn
-    if calls:
-        fn = types.FunctionType(fn.__code__, fn.__globals__ | calls, fn.__name__, fn.__defaults__,
-                                fn.__closure__)
     return numba.njit(cache=True, fastmath=False, error_model='numpy')(fn)
 
 
@@ -59,8 +51,6 @@ trig = jit(model.trig_of)
 """``uaman_sim.model.trig_of`` compiled."""
 terms = jit(model.terms_of)
 """``uaman_sim.model.terms_of`` compiled: (M11, M12, M22, h1, h2) as the single run's."""
-accel = jit(model.accel_of)
-"""``uaman_sim.model.accel_of`` compiled."""
 
 
 @jit
@@ -72,5 +62,5 @@ def derivative(kind: int, p: Any, f1: float, f2: float, q1: float, q2: float, dq
     return derivative_at(kind, f1, f2, dq1, dq2, u, m11, m12, m22, h1, h2)
 
 
-derivative_at = jit(plant.derivative_at, accel_of=accel)
+derivative_at = jit(plant.derivative_at)
 """``uaman_sim.plant.derivative_at`` compiled."""

@@ -5,9 +5,9 @@ M(q) q'' + C(q, q') q' + G(q) = tau, with tau = B u for the actuated arm
 
 - a matrix form (``inertia``, ``bias``, ``accel_matrix``) in numpy, for
   analysis and tests;
-- a fast form (``terms``, through the functions ``trig_of``, ``terms_of``, and
-  ``accel_of``) with hand-expanded 2x2 algebra, on Python floats for the 1 kHz
-  loop, on arrays for a batch of runs, compiled by numba for the batch kernel.
+- a fast form (``terms``: the functions ``trig_of`` and ``terms_of``) with
+  hand-expanded algebra, on Python floats for the 1 kHz loop, on arrays for a
+  batch of runs, compiled by numba for the batch kernel.
 
 Angles in rad, velocities in rad/s, torques in N m, lumped parameters in
 kg m^2 (inertial) and N m (gravity).
@@ -32,7 +32,6 @@ __all__ = [
     'PhysicalParams',
     'Planar',
     'UnphysicalModelError',
-    'accel_of',
     'make_model',
     'terms_of',
     'trig_of',
@@ -78,15 +77,6 @@ def terms_of(kind: int, p: Any, s1: Any, s2: Any, s12: Any, c2: Any, dq1: Any,
     a2c = a2 * c2
     a2s = a2 * s2
     return (a1 + 2.0 * a2c, a3 + a2c, a3, -a2s * dq2 * (2.0 * dq1 + dq2), a2s * dq1 * dq1)
-
-
-def accel_of(m11: float, m12: float, m22: float, h1: float, h2: float, tau1: float,
-             tau2: float) -> tuple[float, float]:
-    """Return q'' = M^-1 (tau - h) (rad/s^2) of the terms M, h at a state."""
-    r1 = tau1 - h1
-    r2 = tau2 - h2
-    det = m11 * m22 - m12 * m12
-    return (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
 
 
 @dataclass(frozen=True)
@@ -157,7 +147,7 @@ class Model:
     def _set_constants(self) -> None:
         raise NotImplementedError
 
-    # -- interface, fast form (terms_of, accel_of) ---------------------------
+    # -- interface, fast form (trig_of, terms_of) ----------------------------
     def terms(self, q1: float, q2: float, dq1: float, dq2: float) -> tuple[float, float, float, float, float]:
         """(M11, M12, M22, h1, h2) at the state (kg m^2, N m), h = C q' + G."""
         s1, s2, s12, c2 = trig_of(self.kind, q1, q2)

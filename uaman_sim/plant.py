@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from uaman_sim.integrators import INTEGRATORS, State
-from uaman_sim.model import PLANAR, Model, accel_of
+from uaman_sim.model import PLANAR, Model, terms_of, trig_of
 
 __all__ = ['Plant', 'derivative_at']
 
@@ -20,6 +20,8 @@ __all__ = ['Plant', 'derivative_at']
 def derivative_at(kind: int, f1: Any, f2: Any, dq1: Any, dq2: Any, u: Any, m11: Any, m12: Any, m22: Any,
                   h1: Any, h2: Any) -> tuple[Any, Any, Any, Any]:
     """Return x' = (q', q'') for the torque u (N m) where the model's terms at the state are known.
+
+    q'' = M^-1 (tau - h), tau = -F q' + B u, by the hand-expanded 2x2 solve.
 
     kind: the model's (uaman_sim.model.ACROBOT or PLANAR); f1, f2: viscous friction
     (N m s/rad). Floats (the single run), rows of N states (the batch) or compiled
@@ -31,8 +33,10 @@ def derivative_at(kind: int, f1: Any, f2: Any, dq1: Any, dq2: Any, u: Any, m11: 
         tau1 += u
     else:
         tau2 += u
-    dd1, dd2 = accel_of(m11, m12, m22, h1, h2, tau1, tau2)
-    return dq1, dq2, dd1, dd2
+    r1 = tau1 - h1
+    r2 = tau2 - h2
+    det = m11 * m22 - m12 * m12
+    return dq1, dq2, (m22 * r1 - m12 * r2) / det, (m11 * r2 - m12 * r1) / det
 
 
 class Plant:
@@ -61,6 +65,7 @@ class Plant:
         self.integrator = integrator
         self.dt = float(dt)
         self.friction = (float(friction[0]), float(friction[1]))
+        self._kind, self._params, (self._f1, self._f2) = model.kind, model.params, self.friction
         self._step = INTEGRATORS[integrator]
         self.state: State = tuple(float(v) for v in state)  # type: ignore[assignment]
         self.steps = 0
@@ -68,9 +73,10 @@ class Plant:
     def derivative(self, q1: float, q2: float, dq1: float, dq2: float,
                    u: float) -> State:
         """Return x' = (q', q'') for the torque u on the actuated joint (N m)."""
-        m11, m12, m22, h1, h2 = self.model.terms(q1, q2, dq1, dq2)
-        return derivative_at(self.model.kind, self.friction[0], self.friction[1], dq1, dq2, u,
-                             m11, m12, m22, h1, h2)
+        kind = self._kind
+        s1, s2, s12, c2 = trig_of(kind, q1, q2)
+        m11, m12, m22, h1, h2 = terms_of(kind, self._params, s1, s2, s12, c2, dq1, dq2)
+        return derivative_at(kind, self._f1, self._f2, dq1, dq2, u, m11, m12, m22, h1, h2)
 
     def derivative_matrix(self, x: np.ndarray, u: float) -> np.ndarray:
         """Matrix form of ``derivative``, shape (4,)."""
