@@ -144,6 +144,7 @@ def test_a_truncated_mcap_with_its_metadata_says_to_run_repair(tmp_path, run, ca
 
 @pytest.mark.parametrize('command', ['analyze', 'repair'])
 def test_a_storage_file_that_is_a_directory_is_refused(tmp_path, capsys, command):
+    """A storage file that is a directory is refused."""
     bag = tmp_path / 'bag'
     (bag / 'bag.mcap').mkdir(parents=True)
     argv = ['analyze', str(bag), '--out', str(tmp_path / 'an'), '--quiet'] if command == 'analyze' \
@@ -167,6 +168,7 @@ def _set_custom(bag: Path, key: str, value: str) -> None:
 @pytest.mark.parametrize('spans', ['{"state": [[0, 9223372036854775808]]}', '{"state": [[5, 1]]}',
                                    '{"state": [["a", 1]]}', '{"state": 3}', '[1, 2]'])
 def test_impossible_stray_spans_in_the_metadata_are_refused(tmp_path, run, capsys, spans):
+    """Impossible stray spans in the metadata are refused."""
     bag, _ = _bag(tmp_path, run, 'sqlite3')
     _set_custom(bag, 'uaman.strays', spans)
     err = _one_line_error(capsys, ['analyze', str(bag), '--out', str(tmp_path / 'an'), '--quiet'])
@@ -176,6 +178,7 @@ def test_impossible_stray_spans_in_the_metadata_are_refused(tmp_path, run, capsy
 @pytest.mark.parametrize('value,says', [("'noon'", "its receive time 'noon' is not ns since the epoch"),
                                         ('-5', "its receive time '-5' is not ns since the epoch")])
 def test_a_timestamp_that_is_not_an_integer_is_refused_by_analyze(tmp_path, run, capsys, value, says):
+    """A timestamp that is not an integer is refused by analyze."""
     bag, file = _bag(tmp_path, run, 'sqlite3')
     _execute(file, f"UPDATE messages SET timestamp = {value} WHERE id = (SELECT MIN(id) FROM messages WHERE "
              "topic_id = (SELECT id FROM topics WHERE name = '/torque'))")
@@ -184,6 +187,7 @@ def test_a_timestamp_that_is_not_an_integer_is_refused_by_analyze(tmp_path, run,
 
 
 def test_a_text_timestamp_in_a_sqlite3_bag_is_named_by_repair(tmp_path, run, capsys):
+    """A text timestamp in a sqlite3 bag is named by repair."""
     bag, file = _bag(tmp_path, run, 'sqlite3')
     (bag / 'metadata.yaml').unlink()
     _execute(file, "UPDATE messages SET timestamp = 'noon' WHERE id IN (7, 9)")
@@ -203,6 +207,7 @@ def test_a_text_timestamp_in_a_sqlite3_bag_is_named_by_repair(tmp_path, run, cap
      "ROW_NUMBER() OVER (ORDER BY id) AS n FROM messages WHERE topic_id = (SELECT id FROM topics "
      "WHERE name = '/state')) WHERE n % 3 = 0)", 'state messages stamped before the state received ahead')])
 def test_changed_receive_timestamps_are_refused_naming_the_messages(tmp_path, run, capsys, change, says):
+    """Changed receive timestamps are refused naming the messages."""
     from uaman_tools.analyze import analyze_bag
 
     bag, file = _bag(tmp_path, run, 'sqlite3')
@@ -216,6 +221,7 @@ def test_changed_receive_timestamps_are_refused_naming_the_messages(tmp_path, ru
 
 
 def test_more_rows_than_the_metadata_counts_are_said_as_such(tmp_path, run, capsys):
+    """More rows than the metadata counts are said as such."""
     bag, file = _bag(tmp_path, run, 'sqlite3')
     _execute(file, "INSERT INTO messages (topic_id, timestamp, data) SELECT topic_id, timestamp, data FROM "
              "messages WHERE topic_id = (SELECT id FROM topics WHERE name = '/torque') AND id % 10 = 0")
@@ -225,6 +231,7 @@ def test_more_rows_than_the_metadata_counts_are_said_as_such(tmp_path, run, caps
 
 
 def test_repair_into_a_full_disk_names_enospc_and_leaves_nothing(tmp_path, run, capsys):
+    """Repair into a full disk names enospc and leaves nothing."""
     import subprocess
 
     bag, _ = _bag(tmp_path, run)

@@ -199,6 +199,7 @@ def _argv(command: str, path: Path, out: Path) -> list[str]:
 @pytest.mark.parametrize('kind', ['fifo', 'device', 'directory', 'over-1-MB'])
 def test_a_config_that_is_not_a_regular_small_file_is_refused_before_it_is_read(
         kind, command, tmp_path, capsys):
+    """A config that is not a regular small file is refused before it is read."""
     # before: a FIFO blocked for ever, /dev/zero grew the process to 24 GB, a directory: a traceback
     path, says = _not_a_file(kind, tmp_path)
     out = tmp_path / 'out'
@@ -208,6 +209,7 @@ def test_a_config_that_is_not_a_regular_small_file_is_refused_before_it_is_read(
 
 
 def test_a_study_whose_base_config_is_a_fifo_is_refused(tmp_path, capsys):
+    """A study whose base config is a FIFO is refused."""
     import os
 
     os.mkfifo(tmp_path / 'base.yaml')
@@ -220,6 +222,7 @@ def test_a_study_whose_base_config_is_a_fifo_is_refused(tmp_path, capsys):
 
 @pytest.mark.parametrize('command', ['simulate', 'run', 'analyze'])
 def test_a_nul_byte_in_a_config_is_refused_naming_its_line(command, tmp_path, capsys):
+    """A nul byte in a config is refused naming its line."""
     path = tmp_path / 'c.yaml'
     path.write_text(_edit('acrobot.yaml', 'eta: 1.0 ', 'eta: 1.0\0 '))
     out = tmp_path / 'out'
@@ -230,6 +233,7 @@ def test_a_nul_byte_in_a_config_is_refused_naming_its_line(command, tmp_path, ca
 
 @pytest.mark.parametrize('command', ['study', 'basin'])
 def test_a_binary_study_names_its_file(command, tmp_path, capsys):
+    """A binary study names its file."""
     path = tmp_path / 'binary.bin'
     path.write_bytes(bytes(range(128, 256)) * 4)
     line = _refused_in_one_line(capsys, _argv(command, path, tmp_path / 'out'), names=str(path))
@@ -240,6 +244,7 @@ def test_a_binary_study_names_its_file(command, tmp_path, capsys):
 @pytest.mark.parametrize('command', ['simulate', 'run'])
 def test_an_empty_config_is_refused_and_an_explicit_empty_mapping_runs_on_the_defaults(
         command, text, tmp_path, capsys):
+    """An empty config is refused and an explicit empty mapping runs on the defaults."""
     path = tmp_path / 'empty.yaml'
     path.write_text(text)
     out = tmp_path / 'out'
@@ -253,6 +258,7 @@ def test_an_empty_config_is_refused_and_an_explicit_empty_mapping_runs_on_the_de
 @pytest.mark.parametrize('key,value,bound', [('initial_velocity', '[1e300, 0.0]', 'velocity_bound'),
                                              ('initial_position', '[0.5, 100.0]', 'position_bound')])
 def test_an_initial_state_outside_the_plants_bounds_is_refused(key, value, bound, tmp_path, capsys):
+    """An initial state outside the plants bounds is refused."""
     out = tmp_path / 'out'
     line = _refused_in_one_line(capsys, ['simulate', str(CONFIG / 'acrobot.yaml'), '--out', str(out),
                                          '--set', f'plant.{key}={value}'], names=f'lies outside {bound}')
@@ -265,6 +271,7 @@ def test_an_initial_state_outside_the_plants_bounds_is_refused(key, value, bound
 
 @pytest.mark.parametrize('command', ['simulate', 'run'])
 def test_a_duration_shorter_than_one_plant_step_is_refused(command, tmp_path, capsys):
+    """A duration shorter than one plant step is refused."""
     out = tmp_path / 'out'
     argv = _argv(command, CONFIG / 'acrobot.yaml', out) + ['--duration', '1e-9']
     _refused_in_one_line(capsys, argv,
@@ -288,7 +295,7 @@ def _tmpfs(path: Path, *, size: str, read_only: bool = False) -> Path:
 
 @pytest.fixture
 def mounts():
-    """Mount tmpfs file systems for a test (``mounts(path, size=..., read_only=...)``), unmounted after."""
+    """Mount tmpfs file systems for a test (a size, read-only or not), unmounted after it."""
     import subprocess
 
     made = []
@@ -316,6 +323,7 @@ def _bag_for_analyze(tmp_path: Path) -> Path:
 @pytest.mark.parametrize('command', ['simulate', 'run', 'analyze'])
 def test_an_output_directory_that_cannot_be_written_is_refused_naming_the_cause(
         command, where, says, tmp_path, capsys, mounts):
+    """An output directory that cannot be written is refused naming the cause."""
     (tmp_path / 'file').write_text('x')
     out = {'below-a-file': tmp_path / 'file' / 'out', 'a-file': tmp_path / 'file',
            'proc-self': Path('/proc/self'), 'read-only': tmp_path / 'ro' / 'out'}[where]
@@ -330,6 +338,7 @@ def test_an_output_directory_that_cannot_be_written_is_refused_naming_the_cause(
 
 
 def test_simulate_into_a_full_disk_says_enospc_in_one_line(tmp_path, capsys, mounts):
+    """Simulate into a full disk says enospc in one line."""
     full = mounts(tmp_path / 'full', size='64k')
     line = _refused_in_one_line(capsys, ['simulate', str(CONFIG / 'acrobot.yaml'), '--out', str(full / 'out'),
                                          '--duration', '1'], names='no space left on the device (ENOSPC)')
@@ -337,6 +346,7 @@ def test_simulate_into_a_full_disk_says_enospc_in_one_line(tmp_path, capsys, mou
 
 
 def test_a_run_directory_that_exists_is_never_written_into(tmp_path, capsys):
+    """A run directory that exists is never written into."""
     old = tmp_path / 'old'
     old.mkdir()
     for name, text in (('run.json', '{"ok": true}'), ('plant.log', 'old log'), ('params.yaml', 'old: 1')):
@@ -358,6 +368,7 @@ ANIMATION_OPTIONS = [(['--animate', 'x.png'], 'x.png: write a .gif or an .mp4 fi
 
 @pytest.mark.parametrize('option,says', ANIMATION_OPTIONS)
 def test_animation_options_are_refused_before_anything_is_written(option, says, tmp_path, capsys):
+    """Animation options are refused before anything is written."""
     out = tmp_path / 'out'
     argv = ['simulate', str(CONFIG / 'acrobot.yaml'), '--out', str(out), '--duration', '0.2'] + option
     try:
@@ -379,6 +390,7 @@ BASIN_OPTIONS = [(['--grid', '100000'], 'argument --grid: must be 2 to 1001 poin
 
 @pytest.mark.parametrize('option,says', BASIN_OPTIONS)
 def test_basin_options_are_refused_up_front(option, says, tmp_path, capsys):
+    """Basin options are refused up front."""
     out = tmp_path / 'out'
     try:
         code = main(['basin', str(CONFIG / 'acrobot.yaml'), '--out', str(out)] + option)
@@ -392,6 +404,7 @@ def test_basin_options_are_refused_up_front(option, says, tmp_path, capsys):
 
 @pytest.mark.nodes
 def test_a_run_on_a_full_disk_names_enospc_and_still_writes_run_json(tmp_path, capsys, mounts, domain):
+    """A run on a full disk names enospc and still writes run JSON."""
     # a 2 s lockstep run records about 0.4 MB: the 256 kB file system fills during the run
     import json
 
@@ -412,6 +425,7 @@ def test_a_run_on_a_full_disk_names_enospc_and_still_writes_run_json(tmp_path, c
 @pytest.mark.nodes
 @pytest.mark.parametrize('module', ['uaman_ros.plant_node', 'uaman_tools.recorder_node'])
 def test_a_nodes_parameter_file_that_is_a_fifo_is_refused(module, tmp_path, domain):
+    """A nodes parameter file that is a FIFO is refused."""
     # before: the node blocked in open() for ever (rcl would then block too)
     import os
     import subprocess
@@ -431,6 +445,7 @@ def test_a_nodes_parameter_file_that_is_a_fifo_is_refused(module, tmp_path, doma
 @pytest.mark.parametrize('command', ['study', 'basin', 'animate'])
 def test_study_basin_and_animate_name_the_cause_of_an_unwritable_output(command, where, says, tmp_path,
                                                                         capsys, mounts):
+    """Study basin and animate name the cause of an unwritable output."""
     (tmp_path / 'file').write_text('x')
     base = (tmp_path / 'file' if where == 'below-a-file'
             else mounts(tmp_path / 'ro', size='1m', read_only=True))

@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 
 from uaman_config.config import load_config
-from uaman_sim.batch import BatchActuator, BatchSensor, check_property1
-from uaman_sim.imperfections import Actuator, Sensor
+from uaman_sim.imperfections import Actuator, BatchActuator, BatchSensor, Sensor
 from uaman_sim.model import UnphysicalModelError
 from uaman_tools.batch import Runs, simulate_batch
 from uaman_sim.metrics import metrics
@@ -120,7 +119,7 @@ def test_batch_sensor_draws_the_single_sensors_noise(seed):
     x = (0.3, -0.2, 0.1, 0.4)
     single = Sensor(1e-3, position_noise_std=0.01, velocity_filter=20.0, seed=seed)
     batch = BatchSensor(1e-3, n=2, position_noise_std=np.array([0.01, 0.0]),
-                        velocity_filter=np.array([20.0, 0.0]), seeds=np.array([seed, 7]))
+                        velocity_filter=np.array([20.0, 0.0]), seed=np.array([seed, 7]))
     batch.draw(50)
     xs = tuple(np.full(2, v) for v in x)
     for _ in range(50):
@@ -145,12 +144,15 @@ def test_batch_actuator_delays_and_saturates_per_run():
     assert batch.saturated_steps.tolist() == [a.saturated_steps for a in singles]
 
 
-def test_unphysical_model_errors_are_refused_per_run():
-    """Unphysical model errors are refused per run."""
-    a = np.array([0.0043, 0.0043])
-    with pytest.raises(UnphysicalModelError, match='run 1'):
-        check_property1('acrobot', [a, np.array([0.00506, 0.00506]), np.array([0.00338, 0.0338]),
-                                    a, a])
+def test_unphysical_model_errors_are_refused_naming_the_run():
+    """Unphysical model errors are refused naming the run."""
+    cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml', ['controller.law=paper'])
+    err = np.zeros((3, 5))
+    err[2, 2] = 9.0   # a3 ten times: the printed eq. 32, unphysical
+    with pytest.raises(UnphysicalModelError, match='run 2: .*Property 1'):
+        simulate_batch(cfg, Runs(initial_state=np.zeros((3, 4)), model_error=err), duration=0.01)
+    with pytest.raises(ValueError, match='model_error must hold one relative error per parameter'):
+        simulate_batch(cfg, Runs(initial_state=np.zeros((3, 4)), model_error=np.zeros((3, 2))), duration=0.01)
 
 
 def test_runs_refuse_bad_shapes():

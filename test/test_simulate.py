@@ -5,11 +5,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from uaman_control import PaperLaw
+from uaman_control import make_law
 from uaman_sim import Plant
 from uaman_tools.cli import main
 from uaman_config.config import load_config
-from uaman_sim.metrics import metrics, settling_time
+from uaman_sim.metrics import metrics
 from uaman_tools.simulate import closed_loop, simulate
 from uaman_sim.trace import Trace
 
@@ -23,7 +23,7 @@ def test_closed_loop_is_the_plant_stepped_with_the_law(acrobot):
     tr = closed_loop(cfg.make_plant(), ref, cfg.make_law(ref), steps=30)
     # replay by hand with the matrix forms
     plant = Plant(acrobot, dt=1e-3, state=tr.x[0])
-    law = PaperLaw(acrobot, gamma=30, alpha=15, eta=1)
+    law = make_law(acrobot, law='paper', gamma=30, alpha=15, eta=1)
     for k in range(30):
         u = law.torque_matrix(k, tr.x[k], ref.sample(k))
         assert u == pytest.approx(tr.u[k], rel=1e-11)
@@ -75,10 +75,16 @@ def test_metrics_on_a_constructed_trace():
 
 
 def test_settling_never():
-    """An error that never settles has no settling time; one always settled has 0."""
-    t = np.arange(10.0)
-    assert settling_time(t, np.ones((10, 2)), 0.01) is None
-    assert settling_time(t, np.zeros((10, 2)), 0.01) == 0.0
+    """Settling never."""
+    t = np.arange(2.0, 12.0)
+
+    def settling(x):
+        return metrics(Trace(t=t, x=x, r=np.zeros((10, 6)), u=np.zeros(10)))['settling_time_0_01']
+    assert settling(np.ones((10, 4))) is None
+    assert settling(np.zeros((10, 4))) == 2.0   # the first sample's time
+    x = np.zeros((10, 4))
+    x[6, 1] = 0.01                              # at the threshold counts as over
+    assert settling(x) == 9.0
 
 
 @pytest.mark.parametrize('name', ['acrobot', 'planar'])

@@ -47,6 +47,7 @@ def _client_missing() -> str:
 
 @pytest.mark.parametrize('rate, expected', [(50.0, 50), (100.0, 100), (1000.0, 1000), (33.0, 33)])
 def test_the_decimator_passes_one_sample_per_period_of_the_samples_clock(rate, expected):
+    """The decimator passes one sample per period of the samples clock."""
     d = Decimator(rate)
     passed = [k for k in range(1000) if d.due(k * 1_000_000)]  # 1 s at 1 kHz
     assert len(passed) == expected
@@ -54,6 +55,7 @@ def test_the_decimator_passes_one_sample_per_period_of_the_samples_clock(rate, e
 
 
 def test_the_decimator_starts_over_when_the_stamps_go_back():
+    """The decimator starts over when the stamps go back."""
     d = Decimator(10.0)
     assert d.due(0) and not d.due(50_000_000) and d.due(100_000_000)
     assert d.due(0)  # the next run
@@ -61,6 +63,7 @@ def test_the_decimator_starts_over_when_the_stamps_go_back():
 
 @pytest.mark.parametrize('rate', [0.0, -1.0, math.nan, math.inf])
 def test_a_decimation_rate_must_be_positive(rate):
+    """A decimation rate must be positive."""
     with pytest.raises(ValueError, match='> 0 Hz'):
         Decimator(rate)
 
@@ -75,6 +78,7 @@ def _rotate(q: tuple[float, float, float, float], v: np.ndarray) -> np.ndarray:
                                            ('planar', np.array([1.0, 0.0, 0.0]))])
 @pytest.mark.parametrize('q', [(0.0, 0.0), (0.3, 2.9), (-1.2, 0.7), (3.0, -2.5)])
 def test_the_joint_frames_put_the_elbow_and_the_tip_where_the_kinematics_does(model, along2, q):
+    """The joint frames put the elbow and the tip where the kinematics does."""
     lengths = (0.8, 1.3)
     (_, c1, t1, r1), (_, c2, t2, r2) = arm_transforms(q, model=model, lengths=lengths)
     assert (c1, c2) == ('link1', 'link2')
@@ -89,6 +93,7 @@ def test_the_joint_frames_put_the_elbow_and_the_tip_where_the_kinematics_does(mo
 @pytest.mark.parametrize('model, joint', [('acrobot', 1), ('planar', 0)])
 @pytest.mark.parametrize('u', [1.5, -0.4, 0.0])
 def test_the_torque_arrow_starts_at_the_actuated_joint_along_its_axis(model, joint, u):
+    """The torque arrow starts at the actuated joint along its axis."""
     x = (0.4, 2.6, 0.0, 0.0)
     origin, direction, length, q = torque_arrow(x, u, model=model, lengths=(1.0, 0.7))
     np.testing.assert_allclose(origin, scene_points(x, model=model, lengths=(1.0, 0.7))[joint], atol=0)
@@ -99,6 +104,7 @@ def test_the_torque_arrow_starts_at_the_actuated_joint_along_its_axis(model, joi
 
 
 def test_a_frame_is_logged_on_its_channels_and_a_broken_one_is_refused():
+    """A frame is logged on its channels and a broken one is refused."""
     foxglove = pytest.importorskip('foxglove')
     from uaman_ros.view import Channels
     ch = Channels(foxglove.Context(), model='planar', lengths=(1.0, 1.0))
@@ -111,6 +117,7 @@ def test_a_frame_is_logged_on_its_channels_and_a_broken_one_is_refused():
 
 
 def test_the_served_parameters_are_the_controllers_run_time_ones():
+    """The served parameters are the controllers run time ones."""
     served = run_time_parameters()
     expected = {'law', 'gamma', 'alpha', 'eta', 'torque_limit', 'boundary_layer', 'q_weights', 'r_weight'}
     assert expected <= set(served)
@@ -130,6 +137,7 @@ def test_the_served_parameters_are_the_controllers_run_time_ones():
     ('/controller.eta', None, 'no value given'),
 ])
 def test_the_gate_refuses_what_is_not_the_controllers_with_the_reason(name, value, reason):
+    """The gate refuses what is not the controllers with the reason."""
     got = ParameterGate().check(name, value)
     assert isinstance(got, str) and reason in got and got.startswith(name)
 
@@ -141,11 +149,13 @@ def test_the_gate_refuses_what_is_not_the_controllers_with_the_reason(name, valu
     ('/controller.q_weights', [1, 1, 0.5, 0], ('q_weights', [1.0, 1.0, 0.5, 0.0])),
 ])
 def test_the_gate_passes_the_rest_on_as_the_controller_declares_it(name, value, expected):
+    """The gate passes the rest on as the controller declares it."""
     got = ParameterGate().check(name, value)
     assert got == expected and type(got[1]) is type(expected[1])
 
 
 def test_the_sink_never_makes_the_caller_wait_for_a_stuck_logger():
+    """The sink never makes the caller wait for a stuck logger."""
     release = threading.Event()
     logged = []
 
@@ -164,6 +174,7 @@ def test_the_sink_never_makes_the_caller_wait_for_a_stuck_logger():
 
 
 def test_the_sink_counts_a_failing_log_and_goes_on():
+    """The sink counts a failing log and goes on."""
     done = []
 
     def log(item):
@@ -178,6 +189,7 @@ def test_the_sink_counts_a_failing_log_and_goes_on():
 
 
 def test_the_json_schemas_describe_every_json_channel():
+    """The JSON schemas describe every JSON channel."""
     assert set(SCHEMAS) | {'/uaman/scene', '/uaman/tf'} == set(CHANNELS)
     for topic, schema in SCHEMAS.items():
         assert schema['type'] == 'object' and 't' in schema['required'], topic
@@ -186,6 +198,7 @@ def test_the_json_schemas_describe_every_json_channel():
 # -- the server: a port in use --------------------------------------------------------------
 
 def test_a_port_in_use_is_one_clear_line():
+    """A port in use is one clear line."""
     foxglove = pytest.importorskip('foxglove')
     port = _free_port()
     first = start_server(host='127.0.0.1', port=port, context=foxglove.Context())
@@ -199,6 +212,7 @@ def test_a_port_in_use_is_one_clear_line():
 
 
 def test_uaman_run_view_on_a_port_in_use_refuses_before_starting_anything(tmp_path):
+    """Uaman run view on a port in use refuses before starting anything."""
     from uaman_tools.cli import main
     with socket.socket() as busy:
         busy.bind(('127.0.0.1', 0))
@@ -214,6 +228,7 @@ def test_uaman_run_view_on_a_port_in_use_refuses_before_starting_anything(tmp_pa
     (['run', str(CONFIG), '--view', '70000'], 'the port must be in 1..65535'),
 ])
 def test_view_arguments_that_cannot_work_are_refused(argv, message, capsys, tmp_path):
+    """View arguments that cannot work are refused."""
     from uaman_tools.cli import main
     assert main(argv + (['--out', str(tmp_path / 'r')] if argv[0] == 'run' else [])) == 2
     assert message in capsys.readouterr().err
@@ -273,6 +288,7 @@ def served(tmp_path_factory):
 
 @pytest.mark.nodes
 def test_the_run_is_unharmed_by_its_clients(served):
+    """The run is unharmed by its clients."""
     assert served['code'] == 0, served['printed']
     assert 'run ok' in served['printed']
     rec = served['rec']
@@ -281,6 +297,7 @@ def test_the_run_is_unharmed_by_its_clients(served):
 
 @pytest.mark.nodes
 def test_the_client_sees_every_channel_with_its_schema(served):
+    """The client sees every channel with its schema."""
     got = served['tuner']
     assert got['connected'] and got['protocol'] == 'foxglove.sdk.v1'
     assert 'parameters' in got['serverInfo']['capabilities']
@@ -297,6 +314,7 @@ def test_the_client_sees_every_channel_with_its_schema(served):
 
 @pytest.mark.nodes
 def test_the_messages_are_the_runs_own_samples(served):
+    """The messages are the runs own samples."""
     rec, got = served['rec'], served['tuner']
     st, sw = rec.streams['state'], rec.streams['switch_torque']
     first: dict[int, int] = {}
@@ -331,6 +349,7 @@ def test_the_messages_are_the_runs_own_samples(served):
 
 @pytest.mark.nodes
 def test_eta_set_from_the_client_is_taken_and_recorded(served):
+    """Eta set from the client is taken and recorded."""
     rec, got = served['rec'], served['tuner']
     answers = {p['id']: {q['name']: q.get('value') for q in p['parameters']} for p in got['parameterValues']}
     assert answers['get-all']['/controller.eta'] == 1.0 and '/controller.law' in answers['get-all']
@@ -342,6 +361,7 @@ def test_eta_set_from_the_client_is_taken_and_recorded(served):
 
 @pytest.mark.nodes
 def test_a_refused_value_comes_back_with_the_controllers_reason_and_the_old_value_stays(served):
+    """A refused value comes back with the controllers reason and the old value stays."""
     got = served['tuner']
     answers = {p['id']: {q['name']: q.get('value') for q in p['parameters']} for p in got['parameterValues']}
     errors = [s['message'] for s in got['statuses'] if s['level'] == 2 and s.get('id') == 'uaman-parameters']
@@ -357,6 +377,7 @@ def test_a_refused_value_comes_back_with_the_controllers_reason_and_the_old_valu
     (4, '/controller.dt: read-only at run time'),
 ])
 def test_a_set_of_another_nodes_or_an_unknown_parameter_is_refused_with_the_reason(served, index, reason):
+    """A set of another nodes or an unknown parameter is refused with the reason."""
     got = served['tuner']
     errors = [s['message'] for s in got['statuses'] if s.get('id') == 'uaman-parameters']
     assert any(m.startswith(reason) for m in errors), errors
@@ -370,6 +391,7 @@ def test_a_set_of_another_nodes_or_an_unknown_parameter_is_refused_with_the_reas
 
 @pytest.mark.nodes
 def test_malformed_protocol_messages_get_an_error_status_and_the_client_is_served_on(served):
+    """Malformed protocol messages get an error status and the client is served on."""
     bad = served['bad']
     assert bad['malformedSent'] == 4
     invalid = [s for s in bad['statuses'] if s['level'] == 2 and s['message'].startswith('Invalid message')]
@@ -379,6 +401,7 @@ def test_malformed_protocol_messages_get_an_error_status_and_the_client_is_serve
 
 @pytest.mark.nodes
 def test_a_client_that_never_reads_holds_up_neither_the_loop_nor_the_view(served):
+    """A client that never reads holds up neither the loop nor the view."""
     log = served['view_log']
     counts = dict(kv.rsplit(' ', 1) for kv in log.strip().splitlines()[-1].split(']: ', 1)[1].split('; '))
     frames = int(counts['frames'])
@@ -388,6 +411,7 @@ def test_a_client_that_never_reads_holds_up_neither_the_loop_nor_the_view(served
 
 
 def test_the_server_drops_for_a_client_that_never_reads_and_the_logging_goes_on():
+    """The server drops for a client that never reads and the logging goes on."""
     foxglove = pytest.importorskip('foxglove')
     from support.ws_raw import connect_and_stall
     ctx = foxglove.Context()
@@ -421,6 +445,7 @@ def test_the_server_drops_for_a_client_that_never_reads_and_the_logging_goes_on(
 
 @pytest.mark.nodes
 def test_uaman_view_joins_a_running_domain_and_serves_the_same_samples(served):
+    """Uaman view joins a running domain and serves the same samples."""
     rec, got = served['rec'], served['domain']
     assert served['viewer_code'] == 0 and got['closed'] == 'server closed'
     st = rec.streams['state']
@@ -438,6 +463,7 @@ def test_uaman_view_joins_a_running_domain_and_serves_the_same_samples(served):
 
 @pytest.mark.nodes
 def test_a_bag_plays_to_the_same_channels_with_its_timeline(served, tmp_path):
+    """A bag plays to the same channels with its timeline."""
     from uaman_tools.view_bag import frames_of
     rec = served['rec']
     frames = frames_of(rec, model='acrobot')
@@ -464,6 +490,7 @@ def test_a_bag_plays_to_the_same_channels_with_its_timeline(served, tmp_path):
 
 
 def test_the_player_seeks_pauses_and_ends():
+    """The player seeks pauses and ends."""
     from uaman_tools.view_bag import Player
     frames = [Frame(t_ns=k * 10_000_000, x=(0.0,) * 4, r=None, u=0.0, switching=None, scene=False, plot=True)
               for k in range(101)]
@@ -486,6 +513,7 @@ def test_the_player_seeks_pauses_and_ends():
 
 
 def test_uaman_view_of_a_missing_bag_is_one_line(tmp_path, capsys):
+    """Uaman view of a missing bag is one line."""
     from uaman_tools.cli import main
     missing = tmp_path / 'nope.mcap'
     assert main(['view', str(missing)]) == 2
@@ -494,6 +522,7 @@ def test_uaman_view_of_a_missing_bag_is_one_line(tmp_path, capsys):
 
 
 def test_the_layout_names_the_views_channels():
+    """The layout names the views channels."""
     layout = json.loads((ROOT / 'docs' / 'foxglove-layout.json').read_text())
     text = json.dumps(layout)
     for topic in ('/uaman/scene', '/uaman/error', '/uaman/torque'):
@@ -503,6 +532,7 @@ def test_the_layout_names_the_views_channels():
 
 
 def test_the_launch_argument_view_adds_the_view_node_with_its_port(tmp_path):
+    """The launch argument view adds the view node with its port."""
     import yaml
     from uaman_tools.launch_plan import launch_plan, stop_chain
     port = _free_port()
@@ -520,6 +550,7 @@ def test_the_launch_argument_view_adds_the_view_node_with_its_port(tmp_path):
 
 
 def test_a_view_that_ends_during_a_run_is_said_once_and_the_run_goes_on(tmp_path):
+    """A view that ends during a run is said once and the run goes on."""
     from uaman_tools.runner import RunReport, _view_ended
     (tmp_path / 'view.log').write_text('[INFO] serving\nerror: cannot serve the view on 127.0.0.1:8765: '
                                        'the port is in use\n')

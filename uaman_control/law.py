@@ -9,19 +9,20 @@ Python floats; laws also give a numpy matrix form for analysis.
 from __future__ import annotations
 
 import math
-from typing import ClassVar, Protocol, Sequence
+from typing import Any, Protocol, Sequence
 
 import numpy as np
 
 from uaman_sim.model import Model
 
-__all__ = ['Law', 'PaperLaw', 'clip', 'paper_torque']
+__all__ = ['Law', 'PaperLaw', 'clip', 'gain', 'paper_torque']
 
 
 class Law(Protocol):
     """What every control law offers the loop: u_k = torque(k, x_k, r_k) (N m)."""
 
-    name: ClassVar[str]
+    name: str
+    """The law's registry name (set by ``make_law``)."""
     switch_torque: float
     """Torque contribution of the discontinuous term at the last step (N m)."""
 
@@ -36,13 +37,24 @@ def clip(u: float, limit: float) -> float:
     return u
 
 
+def gain(name: str, value: Any, *, positive: bool = False) -> float:
+    """Return a law parameter as a float: a finite number >= 0 (> 0 if positive), else ValueError."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ValueError(f'{name} must be a finite number, got {value!r}')
+    if positive and not value > 0.0:
+        raise ValueError(f'{name} must be > 0, got {value!r}')
+    if value < 0.0:
+        raise ValueError(f'{name} must be >= 0, got {value!r}')
+    return float(value)
+
+
 def paper_torque(actuated: int, x0: float, x1: float, x2: float, x3: float, r: Sequence[float],
                  gamma: float, alpha: float, eta: float, eps: float, limit: float, m11: float,
                  m12: float, m22: float, h1: float, h2: float) -> tuple[float, float]:
     """Return (u, switch torque) (N m) of eq. 8 at the state x for the reference sample r.
 
     The arithmetic of ``PaperLaw.torque`` on plain floats (also compiled by numba for the
-    batch, uaman_control.compiled): actuated joint 0 or 1; m11..h2 the law's model terms
+    batch kernel, uaman_tools.kernel): actuated joint 0 or 1; m11..h2 the law's model terms
     at x; eps the boundary layer (0: the paper's sign); limit the torque limit (0: none,
     as ``clip``).
     """
@@ -89,32 +101,25 @@ class PaperLaw:
     with D = M^-1 B B_bar M (eq. 7). With B = e_j, B_bar M v = M[j, :] v and
     z = M[:, j] sigma, sigma = (M^-1 s)_j, which the fast form uses.
 
-    Options beyond the paper, both off by default: ``torque_limit`` (N m,
-    saturation of u) and ``boundary_layer`` (epsilon > 0 replaces z / |z| by
-    sat(z / epsilon)).
+    Options beyond the paper, both off at 0 (their defaults in uaman_control.registry):
+    ``torque_limit`` (N m, saturation of u) and ``boundary_layer`` (epsilon > 0
+    replaces z / |z| by sat(z / epsilon)).
     """
 
-    name = 'paper'
+    name: str  # its registry name, set by make_law
 
     def __init__(self, model: Model, *, gamma: float, alpha: float, eta: float,
-                 torque_limit: float = 0.0, boundary_layer: float = 0.0) -> None:
-        for key, value in (('gamma', gamma), ('alpha', alpha), ('eta', eta),
-                           ('torque_limit', torque_limit), ('boundary_layer', boundary_layer)):
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0.0):
-                raise ValueError(f'{key} must be a finite number >= 0, got {value!r}')
+                 torque_limit: float, boundary_layer: float) -> None:
         self.model = model
-        self.gamma = float(gamma)
-        self.alpha = float(alpha)
-        self.eta = float(eta)
-        self.torque_limit = float(torque_limit)
-        self.boundary_layer = float(boundary_layer)
+        self.gamma, self.alpha, self.eta = gain('gamma', gamma), gain('alpha', alpha), gain('eta', eta)
+        self.torque_limit = gain('torque_limit', torque_limit)
+        self.boundary_layer = gain('boundary_layer', boundary_layer)
         self.switch_torque = 0.0
 
     def torque(self, k: int, x: Sequence[float], r: Sequence[float]) -> float:
         """Return the torque u_k (N m) for step k, state x and reference sample r."""
         m = self.model
-        m11, m12, m22 = m.inertia_terms(x[1])
-        h1, h2 = m.bias_terms(x[0], x[1], x[2], x[3])
+        m11, m12, m22, h1, h2 = m.terms(x[0], x[1], x[2], x[3])
         u, self.switch_torque = paper_torque(m.actuated, x[0], x[1], x[2], x[3], r, self.gamma, self.alpha,
                                              self.eta, self.boundary_layer, self.torque_limit,
                                              m11, m12, m22, h1, h2)

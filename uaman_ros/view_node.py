@@ -134,7 +134,7 @@ class ViewNode(UamanNode):
         self.create_subscription(Clock, '/clock', self.on_clock, QOS_VIEW)
         self.create_subscription(DiagnosticArray, '/diagnostics', self.on_diagnostics, 10)
         self.create_subscription(ParameterEvent, '/parameter_events', self.on_parameter_event, 100)
-        self._fetch = None
+        self._fetch: Any = None  # the pending get_parameters future
         self._fetch_timer = self.create_timer(0.5, self._fetch_values)
         self.get_logger().info(
             f"serving the run on ws://{p['host']}:{self.server.port} (Foxglove WebSocket, "
@@ -150,6 +150,7 @@ class ViewNode(UamanNode):
         return None if got is None else (msg, got[1])
 
     def on_reference(self, raw: bytes) -> None:
+        """Keep a reference sample (raw CDR) for the ghost and the errors."""
         got = self._take('reference', raw)
         if got is None:
             return
@@ -159,6 +160,7 @@ class ViewNode(UamanNode):
             del self.references[next(iter(self.references))]
 
     def on_state(self, raw: bytes) -> None:
+        """Take a state (raw CDR): log the channels and the scene when due."""
         got = self._take('state', raw)
         if got is None:
             return
@@ -181,6 +183,7 @@ class ViewNode(UamanNode):
                             'scene': scene, 'plot': plot}
 
     def on_switch(self, raw: bytes) -> None:
+        """Keep the switching term (raw CDR) for the next state."""
         if self.pending is not None:
             self.pending['switching'] = float(read_float64(raw))
             self._flush(complete=False)
@@ -196,9 +199,11 @@ class ViewNode(UamanNode):
         self.counts['frames'] += 1
 
     def on_clock(self, msg: Clock) -> None:
+        """Note the run's clock (lockstep)."""
         self.clock_ns = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
 
     def on_diagnostics(self, msg: DiagnosticArray) -> None:
+        """Log the run's diagnostics on their channel."""
         self.sink.put(('diagnostics', self.clock_ns, statuses_json(msg.status)))
 
     def _log(self, item) -> None:
@@ -231,6 +236,7 @@ class ViewNode(UamanNode):
         self.get_logger().info(f'parameters of /{self.gate.node}: {len(self.values)} run-time ones served')
 
     def on_parameter_event(self, msg: ParameterEvent) -> None:
+        """Forward a controller's parameter change to the clients."""
         if msg.node.lstrip('/') != self.gate.node:
             return
         changed = []
@@ -326,9 +332,11 @@ class ViewNode(UamanNode):
         return out
 
     def close(self) -> None:
+        """Stop the server and its logging thread."""
         self._flush()
         self.sink.close()
-        self.diagnostics.publish()
+        if self.diagnostics is not None:
+            self.diagnostics.publish()
         self.server.stop()
         counts = sorted({**self.counts, 'logged': self.sink.done, 'dropped_before_logging': self.sink.dropped,
                          **self.rejected.counts}.items())

@@ -118,7 +118,7 @@ def _offered(profile) -> Qos:
 
 
 def _section(docs: Mapping[str, Any], name: str) -> dict[str, Any]:
-    """The values the run's parameter files give node ``name`` in its own section (flat names)."""
+    """Return the values the run's parameter files give node ``name`` in its own section."""
     out: dict[str, Any] = {}
     for doc in docs.values():
         for section, body in doc.items() if isinstance(doc, dict) else ():

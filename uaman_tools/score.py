@@ -59,7 +59,7 @@ WEIGHTS = {'bounded': 0.4, 'max_error': 0.2, 'settle_time': 0.1, 'peak_torque': 
 
 
 def case_config(path: str | Path, *, law: str | None, changes: dict[str, Any]) -> Config:
-    """The config of one run: the file, the entrant's law (None: external), the case's changes."""
+    """Return the config of one run: the file, the entrant's law (None: external), the case's changes."""
     sets = [f'controller.law={law}'] if law else []
     sets += [f'{k}={json.dumps(v)}' for k, v in changes.items() if k != 'model_error']
     cfg = load_config(path, sets)
@@ -78,6 +78,7 @@ def criteria_of(a: Analysis) -> dict[str, float | None]:
     integral over the time between states, the smoothness over consecutive steps only.
     """
     st, dt = a.recording.streams['state'], a.config.plant['dt']
+    assert st.stamp_ns is not None and st.values is not None  # a state stream has both
     ks, first = np.unique(st.stamp_ns // int(round(dt * 1e9)), return_index=True)
     end = round(a.trace.t[-1] / dt) if a.trace.t.size else -1
     keep = ks <= end
@@ -111,14 +112,14 @@ def score(config: str | Path, *, out: Path, laws: Sequence[str] = LAWS,
           controller_cmd: str | None = None, controller: str | None = None,
           duration: float | None = None, cases: Sequence[str] | None = None, log=print) -> dict:
     """Run every entrant through every case; write out/scorecard.json and return it."""
-    for law in laws:
-        if law not in LAWS:
-            raise ValueError(f'--laws: unknown law {law!r}; choose from {", ".join(LAWS)}')
+    for given in laws:
+        if given not in LAWS:
+            raise ValueError(f'--laws: unknown law {given!r}; choose from {", ".join(LAWS)}')
     chosen = list(CASES) if cases is None else list(cases)
     for c in chosen:
         if c not in CASES:
             raise ValueError(f'unknown case {c!r}; the cases are {", ".join(CASES)}')
-    entrants: list[tuple[str, str | None]] = [(law, law) for law in laws]
+    entrants: list[tuple[str, str | None]] = [(law, law) for law in laws]  # (directory, law)
     if controller_cmd is not None or controller is not None:
         entrants.append(('external', None))
     if not entrants:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import sys
 import threading
 import time
+from typing import Any
 from pathlib import Path
 
 import numpy as np
@@ -43,14 +44,15 @@ def frames_of(rec: Recording, *, model: str, scene_rate: float = 50.0,
     actuated = MODELS[model].actuated
     refs: dict[int, tuple[float, ...]] = {}
     ref = rec.streams.get('reference')
-    if ref is not None:
+    if ref is not None and ref.stamp_ns is not None and ref.values is not None:
         for s, row in zip(ref.stamp_ns.tolist(), ref.values[:, :4].tolist()):
             refs.setdefault(int(s), tuple(row))
     sw = rec.streams.get('switch_torque')
-    switch = sw.values.tolist() if sw is not None else []
+    switch = sw.values.tolist() if sw is not None and sw.values is not None else []
     scene, plot = Decimator(scene_rate), Decimator(plot_rate)
     seen: set[int] = set()
     out = []
+    assert st.stamp_ns is not None and st.values is not None  # a state stream has both
     for i, (s, row) in enumerate(zip(st.stamp_ns.tolist(), st.values.tolist())):
         s = int(s)
         if s in seen:
@@ -161,6 +163,7 @@ def play(path: str | Path, *, host: str = '127.0.0.1', port: int = 8765, speed: 
     ctx = foxglove.Context()
     channels = Channels(ctx, model=model, lengths=link_lengths(model))
     statuses = statuses_json([{'name': n, **v} for n, v in rec.diagnostics.items()])
+    server: Any = None  # (started below; the player broadcasts through it once it runs)
     player = Player(frames, log=channels.log_frame, broadcast=lambda t: server.broadcast_time(t),
                     speed=speed, loop=loop, on_end=lambda t: channels.log_diagnostics(t, statuses))
     server = start_server(host=host, port=port, listener=_listener(player), parameters=False, time=True,
