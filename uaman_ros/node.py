@@ -8,7 +8,11 @@ from typing import Any
 from rclpy.executors import Executor
 from rclpy.node import Node
 
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.parameter import Parameter
+
 from uaman_ros.messages import Diagnostics, Rejections
+from uaman_ros.ros_params import fixed_reason
 
 __all__ = ['UamanNode']
 
@@ -40,6 +44,16 @@ class UamanNode(Node):
         self.rejected = Rejections(self)
         self.diagnostics: Diagnostics | None = None
         self.standing_warning = ''
+        # use_sim_time and the like: never changed at run time (ros_params.FIXED; also for nodes
+        # without a ParameterSet, the recorder)
+        self.add_on_set_parameters_callback(self._refuse_fixed)
+
+    def _refuse_fixed(self, params: list[Parameter]) -> SetParametersResult:
+        """Refuse a run-time change of a FIXED parameter (use_sim_time) with its reason."""
+        reason = fixed_reason(self, params)
+        if reason:
+            self.get_logger().warn(f'refused: {reason}')
+        return SetParametersResult(successful=not reason, reason=reason)
 
     def warn_once(self, text: str) -> None:
         """Log ``text`` as a warning the first time only; it then stands (a WARN on /diagnostics)."""

@@ -8,6 +8,10 @@ from a params file, ``-p`` or the parameter services, is validated with the
 same check as config files and refused with a reason, keeping the old value.
 An integer where a double is expected (``eta: 5``, ``ros2 param set /controller
 eta 5``) is taken as that double; a value of another kind is refused.
+
+A ROS parameter that fixes how the node's loop runs (FIXED: ``use_sim_time``) is
+refused at run time with its reason (``fixed_reason``): a plant in real time set to
+sim time would wait for a /clock nobody publishes and stop stepping without a word.
 """
 
 from __future__ import annotations
@@ -21,10 +25,28 @@ from rclpy.parameter import Parameter
 
 from uaman_config.params import Param, check_value
 
-__all__ = ['ParameterSet']
+__all__ = ['FIXED', 'ParameterSet', 'fixed_reason']
 
 _TYPES = {float: Parameter.Type.DOUBLE, bool: Parameter.Type.BOOL, int: Parameter.Type.INTEGER,
           str: Parameter.Type.STRING, list: Parameter.Type.DOUBLE_ARRAY}
+
+
+FIXED = {
+    'use_sim_time': 'the node\'s clock and timers were made for use_sim_time = {old} at start; a '
+                    'change now would stop its loop (a real-time plant on sim time waits for a /clock '
+                    'nobody publishes). Choose the clock before the start (uaman run --mode)',
+}
+"""ROS parameters (besides the read-only ones of the table) refused at run time, with the reason."""
+
+
+def fixed_reason(node: Node, params: list[Parameter]) -> str:
+    """Return why a run-time change of ``params`` is refused ('' if none is a FIXED one changing)."""
+    for prm in params:
+        if prm.name in FIXED and node.has_parameter(prm.name):
+            old = node.get_parameter(prm.name).value
+            if prm.value != old:
+                return f'{prm.name} cannot change at run time: ' + FIXED[prm.name].format(old=old)
+    return ''
 
 
 class ParameterSet:
@@ -91,6 +113,11 @@ class ParameterSet:
         return out
 
     def _validate(self, params: list[Parameter]) -> SetParametersResult:
+        if not self._declaring:
+            fixed = fixed_reason(self._node, params)
+            if fixed:
+                self._node.get_logger().warn(f'refused: {fixed}')
+                return SetParametersResult(successful=False, reason=fixed)
         new = dict(self.values)
         try:
             for prm in params:
