@@ -12,7 +12,9 @@ import numpy as np
 import pytest
 import yaml
 
-from uaman_tools.bag import CONFIG_TOPIC, ROS_DISTRO, BagError, BagWriter, qos, read_bag, repair, typestore
+from uaman_tools.analyze import analyze_bag, answered
+from uaman_tools.bag import (CONFIG_TOPIC, ROS_DISTRO, STRAYS_KEY, BagError, BagWriter, qos, read_bag,
+                             repair, typestore)
 from uaman_tools.cli import main as uaman
 from uaman_config.config import load_config
 from uaman_sim.metrics import metrics
@@ -53,9 +55,11 @@ def config_doc(cfg):
 
 
 def write_offline_bag(path, cfg, tr, *, storage='mcap', resend_first=True, with_config=True,
-                      with_switch=True, extra=0):
+                      with_switch=True, extra=0, strays=()):
     """A bag as the recorder would write it of a lockstep run equal to the trace ``tr``
-    (extra: samples recorded past the trace's end, as a node run keeps going)."""
+    (extra: samples recorded past the trace's end, as a node run keeps going; strays: ranges
+    (k0, k1) of steps during which a stray also published states, one step ahead and 0.3 rad
+    off, marked as the recorder marks them (uaman.strays), the owner's torques still there)."""
     ts, _, _, _, f64, string = _msgs()
     w = BagWriter(path, storage=storage)
     for name, typ in (('/state', 'sensor_msgs/msg/JointState'), ('/reference', 'sensor_msgs/msg/JointState'),
@@ -70,6 +74,7 @@ def write_offline_bag(path, cfg, tr, *, storage='mcap', resend_first=True, with_
     dt_ns = int(round(cfg.plant['dt'] * 1e9))
     j = cfg.model().actuated
     n = len(tr.t) + extra
+    spans: dict[int, list[int]] = {}
     x = np.vstack([tr.x, np.repeat(tr.x[-1:], extra, axis=0)])
     r = np.vstack([tr.r, np.repeat(tr.r[-1:], extra + 10, axis=0)])
     u = np.concatenate([tr.u[:-1], np.full(extra + 1, 0.5)])
@@ -84,11 +89,18 @@ def write_offline_bag(path, cfg, tr, *, storage='mcap', resend_first=True, with_
         w.write('/state', t, state)
         if k == 0 and resend_first:
             w.write('/state', t + 1, state)  # the plant sent state 0 again
+        for k0, k1 in strays:
+            if k0 <= k <= k1:
+                spans.setdefault(k0, [t, 0])
+                spans[k0][1] = t + 2
+                w.write('/state', t + 2, _joint_state((k + 1) * dt_ns, x[k, :2] + 0.3, x[k, 2:], effort))
         t += 200_000
         w.write('/torque', t, ts.serialize_cdr(f64(data=float(u[k])), 'std_msgs/msg/Float64'))
         if with_switch:
             sw = tr.switch[k] if k < len(tr.t) - 1 else 0.0
             w.write('/switch_torque', t + 1, ts.serialize_cdr(f64(data=float(sw)), 'std_msgs/msg/Float64'))
+    if spans:
+        w.set_custom_data(STRAYS_KEY, json.dumps({'state': [spans[k0] for k0 in sorted(spans)]}))
     w.close()
     return path
 
@@ -172,6 +184,50 @@ def test_several_bags_are_overlaid_in_one_table(tmp_path, capsys):
     assert runs[0]['divergence_time'] < runs[1]['divergence_time']
     out = capsys.readouterr()
     assert 'a (eta=1.0)' in out.out and 'b (eta=50.0)' in out.out and '[2/2]' in out.err
+
+
+def test_states_and_torques_pair_by_step_after_left_out_spans(tmp_path):
+    # the i-th torque was paired with the i-th kept state: after a stray's span the latency came out
+    # negative and the switching series shifted; now each torque goes with the state it answered
+    cfg = load_config(CONFIG / 'acrobot.yaml')  # the paper's law: diverges at 0.066 s
+    tr = simulate(cfg, duration=0.3)
+    clean = analyze_bag(write_offline_bag(tmp_path / 'clean', cfg, tr, extra=200))
+    holed = analyze_bag(write_offline_bag(tmp_path / 'holed', cfg, tr, extra=200,
+                                          strays=[(20, 30), (45, 50)]))
+    assert holed.metrics['stray_messages'] == {'state': 2 * (11 + 6)}  # the owner's and the stray's
+    assert holed.metrics['timing']['missing_samples'] == 11 + 6
+    assert clean.latency_ms.size == holed.latency_ms.size + 17
+    assert holed.latency_ms.min() >= 0.0
+    assert holed.latency_ms == pytest.approx(0.2, abs=1e-5)  # every torque 0.2 ms after its state
+    assert holed.metrics['diverged'] and holed.metrics['divergence_time'] == clean.metrics['divergence_time']
+    kept = np.isin(clean.trace.t, holed.trace.t)
+    assert kept.sum() == holed.trace.t.size
+    np.testing.assert_array_equal(holed.trace.switch[:-1], clean.trace.switch[kept][:-1])
+    assert np.isnan(holed.trace.switch[-1])
+
+
+def test_a_burst_of_late_torques_pairs_one_each_with_the_states_before_it():
+    # real time: states every 1 ms (ms 0..9), torques 0.3 ms after theirs, but those of states 3, 4
+    # and 5 all at 5.5 ms (the controller stalled), and state 7 refused (no torque)
+    state_ns = np.arange(10) * 1_000_000
+    steps = [0, 1, 2, 3, 4, 5, 6, 8, 9]
+    torque_ns = np.array([5_500_000 if k in (3, 4, 5) else k * 1_000_000 + 300_000 for k in steps])
+    assert answered(state_ns, torque_ns).tolist() == steps
+    assert answered(state_ns[5:], torque_ns).tolist() == [-1] * 5 + [0, 1, 3, 4]  # none before its state
+
+
+def test_a_run_that_ended_early_is_said_to(tmp_path, capsys):
+    # a run killed at 0.17 s of 20 s was analysed without a word
+    cfg = load_config(CONFIG / 'planar.yaml').with_overrides('run', duration=20.0)
+    bag = write_offline_bag(tmp_path / 'bag', cfg, simulate(cfg, duration=0.17))
+    assert uaman(['analyze', str(bag), '--out', str(tmp_path / 'an'), '--quiet']) == 0
+    assert 'the run ended early: its last state is at t = 0.170 s of its 20 s' in capsys.readouterr().out
+    got = json.loads((tmp_path / 'an' / 'metrics.json').read_text())
+    assert got['timing']['ended_early'] == {'t_s': pytest.approx(0.17), 'duration_s': 20.0}
+    whole = cfg.with_overrides('run', duration=0.17)
+    bag = write_offline_bag(tmp_path / 'whole', whole, simulate(whole, duration=0.17))
+    assert uaman(['analyze', str(bag), '--out', str(tmp_path / 'an2'), '--quiet']) == 0
+    assert 'ended early' not in capsys.readouterr().out
 
 
 def test_without_switch_topic_switches_are_none(tmp_path):

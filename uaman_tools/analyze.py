@@ -10,8 +10,9 @@ give the same numbers:
   x_k = the measured state; the reference row of the same stamp;
 - u_k = the torque applied over step k: the ``effort`` of state k + 1 on the
   actuated joint (after the plant's actuator, as offline), NaN at the end;
-- the switching term: the i-th ``switch_torque`` message answers the i-th
-  state (None when the bag has no such topic);
+- the switching term: the ``switch_torque`` message that answered state k
+  (paired by step as the torque is, ``by_step``; None when the bag has no such
+  topic);
 - the divergence rule of the offline simulator on the configuration stored
   in the bag (run.divergence_bound): the trace ends at the first sample whose
   error exceeds it or whose state is not finite, or at a non-finite torque.
@@ -21,9 +22,9 @@ give the same numbers:
 
 Loop timing comes from the recorder's receive times: steps, rate and
 real-time factor, gaps in the stamps (missing samples), repeated states, the
-receive period and the state-to-torque latency (receive time of the i-th
-torque minus that of the i-th state, so it includes the recorder's own
-delivery jitter). Parameter changes (``/parameter_events``) are listed with
+receive period and the state-to-torque latency (receive time of a torque minus
+that of the state message it answered, paired by step (``answered``), so it
+includes the recorder's own delivery jitter). Parameter changes (``/parameter_events``) are listed with
 the sample time from which they apply (for the controller the step at which
 the new law took effect, from its /diagnostics ``law_changes``; else the first
 state received after the event) and marked on the figures.
@@ -163,15 +164,17 @@ def trace_of(rec: Recording, cfg: Config, *, label: str | None = None) -> tuple[
     u[:-1] = np.where(np.diff(ks) == 1, applied[1:], np.nan)
     cmd = rec.streams.get('torque')
     commanded = np.full(n, 0.0)
-    if cmd is not None:
-        m = min(len(cmd), n - 1)
-        commanded[:m] = cmd.values[:m]
+    latency = np.zeros(0)
+    if cmd is not None and len(cmd):
+        at, latency, value = by_step(rec, cmd, ks, dt_ns)
+        commanded[at] = value
     sw_stream = rec.streams.get('switch_torque')
     switch = None
     if sw_stream is not None:
         switch = np.full(n, np.nan)
-        m = min(len(sw_stream), n - 1)
-        switch[:m] = sw_stream.values[:m]
+        if len(sw_stream):
+            at, _, value = by_step(rec, sw_stream, ks, dt_ns)
+            switch[at] = value
     # the offline divergence rule; the last sample's torque is not the run's
     end, reason = DivergenceRule(cfg.run['divergence_bound']).first(x, r, commanded[:-1])
     end = n if end is None else end
@@ -187,10 +190,6 @@ def trace_of(rec: Recording, cfg: Config, *, label: str | None = None) -> tuple[
                divergence_time=float(t[end]) if diverged else None, divergence_reason=reason,
                label=label or rec.name)
     # loop timing, over the whole bag (not only up to a divergence)
-    latency = np.zeros(0)
-    if cmd is not None and len(cmd):
-        m = min(len(cmd), n)
-        latency = (cmd.log_ns[:m] - recv[:m]) / 1e6
     wall = (recv[-1] - recv[0]) / 1e9 if n > 1 else 0.0
     span = int(ks[-1] - ks[0])
     gaps = np.diff(ks) - 1
@@ -205,6 +204,7 @@ def trace_of(rec: Recording, cfg: Config, *, label: str | None = None) -> tuple[
         'receive_period_ms': percentiles(np.diff(recv) / 1e6),
         'state_to_torque_latency_ms': percentiles(latency),
         'torques': len(cmd) if cmd is not None else 0,
+        'ended_early': ended_early(int(ks[-1]), dt, cfg.run['duration']),
     }
     changes = law_changes(rec.diagnostics, dt)
     for ev in rec.parameter_events:
@@ -216,6 +216,60 @@ def trace_of(rec: Recording, cfg: Config, *, label: str | None = None) -> tuple[
                 ev['t'] = ch['t']
         tr.events.append((ev['t'], f"{ev['node'].lstrip('/')} {ev['name']} = {ev['value']}"))
     return tr, timing, latency
+
+
+def ended_early(last_step: int, dt: float, duration: float) -> dict | None:
+    """Return {t_s, duration_s} when the bag's last state (step ``last_step``) is before the run's end.
+
+    A run of ``duration`` s ends with the state of step duration / dt; a bag whose last state
+    is earlier holds a run that ended early (killed, stalled, diverged, or a recorder stopped
+    first). None for a run that reached its end, or of duration 0 (until stopped).
+    """
+    end = int(round(duration / dt))
+    if duration <= 0 or last_step >= end:
+        return None
+    return {'t_s': last_step * dt, 'duration_s': duration}
+
+
+def answered(state_ns: np.ndarray, answer_ns: np.ndarray) -> np.ndarray:
+    """Index of the state message each answer (torque) answers, -1 where none can be.
+
+    ``state_ns``: (N,) receive times of every recorded state message, sorted; ``answer_ns``: (M,)
+    those of the answers, sorted. The controller answers states in order, each message at most
+    once, after it arrived: answer j answers the newest state message received before it that
+    is older than the one answer j + 1 answers (from the last answer back). So a burst of
+    answers after a stall goes to the burst of states before it, one each; a state refused
+    (while a stray published) or never answered is skipped, never shifts the pairs after it.
+    Shape (M,), into ``state_ns``.
+    """
+    newest = np.searchsorted(state_ns, answer_ns, side='right') - 1  # received at or before
+    j = np.arange(answer_ns.size)
+    # out[j] = min(newest[j], out[j + 1] - 1) = j + min over j' >= j of (newest[j'] - j')
+    out = np.minimum.accumulate((newest - j)[::-1])[::-1] + j
+    return np.where(out >= 0, out, -1)
+
+
+def by_step(rec: Recording, answers: Stream, ks: np.ndarray, dt_ns: int
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pair a stream of answers (torque, switch_torque: no stamp) with the states by step.
+
+    Returns (at, latency_ms, values), each of shape (P,): the index into ``ks`` (the trace's
+    steps) of each answer whose state message is kept, the receive time of the answer minus
+    that of its state message (ms, >= 0) and the answer's value. An answer of a state left out
+    (a stray's span) or of a step the trace does not hold is not paired. Several answers of one
+    step (a resend the controller answered again): the last one, which the plant took.
+    """
+    full, kept = rec.received.get('state', (rec.streams['state'], None))
+    i = answered(full.log_ns, answers.log_ns)
+    ok = i >= 0
+    if kept is not None:
+        ok[ok] = kept[i[ok]]
+    j, i = np.flatnonzero(ok), i[ok]
+    steps = full.stamp_ns[i] // dt_ns
+    pos = np.clip(np.searchsorted(ks, steps), 0, ks.size - 1)
+    hit = ks[pos] == steps
+    j, i, pos = j[hit], i[hit], pos[hit]
+    return pos, (answers.log_ns[j] - full.log_ns[i]) / 1e6, answers.values[j]
 
 
 # -- a bag, several bags ----------------------------------------------------------
@@ -299,6 +353,7 @@ def owners_only(rec: Recording) -> dict[str, int]:
         if keep.all():
             continue
         left_out[role] = int((~keep).sum())
+        rec.received[role] = (stream, keep)
         rec.streams[role] = Stream(log_ns=stream.log_ns[keep],
                                    stamp_ns=None if stream.stamp_ns is None else stream.stamp_ns[keep],
                                    values=None if stream.values is None else stream.values[keep])

@@ -192,6 +192,9 @@ class Recording:
     custom_data: dict[str, str] = field(default_factory=dict)
     ros_distro: str | None = None
     closed: bool = True
+    received: dict[str, tuple[Stream, np.ndarray]] = field(default_factory=dict)
+    """Role -> (the stream as recorded, (N,) bool: its messages kept in ``streams``), for the roles
+    whose messages the analysis thinned (uaman_tools.analyze.owners_only)."""
 
     @property
     def name(self) -> str:

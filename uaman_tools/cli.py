@@ -209,6 +209,10 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         if m['diverged']:
             print(f"{m['label']}: diverged at t = {m['divergence_time']:.3f} s ({m['divergence_reason']}); "
                   f"the metrics end there, the bag holds {m['bag']['samples']} samples")
+        early = m['timing'].get('ended_early')
+        if early:
+            print(f"{m['label']}: the run ended early: its last state is at t = {early['t_s']:.3f} s "
+                  f"of its {early['duration_s']:g} s")
         for ch in m['parameter_changes']:
             print(f"{m['label']}: t = {ch['t']:.3f} s: {ch['node']} {ch['name']} = {ch['value']}")
         if m.get('stray_messages'):
