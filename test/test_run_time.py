@@ -64,3 +64,64 @@ def test_use_sim_time_is_refused_at_run_time(ros, tmp_path, name):
     client_node.destroy_node()
     node.close()
     node.destroy_node()
+
+
+# -- start-up: every wait has a bound --------------------------------------------------
+
+def _plant(ros, *overrides):
+    from uaman_ros.plant_node import PlantNode
+    args = ['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml')]
+    for o in overrides:
+        args += ['-p', f'plant:{o}']
+    ctx, ex = ros(args)
+    plant = PlantNode(context=ctx)
+    ex.add_node(plant)
+    return ctx, ex, plant
+
+
+def _controller(ctx, ex, name='controller'):
+    """A node that publishes torque and takes state: what the plant waits for."""
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+    from uaman_ros.ros_common import QOS_STREAM
+    node = rclpy.create_node(name, context=ctx)
+    node.create_publisher(Float64, 'torque', QOS_STREAM)
+    node.create_subscription(JointState, 'state', lambda m: None, QOS_STREAM)
+    ex.add_node(node)
+    return node
+
+
+@pytest.mark.parametrize('override, controller, missing', [
+    ('torque_source:=nobody', 'controller', "missing 'nobody' (torque_source) publishing /torque and taking "
+                                            '/state'),
+    ('wait_for:=nobody', 'controller', "missing 'nobody' (wait_for) taking /state"),
+    ('wait_for:=recorder', None, 'missing a controller publishing /torque and taking /state, '
+                                 "'recorder' (wait_for) taking /state"),
+])
+def test_a_plant_waiting_for_a_node_that_never_comes_gives_up_naming_it(ros, override, controller, missing):
+    # `plant.torque_source: nobody` or `wait_for: nobody` waited for ever
+    import time
+    t0 = time.monotonic()
+    ctx, ex, plant = _plant(ros, override, 'startup_timeout:=1.5')
+    other = _controller(ctx, ex, controller) if controller else None
+    assert spin_until(ex, lambda: plant.done, 10.0)
+    assert 1.5 <= time.monotonic() - t0 < 10.0 and not plant.started and plant.exit_code == 1
+    assert missing in plant.not_started and 'startup_timeout' in plant.not_started
+    assert plant.stats()['not_started'] == plant.not_started
+    if other is not None:
+        other.destroy_node()
+    plant.destroy_node()
+
+
+def test_a_run_naming_a_controller_that_never_comes_fails_in_bounded_time(domain, tmp_path):
+    import time
+    from uaman_config.config import load_config
+    from uaman_tools.runner import run
+    cfg = load_config(CONFIG / 'acrobot.yaml')
+    cfg = cfg.with_overrides('plant', torque_source='nobody', startup_timeout=3.0)
+    t0 = time.monotonic()
+    rep = run(cfg, out=tmp_path, mode='lockstep', duration=1.0, domain=domain, log=lambda *a: None)
+    assert time.monotonic() - t0 < 40.0  # the plant's bound, the ordered stop, not the runner's limit
+    assert not rep.ok and 'plant' in rep.failed
+    line = [m for m in rep.messages if m.startswith('plant exited with code 1')]
+    assert line and "not started after 3 s (startup_timeout): missing 'nobody' (torque_source)" in line[0]

@@ -145,6 +145,9 @@ PLANT_NODE = (
           'to the state before the run starts, besides the controller', read_only=True),
     Param('torque_timeout', 0.1, 'real time: apply safe_torque while the last torque is older than '
           'this (s); 0: never', range=(0.0, 60.0), read_only=True),
+    Param('startup_timeout', 60.0, 'seconds the plant waits at start for its controller (torque_source) '
+          'and the wait_for nodes; then it exits (code 1) naming who is missing; 0: wait forever',
+          range=(0.0, 86400.0), read_only=True),
     Param('stall_timeout', 30.0, 'lockstep: the run ends as stalled when no torque has answered the '
           'state for this long (wall time, s; the state is sent again every 2 s meanwhile); '
           '0: wait forever', range=(0.0, 3600.0), read_only=True),

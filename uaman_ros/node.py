@@ -31,6 +31,8 @@ class UamanNode(Node):
         param_docs: the parameter files' sections ({} when started without them).
         diagnostics: the node's /diagnostics status (set by the node), or None.
         standing_warning: what ``warn_once`` said ('' until then).
+        exit_code: the process's exit code run_nodes returns (0; 1 for a node that gave up,
+            such as a plant whose controller never came).
         DELIVERS: whether run_nodes waits at exit until every reliable reader
             acknowledged what this node published (its samples reach the recorder).
     """
@@ -40,6 +42,7 @@ class UamanNode(Node):
     def __init__(self, name: str, *, param_docs: Mapping[str, Any] | None = None, **kwargs: Any) -> None:
         super().__init__(name, **kwargs)
         self.done = False
+        self.exit_code = 0
         self.param_docs: Mapping[str, Any] = param_docs or {}
         self.rejected = Rejections(self)
         self.diagnostics: Diagnostics | None = None

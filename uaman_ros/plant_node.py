@@ -72,6 +72,7 @@ class PlantNode(UamanNode):
         self._wire = JointStateWire(self.names)
         self._last_state: bytes | None = None  # the latest state, serialized (uaman_ros.wire)
         self.started = False
+        self.not_started = ''  # why the plant gave up waiting for its controller (startup_timeout)
         self._waiting_since = time.monotonic()
         self._wait_reports = 0
         self.finished = False
@@ -139,21 +140,48 @@ class PlantNode(UamanNode):
         return True
 
     def _say_what_is_missing(self, torque: str, state: str, pubs: set, subs: set, waiting: set) -> None:
-        """Every WAIT_REPORT s of waiting, log what the graph holds (a node named late or never shows)."""
+        """Every WAIT_REPORT s of waiting, log what the graph holds (a node named late or never shows).
+
+        After ``startup_timeout`` s the plant gives up: it logs who is missing as an error and
+        ends (exit code 1), so that a config naming a node that never comes fails in bounded time.
+        """
         now = time.monotonic()
-        if now - self._waiting_since < self._wait_reports * WAIT_REPORT + WAIT_REPORT:
+        timeout = self.params.values['startup_timeout']
+        late = timeout > 0 and now - self._waiting_since >= timeout
+        if not late and now - self._waiting_since < self._wait_reports * WAIT_REPORT + WAIT_REPORT:
             return
         self._wait_reports += 1
         infos = [*self.get_publishers_info_by_topic(torque), *self.get_subscriptions_info_by_topic(state)]
         unknown = sum('UNKNOWN' in i.node_name for i in infos)
         needed = f' ({self.source!r})' if self.source else ''
+        graph = (f'{torque} published by {sorted(n for _, n in pubs) or "nobody"}, {state} taken by '
+                 f'{sorted(n for _, n in subs) or "nobody"}'
+                 + (f', {unknown} endpoints of nodes not identified yet' if unknown else ''))
+        missing = self._missing(pubs, subs, waiting, torque=torque, state=state)
+        if late:
+            self.not_started = (f'not started after {timeout:g} s (startup_timeout): missing {missing}; '
+                                f'the graph: {graph}')
+            self.get_logger().error(f'{self.not_started}; stopping')
+            self.exit_code = 1
+            self._wait_timer.cancel()
+            self.done = True
+            return
         self.get_logger().warn(
-            f'still waiting after {now - self._waiting_since:.0f} s: {torque} published by '
-            f'{sorted(n for _, n in pubs) or "nobody"}, {state} taken by '
-            f'{sorted(n for _, n in subs) or "nobody"}'
-            + (f', {unknown} endpoints of nodes not identified yet' if unknown else '')
+            f'still waiting after {now - self._waiting_since:.0f} s: {graph}'
             + f'; a node that does both is needed{needed}'
-            + (f', and {sorted(waiting)} taking {state}' if waiting else ''))
+            + (f', and {sorted(waiting)} taking {state}' if waiting else '')
+            + f' (missing {missing}; giving up after startup_timeout = {timeout:g} s)')
+
+    def _missing(self, pubs: set, subs: set, waiting: set, *, torque: str, state: str) -> str:
+        """Name who the start waits for and is not in the graph: the controller, the wait_for nodes."""
+        both = {n for _, n in pubs & subs}
+        out = []
+        if self.source and self.source not in both:
+            out.append(f'{self.source!r} (torque_source) publishing {torque} and taking {state}')
+        elif not self.source and not both:
+            out.append(f'a controller publishing {torque} and taking {state}')
+        out += [f'{w!r} (wait_for) taking {state}' for w in sorted(waiting - {n for _, n in subs})]
+        return ', '.join(out) or 'nothing (its endpoints were not matched yet)'
 
     def _check_sources(self) -> None:
         """Torque is taken only from the pinned endpoint (graph check, messages.StreamPin)."""
@@ -396,7 +424,7 @@ class PlantNode(UamanNode):
             'late_torques': self.late_torques,
             'states_published': self.states_published + self.resent_states,
             'final_state': list(self.plant.state),
-            'diverged': self.diverged, 'stalled': self.stalled,
+            'diverged': self.diverged, 'stalled': self.stalled, 'not_started': self.not_started or None,
             'watchdog': {'timeout_s': self.watchdog.timeout, 'trips': self.watchdog.trips,
                          'steps': self.watchdog.tripped_steps},
             'gaps': {'count': self.gaps, 'steps': self.gap_steps, 'longest_s': self.longest_gap},

@@ -96,7 +96,9 @@ def run_nodes(factories: Sequence[Callable[..., UamanNode]], args: list[str] | N
     ``drain``s (the recorder takes what is in flight), is ``close``d, and its
     published samples reach the readers that still lack them (``deliver``: a
     recorder behind by a stall; nodes with DELIVERS). Returns the exit code:
-    0, or 2 when a node refused its parameters at start.
+    0, 2 when a node refused its parameters at start, else the largest of the
+    nodes' ``exit_code`` (1: a node gave up, such as a plant whose controller
+    never came).
     """
     files = params_files(args)
     try:
@@ -139,7 +141,7 @@ def run_nodes(factories: Sequence[Callable[..., UamanNode]], args: list[str] | N
             n.destroy_node()
         if rclpy.ok():
             rclpy.shutdown()
-    return 0
+    return max((n.exit_code for n in nodes), default=0)
 
 
 def spin_until(executor, node: Node, stop: Callable[[], bool], *, period: float = 0.02) -> None:

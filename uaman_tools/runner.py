@@ -410,7 +410,9 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
             [sys.executable, '-m', module, '--ros-args', '--params-file', str(params)],
             env=env, stdout=logs[name], stderr=subprocess.STDOUT, preexec_fn=_die_with(os.getpid()))
     main = 'composed' if composed else ('plant' if 'plant' in procs else None)
-    limit = startup_timeout + duration * (30.0 if mode == 'lockstep' else 3.0)
+    # (the plant gives up itself after its own startup_timeout, naming who is missing)
+    limit = (max(startup_timeout, cfg.plant['startup_timeout'])
+             + duration * (30.0 if mode == 'lockstep' else 3.0))
     if main is None:
         limit = math.inf  # the plant runs elsewhere: until interrupted
         log('no plant here: running until Ctrl-C or SIGTERM')
@@ -430,7 +432,9 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
             if main in dead:
                 if procs[main].returncode != 0:
                     report.failed.append(main)
-                    report.messages.append(f'{main} exited with code {procs[main].returncode}')
+                    why = _reason(out / f'{main}.log')  # such as a controller that never came
+                    report.messages.append(f'{main} exited with code {procs[main].returncode}'
+                                           + (f': {why}' if why else ''))
                 break
             if dead:
                 for n in dead:
