@@ -125,3 +125,82 @@ def test_a_run_naming_a_controller_that_never_comes_fails_in_bounded_time(domain
     assert not rep.ok and 'plant' in rep.failed
     line = [m for m in rep.messages if m.startswith('plant exited with code 1')]
     assert line and "not started after 3 s (startup_timeout): missing 'nobody' (torque_source)" in line[0]
+
+
+# -- the stop: the gains' worker and every child end with their node ---------------------
+
+def _children(pid: int) -> list[int]:
+    """The processes whose parent is ``pid`` (from /proc)."""
+    out = []
+    for d in Path('/proc').iterdir():
+        try:
+            if d.name.isdigit() and int((d / 'stat').read_text().rsplit(')', 1)[1].split()[1]) == pid:
+                out.append(int(d.name))
+        except (OSError, IndexError, ValueError):
+            continue
+    return out
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f'/proc/{pid}/cmdline').read_bytes().replace(b'\0', b' ').decode()
+    except OSError:
+        return ''
+
+
+def test_the_controller_stops_on_the_first_signal_while_its_worker_cannot_run(domain, tmp_path):
+    # beside two busy loops the controller did not stop on SIGINT: its exit waited for the gains'
+    # worker (nice 10, starved), the runner killed it (-9) and the run failed with 5 leaked
+    # semaphores. A stopped worker is the starved one at its limit
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from support.waiting import wait_for
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    log = tmp_path / 'controller.log'
+    with open(log, 'w') as f:
+        proc = subprocess.Popen([sys.executable, '-m', 'uaman_ros.controller_node', '--ros-args',
+                                 '--params-file', str(CONFIG / 'acrobot_tvlqr.yaml'), '-p', 'duration:=1.0'],
+                                env=env, stdout=f, stderr=subprocess.STDOUT)
+    workers: list[int] = []
+    try:
+        assert wait_for(lambda: workers.extend(p for p in _children(proc.pid) if 'spawn_main' in _cmdline(p))
+                        or workers, 180.0), log.read_text()
+        assert wait_for(lambda: 'gains cover' in log.read_text(), 60.0)
+        os.kill(workers[0], signal.SIGSTOP)
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        code = proc.wait(timeout=30.0)
+        stopped = time.monotonic() - t0
+    finally:
+        for pid in [proc.pid, *workers]:
+            if _cmdline(pid):  # still there: end what this test started
+                os.kill(pid, signal.SIGKILL)
+        proc.wait()
+    text = log.read_text()
+    print(f'controller stopped {stopped:.2f} s after SIGINT, its worker stopped (SIGSTOP)')
+    assert code == 0 and stopped < 10.0, text  # within the runner's SIGINT wait (10 s)
+    assert not _cmdline(workers[0])  # the worker is gone with it
+    assert 'leaked' not in text
+
+
+def test_a_realtime_run_beside_a_busy_loop_is_not_failed_on_its_way_out(domain, tmp_path):
+    import subprocess
+    import sys
+    from uaman_config.config import load_config
+    from uaman_tools.runner import run
+    busy = subprocess.Popen([sys.executable, '-c', 'while True: pass'])
+    try:
+        rep = run(load_config(CONFIG / 'acrobot_tvlqr.yaml'), out=tmp_path, mode='realtime', duration=3.0,
+                  domain=domain, log=lambda *a: None)
+    finally:
+        busy.kill()
+        busy.wait()
+    print('run:', rep.ok, rep.failed, rep.messages)
+    text = (tmp_path / 'controller.log').read_text()
+    assert rep.exit_codes['controller'] == 0 and 'controller' not in rep.failed, rep.messages
+    assert 'leaked' not in text
+    # what the machine's share can still fail (the loop's pace, the watchdog), never the stop
+    assert set(rep.failed) <= {'pace', 'control'}, rep.messages

@@ -237,6 +237,25 @@ class ControllerNode(UamanNode):
         for proc in list(self._workers._processes.values()):  # start, before its imports
             _yield_cpu(proc.pid, nice)
 
+    def _stop_workers(self) -> None:
+        """End the gains' worker process now, whatever it does: the node stops on the first signal.
+
+        A shutdown alone leaves the exit waiting for the worker to read its sentinel, which a
+        worker at WORKER_NICE beside busy processes (or stopped) did not do for tens of seconds:
+        the runner then killed the controller (-9), its semaphores leaked and a good run failed.
+        The gains it may be computing are not needed any more (the cache is written atomically).
+        """
+        if self._workers is None:
+            return
+        procs = list((self._workers._processes or {}).values())
+        self._workers.shutdown(wait=False, cancel_futures=True)
+        self._builder.shutdown(wait=False, cancel_futures=True)
+        for proc in procs:
+            proc.kill()  # SIGKILL: also a stopped or starved worker
+        for proc in procs:
+            proc.join(timeout=2.0)
+        self._workers = None
+
     def _start_job(self, p: dict, changed: list[str]) -> None:
         """Compute the gains of ``p`` in the worker process; the old law runs meanwhile."""
         self._start_workers()
@@ -446,9 +465,7 @@ class ControllerNode(UamanNode):
         self.pub_switch.publish(float64(switch))
 
     def close(self) -> None:
-        if self._workers is not None:
-            self._workers.shutdown(wait=False, cancel_futures=True)
-            self._builder.shutdown(wait=False, cancel_futures=True)
+        self._stop_workers()
         self.diagnostics.publish()
         counts = {**self.counts, 'rejected': self.rejected.total(), **self.rejected.counts}
         self.get_logger().info(', '.join(f'{k} {v}' for k, v in counts.items()))
