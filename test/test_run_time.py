@@ -85,7 +85,7 @@ def _controller(ctx, ex, name='controller'):
     from std_msgs.msg import Float64
     from uaman_ros.ros_common import QOS_STREAM
     node = rclpy.create_node(name, context=ctx)
-    node.create_publisher(Float64, 'torque', QOS_STREAM)
+    node.torque = node.create_publisher(Float64, 'torque', QOS_STREAM)
     node.create_subscription(JointState, 'state', lambda m: None, QOS_STREAM)
     ex.add_node(node)
     return node
@@ -204,3 +204,32 @@ def test_a_realtime_run_beside_a_busy_loop_is_not_failed_on_its_way_out(domain, 
     assert 'leaked' not in text
     # what the machine's share can still fail (the loop's pace, the watchdog), never the stop
     assert set(rep.failed) <= {'pace', 'control'}, rep.messages
+
+
+def test_a_lockstep_stall_names_the_stray_that_holds_the_loop(ros):
+    # a stray that only opens a `state` publisher stalled the run 30 s, saying nothing of it: the
+    # controller refuses every state while another endpoint is there; the plant now names it
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+    from uaman_ros.ros_common import QOS_STREAM
+    ctx, ex, plant = _plant(ros, 'mode:=lockstep', 'stall_timeout:=2.5')
+    probe = _controller(ctx, ex)
+    pub = probe.torque
+    assert spin_until(ex, lambda: plant.started, 20.0)
+    pub.publish(Float64(data=0.0))
+    assert spin_until(ex, lambda: plant.k == 1)
+    said = []
+    log = plant.get_logger()
+    plant.get_logger = lambda: type('Log', (), {'warn': said.append, 'error': said.append,
+                                                'info': log.info})()
+    stray = rclpy.create_node('stray', context=ctx)
+    stray.create_publisher(JointState, 'state', QOS_STREAM)  # opened, never sends
+    ex.add_node(stray)
+    assert spin_until(ex, lambda: plant.done, 10.0)
+    assert plant.stalled is not None
+    for text in (plant.stalled['reason'], *[m for m in said if 'sending it again' in m]):
+        assert "'stray' also publishing on /state" in text and 'DDS lease' in text, text
+    assert any('sending it again' in m for m in said)
+    stray.destroy_node()
+    probe.destroy_node()
+    plant.destroy_node()

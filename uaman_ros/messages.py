@@ -243,7 +243,9 @@ class StreamPin:
             who = 'a node not identified yet' if 'UNKNOWN' in strays[g] else f'node {strays[g]!r}'
             self._node.get_logger().error(
                 f'{who} (endpoint {g.hex()[:12]}) publishes on {self.topic} too: refusing every message '
-                f'while it does (only the endpoint of {self.owner!r} seen first may)')
+                f'while its endpoint is in the graph (only the endpoint of {self.owner!r} seen first '
+                'may; a process killed without closing stays in the graph until its DDS lease ends, '
+                'about 20 s)')
         late = {g for g in self.strays if g in self.pinned}  # refused unnamed, now named the owner
         if late:
             self._node.get_logger().info(

@@ -227,7 +227,8 @@ class PlantNode(UamanNode):
         if self.finished:
             self._resend_timer.cancel()
         elif self.stall_timeout > 0 and waited >= self.stall_timeout:
-            why = f'no torque for the state at step {self.k} for {waited:.1f} s (stall_timeout)'
+            why = (f'no torque for the state at step {self.k} for {waited:.1f} s (stall_timeout)'
+                   + self._who_holds_the_loop())
             self.stalled = {'t': self.k * self.dt, 'step': self.k, 'reason': why}
             self.get_logger().error(f'stalled at t = {self.k * self.dt:.3f} s: {why}; stopping')
             self.finish()
@@ -235,10 +236,37 @@ class PlantNode(UamanNode):
             self._resent_wall = now
             self.resent_states += 1
             self.get_logger().warn(f'no torque for the state at step {self.k} for {waited:.0f} s; '
-                                   'sending it again')
+                                   'sending it again' + self._who_holds_the_loop())
             self._sent.clear()
             self._sent.append(now)
             self.state_pub.publish(self._last_state)
+
+    def _who_holds_the_loop(self) -> str:
+        """Name the strays that make the loop's streams refused ('' if none): why no torque comes.
+
+        Another endpoint on ``state`` makes the controller refuse every state, one on ``torque``
+        makes this plant refuse every torque (messages.StreamPin), while it is in the graph,
+        also one that never sends a message, and one of a process killed without closing until
+        its DDS lease ends (about 20 s with Fast DDS).
+        """
+        state = self.resolve_topic_name('state')
+        me = (self.get_namespace(), self.get_name())
+        infos = self.get_publishers_info_by_topic(state)
+        own = [i for i in infos if (i.node_namespace, i.node_name) == me]
+        others = sorted({i.node_name for i in infos if (i.node_namespace, i.node_name) != me}
+                        | ({me[1]} if len(own) > 1 else set()))
+        parts = []
+        if others:
+            parts.append(f'{", ".join(map(repr, others))} also publishing on {state} (the controller refuses '
+                         'every state while another endpoint is there)')
+        if self.strays:
+            parts.append(f'{", ".join(map(repr, sorted(self.strays)))} also publishing on '
+                         f'{self.pin.topic} (every torque refused meanwhile)')
+        if not parts:
+            return ''
+        return ('; the graph holds ' + ' and '.join(parts) + ': a stray stops the loop while its endpoint '
+                'is in the graph, also when it sends nothing, and after a kill -9 until its DDS lease ends '
+                '(about 20 s)')
 
     # -- the loop ---------------------------------------------------------------
     @property
