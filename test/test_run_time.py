@@ -233,3 +233,30 @@ def test_a_lockstep_stall_names_the_stray_that_holds_the_loop(ros):
     stray.destroy_node()
     probe.destroy_node()
     plant.destroy_node()
+
+
+def test_a_controller_without_a_reference_says_so_and_the_plant_names_why(ros, monkeypatch):
+    # the controller takes states only once it holds a reference sample: without a trajectory node
+    # both waited, the plant asking for "a node that does both" and the controller saying nothing
+    import time
+    from uaman_ros import controller_node
+    from uaman_ros.plant_node import PlantNode
+    monkeypatch.setattr(controller_node, 'WAIT_REPORT', 0.3)
+    ctx, ex = ros(['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml'),
+                   '-p', 'plant:startup_timeout:=2.0'])
+    t0 = time.monotonic()
+    plant = PlantNode(context=ctx)
+    ctl = controller_node.ControllerNode(context=ctx)
+    said = []
+    log = ctl.get_logger()
+    ctl.get_logger = lambda: type('Log', (), {'warn': said.append, 'info': log.info, 'error': log.error})()
+    ex.add_node(plant)
+    ex.add_node(ctl)
+    assert spin_until(ex, lambda: plant.done, 15.0) and 2.0 <= time.monotonic() - t0
+    assert "'controller' publishes /torque but takes no /state" in plant.not_started, plant.not_started
+    assert 'is the trajectory node there?' in plant.not_started
+    line = [m for m in said if m.startswith('no reference sample after')]
+    assert line and "/reference published by nobody; waiting for 'trajectory'" in line[-1], said
+    ctl.close()
+    ctl.destroy_node()
+    plant.destroy_node()

@@ -71,6 +71,9 @@ UNIDENTIFIED_HELD = 20_000
 """Most reference messages held while their endpoint's node is not identified yet (a window is
 the trajectory node's lookahead, 500 by default)."""
 
+WAIT_REPORT = 5.0
+"""Seconds between the log lines that say the controller still waits for a reference sample."""
+
 REFERENCE_TOLERANCE = 1e-6
 """Largest difference (rad, rad/s) between a streamed sample and the gains' reference."""
 
@@ -160,6 +163,9 @@ class ControllerNode(UamanNode):
         # subscribed once the first reference sample is in: the plant starts the
         # run when it sees a node that publishes torque and subscribes to state
         self._state_sub = None
+        self._waiting_since = time.monotonic()
+        self._wait_log = self.create_timer(WAIT_REPORT, self._say_what_is_missing,
+                                           clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"law {p['law']}: " + ', '.join(
             f'{k} = {p[k]}' for k in LAW_KEYS[p['law']]))
         self._say_coverage()
@@ -380,6 +386,21 @@ class ControllerNode(UamanNode):
             self.pins['state'] = StreamPin(self, self._state_sub, owner='plant')
         if self.pending is not None and self.pending[0] == k and not (self.lockstep and self.computing):
             self._control(*self.pending)
+
+    def _say_what_is_missing(self) -> None:
+        """Every WAIT_REPORT s without a reference sample, log who publishes the reference (or nobody).
+
+        The controller takes states only once it holds a reference sample, so the plant waits too
+        (bounded by its startup_timeout); this says which node is missing.
+        """
+        if self._state_sub is not None:
+            self._wait_log.cancel()
+            return
+        topic = self.resolve_topic_name('reference')
+        pubs = sorted({i.node_name for i in self.get_publishers_info_by_topic(topic)})
+        self.get_logger().warn(
+            f'no reference sample after {time.monotonic() - self._waiting_since:.0f} s: {topic} published '
+            f'by {pubs or "nobody"}; waiting for \'trajectory\' (states are taken once a sample is in)')
 
     def _say_coverage(self) -> None:
         """Log what a gain law covers and what it does past it."""

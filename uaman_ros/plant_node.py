@@ -175,11 +175,15 @@ class PlantNode(UamanNode):
     def _missing(self, pubs: set, subs: set, waiting: set, *, torque: str, state: str) -> str:
         """Name who the start waits for and is not in the graph: the controller, the wait_for nodes."""
         both = {n for _, n in pubs & subs}
+        half = sorted({n for _, n in pubs} - {n for _, n in subs})
+        why = (f' ({", ".join(map(repr, half))} publishes {torque} but takes no {state}: a uaman controller '
+               'takes it once it holds a reference sample; is the trajectory node there?)' if half else '')
         out = []
         if self.source and self.source not in both:
-            out.append(f'{self.source!r} (torque_source) publishing {torque} and taking {state}')
+            out.append(f'{self.source!r} (torque_source) publishing {torque} and taking {state}'
+                       + (why if self.source in half else ''))
         elif not self.source and not both:
-            out.append(f'a controller publishing {torque} and taking {state}')
+            out.append(f'a controller publishing {torque} and taking {state}{why}')
         out += [f'{w!r} (wait_for) taking {state}' for w in sorted(waiting - {n for _, n in subs})]
         return ', '.join(out) or 'nothing (its endpoints were not matched yet)'
 
