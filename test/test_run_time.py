@@ -260,3 +260,33 @@ def test_a_controller_without_a_reference_says_so_and_the_plant_names_why(ros, m
     ctl.close()
     ctl.destroy_node()
     plant.destroy_node()
+
+
+def test_a_realtime_watchdog_trip_names_the_stray_in_the_graph(ros):
+    # real time: a stray on `state` makes the controller refuse every state, the plant's watchdog
+    # trips; the trip's log line and the plant's statistics (the run's "control" message) name it
+    import time
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+    from uaman_ros.ros_common import QOS_STREAM
+    ctx, ex, plant = _plant(ros, 'mode:=realtime', 'duration:=20.0')
+    probe = _controller(ctx, ex)
+
+    def answer(seconds):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            probe.torque.publish(Float64(data=0.0))
+            ex.spin_once(timeout_sec=0.002)
+    assert spin_until(ex, lambda: plant.started, 20.0)
+    answer(0.5)
+    stray = rclpy.create_node('stray', context=ctx)
+    stray.create_publisher(JointState, 'state', QOS_STREAM)  # opened, never sends
+    ex.add_node(stray)
+    answer(1.0)  # the graph shows it; the torque goes on (a state stray does not touch the torque pin)
+    trips = plant.watchdog.trips
+    assert spin_until(ex, lambda: plant.watchdog.trips > trips, 5.0)  # the controller went silent
+    held = plant.stats()['held_by']
+    assert held and "'stray' also publishing on /state" in held, held
+    stray.destroy_node()
+    probe.destroy_node()
+    plant.destroy_node()

@@ -73,6 +73,7 @@ class PlantNode(UamanNode):
         self._last_state: bytes | None = None  # the latest state, serialized (uaman_ros.wire)
         self.started = False
         self.not_started = ''  # why the plant gave up waiting for its controller (startup_timeout)
+        self.held_by = ''  # the strays in the graph at the last watchdog trip (_who_holds_the_loop)
         self._waiting_since = time.monotonic()
         self._wait_reports = 0
         self.finished = False
@@ -307,9 +308,11 @@ class PlantNode(UamanNode):
         rig.step(self.u, age=age)
         t = (rig.k - 1) * self.dt  # the step just taken
         if rig.event == 'tripped':
+            held = self._who_holds_the_loop()  # a graph read, once per trip
+            self.held_by = held.removeprefix('; ') or self.held_by
             self.get_logger().warn(f'no torque for {self.watchdog.timeout * 1e3:.0f} ms at t = '
                                    f'{t:.3f} s: applying the safe torque '
-                                   f'{self.watchdog.safe_torque} N m')
+                                   f'{self.watchdog.safe_torque} N m{held}')
         elif rig.event == 'recovered':
             self.get_logger().info(f'torque resumed at t = {t:.3f} s')
         if rig.saturated and self._log.due('saturated'):
@@ -457,6 +460,7 @@ class PlantNode(UamanNode):
             'states_published': self.states_published + self.resent_states,
             'final_state': list(self.plant.state),
             'diverged': self.diverged, 'stalled': self.stalled, 'not_started': self.not_started or None,
+            'held_by': self.held_by or None,
             'watchdog': {'timeout_s': self.watchdog.timeout, 'trips': self.watchdog.trips,
                          'steps': self.watchdog.tripped_steps},
             'gaps': {'count': self.gaps, 'steps': self.gap_steps, 'longest_s': self.longest_gap},

@@ -628,6 +628,8 @@ def _check_control(report: RunReport, dt: float) -> None:
     if refused:
         strays = ', '.join(s.get('stray_torque_publishers') or []) or 'a stray'
         why.append(f'{refused} torques refused while another endpoint published torque ({strays})')
+    if s.get('held_by'):  # the strays in the graph when the watchdog tripped (a state stray, too)
+        why.append(s['held_by'])
     if 'control' not in report.failed:
         report.failed.append('control')
     report.messages.append(
