@@ -40,3 +40,15 @@ def test_a_divergence_of_the_law_is_a_result():
     # lockstep: the offline run's own result, however late the wall clock; real time: the loop kept pace
     assert _judge(mode='lockstep', steps=66, late_steps=60, diverged=DIVERGED).failed == []
     assert _judge(steps=99, late_steps=int(PACE_LATE * 99), diverged=DIVERGED).failed == []
+
+
+def test_the_control_message_names_the_strays_that_held_the_loop():
+    from uaman_tools.runner import _check_control
+    held = "the graph holds 'stray' also publishing on /state (the controller refuses every state ...)"
+    for stats, named in (({'held_by': held}, True), ({'held_by': None}, False)):
+        rep = RunReport(ok=False, out=Path('.'), mode='realtime')
+        rep.stats = {'watchdog': {'trips': 1, 'steps': 200, 'timeout_s': 0.1}, 'gaps': {'count': 0},
+                     'rejected': {}} | stats
+        _check_control(rep, 0.001)
+        assert rep.failed == ['control'] and 'not controlled for 0.200 s' in rep.messages[0]
+        assert ("'stray' also publishing on /state" in rep.messages[0]) == named
