@@ -71,6 +71,9 @@ UNIDENTIFIED_HELD = 20_000
 """Most reference messages held while their endpoint's node is not identified yet (a window is
 the trajectory node's lookahead, 500 by default)."""
 
+WAIT_REPORT = 5.0
+"""Seconds between the log lines that say the controller still waits for a reference sample."""
+
 REFERENCE_TOLERANCE = 1e-6
 """Largest difference (rad, rad/s) between a streamed sample and the gains' reference."""
 
@@ -156,6 +159,9 @@ class ControllerNode(UamanNode):
         # subscribed once the first reference sample is in: the plant starts the
         # run when it sees a node that publishes torque and subscribes to state
         self._state_sub = None
+        self._waiting_since = time.monotonic()
+        self._wait_log = self.create_timer(WAIT_REPORT, self._say_what_is_missing,
+                                           clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"law {p['law']}: " + ', '.join(
             f'{k} = {p[k]}' for k in LAW_KEYS[p['law']]))
         self._say_coverage()
@@ -231,6 +237,25 @@ class ControllerNode(UamanNode):
         self._workers.submit(os.getpid)  # starts the worker process now: yield its CPU from the
         for proc in list(self._workers._processes.values()):  # start, before its imports
             _yield_cpu(proc.pid, nice)
+
+    def _stop_workers(self) -> None:
+        """End the gains' worker process now, whatever it does: the node stops on the first signal.
+
+        A shutdown alone leaves the exit waiting for the worker to read its sentinel, which a
+        worker at WORKER_NICE beside busy processes (or stopped) did not do for tens of seconds:
+        the runner then killed the controller (-9), its semaphores leaked and a good run failed.
+        The gains it may be computing are not needed any more (the cache is written atomically).
+        """
+        if self._workers is None:
+            return
+        procs = list((self._workers._processes or {}).values())
+        self._workers.shutdown(wait=False, cancel_futures=True)
+        self._builder.shutdown(wait=False, cancel_futures=True)
+        for proc in procs:
+            proc.kill()  # SIGKILL: also a stopped or starved worker
+        for proc in procs:
+            proc.join(timeout=2.0)
+        self._workers = None
 
     def _start_job(self, p: dict, changed: list[str]) -> None:
         """Compute the gains of ``p`` in the worker process; the old law runs meanwhile."""
@@ -358,6 +383,21 @@ class ControllerNode(UamanNode):
         if self.pending is not None and self.pending[0] == k and not (self.lockstep and self.computing):
             self._control(*self.pending)
 
+    def _say_what_is_missing(self) -> None:
+        """Every WAIT_REPORT s without a reference sample, log who publishes the reference (or nobody).
+
+        The controller takes states only once it holds a reference sample, so the plant waits too
+        (bounded by its startup_timeout); this says which node is missing.
+        """
+        if self._state_sub is not None:
+            self._wait_log.cancel()
+            return
+        topic = self.resolve_topic_name('reference')
+        pubs = sorted({i.node_name for i in self.get_publishers_info_by_topic(topic)})
+        self.get_logger().warn(
+            f'no reference sample after {time.monotonic() - self._waiting_since:.0f} s: {topic} published '
+            f'by {pubs or "nobody"}; waiting for \'trajectory\' (states are taken once a sample is in)')
+
     def _say_coverage(self) -> None:
         """Log what a gain law covers and what it does past it."""
         own = getattr(self.law, 'reference', None)
@@ -444,9 +484,7 @@ class ControllerNode(UamanNode):
 
     def close(self) -> None:
         """Stop the gains' worker and publish the final diagnostics and counts."""
-        if self._workers is not None:
-            self._workers.shutdown(wait=False, cancel_futures=True)
-            self._builder.shutdown(wait=False, cancel_futures=True)
+        self._stop_workers()
         self.diagnostics.publish()
         counts = {**self.counts, 'rejected': self.rejected.total(), **self.rejected.counts}
         self.get_logger().info(', '.join(f'{k} {v}' for k, v in counts.items()))

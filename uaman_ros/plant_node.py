@@ -72,6 +72,8 @@ class PlantNode(UamanNode):
         self._wire = JointStateWire(self.names)
         self._last_state: bytes | None = None  # the latest state, serialized (uaman_ros.wire)
         self.started = False
+        self.not_started = ''  # why the plant gave up waiting for its controller (startup_timeout)
+        self.held_by = ''  # the strays in the graph at the last watchdog trip (_who_holds_the_loop)
         self._waiting_since = time.monotonic()
         self._wait_reports = 0
         self.finished = False
@@ -143,21 +145,52 @@ class PlantNode(UamanNode):
         return True
 
     def _say_what_is_missing(self, torque: str, state: str, pubs: set, subs: set, waiting: set) -> None:
-        """Every WAIT_REPORT s of waiting, log what the graph holds (a node named late or never shows)."""
+        """Every WAIT_REPORT s of waiting, log what the graph holds (a node named late or never shows).
+
+        After ``startup_timeout`` s the plant gives up: it logs who is missing as an error and
+        ends (exit code 1), so that a config naming a node that never comes fails in bounded time.
+        """
         now = time.monotonic()
-        if now - self._waiting_since < self._wait_reports * WAIT_REPORT + WAIT_REPORT:
+        timeout = self.params.values['startup_timeout']
+        late = timeout > 0 and now - self._waiting_since >= timeout
+        if not late and now - self._waiting_since < self._wait_reports * WAIT_REPORT + WAIT_REPORT:
             return
         self._wait_reports += 1
         infos = [*self.get_publishers_info_by_topic(torque), *self.get_subscriptions_info_by_topic(state)]
         unknown = sum('UNKNOWN' in i.node_name for i in infos)
         needed = f' ({self.source!r})' if self.source else ''
+        graph = (f'{torque} published by {sorted(n for _, n in pubs) or "nobody"}, {state} taken by '
+                 f'{sorted(n for _, n in subs) or "nobody"}'
+                 + (f', {unknown} endpoints of nodes not identified yet' if unknown else ''))
+        missing = self._missing(pubs, subs, waiting, torque=torque, state=state)
+        if late:
+            self.not_started = (f'not started after {timeout:g} s (startup_timeout): missing {missing}; '
+                                f'the graph: {graph}')
+            self.get_logger().error(f'{self.not_started}; stopping')
+            self.exit_code = 1
+            self._wait_timer.cancel()
+            self.done = True
+            return
         self.get_logger().warn(
-            f'still waiting after {now - self._waiting_since:.0f} s: {torque} published by '
-            f'{sorted(n for _, n in pubs) or "nobody"}, {state} taken by '
-            f'{sorted(n for _, n in subs) or "nobody"}'
-            + (f', {unknown} endpoints of nodes not identified yet' if unknown else '')
+            f'still waiting after {now - self._waiting_since:.0f} s: {graph}'
             + f'; a node that does both is needed{needed}'
-            + (f', and {sorted(waiting)} taking {state}' if waiting else ''))
+            + (f', and {sorted(waiting)} taking {state}' if waiting else '')
+            + f' (missing {missing}; giving up after startup_timeout = {timeout:g} s)')
+
+    def _missing(self, pubs: set, subs: set, waiting: set, *, torque: str, state: str) -> str:
+        """Name who the start waits for and is not in the graph: the controller, the wait_for nodes."""
+        both = {n for _, n in pubs & subs}
+        half = sorted({n for _, n in pubs} - {n for _, n in subs})
+        why = (f' ({", ".join(map(repr, half))} publishes {torque} but takes no {state}: a uaman controller '
+               'takes it once it holds a reference sample; is the trajectory node there?)' if half else '')
+        out = []
+        if self.source and self.source not in both:
+            out.append(f'{self.source!r} (torque_source) publishing {torque} and taking {state}'
+                       + (why if self.source in half else ''))
+        elif not self.source and not both:
+            out.append(f'a controller publishing {torque} and taking {state}{why}')
+        out += [f'{w!r} (wait_for) taking {state}' for w in sorted(waiting - {n for _, n in subs})]
+        return ', '.join(out) or 'nothing (its endpoints were not matched yet)'
 
     def _check_sources(self) -> None:
         """Torque is taken only from the pinned endpoint (graph check, messages.StreamPin)."""
@@ -203,7 +236,8 @@ class PlantNode(UamanNode):
         if self.finished:
             self._resend_timer.cancel()
         elif self.stall_timeout > 0 and waited >= self.stall_timeout:
-            why = f'no torque for the state at step {self.k} for {waited:.1f} s (stall_timeout)'
+            why = (f'no torque for the state at step {self.k} for {waited:.1f} s (stall_timeout)'
+                   + self._who_holds_the_loop())
             self.stalled = {'t': self.k * self.dt, 'step': self.k, 'reason': why}
             self.get_logger().error(f'stalled at t = {self.k * self.dt:.3f} s: {why}; stopping')
             self.finish()
@@ -211,10 +245,37 @@ class PlantNode(UamanNode):
             self._resent_wall = now
             self.resent_states += 1
             self.get_logger().warn(f'no torque for the state at step {self.k} for {waited:.0f} s; '
-                                   'sending it again')
+                                   'sending it again' + self._who_holds_the_loop())
             self._sent.clear()
             self._sent.append(now)
             self.state_pub.publish(self._last_state)
+
+    def _who_holds_the_loop(self) -> str:
+        """Name the strays that make the loop's streams refused ('' if none): why no torque comes.
+
+        Another endpoint on ``state`` makes the controller refuse every state, one on ``torque``
+        makes this plant refuse every torque (messages.StreamPin), while it is in the graph,
+        also one that never sends a message, and one of a process killed without closing until
+        its DDS lease ends (about 20 s with Fast DDS).
+        """
+        state = self.resolve_topic_name('state')
+        me = (self.get_namespace(), self.get_name())
+        infos = self.get_publishers_info_by_topic(state)
+        own = [i for i in infos if (i.node_namespace, i.node_name) == me]
+        others = sorted({i.node_name for i in infos if (i.node_namespace, i.node_name) != me}
+                        | ({me[1]} if len(own) > 1 else set()))
+        parts = []
+        if others:
+            parts.append(f'{", ".join(map(repr, others))} also publishing on {state} (the controller refuses '
+                         'every state while another endpoint is there)')
+        if self.strays:
+            parts.append(f'{", ".join(map(repr, sorted(self.strays)))} also publishing on '
+                         f'{self.pin.topic} (every torque refused meanwhile)')
+        if not parts:
+            return ''
+        return ('; the graph holds ' + ' and '.join(parts) + ': a stray stops the loop while its endpoint '
+                'is in the graph, also when it sends nothing, and after a kill -9 until its DDS lease ends '
+                '(about 20 s)')
 
     # -- the loop ---------------------------------------------------------------
     @property
@@ -253,9 +314,11 @@ class PlantNode(UamanNode):
         t = (rig.k - 1) * self.dt  # the step just taken
         if rig.event == 'tripped':
             self._first('watchdog')
+            held = self._who_holds_the_loop()  # a graph read, once per trip
+            self.held_by = held.removeprefix('; ') or self.held_by
             self.get_logger().warn(f'no torque for {self.watchdog.timeout * 1e3:.0f} ms at t = '
                                    f'{t:.3f} s: applying the safe torque '
-                                   f'{self.watchdog.safe_torque} N m')
+                                   f'{self.watchdog.safe_torque} N m{held}')
         elif rig.event == 'recovered':
             self.get_logger().info(f'torque resumed at t = {t:.3f} s')
         if rig.saturated and self._log.due('saturated'):
@@ -443,7 +506,8 @@ class PlantNode(UamanNode):
             'late_torques': self.late_torques,
             'states_published': self.states_published + self.resent_states,
             'final_state': list(self.plant.state),
-            'diverged': self.diverged, 'stalled': self.stalled,
+            'diverged': self.diverged, 'stalled': self.stalled, 'not_started': self.not_started or None,
+            'held_by': self.held_by or None,
             'watchdog': {'timeout_s': self.watchdog.timeout, 'trips': self.watchdog.trips,
                          'steps': self.watchdog.tripped_steps},
             'gaps': {'count': self.gaps, 'steps': self.gap_steps, 'longest_s': self.longest_gap},

@@ -232,9 +232,12 @@ class Recording:
     ros_distro: str | None = None
     closed: bool = True
     span_ns: tuple[int, int] | None = None
+    """(first, after the last) receive time of the bag's messages by its metadata (ns), or None."""
     diagnostics_left_out: int = 0
     """/diagnostics messages taken while a stray published there (uaman.strays): not read."""
-    """(first, after the last) receive time of the bag's messages by its metadata (ns), or None."""
+    received: dict[str, tuple[Stream, np.ndarray]] = field(default_factory=dict)
+    """Role -> (the stream as recorded, (N,) bool: its messages kept in ``streams``), for the roles
+    whose messages the analysis thinned (uaman_tools.analyze.owners_only)."""
 
     @property
     def name(self) -> str:

@@ -522,7 +522,9 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
             [sys.executable, '-m', module, '--ros-args', '--params-file', str(params)],
             env=env, stdout=logs[name], stderr=subprocess.STDOUT, preexec_fn=_die_with(os.getpid()))
     main = 'composed' if composed else ('plant' if 'plant' in procs else None)
-    limit = startup_timeout + duration * (30.0 if mode == 'lockstep' else 3.0)
+    # (the plant gives up itself after its own startup_timeout, naming who is missing)
+    limit = (max(startup_timeout, cfg.plant['startup_timeout'])
+             + duration * (30.0 if mode == 'lockstep' else 3.0))
     if main is None:
         limit = math.inf  # the plant runs elsewhere: until interrupted
         log('no plant here: running until Ctrl-C or SIGTERM')
@@ -544,7 +546,9 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
             if main in dead:
                 if procs[main].returncode != 0:
                     report.failed.append(main)
-                    report.messages.append(f'{main} exited with code {procs[main].returncode}')
+                    why = _reason(out / f'{main}.log')  # such as a controller that never came
+                    report.messages.append(f'{main} exited with code {procs[main].returncode}'
+                                           + (f': {why}' if why else ''))
                 break
             if dead:
                 for n in dead:
@@ -856,6 +860,8 @@ def _check_control(report: RunReport, dt: float) -> None:
     if refused:
         strays = ', '.join(s.get('stray_torque_publishers') or []) or 'a stray'
         why.append(f'{refused} torques refused while another endpoint published torque ({strays})')
+    if s.get('held_by'):  # the strays in the graph when the watchdog tripped (a state stray, too)
+        why.append(s['held_by'])
     if 'control' not in report.failed:
         report.failed.append('control')
     report.messages.append(
