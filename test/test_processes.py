@@ -120,11 +120,12 @@ def test_a_second_signal_hurries_the_stop_and_the_recorder_still_closes_the_bag(
 # -- one run per domain (issue 17, item 8) -------------------------------------------
 
 def test_a_domain_with_another_runs_nodes_is_refused_before_anything_starts(ros, domain, tmp_path, capsys):
-    """A domain with another runs nodes is refused before anything starts."""
+    """A domain with another run's nodes is refused before anything starts, naming every one of them."""
     from uaman_tools.cli import main
 
     ctx, _ = ros()
     other = rclpy.create_node('plant', context=ctx)  # another run's plant
+    second = rclpy.create_node('trajectory', context=ctx)  # and its trajectory: both named
     try:
         out = tmp_path / 'run'
         t0 = time.monotonic()
@@ -133,10 +134,11 @@ def test_a_domain_with_another_runs_nodes_is_refused_before_anything_starts(ros,
         print(f'domain check with another run there: {time.monotonic() - t0:.2f} s')
         err = capsys.readouterr().err
         assert rc == 2
-        assert f'ROS_DOMAIN_ID={domain} is in use: nodes plant already run there' in err
+        assert f'ROS_DOMAIN_ID={domain} is in use: nodes plant, trajectory already run there' in err
         assert not out.exists()
     finally:
         other.destroy_node()
+        second.destroy_node()
 
 
 def test_a_free_domain_is_picked_and_costs_no_graph_wait(ros, domain):
@@ -156,3 +158,17 @@ def test_a_free_domain_is_picked_and_costs_no_graph_wait(ros, domain):
         pick_domain([domain])
     assert check_domain(domain, ('plant',)) == ['observer']  # an observer: said, not refused
     node.destroy_node()
+
+
+def test_two_runs_started_at_once_on_one_domain_never_both_wait(tmp_path, domain):
+    """Issue 24, item 5: one run takes the domain, the other is refused at once naming it; none hangs."""
+    args = [sys.executable, '-m', 'uaman_tools.cli', 'run', str(CONFIG / 'acrobot.yaml'), '--duration', '1',
+            '--domain', str(domain)]
+    procs = [subprocess.Popen([*args, '--out', str(tmp_path / f'run{i}')], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for i in range(2)]
+    done = [p.communicate(timeout=300) for p in procs]
+    codes = sorted(p.returncode for p in procs)
+    assert codes == [0, 2], done
+    refused = next(err for (out, err), p in zip(done, procs) if p.returncode == 2)
+    assert f'ROS_DOMAIN_ID={domain} is in use by another uaman run on this host' in refused
+    assert len(refused.strip().splitlines()) == 1

@@ -18,6 +18,7 @@ it is interrupted (Ctrl-C or SIGTERM).
 
 from __future__ import annotations
 
+import fcntl
 import json
 import math
 import os
@@ -26,6 +27,7 @@ import shlex
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections import deque
@@ -107,6 +109,53 @@ def domain_participants(domain: int) -> int:
     return sum(1 for p in ports if base + 10 <= p < base + 250 and (p - base - 10) % 2 == 0)
 
 
+def lock_domain(domain: int) -> int | None:
+    """Take this host's lock of a ROS domain for one run: its descriptor, None if another run holds it.
+
+    An flock on ``<tmp>/uaman-domain-N.lock``, held until the descriptor is closed (the run's end, or
+    the runner's death: the kernel lets it go), so that two runs started at the same instant on
+    one domain cannot both see it free and wait for each other's nodes.
+    """
+    path = Path(tempfile.gettempdir()) / f'uaman-domain-{domain}.lock'
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        return None
+    os.ftruncate(fd, 0)
+    os.write(fd, str(os.getpid()).encode())
+    return fd
+
+
+def _holder(domain: int) -> str:
+    try:
+        return (Path(tempfile.gettempdir()) / f'uaman-domain-{domain}.lock').read_text().strip()
+    except OSError:
+        return '?'
+
+
+def take_domain(domain: int | None) -> tuple[int, int]:
+    """Return (domain, its lock's descriptor): ``domain``, or a free one (pick_domain) when None.
+
+    ValueError when another uaman run on this host holds ``domain``.
+    """
+    if domain is None:
+        for d in random.sample(range(1, 101), 100):
+            if not domain_participants(d):
+                fd = lock_domain(d)
+                if fd is not None:
+                    return d, fd
+        raise RuntimeError('no free ROS domain in 1..100: every one has DDS participants on this host '
+                           'or another run; give --domain')
+    fd = lock_domain(domain)
+    if fd is None:
+        raise ValueError(f'ROS_DOMAIN_ID={domain} is in use by another uaman run on this host (pid '
+                         f'{_holder(domain)}): two runs on one domain wreck each other; choose another '
+                         '--domain, or leave it out to get a free one')
+    return domain, fd
+
+
 def pick_domain(candidates: list[int] | None = None) -> int:
     """Pick a domain without any participant on this host, from ``candidates`` (default 1..100 shuffled)."""
     if candidates is None:
@@ -143,10 +192,8 @@ def check_domain(domain: int, names: tuple[str, ...], *, discovery: str = 'LOCAL
         while time.monotonic() < min(end, settled):
             now = {n for n, _ in node.get_node_names_and_namespaces() if n != node.get_name()}
             if now - seen:
-                settled = time.monotonic() + 0.5  # more may follow the first
+                settled = time.monotonic() + 0.5  # more may follow the first: name them all
             seen |= now
-            if seen & set(names):
-                break
             time.sleep(0.05)
         node.destroy_node()
     finally:
@@ -456,23 +503,40 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
     run here (log ``out/external_controller.log``) and stopped with the run
     (without ``controller`` its node is found in the graph: uaman_tools.external).
     ``view``: also serve the run on a Foxglove WebSocket server on this port (the view
-    node; see ``start_view``).
+    node; see ``start_view``). ``domain`` (None: a free one in 1..100) is this run's on this host
+    for its whole length (``take_domain``): a second run on it here is refused at once.
     """
-    if view is not None:  # --view: refused before anything starts when the port is taken
-        check_view_port(view)
     if domain is not None and not 0 <= domain <= 232:
         raise ValueError(f'domain must be a ROS_DOMAIN_ID in 0..232 (0..101 on Linux to be safe), '
                          f'got {domain}')
+    if view is not None:  # --view: refused before anything starts when the port is taken
+        check_view_port(view)
+    given = domain is not None
+    domain, lock = take_domain(domain)
+    try:
+        return _run(cfg, out=out, mode=mode, duration=duration, composed=composed, domain=domain,
+                    given=given, discovery=discovery, startup_timeout=startup_timeout, record=record,
+                    bag=bag, storage=storage, only=only, priority=priority, controller=controller,
+                    controller_cmd=controller_cmd, view=view, log=log)
+    finally:
+        os.close(lock)
+
+
+def _run(cfg: Config, *, given: bool, out: Path, mode: str = 'lockstep', duration: float | None = None,
+         composed: bool = False, domain: int | None = None, discovery: str = 'LOCALHOST',
+         startup_timeout: float = 60.0, record: bool = True, bag: Path | None = None,
+         storage: str = 'mcap', only: list[str] | None = None, priority: int | None = None,
+         controller: str | None = None, controller_cmd: str | Sequence[str] | None = None,
+         view: int | None = None, log=print) -> RunReport:
+    """Run on ``domain``, taken by ``run`` (``given``: named by the user, so checked for other runs)."""
     external = controller is not None or controller_cmd is not None
     command = split_command(controller_cmd) if controller_cmd is not None else []
     started = tuple(only) if only is not None else NODES
     if external:
         started = tuple(n for n in started if n != 'controller')
-    if domain is None:  # a domain without participants on this host
-        domain = pick_domain()
-        others = []
-    else:  # another run's nodes there: refused; nodes of other names (observers): said
-        others = check_domain(domain, started, discovery=discovery)
+    assert domain is not None  # (taken by run)
+    # another run's nodes there: refused; nodes of other names (observers): said
+    others = check_domain(domain, started, discovery=discovery) if given else []
     kw: dict[str, Any] = dict(out=out, mode=mode, duration=duration, composed=composed, record=record,
                               bag=bag, storage=storage, only=only, startup_timeout=startup_timeout,
                               priority=priority, external=external, controller_cmd=command)
