@@ -8,7 +8,8 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from typing import TYPE_CHECKING, Any
 
 import rclpy
@@ -27,8 +28,8 @@ if TYPE_CHECKING:
     from uaman_ros.node import UamanNode
 
 __all__ = ['JOINT_NAMES', 'LOCKSTEP_RESEND', 'QOS_CLOCK', 'QOS_REFERENCE', 'QOS_STREAM', 'STREAM_DEPTH',
-           'deliver', 'go_realtime', 'joint_state', 'make_executor', 'rt_priority', 'run_nodes', 'spin_until',
-           'stamp_ns', 'stop_signals']
+           'deliver', 'go_realtime', 'graph_probe', 'joint_state', 'make_executor', 'rt_priority',
+           'run_nodes', 'spin_until', 'stamp_ns', 'stop_signals']
 
 JOINT_NAMES = {'acrobot': ('q1', 'q2'), 'planar': ('q_a', 'q_u')}
 
@@ -278,3 +279,33 @@ def deliver(nodes: Sequence[Node], *, timeout: float = 5.0) -> bool:
             except Exception:  # a publisher already destroyed or a context shut down
                 ok = False
     return ok
+
+
+@contextmanager
+def graph_probe(domain: int, *, discovery: str, name: str) -> Iterator[Node]:
+    """Yield a node of its own context on ``domain`` that only reads the graph; shut down after.
+
+    For the runner's and the tools' looks at a domain (other runs, the external controller, a
+    conformance run's watch): no rosout, no parameter services; ``discovery`` is the
+    ROS_AUTOMATIC_DISCOVERY_RANGE it joins with (the environment is as before afterwards).
+    """
+    from rclpy.context import Context
+
+    saved = os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE')
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = discovery
+    ctx = Context()
+    try:
+        rclpy.init(context=ctx, domain_id=domain)
+        node = rclpy.create_node(f'{name}_{os.getpid()}', context=ctx, enable_rosout=False,
+                                 start_parameter_services=False)
+        try:
+            yield node
+        finally:
+            node.destroy_node()
+    finally:
+        if ctx.ok():
+            rclpy.shutdown(context=ctx)
+        if saved is None:
+            os.environ.pop('ROS_AUTOMATIC_DISCOVERY_RANGE', None)
+        else:
+            os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = saved

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import threading
 import time
 from collections.abc import Sequence
@@ -94,27 +93,17 @@ class GraphWatch(threading.Thread):
 
     def run(self) -> None:
         """Watch (the thread's body)."""
-        import rclpy
-        from rclpy.context import Context
+        from uaman_ros.ros_common import QOS_STREAM, graph_probe
 
-        from uaman_ros.ros_common import QOS_STREAM
-
-        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = self.discovery
-        ctx = Context()
         try:
-            rclpy.init(context=ctx, domain_id=self.domain)
-            node = rclpy.create_node(f'uaman_conform_{os.getpid()}', context=ctx, enable_rosout=False,
-                                     start_parameter_services=False)
-            self._ready.set()
-            while not self._done.wait(self.period):
-                self._look(node, QOS_STREAM)
-            node.destroy_node()
+            with graph_probe(self.domain, discovery=self.discovery, name='uaman_conform') as node:
+                self._ready.set()
+                while not self._done.wait(self.period):
+                    self._look(node, QOS_STREAM)
         except Exception as exc:  # the watch must never take the run down with it
             self.error = f'{type(exc).__name__}: {exc}'
         finally:
             self._ready.set()
-            if ctx.ok():
-                rclpy.shutdown(context=ctx)
 
     def _look(self, node, plant_qos) -> None:
         from rclpy.qos import QoSCompatibility, qos_check_compatible

@@ -99,16 +99,9 @@ def find_controller(domain: int, *, discovery: str, proc: subprocess.Popen, log:
     Waits at most ``timeout`` s; RuntimeError (with the command's last log line) when ``proc``
     exits first or no such node appears in time.
     """
-    import rclpy
-    from rclpy.context import Context
+    from uaman_ros.ros_common import graph_probe
 
-    ctx = Context()
-    saved = os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE')
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = discovery
-    try:
-        rclpy.init(context=ctx, domain_id=domain)
-        node = rclpy.create_node(f'uaman_find_controller_{os.getpid()}', context=ctx, enable_rosout=False,
-                                 start_parameter_services=False)
+    with graph_probe(domain, discovery=discovery, name='uaman_find_controller') as node:
         end = time.monotonic() + timeout
         while True:
             names = sorted({i.node_name for i in node.get_publishers_info_by_topic(topic)
@@ -124,13 +117,6 @@ def find_controller(domain: int, *, discovery: str, proc: subprocess.Popen, log:
                                    f'{timeout:.0f} s (docs/contract.md: create the torque publisher at '
                                    f'start); its log: {log}')
             time.sleep(0.05)
-    finally:
-        if ctx.ok():
-            rclpy.shutdown(context=ctx)
-        if saved is None:
-            os.environ.pop('ROS_AUTOMATIC_DISCOVERY_RANGE', None)
-        else:
-            os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = saved
 
 
 def _signal_group(proc: subprocess.Popen, signum: int) -> None:

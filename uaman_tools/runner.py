@@ -176,17 +176,10 @@ def check_domain(domain: int, names: tuple[str, ...], *, discovery: str = 'LOCAL
     """
     if not domain_participants(domain):
         return []
-    import rclpy
-    from rclpy.context import Context
+    from uaman_ros.ros_common import graph_probe
 
-    saved = os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE')
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = discovery
-    ctx = Context()
-    try:
-        rclpy.init(context=ctx, domain_id=domain)
-        node = rclpy.create_node(f'uaman_domain_check_{os.getpid()}', context=ctx, enable_rosout=False,
-                                 start_parameter_services=False)
-        seen: set[str] = set()
+    seen: set[str] = set()
+    with graph_probe(domain, discovery=discovery, name='uaman_domain_check') as node:
         end = time.monotonic() + wait
         settled = math.inf
         while time.monotonic() < min(end, settled):
@@ -195,14 +188,6 @@ def check_domain(domain: int, names: tuple[str, ...], *, discovery: str = 'LOCAL
                 settled = time.monotonic() + 0.5  # more may follow the first: name them all
             seen |= now
             time.sleep(0.05)
-        node.destroy_node()
-    finally:
-        if ctx.ok():
-            rclpy.shutdown(context=ctx)
-        if saved is None:
-            os.environ.pop('ROS_AUTOMATIC_DISCOVERY_RANGE', None)
-        else:
-            os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = saved
     clash = sorted(seen & set(names))
     if clash:
         raise ValueError(f'ROS_DOMAIN_ID={domain} is in use: nodes {", ".join(clash)} already run there '
