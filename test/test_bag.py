@@ -193,6 +193,16 @@ def test_several_bags_are_overlaid_in_one_table(tmp_path, capsys):
     assert 'a (eta=1.0)' in out.out and 'b (eta=50.0)' in out.out and '[2/2]' in out.err
 
 
+def test_a_bag_whose_every_state_a_stray_shared_says_so(tmp_path):
+    """Issue 24, item 11: all states in a stray's span: said as that, not "the bag holds no state message"."""
+    cfg = load_config(CONFIG / 'acrobot.yaml')
+    tr = simulate(cfg, duration=0.05)
+    bag = write_offline_bag(tmp_path / 'all', cfg, tr, strays=[(0, tr.t.size + 5)])
+    with pytest.raises(BagError, match=r"every one of the bag's \d+ state messages was taken while another "
+                       'endpoint published'):
+        analyze_bag(bag)
+
+
 def test_states_and_torques_pair_by_step_after_left_out_spans(tmp_path):
     """States and torques pair by step after left out spans."""
     # the i-th torque was paired with the i-th kept state: after a stray's span the latency came out

@@ -72,6 +72,7 @@ def test_the_example_controller_closes_the_loop_through_its_command(tmp_path, do
     assert (out / 'external_controller.log').exists()
     config = read_bag(out / 'bag').config
     assert config['controller'] == 'external pd_controller'
+    assert config['run']['duration'] == 3.0  # the run's --duration, not the config's 10 s
     assert config['external_controller']['command'].endswith('pd_controller.py')
     assert 'controller' not in config['nodes']  # uaman's controller did not run
     t, e, applied_minus_sent = _errors(out / 'bag')

@@ -315,6 +315,10 @@ def analyze_bag(path: str | Path, *, label: str | None = None, fallback: Config 
                    final=done == total)
     rec = read_bag(path, progress=on_read)
     left_out = owners_only(rec)
+    if left_out.get('state') and not len(rec.streams['state']):
+        raise BagError(f"{path}: every one of the bag's {left_out['state']} state messages was taken while "
+                       'another endpoint published on state (uaman.strays) and is left out: no sample '
+                       "of the run can be told from the stray's")
     check_timestamps(rec)
     cfg = config_of(rec, fallback=fallback)
     tr, timing, latency = trace_of(rec, cfg, label=label)
