@@ -672,3 +672,59 @@ def test_the_recorder_believes_only_the_runs_node_of_a_name(ros, tmp_path, decla
         rec.close()
         rec.destroy_node()
         node.destroy_node()
+
+
+class _Pin:
+    """A stand-in StreamPin: refuses while unidentified, then is the owner's or names a stray."""
+
+    def __init__(self) -> None:
+        self.state, self.pinned, self.strays, self.owner = 'unknown', set(), {}, 'trajectory'
+
+    def admit(self, now=None):
+        return self.state == 'owner'
+
+    def owner_left(self, now=None):
+        return False
+
+    def unidentified(self):
+        return self.state == 'unknown'
+
+    def poll(self, now=None):
+        pass
+
+
+@pytest.mark.parametrize('turns_out', ['owner', 'stray'])
+def test_messages_taken_before_an_endpoint_was_named_are_decided_once_it_is(ros, tmp_path, turns_out):
+    """The owner's messages refused while its node name was unknown are not left out as a stray's.
+
+    Found with the upstream ros2 launch on a busy machine: the trajectory's endpoint was named
+    3 s late, and 2784 of its reference messages stayed marked; the analysis had no errors.
+    """
+    from rclpy.parameter import Parameter
+
+    from uaman_tools.recorder_node import RecorderNode
+    ctx, ex = ros()
+    rec = RecorderNode(context=ctx, parameter_overrides=[Parameter('bag', value=str(tmp_path / 'bag')),
+                                                         Parameter('nodes', value=[''])])
+    try:
+        pin = rec._pins['reference'] = _Pin()
+        for t in (10, 11, 12):
+            rec._mark('reference', '/reference', t)
+        assert rec.pending_spans == {'reference': [[10, 12]]} and not rec.stray_spans
+        rec.settle_pending()  # still not named: nothing decided
+        assert rec.pending_spans
+        if turns_out == 'owner':
+            pin.state, pin.pinned = 'owner', {b'gid'}
+        else:
+            pin.state, pin.strays = 'stray', {b'gid': 'impostor'}
+        rec.settle_pending()
+        rec._mark('reference', '/reference', 20)
+        assert not rec.pending_spans
+        if turns_out == 'owner':
+            assert rec.stray_spans == {} and rec.stray_counts == {}
+        else:
+            assert rec.stray_spans == {'reference': [[10, 12], [20, 20]]}
+            assert rec.stray_counts == {'/reference': 4}
+    finally:
+        rec.close()
+        rec.destroy_node()

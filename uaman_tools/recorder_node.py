@@ -291,7 +291,11 @@ class RecorderNode(UamanNode):
         self._pins: dict[str, StreamPin] = {}
         self.stray_spans: dict[str, list[list[int]]] = {}
         self.stray_counts: dict[str, int] = {}
-        self._in_stray: dict[str, bool] = {}
+        # spans taken while the only other endpoint was not named yet: the owner's or a stray's,
+        # decided once the graph names it (settle_pending)
+        self.pending_spans: dict[str, list[list[int]]] = {}
+        self.pending_counts: dict[str, int] = {}
+        self._in_span: dict[str, bool | None] = {}  # role -> in a pending (True) or stray (False) span
         for role in TOPICS:
             if role != 'state':
                 self._subscribe(role)
@@ -334,15 +338,39 @@ class RecorderNode(UamanNode):
         pin = self._pin(role)
         if pin.admit(self.last_message) or pin.owner_left(self.last_message):
             # taken, or the owner's queued last messages after it left (no stray there)
-            self._in_stray[role] = False
+            self._in_span[role] = None
             return
-        spans = self.stray_spans.setdefault(role, [])
-        if self._in_stray.get(role):
+        pending = pin.unidentified()  # refused only for a node name not known yet
+        spans = (self.pending_spans if pending else self.stray_spans).setdefault(role, [])
+        if self._in_span.get(role) is pending:
             spans[-1][1] = now
         else:
             spans.append([now, now])
-            self._in_stray[role] = True
-        self.stray_counts[topic] = self.stray_counts.get(topic, 0) + 1
+            self._in_span[role] = pending
+        counts = self.pending_counts if pending else self.stray_counts
+        counts[topic] = counts.get(topic, 0) + 1
+
+    def settle_pending(self, *, closing: bool = False) -> None:
+        """Decide the spans taken before an endpoint was named, once the graph names it.
+
+        The owner's (its endpoint pinned, no stray left): they are the run's, dropped from the
+        marks; a stray's (or still unnamed at ``closing``): marked as any stray's.
+        """
+        for role in list(self.pending_spans):
+            pin = self._pins.get(role)
+            if pin is not None and pin.unidentified() and not closing:
+                continue
+            spans = self.pending_spans.pop(role)
+            topic = self.names[role]
+            count = self.pending_counts.pop(topic, 0)
+            if self._in_span.get(role) is True:
+                self._in_span[role] = None
+            if pin is not None and pin.pinned and not pin.strays:
+                self.get_logger().info(f'{topic}: the {count} messages taken before its endpoint was named '
+                                       f'are {pin.owner!r}\'s: the run\'s')
+                continue
+            self.stray_spans[role] = sorted(self.stray_spans.get(role, []) + spans)
+            self.stray_counts[topic] = self.stray_counts.get(topic, 0) + count
 
     def _on_timer(self) -> None:
         if self.config is None:
@@ -369,6 +397,8 @@ class RecorderNode(UamanNode):
                 self._write_config()  # again, with them: the bag's last configuration is the one read
         for pin in self._pins.values():
             pin.poll()  # the order in which endpoints appear, also while a stream is silent
+        if self.pending_spans:
+            self.settle_pending()
         self.writer.maybe_flush(time.time_ns())
         if self.writer.error and not self.done:  # (disk full): say why, and end the recording
             self.get_logger().error(f'{self.writer.error}; the recording stops')
@@ -426,6 +456,7 @@ class RecorderNode(UamanNode):
             return
         if self.config is None:
             self._write_config()
+        self.settle_pending(closing=True)
         if self.stray_spans:
             self.writer.set_custom_data(STRAYS_KEY, json.dumps(self.stray_spans))
             self.get_logger().warn('messages taken while another endpoint published: ' + ', '.join(
