@@ -38,6 +38,7 @@ import numpy as np
 from uaman_sim.kinematics import PLANES, chain, link_lengths
 from uaman_sim.model import MODELS
 from uaman_sim.trace import Trace
+from uaman_tools.options import finite
 
 if TYPE_CHECKING:
     from uaman_config.config import Config
@@ -294,27 +295,10 @@ def trace_from_bag(path: str | Path, *, fallback: Config | None = None) -> tuple
 
 # -- the command line ---------------------------------------------------------------
 
-def _positive(text: str) -> float:
-    """Parse an option's value: a finite number > 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected a number, got {text[:40]!r}') from None
-    if not (math.isfinite(value) and value > 0.0):
-        raise argparse.ArgumentTypeError(f'must be a finite number > 0, got {text[:40]!r}')
-    return value
-
-
-def _hold(text: str) -> float:
-    """--hold: 0 to HOLD_LIMIT s."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected seconds, got {text[:40]!r}') from None
-    if not (math.isfinite(value) and 0.0 <= value <= HOLD_LIMIT):
-        raise argparse.ArgumentTypeError(f'must be 0 to {HOLD_LIMIT:g} s (a GIF frame lasts at most '
-                                         f'655 s), got {text[:40]!r}')
-    return value
+_positive = finite(expect='a number', must='a finite number > 0')
+_hold = finite(expect='seconds', must=f'0 to {HOLD_LIMIT:g} s (a GIF frame lasts at most 655 s)',
+               high=HOLD_LIMIT, closed=True)
+"""--hold: 0 to HOLD_LIMIT s."""
 
 
 def _options(parser: argparse.ArgumentParser) -> None:

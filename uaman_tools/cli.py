@@ -4,22 +4,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from pathlib import Path
+
+from uaman_tools.options import finite
 
 __all__ = ['main']
 
 
-def _duration(text: str) -> float:
-    """--duration: a finite number of seconds > 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected seconds, got {text[:40]!r}') from None
-    if not (math.isfinite(value) and value > 0.0):
-        raise argparse.ArgumentTypeError(f'must be a finite number of seconds > 0, got {text[:40]!r}')
-    return value
+_duration = finite(expect='seconds', must='a finite number of seconds > 0')
+"""--duration: a finite number of seconds > 0."""
 
 
 GRID_LIMIT = 1001
@@ -39,15 +33,8 @@ def _grid(text: str) -> int:
     return value
 
 
-def _span(text: str) -> float:
-    """--span: a finite half-width > 0 (rad)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected radians, got {text[:40]!r}') from None
-    if not (math.isfinite(value) and value > 0.0):
-        raise argparse.ArgumentTypeError(f'must be a finite half-width > 0 rad, got {text[:40]!r}')
-    return value
+_span = finite(expect='radians', must='a finite half-width > 0 rad')
+"""--span: a finite half-width > 0 (rad)."""
 
 
 def _print_table(rows: list[dict]) -> None:
