@@ -170,5 +170,5 @@ def test_two_runs_started_at_once_on_one_domain_never_both_wait(tmp_path, domain
     codes = sorted(p.returncode for p in procs)
     assert codes == [0, 2], done
     refused = next(err for (out, err), p in zip(done, procs) if p.returncode == 2)
-    assert f'ROS_DOMAIN_ID={domain} is in use by another uaman run on this host' in refused
+    assert f'ROS_DOMAIN_ID={domain} is in use by another uaman run on this host: its plant (pid' in refused
     assert len(refused.strip().splitlines()) == 1

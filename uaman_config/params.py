@@ -270,6 +270,10 @@ VIEW = (
           'the oldest', range=(16, 1000000), read_only=True),
     Param('controller_name', 'controller', 'the node whose run-time parameters the view serves',
           read_only=True),
+    Param('diagnostics', True, 'publish its own status on /diagnostics (the run\'s view); false for a view '
+          'that joins a run (uaman view --domain): the run\'s recorder takes /diagnostics from the run\'s '
+          'nodes only, and would leave the run\'s diagnostics out while another node publishes there',
+          read_only=True),
 )
 """The view node's own parameters (besides the shared keys and frame_id, link_lengths, ghost_alpha)."""
 

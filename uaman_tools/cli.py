@@ -266,7 +266,8 @@ def cmd_view(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory(prefix='uaman-view-') as tmp:
         # a name of its own: the run may have its view node (uaman run --view) on that domain too
         name = f'view_{os.getpid()}'
-        params = view_parameters(cfg, Path(tmp) / 'view.yaml', port=args.port, host=args.host, name=name)
+        params = view_parameters(cfg, Path(tmp) / 'view.yaml', port=args.port, host=args.host, name=name,
+                                 diagnostics=False)  # an observer: the run's /diagnostics stay its nodes'
         env = node_env(args.domain, args.discovery)
         print(f'uaman view: ROS_DOMAIN_ID={args.domain}, ws://{args.host}:{args.port}; Ctrl-C ends it',
               file=sys.stderr)

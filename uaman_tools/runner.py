@@ -109,51 +109,71 @@ def domain_participants(domain: int) -> int:
     return sum(1 for p in ports if base + 10 <= p < base + 250 and (p - base - 10) % 2 == 0)
 
 
-def lock_domain(domain: int) -> int | None:
-    """Take this host's lock of a ROS domain for one run: its descriptor, None if another run holds it.
+def _lock_path(domain: int, name: str) -> Path:
+    return Path(tempfile.gettempdir()) / f'uaman-domain-{domain}-{name}.lock'
 
-    An flock on ``<tmp>/uaman-domain-N.lock``, held until the descriptor is closed (the run's end, or
-    the runner's death: the kernel lets it go), so that two runs started at the same instant on
-    one domain cannot both see it free and wait for each other's nodes.
+
+def lock_domain(domain: int, names: Sequence[str]) -> list[int] | None:
+    """Take this host's locks of the nodes ``names`` on a ROS domain for one run: their descriptors.
+
+    None (nothing held) when another run here holds one of them. An flock on
+    ``<tmp>/uaman-domain-N-NAME.lock`` per node, held until the descriptor is closed (the run's
+    end, or the runner's death: the kernel lets it go): two runs started at the same instant
+    cannot both start a plant on one domain and wait for each other's nodes, while runs of
+    other nodes of one run (``--only``, hosts sharing this machine) take different locks.
     """
-    path = Path(tempfile.gettempdir()) / f'uaman-domain-{domain}.lock'
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        os.close(fd)
-        return None
-    os.ftruncate(fd, 0)
-    os.write(fd, str(os.getpid()).encode())
-    return fd
+    fds: list[int] = []
+    for name in names:
+        fd = os.open(_lock_path(domain, name), os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            for held in fds:
+                os.close(held)
+            return None
+        os.ftruncate(fd, 0)
+        os.write(fd, str(os.getpid()).encode())
+        fds.append(fd)
+    return fds
 
 
-def _holder(domain: int) -> str:
-    try:
-        return (Path(tempfile.gettempdir()) / f'uaman-domain-{domain}.lock').read_text().strip()
-    except OSError:
-        return '?'
+def _holders(domain: int, names: Sequence[str]) -> str:
+    out = []
+    for name in names:
+        try:
+            fd = os.open(_lock_path(domain, name), os.O_RDWR)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(fd, fcntl.LOCK_UN)
+        except BlockingIOError:
+            out.append(f"{name} (pid {_lock_path(domain, name).read_text().strip() or '?'})")
+        finally:
+            os.close(fd)
+    return ', '.join(out)
 
 
-def take_domain(domain: int | None) -> tuple[int, int]:
-    """Return (domain, its lock's descriptor): ``domain``, or a free one (pick_domain) when None.
+def take_domain(domain: int | None, names: Sequence[str]) -> tuple[int, list[int]]:
+    """Return (domain, the locks' descriptors) for a run of ``names``: ``domain``, or a free one.
 
-    ValueError when another uaman run on this host holds ``domain``.
+    ValueError when another uaman run on this host runs one of ``names`` on ``domain``.
     """
     if domain is None:
         for d in random.sample(range(1, 101), 100):
             if not domain_participants(d):
-                fd = lock_domain(d)
-                if fd is not None:
-                    return d, fd
+                fds = lock_domain(d, names)
+                if fds is not None:
+                    return d, fds
         raise RuntimeError('no free ROS domain in 1..100: every one has DDS participants on this host '
                            'or another run; give --domain')
-    fd = lock_domain(domain)
-    if fd is None:
-        raise ValueError(f'ROS_DOMAIN_ID={domain} is in use by another uaman run on this host (pid '
-                         f'{_holder(domain)}): two runs on one domain wreck each other; choose another '
-                         '--domain, or leave it out to get a free one')
-    return domain, fd
+    fds = lock_domain(domain, names)
+    if fds is None:
+        raise ValueError(f'ROS_DOMAIN_ID={domain} is in use by another uaman run on this host: its '
+                         f'{_holders(domain, names)}; two runs on one domain wreck each other; choose '
+                         'another --domain, or leave it out to get a free one')
+    return domain, fds
 
 
 def pick_domain(candidates: list[int] | None = None) -> int:
@@ -456,6 +476,12 @@ def _disk_full(out: Path | None) -> str:
     return f'; the file system of {out} is full (ENOSPC: {free} bytes free)' if free < 65536 else ''
 
 
+def _started(only: list[str] | None, external: bool) -> tuple[str, ...]:
+    """The uaman nodes a run starts here: ``only``'s or all, without the controller for an external one."""
+    names = tuple(only) if only is not None else NODES
+    return tuple(n for n in names if n != 'controller') if external else names
+
+
 def _check_nodes_accept(cfg: Config, duration: float) -> None:
     """Build the reference the trajectory node builds at start.
 
@@ -497,14 +523,15 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
     if view is not None:  # --view: refused before anything starts when the port is taken
         check_view_port(view)
     given = domain is not None
-    domain, lock = take_domain(domain)
+    domain, locks = take_domain(domain, _started(only, controller is not None or controller_cmd is not None))
     try:
         return _run(cfg, out=out, mode=mode, duration=duration, composed=composed, domain=domain,
                     given=given, discovery=discovery, startup_timeout=startup_timeout, record=record,
                     bag=bag, storage=storage, only=only, priority=priority, controller=controller,
                     controller_cmd=controller_cmd, view=view, log=log)
     finally:
-        os.close(lock)
+        for fd in locks:
+            os.close(fd)
 
 
 def _run(cfg: Config, *, given: bool, out: Path, mode: str = 'lockstep', duration: float | None = None,
@@ -516,9 +543,7 @@ def _run(cfg: Config, *, given: bool, out: Path, mode: str = 'lockstep', duratio
     """Run on ``domain``, taken by ``run`` (``given``: named by the user, so checked for other runs)."""
     external = controller is not None or controller_cmd is not None
     command = split_command(controller_cmd) if controller_cmd is not None else []
-    started = tuple(only) if only is not None else NODES
-    if external:
-        started = tuple(n for n in started if n != 'controller')
+    started = _started(only, external)
     assert domain is not None  # (taken by run)
     # another run's nodes there: refused; nodes of other names (observers): said
     others = check_domain(domain, started, discovery=discovery) if given else []
@@ -718,16 +743,17 @@ def check_view_port(port: int, host: str = '127.0.0.1', *, option: str = '--view
 
 
 def view_parameters(cfg: Config, path: Path, *, port: int, host: str = '127.0.0.1',
-                    name: str = 'view') -> Path:
+                    name: str = 'view', diagnostics: bool = True) -> Path:
     """Write the view node's parameter file: the config's shared keys (model, dt, ...), host, port.
 
-    ``name``: the node's name (its section of the file).
+    ``name``: the node's name (its section of the file); ``diagnostics``: whether it publishes
+    its status on /diagnostics (not when it joins another run's domain).
     """
     from uaman_config.params import SHARED
     values = {p.name: cfg.controller[p.name] for p in SHARED if p.name in cfg.controller}
     values = {k: v for k, v in values.items() if not (isinstance(v, list) and not v)}
-    path.write_text(yaml.safe_dump({name: {'ros__parameters': values | {'port': int(port), 'host': host}}},
-                                   sort_keys=False))
+    values |= {'port': int(port), 'host': host, 'diagnostics': bool(diagnostics)}
+    path.write_text(yaml.safe_dump({name: {'ros__parameters': values}}, sort_keys=False))
     return path
 
 
