@@ -477,7 +477,7 @@ def _disk_full(out: Path | None) -> str:
 
 
 def _started(only: list[str] | None, external: bool) -> tuple[str, ...]:
-    """The uaman nodes a run starts here: ``only``'s or all, without the controller for an external one."""
+    """Return the uaman nodes a run starts here: ``only``'s or all, less an external controller."""
     names = tuple(only) if only is not None else NODES
     return tuple(n for n in names if n != 'controller') if external else names
 
