@@ -79,6 +79,7 @@ class PlantNode(UamanNode):
         self.finished = False
         self.unexpected_torques = 0
         self.early_torques = 0  # before the first state
+        self.over_limit_torques = 0  # taken with |u| above actuator_torque_limit
         self.first_steps: dict[str, int] = {}  # event -> the step at which it first happened
         self.extra_window = p['extra_torque_window'] if self.lockstep else 0.0
         self._step_timer = None  # lockstep with extra_window: the step waits for it
@@ -388,6 +389,7 @@ class PlantNode(UamanNode):
                 self._first('early')
             return
         if self.actuator is not None and 0.0 < self.actuator.torque_limit < abs(u):
+            self.over_limit_torques += 1  # (saturated when applied: saturated_steps)
             self._first('over_limit')
         self.u = u
         if self.lockstep:
@@ -502,6 +504,7 @@ class PlantNode(UamanNode):
             'torques_received': self.torque_count,
             'rejected_torques': self.rejected_torques,
             'unexpected_torques': self.unexpected_torques, 'early_torques': self.early_torques,
+            'over_limit_torques': self.over_limit_torques,
             'first_steps': dict(self.first_steps), 'resent_states': self.resent_states,
             'late_torques': self.late_torques,
             'states_published': self.states_published + self.resent_states,

@@ -22,10 +22,7 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import numpy as np
-
 from uaman_config.config import Config
-from uaman_tools.bag import BagError, read_bag
 from uaman_tools.external import UAMAN_NODES, split_command
 from uaman_tools.runner import RunReport, pick_domain, run
 
@@ -182,11 +179,10 @@ def breaches_of(report: RunReport, seen: GraphSeen, *, cfg: Config,
     add('non-finite torque', _rejected(s, 'non_finite'), first.get('rejected_torque_non_finite'),
         'NaN or infinite torque, rejected')
     limit = float(cfg.plant['actuator_torque_limit'])
-    if limit > 0 and report.bag is not None:
-        over = _over_limit(report.bag, limit)
-        add('out-of-limit torque', over, first.get('over_limit'),
+    if limit > 0:  # the plant's count: the bag may miss torques sent before its reader matched
+        add('out-of-limit torque', s.get('over_limit_torques', 0), first.get('over_limit'),
             f'|u| above actuator_torque_limit {limit:g} N m')
-    elif limit <= 0:
+    else:
         notes.append('out-of-limit torques not checked: the config sets no plant actuator_torque_limit')
     add('torque before the first state', s.get('early_torques', 0), 0, 'published before any state came')
     add('publishes the plant\'s or the trajectory\'s topics', len(seen.plant_topics), 0,
@@ -202,17 +198,6 @@ def breaches_of(report: RunReport, seen: GraphSeen, *, cfg: Config,
         add('late answer', s.get('late_torques', 0), first.get('late'),
             'torques more than torque_timeout after their state')
     return out, notes
-
-
-def _over_limit(bag: Path, limit: float) -> int:
-    try:
-        torque = read_bag(bag).streams.get('torque')
-    except BagError:
-        return 0
-    if torque is None or torque.values is None:
-        return 0
-    u = torque.values
-    return int(np.sum(np.isfinite(u) & (np.abs(u) > limit)))
 
 
 def conform(cfg: Config, command: Sequence[str], *, out: Path,
