@@ -191,6 +191,33 @@ def test_a_far_future_reference_does_not_move_the_latest(owners):
     ctl.destroy_node()
 
 
+def test_after_a_gap_the_controller_resumes_though_its_latest_step_waits_for_a_reference(owners):
+    """After a real gap, states held for their reference are not refused again as jumps.
+
+    A CI run of the SIGSTOP test never gave torque again: the controller's latest step stays
+    until it controls a state, every state after the gap was compared with it again and every
+    other one refused (and every other reference sample), so no state met its sample.
+    """
+    from uaman_ros.controller_node import ControllerNode
+    ctx, _ = owners
+    ctl = ControllerNode(context=ctx)
+    ctl.pub, ctl.pub_switch = _Sink(), _Sink()
+    for k in range(3):
+        ctl.on_reference(_msg(k))
+    ctl.on_state(_msg(0))
+    gap = MAX_JUMP + 500
+    for k in range(gap, gap + 4):  # the plant's states after the gap, before their reference samples
+        ctl.on_state(_msg(k))
+    for k in range(gap, gap + 6):  # then the trajectory's samples, resynchronised too
+        ctl.on_reference(_msg(k))
+    ctl.on_state(_msg(gap + 4))
+    ctl.on_state(_msg(gap + 5))
+    assert ctl.last_k == gap + 5 and len(ctl.pub.sent) >= 3
+    assert ctl.rejected.counts['rejected_state_stamp_jump'] == 1
+    assert ctl.rejected.counts['rejected_reference_stamp_jump'] == 1
+    ctl.destroy_node()
+
+
 def test_a_real_gap_in_the_plants_clock_is_resynchronised(owners):
     """A real gap in the plants clock is resynchronised."""
     from uaman_ros.trajectory_node import TrajectoryNode

@@ -92,6 +92,9 @@ class Rejections:
         self.counts: Counter[str] = Counter()
         self.resynced: Counter[str] = Counter()  # stream -> jumps taken as the sender's real gap
         self._ahead: dict[str, int] = {}  # stream -> a refused step far ahead, kept until the next message
+        # stream -> the latest step taken since a resync: the base of the jump check from then on, even
+        # while the caller's ``last`` has not moved yet (a state held for its reference sample)
+        self._since: dict[str, int] = {}
         self._log = Throttle()
 
     def __call__(self, stream: str, reason: str, detail: str = '') -> None:
@@ -119,7 +122,8 @@ class Rejections:
         A step far ahead is refused and never becomes ``last`` (the caller's notion of the
         latest); but when the next message is after that refused step (a repeat of it is not) and within
         ``max_jump`` of it, the sender's clock really jumped (a plant stopped for a while):
-        that message is taken, counted in ``resynced`` and logged.
+        that message is taken, counted in ``resynced`` and logged, and the jump check goes on
+        from it (the latest step taken since), not from a ``last`` that may not move at once.
         """
         row, reason = joint_state_row(msg, names, 2)
         if row is None:
@@ -130,8 +134,10 @@ class Rejections:
             self(stream, 'stamp_backwards', f'step {k} after {last}')
             return None
         ahead = self._ahead.pop(stream, None)
-        if max_jump is not None and last >= 0 and k - last > max_jump:
+        base = max(last, self._since.get(stream, -1))  # after a resync: the sender's new clock
+        if max_jump is not None and last >= 0 and k - base > max_jump:
             if ahead is not None and ahead < k <= ahead + max_jump:
+                self._since[stream] = k
                 self.resynced[stream] += 1
                 self._node.get_logger().warn(
                     f'{stream}: stamps jumped from step {last} to {k} '
@@ -141,6 +147,8 @@ class Rejections:
             self._ahead[stream] = k
             self(stream, 'stamp_jump', f'step {k} after {last}')
             return None
+        if stream in self._since:
+            self._since[stream] = max(self._since[stream], k)
         return k, row
 
 
