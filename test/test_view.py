@@ -154,6 +154,39 @@ def test_the_gate_passes_the_rest_on_as_the_controller_declares_it(name, value, 
     assert got == expected and type(got[1]) is type(expected[1])
 
 
+@pytest.mark.nodes
+def test_a_view_that_saw_some_declarations_only_asks_the_controller_for_the_rest(ros):
+    """A view that saw some declarations only asks the controller for the rest."""
+    from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterEvent
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+
+    from uaman_config.params import NODES
+    from uaman_ros.ros_params import ParameterSet
+    from uaman_ros.view_node import ViewNode
+    ctx, executor = ros()
+    controller = Node('controller', context=ctx)
+    ParameterSet(controller, NODES['controller'])
+    view = ViewNode(context=ctx, parameter_overrides=[Parameter('port', value=_free_port()),
+                                                      Parameter('diagnostics', value=False)])
+    # the view joined as the controller declared law: the event of eta and the rest came before
+    view.destroy_timer(view._fetch_timer)
+    view.on_parameter_event(ParameterEvent(node='/controller', new_parameters=[
+        ParameterMsg(name='law', value=Parameter('law', value='sliding').to_parameter_msg().value)]))
+    for node in (controller, view):
+        executor.add_node(node)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    try:
+        got = {p.name: p.get_value() for p in view.get_for_client([])}
+    finally:
+        view.close()
+        executor.shutdown()
+    assert set(got) == {f'/controller.{n}' for n in view.gate.params}
+    assert got['/controller.law'] == 'sliding'  # an event's value is not overwritten by an older answer
+    assert got['/controller.eta'] == controller.get_parameter('eta').value
+
+
 def test_the_sink_never_makes_the_caller_wait_for_a_stuck_logger():
     """The sink never makes the caller wait for a stuck logger."""
     release = threading.Event()

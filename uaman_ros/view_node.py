@@ -218,9 +218,14 @@ class ViewNode(UamanNode):
 
     # -- parameters -----------------------------------------------------------------
 
+    def _known(self) -> bool:
+        """Whether every run-time parameter's value is known (events may have given only some)."""
+        with self._values_lock:
+            return all(n in self.values for n in self.gate.params)
+
     def _fetch_values(self) -> None:
-        """Timer: ask the controller for its run-time parameters until it has answered once."""
-        if self.values:
+        """Timer: ask the controller for its run-time parameters until every value is known."""
+        if self._known():
             self.destroy_timer(self._fetch_timer)
             return
         if (self._fetch is None or self._fetch.done()) and self.client.services_are_ready():
@@ -228,13 +233,20 @@ class ViewNode(UamanNode):
             self._fetch.add_done_callback(self._fetched)
 
     def _fetched(self, future) -> None:
-        res = future.result()
+        self._answered(future.result())
+        if self._known():
+            n = len(self.gate.params)
+            self.get_logger().info(f'parameters of /{self.gate.node}: {n} run-time ones served')
+
+    def _answered(self, res) -> None:
+        """Keep a GetParameters answer's values; one not declared yet (NOT_SET) stays unknown."""
         if res is None or len(res.values) != len(self.gate.params):
             return
         with self._values_lock:
             for name, v in zip(self.gate.params, res.values):
-                self.values[name] = parameter_value_to_python(v)
-        self.get_logger().info(f'parameters of /{self.gate.node}: {len(self.values)} run-time ones served')
+                value = parameter_value_to_python(v)
+                if value is not None:
+                    self.values.setdefault(name, value)  # an event may be newer
 
     def on_parameter_event(self, msg: ParameterEvent) -> None:
         """Forward a controller's parameter change to the clients."""
@@ -275,14 +287,14 @@ class ViewNode(UamanNode):
     def get_for_client(self, names: list[str]) -> list:
         """Return the served parameters (all when ``names`` is empty) as foxglove Parameters."""
         self.counts['parameter_gets'] += 1
+        end = time.monotonic() + REQUEST_TIMEOUT
+        while not self._known() and time.monotonic() < end:  # events may have given some only
+            self._answered(self._call(lambda: self.client.get_parameters(list(self.gate.params)),
+                                      timeout=max(end - time.monotonic(), 0.05)))
+            if not self._known():
+                time.sleep(0.2)  # not declared yet
         with self._values_lock:
             values = dict(self.values)
-        if not values:
-            res = self._call(lambda: self.client.get_parameters(list(self.gate.params)))
-            if res is not None and len(res.values) == len(self.gate.params):
-                values = {n: parameter_value_to_python(v) for n, v in zip(self.gate.params, res.values)}
-                with self._values_lock:
-                    self.values.update(values)
         out = []
         for name, value in values.items():
             full = self.gate.full_name(name)
