@@ -9,7 +9,8 @@ package_name = 'uaman'
 setup(
     name=package_name,
     version='0.1.0',
-    packages=['uaman_sim', 'uaman_traj', 'uaman_control', 'uaman_config', 'uaman_ros', 'uaman_tools'],
+    packages=['uaman_sim', 'uaman_traj', 'uaman_control', 'uaman_config', 'uaman_bags', 'uaman_studies',
+              'uaman_ros', 'uaman_tools'],
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
@@ -32,7 +33,7 @@ setup(
             'plant = uaman_ros.plant_node:main',
             'trajectory = uaman_ros.trajectory_node:main',
             'controller = uaman_ros.controller_node:main',
-            'recorder = uaman_tools.recorder_node:main',
+            'recorder = uaman_ros.recorder_node:main',
             'markers = uaman_ros.markers_node:main',
             'view = uaman_ros.view_node:main',
         ],

@@ -2,7 +2,7 @@
 
 Run: python bench/bench_bag.py [--messages 40000] [--duration 60] [--config config/acrobot_tvlqr.yaml]
 
-1. Writer alone (no ROS): messages per second uaman_tools.bag.BagWriter
+1. Writer alone (no ROS): messages per second uaman_bags.BagWriter
    writes pre-serialized JointState messages, MCAP and sqlite3.
 2. Recorder: a recorder process and 1 or 2 publisher processes that send it
    JointState + Float64 messages (as state and torque, QOS_STREAM), paced at
@@ -33,7 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def bench_writer(n: int) -> None:
     from rosbags.typesys import Stores, get_typestore
 
-    from uaman_tools.bag import BagWriter, qos
+    from uaman_bags import BagWriter, qos
     ts = get_typestore(Stores.ROS2_JAZZY)
     js, header, stamp = (ts.types[t] for t in ('sensor_msgs/msg/JointState', 'std_msgs/msg/Header',
                                                'builtin_interfaces/msg/Time'))
@@ -83,12 +83,12 @@ rclpy.shutdown()
 
 def bench_recorder(n: int, publishers: int, storage: str, domain: int, rate: float = 0.0) -> None:
     """n pairs per publisher, as fast as possible or paced at ``rate`` msg/s per publisher."""
-    from uaman_tools.bag import read_bag
+    from uaman_bags import read_bag
     from uaman_tools.runner import _cpu_seconds, node_env
     env = node_env(domain)
     with tempfile.TemporaryDirectory() as tmp:
         bag = Path(tmp) / 'bag'
-        rec = subprocess.Popen([sys.executable, '-m', 'uaman_tools.recorder_node', '--ros-args', '-p',
+        rec = subprocess.Popen([sys.executable, '-m', 'uaman_ros.recorder_node', '--ros-args', '-p',
                                 f'bag:={bag}', '-p', f'storage:={storage}', '-p', "nodes:=['']", '-p',
                                 f'stats_file:={tmp}/stats.json'], env=env,
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -118,10 +118,10 @@ def bench_recorder(n: int, publishers: int, storage: str, domain: int, rate: flo
 
 
 def bench_run(config: str, duration: float, domain: int) -> None:
-    from uaman_tools.analyze import analyze_bag, trace_of
-    from uaman_tools.bag import read_bag
+    from uaman_bags.analyze import analyze_bag, trace_of
+    from uaman_bags import read_bag
     from uaman_config.config import load_config
-    from uaman_tools.figures import plot_traces
+    from uaman_bags.figures import plot_traces
     from uaman_tools.runner import run
     cfg = load_config(config)
     with tempfile.TemporaryDirectory() as tmp:
@@ -139,7 +139,7 @@ def bench_run(config: str, duration: float, domain: int) -> None:
         t = time.perf_counter()
         rec = read_bag(bag)
         t_read = time.perf_counter() - t
-        from uaman_tools.analyze import config_of
+        from uaman_bags.analyze import config_of
         t = time.perf_counter()
         tr, _, _ = trace_of(rec, config_of(rec))
         from uaman_sim.metrics import metrics

@@ -9,7 +9,7 @@ N runs from initial errors spread around the paper's drift, stepped
 together for ``duration`` s; run-steps/s counts the steps every run made
 (a diverged run's up to its divergence). The paper's law runs on each
 kernel (``batch_loop(kernel=...)``): numba, the compiled per-run steps of
-uaman_tools.kernel (compiled once before the timing; the compile time is
+uaman_studies.kernel (compiled once before the timing; the compile time is
 printed), and numpy, the whole-row steps; tvlqr and tvlqr_smc have the
 numpy steps only. The single-run figure is
 ``closed_loop`` in the same process on the same config (the TVLQR gains
@@ -34,8 +34,8 @@ import numpy as np
 from uaman_config.config import load_config
 from uaman_sim.batch import BatchModel
 from uaman_sim.compiled import AVAILABLE as kernel_available
-from uaman_tools.batch import Runs, simulate_batch
-from uaman_tools.simulate import closed_loop
+from uaman_studies.batch import Runs, simulate_batch
+from uaman_studies.simulate import closed_loop
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'acrobot_tvlqr.yaml'
 LAWS = {

@@ -96,8 +96,8 @@ def _window(bag: Path, t0: float = 2.0, t1: float = 10.0) -> tuple[str, str, flo
     """(settling time 0.01 rad, max |e| over [t0, t1] s per joint, the larger max) of a run's bag."""
     import numpy as np
 
-    from uaman_tools.analyze import config_of, trace_of
-    from uaman_tools.bag import read_bag
+    from uaman_bags.analyze import config_of, trace_of
+    from uaman_bags import read_bag
     from uaman_sim.metrics import metrics
     rec = read_bag(bag)
     tr, _, _ = trace_of(rec, config_of(rec))
@@ -200,8 +200,8 @@ def _across(cfg_file: Path, tmp: Path, mode: str, duration: float, domain: int, 
 
 
 def _tracking(bag: Path) -> str:
-    from uaman_tools.analyze import config_of, trace_of
-    from uaman_tools.bag import read_bag
+    from uaman_bags.analyze import config_of, trace_of
+    from uaman_bags import read_bag
     from uaman_sim.metrics import metrics
     rec = read_bag(bag)
     tr, _, _ = trace_of(rec, config_of(rec))

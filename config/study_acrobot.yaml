@@ -23,7 +23,7 @@ scenarios:
   delay 5 steps: {plant: {delay_steps: 5}}
   torque limit 2 N m: {plant: {actuator_torque_limit: 2.0}}
   friction 0.005: {plant: {friction: [0.005, 0.005]}}
-  # robustness as a probability (uaman_tools.robustness): 30 samples per law, each with its
+  # robustness as a probability (uaman_studies.robustness): 30 samples per law, each with its
   # own controller model error (a1 and a2 uniform within +-5 %, as the vertices below) and
   # actuator delay of 0-2 steps; the study reports the success rate with its 95 % Wilson
   # interval. Each sample's own TVLQR gains cost about 3 s of one core.

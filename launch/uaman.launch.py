@@ -30,6 +30,7 @@ from launch.events.process import SignalProcess
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
+from uaman_config.params import BAG_STORAGES
 from uaman_tools.launch_plan import launch_plan, stop_chain
 
 
@@ -69,7 +70,7 @@ def generate_launch_description():
                               description='comma-separated subset: plant,trajectory,controller,recorder'),
         DeclareLaunchArgument('record', default_value='true'),
         DeclareLaunchArgument('bag', default_value=''),
-        DeclareLaunchArgument('storage', default_value='mcap'),
+        DeclareLaunchArgument('storage', default_value='mcap', choices=list(BAG_STORAGES)),
         DeclareLaunchArgument('out', default_value=''),
         DeclareLaunchArgument('markers', default_value='false'),
         DeclareLaunchArgument('priority', default_value='',

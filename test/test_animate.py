@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from uaman_tools import animate as anim
-from uaman_tools.animate import AnimationError, animate, frame_indices, gif_fps
+from uaman_bags.animate import AnimationError, animate, frame_indices, gif_fps, mp4_available, trace_from_bag
+from uaman_tools import animate_cli as cli_anim
 from uaman_config.config import load_config
-from uaman_tools.simulate import simulate
+from uaman_studies.simulate import simulate
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 
@@ -114,12 +114,12 @@ def test_bad_requests_refused(tmp_path, planar_run, kwargs, match):
 
 def test_mp4_without_a_writer_suggests_a_gif(tmp_path, planar_run, monkeypatch):
     """The MP4 without a writer suggests a GIF."""
-    monkeypatch.setattr(anim, 'mp4_available', lambda: False)
+    monkeypatch.setattr('uaman_bags.animate.mp4_available', lambda: False)
     with pytest.raises(AnimationError, match=r'no MP4 writer.*run\.gif'):
         animate(planar_run[0], model_name='planar', out=tmp_path / 'run.mp4')
 
 
-@pytest.mark.skipif(not anim.mp4_available(), reason='no ffmpeg on this machine')
+@pytest.mark.skipif(not mp4_available(), reason='no ffmpeg on this machine')
 def test_mp4_with_ffmpeg(tmp_path, planar_run):
     """Where ffmpeg exists, an MP4 of the run is written."""
     out = animate(planar_run[0], model_name='planar', out=tmp_path / 'run.mp4')
@@ -128,7 +128,7 @@ def test_mp4_with_ffmpeg(tmp_path, planar_run):
 
 def _simulate_args(argv):
     p = argparse.ArgumentParser()
-    anim.add_simulate_arguments(p)
+    cli_anim.add_simulate_arguments(p)
     return p.parse_args(argv)
 
 
@@ -138,7 +138,7 @@ def test_simulate_animate_option(tmp_path, planar_run, argv, name, capsys, monke
     """``uaman simulate --animate [FILE]`` writes the GIF (default out/animation.gif); without it nothing."""
     monkeypatch.chdir(tmp_path)
     args = _simulate_args(argv + ['--fps', '10'])
-    got = anim.animate_simulation(args, planar_run[0], model='planar', out=Path('out'))
+    got = cli_anim.animate_simulation(args, planar_run[0], model='planar', out=Path('out'))
     if name is None:
         assert got is None and not list(tmp_path.iterdir())
         return
@@ -150,7 +150,7 @@ def test_simulate_animate_option(tmp_path, planar_run, argv, name, capsys, monke
 
 def _animate_args(argv):
     p = argparse.ArgumentParser()
-    anim.add_arguments(p)
+    cli_anim.add_arguments(p)
     return p.parse_args(argv)
 
 
@@ -172,7 +172,7 @@ def _write_bag(path, *, states=0, references=0, torques=0, reference_offset_ns=0
     States k = 0.. (q_a = 0.01 k, effort on q_a 0.01 k), references (q_r =
     the same angles, stamped k dt + reference_offset_ns), torques.
     """
-    bag = pytest.importorskip('uaman_tools.bag')
+    bag = pytest.importorskip('uaman_bags')
     ts = bag.typestore()
     w = bag.BagWriter(path, flush_period=0.0)
     try:
@@ -202,11 +202,11 @@ def test_gif_of_a_written_bag(tmp_path, capsys):
     bag = _write_bag(tmp_path / 'bag', states=301, references=400)
     args = _animate_args([str(bag), '--out', str(tmp_path / 'bag.gif'), '--config',
                           str(CONFIG / 'planar.yaml'), '--speed', '0.5'])
-    assert anim.cmd_animate(args) == 0
+    assert cli_anim.cmd_animate(args) == 0
     n, _, _ = _frames(tmp_path / 'bag.gif')
     assert n == 21   # 0.3 s at 33.3 fps, half speed: floor(0.3 * 33.3 / 0.5) + 1
     assert 'bag.gif: 21 frames' in capsys.readouterr().out
-    trace, cfg = anim.trace_from_bag(bag, fallback=load_config(CONFIG / 'planar.yaml'))
+    trace, cfg = trace_from_bag(bag, fallback=load_config(CONFIG / 'planar.yaml'))
     assert cfg.plant['model'] == 'planar' and len(trace.t) == 301
     assert trace.u[:3].tolist() == pytest.approx([0.01, 0.02, 0.03])   # effort of the next state
     assert np.allclose(trace.r[:, 0], trace.x[:, 0])
@@ -222,7 +222,7 @@ def test_bag_without_the_needed_topics_refused(tmp_path, capsys, topics, match):
     bag = _write_bag(tmp_path / 'bag', **topics)
     args = _animate_args([str(bag), '--out', str(tmp_path / 'x.gif'), '--config',
                           str(CONFIG / 'planar.yaml')])
-    assert anim.cmd_animate(args) == 2
+    assert cli_anim.cmd_animate(args) == 2
     err = capsys.readouterr().err
     assert err.startswith('uaman animate: error:') and match in err
     assert not (tmp_path / 'x.gif').exists()
@@ -233,14 +233,14 @@ def test_bag_without_matching_reference_stamps_refused(tmp_path, capsys):
     bag = _write_bag(tmp_path / 'bag', states=5, references=5, reference_offset_ns=2_000_000_000)
     args = _animate_args([str(bag), '--out', str(tmp_path / 'x.gif'), '--config',
                           str(CONFIG / 'planar.yaml')])
-    assert anim.cmd_animate(args) == 2
+    assert cli_anim.cmd_animate(args) == 2
     assert 'no reference sample has the stamp' in capsys.readouterr().err
 
 
 def test_not_a_bag_refused(tmp_path, capsys):
     """Not a bag refused."""
     args = _animate_args([str(tmp_path / 'nothing'), '--out', str(tmp_path / 'x.gif')])
-    assert anim.cmd_animate(args) == 2
+    assert cli_anim.cmd_animate(args) == 2
     assert 'no such bag' in capsys.readouterr().err
 
 
@@ -254,8 +254,8 @@ def test_gif_of_a_recorded_lockstep_run(tmp_path, domain, capsys):
     rep = run(cfg, out=tmp_path / 'run', mode='lockstep', duration=0.6, domain=domain, log=lambda *_: None)
     assert rep.ok, rep.messages
     args = _animate_args([str(rep.bag), '--out', str(tmp_path / 'run.gif')])
-    assert anim.cmd_animate(args) == 0
-    trace, cfg_bag = anim.trace_from_bag(rep.bag)
+    assert cli_anim.cmd_animate(args) == 0
+    trace, cfg_bag = trace_from_bag(rep.bag)
     assert cfg_bag.plant['model'] == 'acrobot' and trace.t[-1] == pytest.approx(0.6)
     offline = simulate(cfg, duration=0.6)
     assert np.allclose(trace.x, offline.x, atol=1e-12)          # the same run, so the same picture

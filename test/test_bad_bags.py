@@ -9,9 +9,9 @@ import pytest
 
 from test_bag import write_offline_bag
 from uaman_config.config import load_config
-from uaman_tools.bag import BagError, read_bag, repair
+from uaman_bags import BagError, read_bag, repair
 from uaman_tools.cli import main as uaman
-from uaman_tools.simulate import simulate
+from uaman_studies.simulate import simulate
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 
@@ -208,7 +208,7 @@ def test_a_text_timestamp_in_a_sqlite3_bag_is_named_by_repair(tmp_path, run, cap
      "WHERE name = '/state')) WHERE n % 3 = 0)", 'state messages stamped before the state received ahead')])
 def test_changed_receive_timestamps_are_refused_naming_the_messages(tmp_path, run, capsys, change, says):
     """Changed receive timestamps are refused naming the messages."""
-    from uaman_tools.analyze import analyze_bag
+    from uaman_bags.analyze import analyze_bag
 
     bag, file = _bag(tmp_path, run, 'sqlite3')
     clean = analyze_bag(bag).metrics  # the bag as written passes the checks

@@ -310,7 +310,7 @@ def mounts():
 
 def _bag_for_analyze(tmp_path: Path) -> Path:
     from test_bag import write_offline_bag
-    from uaman_tools.simulate import simulate
+    from uaman_studies.simulate import simulate
 
     cfg = load_config(CONFIG / 'acrobot.yaml')
     return write_offline_bag(tmp_path / 'bag', cfg, simulate(cfg, duration=0.2))
@@ -423,7 +423,7 @@ def test_a_run_on_a_full_disk_names_enospc_and_still_writes_run_json(tmp_path, c
 
 
 @pytest.mark.nodes
-@pytest.mark.parametrize('module', ['uaman_ros.plant_node', 'uaman_tools.recorder_node'])
+@pytest.mark.parametrize('module', ['uaman_ros.plant_node', 'uaman_ros.recorder_node'])
 def test_a_nodes_parameter_file_that_is_a_fifo_is_refused(module, tmp_path, domain):
     """A nodes parameter file that is a FIFO is refused."""
     # before: the node blocked in open() for ever (rcl would then block too)

@@ -12,13 +12,13 @@ import numpy as np
 import pytest
 import yaml
 
-from uaman_tools.analyze import analyze_bag, answered
-from uaman_tools.bag import (CONFIG_TOPIC, ROS_DISTRO, STRAYS_KEY, BagError, BagWriter, qos, read_bag,
-                             repair, typestore)
+from uaman_bags.analyze import analyze_bag, answered
+from uaman_bags import (CONFIG_TOPIC, ROS_DISTRO, STRAYS_KEY, BagError, BagWriter, qos, read_bag,
+                        repair, typestore)
 from uaman_tools.cli import main as uaman
 from uaman_config.config import load_config
 from uaman_sim.metrics import metrics
-from uaman_tools.simulate import simulate
+from uaman_studies.simulate import simulate
 
 from support.tuning import run_with_a_change
 
@@ -456,7 +456,7 @@ def test_a_parameter_change_is_in_the_bag_and_the_analysis(rclpy, domain, tmp_pa
     (ch,) = got['parameter_changes']
     assert ch['name'] == 'eta' and ch['value'] == 2.0 and 1.0 <= ch['t'] < duration
     # the run follows the offline one up to the change and leaves it after
-    from uaman_tools.analyze import config_of, trace_of
+    from uaman_bags.analyze import config_of, trace_of
     tr, _, _ = trace_of(rec, config_of(rec))
     assert tr.events and tr.events[0][0] == ch['t']
     offline = simulate(cfg, duration=duration)
@@ -467,7 +467,7 @@ def test_a_parameter_change_is_in_the_bag_and_the_analysis(rclpy, domain, tmp_pa
 
 def _recorder(tmp_path, domain, storage, **params):
     from uaman_tools.runner import node_env
-    args = [sys.executable, '-m', 'uaman_tools.recorder_node', '--ros-args', '-p', f'bag:={tmp_path / "bag"}',
+    args = [sys.executable, '-m', 'uaman_ros.recorder_node', '--ros-args', '-p', f'bag:={tmp_path / "bag"}',
             '-p', f'storage:={storage}', '-p', "nodes:=['']", '-p', f'stats_file:={tmp_path / "stats.json"}']
     for k, v in params.items():
         args += ['-p', f'{k}:={v}']
@@ -590,7 +590,7 @@ def test_the_recorder_asks_again_for_parameters_whose_answer_was_lost(ros, tmp_p
     from rclpy.node import Node
     from rclpy.parameter import Parameter
 
-    from uaman_tools.recorder_node import RecorderNode
+    from uaman_ros.recorder_node import RecorderNode
     ctx, ex = ros()
     arm = Node('arm', context=ctx, start_parameter_services=False)  # its services: answered by hand below
     services = [arm.create_service(kind, f'/arm/{name}', lambda req, res: res) for kind, name in (
@@ -611,7 +611,7 @@ def test_the_recorder_asks_again_for_parameters_whose_answer_was_lost(ros, tmp_p
         return res
 
     rec = RecorderNode(context=ctx, parameter_overrides=[
-        Parameter('bag', value=str(tmp_path / 'bag')), Parameter('nodes', value=['arm'])])
+        Parameter('bag', value=str(tmp_path / 'bag')), Parameter('nodes', value='arm')])
     ex.add_node(rec)
     taken = {s.srv_type: 0 for s in services}
     t0 = time.monotonic()
@@ -645,7 +645,7 @@ def test_the_recorder_believes_only_the_runs_node_of_a_name(ros, tmp_path, decla
     from rclpy.node import Node
     from rclpy.parameter import Parameter
 
-    from uaman_tools.recorder_node import RecorderNode
+    from uaman_ros.recorder_node import RecorderNode
     ctx, ex = ros()
     section = {'law': 'tvlqr', 'beta': 2.0, 'priority': 0}
     node = Node('controller', context=ctx)
@@ -654,7 +654,7 @@ def test_the_recorder_believes_only_the_runs_node_of_a_name(ros, tmp_path, decla
             node.declare_parameter(k, v)
     docs = {'params.yaml': {'controller': {'ros__parameters': section}}}
     rec = RecorderNode(context=ctx, param_docs=docs, parameter_overrides=[
-        Parameter('bag', value=str(tmp_path / 'bag')), Parameter('nodes', value=['controller'])])
+        Parameter('bag', value=str(tmp_path / 'bag')), Parameter('nodes', value='controller')])
     ex.add_node(node)
     ex.add_node(rec)
     t0 = time.monotonic()
@@ -702,10 +702,10 @@ def test_messages_taken_before_an_endpoint_was_named_are_decided_once_it_is(ros,
     """
     from rclpy.parameter import Parameter
 
-    from uaman_tools.recorder_node import RecorderNode
+    from uaman_ros.recorder_node import RecorderNode
     ctx, ex = ros()
     rec = RecorderNode(context=ctx, parameter_overrides=[Parameter('bag', value=str(tmp_path / 'bag')),
-                                                         Parameter('nodes', value=[''])])
+                                                         Parameter('nodes', value='')])
     try:
         pin = rec._pins['reference'] = _Pin()
         for t in (10, 11, 12):

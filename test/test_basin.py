@@ -7,11 +7,12 @@ import numpy as np
 import pytest
 
 from support.studies import PAPER, study_file
-from uaman_tools.basin import basin_map, load_target
+from uaman_studies.basin import basin_map, load_target
 from uaman_tools.cli import main
 from uaman_sim.metrics import metrics
-from uaman_tools.simulate import simulate
-from uaman_tools.study import _config, basin_search, load_study
+from uaman_studies.simulate import simulate
+from uaman_studies.cases import case_config
+from uaman_studies.study import basin_search, load_study
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 
@@ -48,7 +49,7 @@ def test_each_cell_is_the_single_run_from_that_error(tmp_path, law):
     m = report['maps'][law]
     for i, e2 in enumerate(report['e2']):
         for j, e1 in enumerate(report['e1']):
-            cfg = _config(study.case(law, 'nominal', drift=[e1, e2], duration=3.0))
+            cfg = case_config(study.case(law, 'nominal', drift=[e1, e2], duration=3.0))
             tr = simulate(cfg, duration=3.0)
             mm = metrics(tr)
             want = ('diverges' if tr.diverged else

@@ -1,4 +1,4 @@
-"""The batch closed loop equals the single-run simulator run by run (uaman_tools.batch)."""
+"""The batch closed loop equals the single-run simulator run by run (uaman_studies.batch)."""
 
 import random
 from pathlib import Path
@@ -9,9 +9,9 @@ import pytest
 from uaman_config.config import load_config
 from uaman_sim.imperfections import Actuator, BatchActuator, BatchSensor, Sensor
 from uaman_sim.model import UnphysicalModelError
-from uaman_tools.batch import Runs, simulate_batch
+from uaman_studies.batch import Runs, simulate_batch
 from uaman_sim.metrics import metrics
-from uaman_tools.simulate import simulate
+from uaman_studies.simulate import simulate
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 
@@ -163,7 +163,7 @@ def test_runs_refuse_bad_shapes():
         Runs(initial_state=np.zeros((3, 4)), noise_seed=np.zeros(2, dtype=int))
 
 
-# the compiled paper-law steps (uaman_tools.kernel): no sensor or actuator model, so the
+# the compiled paper-law steps (uaman_studies.kernel): no sensor or actuator model, so the
 # batch takes them; per run a drift and a controller model error
 COMPILED = ['/**.duration=1.5', 'run.divergence_bound=5.0']
 
@@ -228,7 +228,7 @@ def test_an_unknown_kernel_is_refused():
 def test_the_compiled_kernel_refuses_svml_trig(monkeypatch):
     """The compiled kernel refuses SVML trig."""
     pytest.importorskip('numba')
-    import uaman_tools.kernel as kernel
+    import uaman_studies.kernel as kernel
     monkeypatch.setattr(kernel, 'using_svml', lambda: True)
     cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml', LAWS['paper'] + ['/**.duration=0.1'])
     with pytest.raises(ValueError, match='SVML'):

@@ -3,8 +3,8 @@
 import pytest
 
 from support.studies import PAPER, study_file
-from uaman_tools.basin import basin_map
-from uaman_tools.study import load_study, run_study
+from uaman_studies.basin import basin_map
+from uaman_studies.study import load_study, run_study
 
 pytest.importorskip('dask.distributed')
 

@@ -14,7 +14,7 @@ import pytest
 
 pytest.importorskip('rclpy')
 
-from uaman_tools.bag import read_bag  # noqa: E402
+from uaman_bags import read_bag  # noqa: E402
 
 pytestmark = pytest.mark.nodes
 ROOT = Path(__file__).resolve().parent.parent

@@ -16,8 +16,8 @@ rclpy = pytest.importorskip('rclpy')
 
 from std_msgs.msg import Float64  # noqa: E402
 
-from uaman_tools.analyze import analyze  # noqa: E402
-from uaman_tools.bag import read_bag  # noqa: E402
+from uaman_bags.analyze import analyze  # noqa: E402
+from uaman_bags import read_bag  # noqa: E402
 from uaman_config.config import load_config  # noqa: E402
 from uaman_ros.ros_common import QOS_STREAM  # noqa: E402
 from uaman_tools.runner import NODE_MODULES, node_env, run, write_params  # noqa: E402

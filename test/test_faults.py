@@ -596,7 +596,7 @@ def _start(module: str, params: Path, domain: int, *extra: str):
 
 
 @pytest.mark.parametrize('module', ['uaman_ros.plant_node', 'uaman_ros.controller_node',
-                                    'uaman_tools.recorder_node'])
+                                    'uaman_ros.recorder_node'])
 def test_a_parameter_file_that_is_not_yaml_is_refused(tmp_path, domain, module):
     """A parameter file that is not YAML is refused."""
     bad = tmp_path / 'bad.yaml'
@@ -610,7 +610,7 @@ def test_a_parameter_file_that_is_not_yaml_is_refused(tmp_path, domain, module):
 @pytest.mark.parametrize(('module', 'section', 'key', 'hint'), [
     ('uaman_ros.controller_node', 'controller', 'gama', "did you mean 'gamma'?"),
     ('uaman_ros.plant_node', 'plant', 'torque_timout', "did you mean 'torque_timeout'?"),
-    ('uaman_tools.recorder_node', 'recorder', 'storag', "did you mean 'storage'?"),
+    ('uaman_ros.recorder_node', 'recorder', 'storag', "did you mean 'storage'?"),
 ])
 def test_a_misspelt_key_in_a_nodes_section_is_refused(tmp_path, domain, module, section, key, hint):
     """A misspelt key in a nodes section is refused."""

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from uaman_tools.analyze import _differing
-from uaman_tools.figures import _distinct_references, plot_traces
+from uaman_bags.analyze import _differing
+from uaman_bags.figures import _distinct_references, plot_traces
 from uaman_sim.trace import Trace
 
 

@@ -21,10 +21,10 @@ if _why:
     pytest.skip(f'emulated hosts unavailable: {_why}', allow_module_level=True)
 pytest.importorskip('rclpy')
 
-from uaman_tools.analyze import config_of, trace_of  # noqa: E402
-from uaman_tools.bag import read_bag  # noqa: E402
+from uaman_bags.analyze import config_of, trace_of  # noqa: E402
+from uaman_bags import read_bag  # noqa: E402
 from uaman_config.config import load_config  # noqa: E402
-from uaman_tools.simulate import simulate  # noqa: E402
+from uaman_studies.simulate import simulate  # noqa: E402
 
 pytestmark = pytest.mark.nodes
 CONFIG = Path(__file__).resolve().parents[1] / 'config'

@@ -8,7 +8,7 @@ import pytest
 
 from uaman_sim.imperfections import Actuator, Sensor
 from uaman_config.config import ConfigError, load_config, resolve
-from uaman_tools.simulate import simulate
+from uaman_studies.simulate import simulate
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 

@@ -1,4 +1,4 @@
-"""The packages import downward only: mathematics <- configuration <- ROS <- tools."""
+"""The packages import downward only: mathematics <- configuration <- bags, studies, ROS <- tools."""
 
 import ast
 from pathlib import Path
@@ -12,10 +12,13 @@ LAYERS = {
     'uaman_traj': {'uaman_sim'},
     'uaman_control': {'uaman_sim', 'uaman_traj'},
     'uaman_config': {'uaman_sim', 'uaman_traj', 'uaman_control'},
-    'uaman_ros': {'uaman_sim', 'uaman_traj', 'uaman_control', 'uaman_config'},
-    'uaman_tools': {'uaman_sim', 'uaman_traj', 'uaman_control', 'uaman_config', 'uaman_ros'},
+    'uaman_bags': {'uaman_sim', 'uaman_traj', 'uaman_control', 'uaman_config'},
+    'uaman_studies': {'uaman_sim', 'uaman_traj', 'uaman_control', 'uaman_config', 'uaman_bags'},
+    'uaman_ros': {'uaman_sim', 'uaman_traj', 'uaman_control', 'uaman_config', 'uaman_bags'},
+    'uaman_tools': {'uaman_sim', 'uaman_traj', 'uaman_control', 'uaman_config', 'uaman_bags', 'uaman_studies',
+                    'uaman_ros'},
 }
-ROS_FREE = ('uaman_sim', 'uaman_traj', 'uaman_control', 'uaman_config')
+ROS_FREE = ('uaman_sim', 'uaman_traj', 'uaman_control', 'uaman_config', 'uaman_bags', 'uaman_studies')
 ROS_MODULES = {'rclpy', 'rosidl_runtime_py', 'sensor_msgs', 'std_msgs', 'diagnostic_msgs',
                'rosgraph_msgs', 'visualization_msgs', 'builtin_interfaces', 'rcl_interfaces'}
 

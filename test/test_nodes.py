@@ -16,7 +16,7 @@ from uaman_ros.controller_node import ControllerNode  # noqa: E402
 from uaman_config.config import load_config, sensor_from  # noqa: E402
 from uaman_ros.ros_common import QOS_REFERENCE, QOS_STREAM, joint_state  # noqa: E402
 from uaman_tools.runner import run  # noqa: E402
-from uaman_tools.simulate import simulate  # noqa: E402
+from uaman_studies.simulate import simulate  # noqa: E402
 from support.pace import assert_keeps_pace  # noqa: E402
 from support.waiting import run_in_thread, spin_until  # noqa: E402
 

@@ -14,7 +14,7 @@ import pytest
 rclpy = pytest.importorskip('rclpy')
 import rclpy.executors  # noqa: E402,F401  (the ros fixture's executors)
 
-from uaman_tools.bag import read_bag  # noqa: E402
+from uaman_bags import read_bag  # noqa: E402
 
 pytestmark = pytest.mark.nodes
 CONFIG = Path(__file__).resolve().parent.parent / 'config'

@@ -5,7 +5,7 @@ import json
 import pytest
 
 from uaman_tools.cli import main
-from uaman_tools.reproduce import ETAS
+from uaman_studies.reproduce import ETAS
 
 pytest.importorskip('rclpy')
 

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from support.studies import PAPER, study_file
-from uaman_tools.robustness import check_draw, draw_samples, robustness_chunk, wilson
-from uaman_tools.study import StudyError, _config, load_study, run_case, run_study
+from uaman_studies.robustness import check_draw, draw_samples, robustness_chunk, wilson
+from uaman_studies.cases import case_config
+from uaman_studies.study import StudyError, load_study, run_case, run_study
 
 DRAW = {'model_error': {'uniform': 0.05}, 'noise_seed': {'integers': [0, 1000]},
         'delay_steps': {'choice': [0, 1, 2]}}
@@ -60,7 +61,7 @@ def test_each_sample_is_the_single_run_with_its_draw(tmp_path):
         assert got['diverged'][i] == one['diverged']
         if one['final_max_error'] is not None:
             assert got['final_max_error'][i] == pytest.approx(max(one['final_max_error']), rel=1e-12)
-    assert _config(case).plant['position_noise_std'] == 0.001
+    assert case_config(case).plant['position_noise_std'] == 0.001
 
 
 def test_study_reports_success_rate_with_interval(tmp_path):

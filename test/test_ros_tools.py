@@ -251,7 +251,7 @@ def _realtime_run(domain, tmp_path, *, change_at: float | None):
                   '5 and 1 against 66 and 110 without the change); docs/realtime.md')
 def test_a_realtime_change_never_stalls_the_loop(domain, tmp_path):
     """A realtime change never stalls the loop."""
-    from uaman_tools.analyze import analyze_bag
+    from uaman_bags.analyze import analyze_bag
     plain = _realtime_run(domain, tmp_path / 'plain', change_at=None)
     tuned = _realtime_run(domain, tmp_path / 'tuned', change_at=2.0)
     for rep in (plain, tuned):

@@ -1,11 +1,11 @@
-"""What uaman_tools.rosbags_ext relies on in rosbags: fails when a rosbags release changes it."""
+"""What uaman_bags.rosbags_ext relies on in rosbags: fails when a rosbags release changes it."""
 
 import inspect
 from importlib.metadata import version
 
 import pytest
 
-rosbags_ext = pytest.importorskip('uaman_tools.rosbags_ext')
+rosbags_ext = pytest.importorskip('uaman_bags.rosbags_ext')
 from rosbags.rosbag2 import StoragePlugin, Writer  # noqa: E402
 from rosbags.rosbag2 import storage_mcap, storage_sqlite3  # noqa: E402
 
@@ -14,7 +14,7 @@ def test_the_rosbags_release_is_the_one_the_extensions_were_written_for():
     """The rosbags release is the one the extensions were written for."""
     major_minor = tuple(int(v) for v in version('rosbags').split('.')[:2])
     assert major_minor == tuple(int(v) for v in rosbags_ext.WRITTEN_FOR.split('.')[:2]), (
-        f"rosbags {version('rosbags')}: uaman_tools.rosbags_ext was written for {rosbags_ext.WRITTEN_FOR}; "
+        f"rosbags {version('rosbags')}: uaman_bags.rosbags_ext was written for {rosbags_ext.WRITTEN_FOR}; "
         'check the internals below and update WRITTEN_FOR and requirements.txt')
 
 
@@ -37,7 +37,7 @@ def test_the_internals_the_writers_override_are_there(tmp_path):
 
 def test_a_written_bag_carries_what_rosbag2_writes(tmp_path):
     """A written bag carries what rosbag2 writes."""
-    from uaman_tools.bag import BagWriter, typestore
+    from uaman_bags import BagWriter, typestore
     from rosbags.typesys.stores.ros2_jazzy import std_msgs__msg__Float64 as Float64
 
     w = BagWriter(tmp_path / 'bag', storage='mcap')
@@ -60,7 +60,7 @@ def test_the_fast_write_writes_the_bytes_of_rosbags_own(tmp_path, storage):
     """Rosbag2Writer.write and _McapStorage.write (one pack per record) against rosbags' writes."""
     from rosbags.typesys.stores.ros2_jazzy import std_msgs__msg__Float64 as Float64
 
-    from uaman_tools.bag import BagWriter, typestore
+    from uaman_bags import BagWriter, typestore
 
     def bag(name, fast):
         w = BagWriter(tmp_path / name, storage=storage, flush_period=0.0)

@@ -29,7 +29,7 @@ def _node(name: str, ctx, tmp_path: Path):
     if name == 'markers':
         from uaman_ros.markers_node import MarkersNode
         return MarkersNode(context=ctx)
-    from uaman_tools.recorder_node import RecorderNode
+    from uaman_ros.recorder_node import RecorderNode
     return RecorderNode(context=ctx)
 
 

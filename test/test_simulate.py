@@ -10,7 +10,7 @@ from uaman_sim import Plant
 from uaman_tools.cli import main
 from uaman_config.config import load_config
 from uaman_sim.metrics import metrics
-from uaman_tools.simulate import closed_loop, simulate
+from uaman_studies.simulate import closed_loop, simulate
 from uaman_sim.trace import Trace
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'

@@ -24,10 +24,10 @@ from std_msgs.msg import Float64  # noqa: E402
 from uaman_config.config import load_config  # noqa: E402
 from uaman_ros.messages import MAX_JUMP  # noqa: E402
 from uaman_ros.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, joint_state, stamp_ns  # noqa: E402
-from uaman_tools.analyze import analyze  # noqa: E402
-from uaman_tools.bag import read_bag  # noqa: E402
+from uaman_bags.analyze import analyze  # noqa: E402
+from uaman_bags import read_bag  # noqa: E402
 from uaman_tools.runner import NODE_MODULES, RunReport, _check_recording  # noqa: E402
-from uaman_tools.simulate import simulate  # noqa: E402
+from uaman_studies.simulate import simulate  # noqa: E402
 from support.waiting import pid_of, run_in_thread, started, wait_for  # noqa: E402
 
 pytestmark = pytest.mark.nodes

@@ -7,7 +7,7 @@ import pytest
 
 from support.studies import PAPER, study_file
 from uaman_tools.cli import main
-from uaman_tools.study import StudyError, load_study, run_case
+from uaman_studies.study import StudyError, load_study, run_case
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config'
 

@@ -17,7 +17,7 @@ from uaman_sim import Plant, make_model
 from uaman_sim.imperfections import Actuator
 from uaman_config.config import ConfigError, load_config, resolve
 from uaman_sim.metrics import metrics
-from uaman_tools.simulate import closed_loop, simulate
+from uaman_studies.simulate import closed_loop, simulate
 from uaman_traj import acrobot_orbit
 from uaman_traj.reference import Reference
 

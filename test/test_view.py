@@ -312,7 +312,7 @@ def served(tmp_path_factory):
         for p in (run, tuner, bad, viewer, watcher):
             if p.poll() is None:
                 p.kill()
-    from uaman_tools.bag import read_bag
+    from uaman_bags import read_bag
     return {'code': run.returncode, 'printed': printed, 'out': out, 'rec': read_bag(out / 'bag'),
             'tuner': json.loads((tmp / 'tuner.json').read_text()),
             'bad': json.loads((tmp / 'bad.json').read_text()), 'view_log': (out / 'view.log').read_text(),

@@ -13,8 +13,8 @@ from typing import Any
 
 from uaman_control.registry import DEFAULT_LAW, LAW_DEFAULTS, LAWS, laws_with_option
 
-__all__ = ['GAIN_REFERENCE', 'NODES', 'REALTIME', 'SHARED', 'Param', 'ParamError', 'check_combinations',
-           'check_value']
+__all__ = ['BAG_STORAGES', 'GAIN_REFERENCE', 'NODES', 'RECORDER', 'REALTIME', 'SHARED', 'Param', 'ParamError',
+           'check_combinations', 'check_value']
 
 
 class ParamError(ValueError):
@@ -243,7 +243,7 @@ REALTIME = (
           'node runs on; 0: the default scheduler. Not in lockstep (mode lockstep or use_sim_time)',
           range=(0, 99), read_only=True),
 )
-"""The loop's nodes (plant, controller, trajectory; the recorder has its own copy)."""
+"""The loop's nodes (plant, controller, trajectory; the recorder's are RECORDER)."""
 
 MARKERS = (
     Param('display_rate', 30.0, 'markers published per second at most, on the wall clock (Hz)',
@@ -276,6 +276,37 @@ VIEW = (
           read_only=True),
 )
 """The view node's own parameters (besides the shared keys and frame_id, link_lengths, ghost_alpha)."""
+
+BAG_STORAGES = ('mcap', 'sqlite3')
+"""The storages of a bag (rosbag2's plugins; uaman_bags maps each to its rosbags writer)."""
+
+RECORDER = (
+    Param('bag', '', 'bag directory to create (must not exist); empty: bag_<date>-<time> here',
+          read_only=True),
+    Param('storage', 'mcap', 'storage of the bag', choices=BAG_STORAGES, read_only=True),
+    Param('nodes', 'plant,trajectory,controller', "comma-separated names of the nodes whose parameters "
+          "go into the bag's configuration; the recorder subscribes to state once it holds them (or "
+          'after config_timeout)', read_only=True),
+    Param('run', '', 'JSON of the run section (duration, divergence_bound) the analysis applies',
+          read_only=True),
+    Param('source', '', 'the config file the run was made from (recorded, not read)', read_only=True),
+    Param('stats_file', '', 'write the message count per topic (JSON) here at close; empty: none',
+          read_only=True),
+    Param('flush_period', 1.0, 'seconds between flushes of the bag to its file (what a SIGKILL can lose)',
+          range=(0.0, 3600.0), read_only=True),
+    Param('config_timeout', 30.0, 'seconds to wait for the parameters of the nodes before recording anyway',
+          range=(0.0, 3600.0), read_only=True),
+    Param('controller', 'controller', "the node whose torque and switch_torque are the run's (the plant's "
+          'torque_source; uaman run --controller NAME)', read_only=True),
+    Param('external', False, "the controller is not uaman's (docs/contract.md): its parameters, where it "
+          'offers any, are recorded as they come, never waited for; the configuration says '
+          '"controller: external NAME"', read_only=True),
+    Param('controller_command', '', 'the command that started the external controller (recorded, not run)',
+          read_only=True),
+    Param('priority', 0, "SCHED_FIFO priority 1..99 of the process, memory locked (uaman run gives the "
+          "loop's priority - 1 in realtime); 0: the default scheduler", range=(0, 99), read_only=True),
+)
+"""The recorder's parameters (it declares none of the shared keys)."""
 
 NODES: dict[str, tuple[Param, ...]] = {
     'plant': SHARED + PLANT + IMPERFECTIONS + PLANT_NODE + REALTIME,
@@ -326,7 +357,7 @@ def markdown_table() -> str:
     ``python -m uaman_config.params > docs/parameters.md`` after a change.
     """
     rows: dict[tuple[str, str], tuple[Param, list[str]]] = {}
-    for node, params in NODES.items():
+    for node, params in {**NODES, 'recorder': RECORDER}.items():
         for p in params:
             rows.setdefault((p.name, p.description), (p, []))[1].append(node)
     lines = ['| parameter | nodes | default | range or choices | description |', '|---|---|---|---|---|']

@@ -54,7 +54,7 @@ def paper_torque(actuated: int, x0: float, x1: float, x2: float, x3: float, r: S
     """Return (u, switch torque) (N m) of eq. 8 at the state x for the reference sample r.
 
     The arithmetic of ``PaperLaw.torque`` on plain floats (also compiled by numba for the
-    batch kernel, uaman_tools.kernel): actuated joint 0 or 1; m11..h2 the law's model terms
+    batch kernel, uaman_studies.kernel): actuated joint 0 or 1; m11..h2 the law's model terms
     at x; eps the boundary layer (0: the paper's sign); limit the torque limit (0: none,
     as ``clip``).
     """

@@ -3,7 +3,7 @@
 Scalar functions for one run, compiled by ``numba.njit`` when numba is
 installed (``AVAILABLE``): the model's fast form is ``uaman_sim.model``'s
 own functions compiled, and so is ``uaman_sim.plant.derivative_at`` (one
-source); the kernel's integrator steps (uaman_tools.kernel) repeat the
+source); the kernel's integrator steps (uaman_studies.kernel) repeat the
 integrators' operations in the same order (the batch tests hold the compiled
 runs equal to the single-run simulator). Compiled without fast-math (no reassociation, no
 fused multiply-add) and with Intel SVML off: sin and cos are libm's, as

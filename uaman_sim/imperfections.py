@@ -1,6 +1,6 @@
 """Measurement and actuator imperfections of the simulated loop (beyond the paper).
 
-All are off by default; the offline simulator (``uaman_tools.simulate``)
+All are off by default; the offline simulator (``uaman_studies.simulate``)
 puts a ``Sensor`` between the plant's state and the law and an ``Actuator``
 between the law's torque and the plant:
 

@@ -87,7 +87,7 @@ class RunningMetrics:
     """Tracking, torque and chattering figures of N runs, taken chunk by chunk (rad, N m, s).
 
     The one implementation of the metrics: ``metrics`` hands it a whole trace as one
-    chunk of one run, the batch (uaman_tools.batch) chunks of N runs as they step. Per
+    chunk of one run, the batch (uaman_studies.batch) chunks of N runs as they step. Per
     run: max and RMS |e| per joint, max |e| per joint over each window t >= t_from,
     the last sample at or above each settling threshold, peak and RMS of the finite
     torques, and the sign changes of the finite non-zero switch torques.

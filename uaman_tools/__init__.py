@@ -1,1 +1,4 @@
-"""uaman_tools: configs, the offline simulator, metrics, figures and the uaman command."""
+"""Orchestration: the nodes run as processes (runner, launch plan), external controllers, conformance.
+
+And scores of controllers, and the ``uaman`` command (cli).
+"""

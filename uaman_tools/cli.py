@@ -5,8 +5,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from functools import partial
 from pathlib import Path
 
+from uaman_config.params import BAG_STORAGES
 from uaman_tools.options import finite
 
 __all__ = ['main']
@@ -61,12 +63,12 @@ def _print_table(rows: list[dict]) -> None:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from uaman_tools.animate import animate_simulation, check_simulation_options
+    from uaman_tools.animate_cli import animate_simulation, check_simulation_options
     from uaman_config.config import check_run_length, check_run_memory, load_config
     from uaman_config.files import writable_dir
-    from uaman_tools.figures import plot_traces
+    from uaman_bags.figures import plot_traces
     from uaman_sim.metrics import metrics
-    from uaman_tools.simulate import simulate
+    from uaman_studies.simulate import simulate
 
     cfg = load_config(args.config, args.set)
     if args.integrator:
@@ -121,7 +123,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
 def cmd_study(args: argparse.Namespace) -> int:
     from uaman_config.files import writable_dir
-    from uaman_tools.study import load_study, run_study
+    from uaman_studies.study import load_study, run_study
 
     study = load_study(args.config)
     writable_dir(args.out)
@@ -133,10 +135,11 @@ def cmd_study(args: argparse.Namespace) -> int:
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
-    from uaman_tools.reproduce import reproduce
+    from uaman_studies.reproduce import reproduce
+    from uaman_tools.runner import recorded_run
 
-    rep = reproduce(args.out, duration=args.duration, nodes=args.nodes, domain=args.domain,
-                    etas=tuple(args.etas))
+    through = partial(recorded_run, domain=args.domain) if args.nodes else None
+    rep = reproduce(args.out, duration=args.duration, nodes=through, etas=tuple(args.etas))
     print((Path(args.out) / 'reproduction.md').read_text(), end='')
     print(f"wrote {Path(args.out) / 'reproduction.md'}, reproduction.json and {', '.join(rep['figures'])}")
     bad = [c for c, r in rep['nodes'].items() if not r['equal_1e-12']]
@@ -148,7 +151,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
 def cmd_basin(args: argparse.Namespace) -> int:
     from uaman_config.files import writable_dir
-    from uaman_tools.basin import basin_map, load_target, write
+    from uaman_studies.basin import basin_map, load_target, write
 
     for name, values in (('grid', args.grid), ('span', args.span)):
         if len(values) > 2:
@@ -290,7 +293,7 @@ def cmd_view(args: argparse.Namespace) -> int:
 
 
 def cmd_analyze(args: argparse.Namespace) -> int:
-    from uaman_tools.analyze import Progress, analyze, summary_table
+    from uaman_bags.analyze import Progress, analyze, summary_table
     from uaman_config.config import load_config
     from uaman_config.files import writable_dir
 
@@ -324,7 +327,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
 
 def _check_bag_path(path: Path) -> None:
     """Refuse (BagError) a bag path that does not exist or whose storage file is not a regular file."""
-    from uaman_tools.bag import BagError, bag_files
+    from uaman_bags import BagError, bag_files
 
     if not path.exists():
         raise BagError(f'{path}: no such bag (the path does not exist)')
@@ -333,7 +336,7 @@ def _check_bag_path(path: Path) -> None:
 
 
 def cmd_repair(args: argparse.Namespace) -> int:
-    from uaman_tools.bag import repair
+    from uaman_bags import repair
 
     new, counts = repair(args.bag, out=args.out)
     listed = ', '.join(f'{t} {n}' for t, n in counts.items())
@@ -396,8 +399,8 @@ def _add_set(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from uaman_tools.animate import add_arguments as add_animate_arguments
-    from uaman_tools.animate import add_simulate_arguments
+    from uaman_tools.animate_cli import add_arguments as add_animate_arguments
+    from uaman_tools.animate_cli import add_simulate_arguments
 
     ap = argparse.ArgumentParser(prog='uaman', description=__doc__)
     sub = ap.add_subparsers(dest='command', required=True)
@@ -436,7 +439,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help='realtime: SCHED_FIFO priority 1..99 of every node process, memory locked '
                    "(default: the config's priority, 50); 0: the default scheduler. Where not "
                    'permitted each node warns once with the fix and runs on (docs/realtime.md)')
-    p.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap',
+    p.add_argument('--storage', choices=BAG_STORAGES, default='mcap',
                    help='storage of the bag (default mcap, as ROS 2 Jazzy)')
     p.add_argument('--view', type=int, nargs='?', const=8765, metavar='PORT',
                    help='serve the run live on a Foxglove WebSocket server, ws://127.0.0.1:PORT (default '

@@ -41,16 +41,17 @@ import yaml
 from uaman_config.config import (Config, ConfigError, check_run_length, check_run_memory, reference_from,
                                  reference_length)
 from uaman_config.files import os_cause, writable_dir
+from uaman_config.params import BAG_STORAGES
 from uaman_ros.realtime import die_with_parent
 from uaman_tools.external import (check_name, find_controller, last_line, split_command, start_command,
                                   stop_group)
 
-__all__ = ['NODE_MODULES', 'PACE_LATE', 'RunPlan', 'RunReport', 'check_domain', 'check_steps',
+__all__ = ['NODE_MODULES', 'PACE_LATE', 'RunPlan', 'RunReport', 'recorded_run', 'check_domain', 'check_steps',
            'check_view_port', 'cpu_over', 'domain_participants', 'node_env', 'pick_domain', 'prepare', 'run',
            'start_view', 'view_parameters', 'write_params']
 
 NODE_MODULES = {
-    'recorder': 'uaman_tools.recorder_node',
+    'recorder': 'uaman_ros.recorder_node',
     'trajectory': 'uaman_ros.trajectory_node',
     'controller': 'uaman_ros.controller_node',
     'plant': 'uaman_ros.plant_node',
@@ -403,8 +404,8 @@ def prepare(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float |
     bag = (Path(bag) if bag is not None else out / 'bag') if record else None
     if bag is not None and bag.exists():
         raise ValueError(f'{bag} exists already: a bag is never overwritten; choose another --bag')
-    if storage not in ('mcap', 'sqlite3'):
-        raise ValueError(f'storage must be mcap or sqlite3, got {storage!r}')
+    if storage not in BAG_STORAGES:
+        raise ValueError(f'storage must be one of {list(BAG_STORAGES)}, got {storage!r}')
     if not (math.isfinite(duration) and duration > 0.0):
         raise ValueError(f'duration must be a finite number of seconds > 0, got {duration}')
     if priority is not None and not 0 <= priority <= 99:
@@ -532,6 +533,18 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
     finally:
         for fd in locks:
             os.close(fd)
+
+
+def recorded_run(cfg: Config, out: Path, *, domain: int | None = None, log=print) -> Path:
+    """Run ``cfg`` through the three nodes in lockstep, recorded into ``out``; return its bag.
+
+    RuntimeError with the run's messages when it fails (the logs stay in ``out``).
+    """
+    rep = run(cfg, out=out, mode='lockstep', domain=domain, record=True, log=log)
+    if not rep.ok or rep.bag is None:
+        raise RuntimeError(f'{cfg.source or "the run"} through the nodes failed: {"; ".join(rep.messages)} '
+                           f'(logs in {out})')
+    return rep.bag
 
 
 def _run(cfg: Config, *, given: bool, out: Path, mode: str = 'lockstep', duration: float | None = None,

@@ -29,8 +29,8 @@ from typing import Any
 import numpy as np
 
 from uaman_config.config import Config, load_config
-from uaman_tools.analyze import Analysis, analyze_bag
-from uaman_tools.bag import BagError
+from uaman_bags.analyze import Analysis, analyze_bag
+from uaman_bags import BagError
 from uaman_tools.runner import run
 
 __all__ = ['CASES', 'CRITERIA', 'LAWS', 'NORMS', 'WEIGHTS', 'criteria_of', 'score', 'scorecard', 'table']

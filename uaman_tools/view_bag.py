@@ -1,11 +1,11 @@
 """``uaman view BAG``: a recorded run played to the live view's channels, with its timeline.
 
-The bag is read as ``uaman analyze`` reads it (uaman_tools.bag.read_bag; the
+The bag is read as ``uaman analyze`` reads it (uaman_bags.read_bag; the
 configuration it holds says the model and dt), its samples become the frames
 the view node would have sent (``frames_of``: one state per stamp, the first
 received; the reference of the same stamp; u = the state's effort on the
 actuated joint; the switching term the i-th ``switch_torque`` answering the
-i-th state, as uaman_tools.analyze pairs them), decimated on the sample clock,
+i-th state, as uaman_bags.analyze pairs them), decimated on the sample clock,
 and a player sends them on the server's clock: the server offers Foxglove's
 PlaybackControl over the bag's time range (play, pause, speed, seek from the
 app's timeline) and broadcasts the playback time. The last /diagnostics
@@ -25,8 +25,8 @@ import numpy as np
 from uaman_config.config import load_config
 from uaman_ros.view import Channels, Decimator, Frame, start_server, statuses_json
 from uaman_sim.kinematics import link_lengths
-from uaman_tools.analyze import config_of
-from uaman_tools.bag import BagError, Recording, read_bag
+from uaman_bags.analyze import config_of
+from uaman_bags import BagError, Recording, read_bag
 
 __all__ = ['Player', 'frames_of', 'play']
 

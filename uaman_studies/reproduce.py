@@ -1,6 +1,6 @@
 """``uaman reproduce``: both of the paper's studies, one row per claim, figures like Figs. 3 and 4.
 
-Runs offline (uaman_tools.simulate) by default: the Acrobot study
+Runs offline (uaman_studies.simulate) by default: the Acrobot study
 (config/acrobot.yaml) and the class-II study with Table 1 read twice, the
 alphas solved (config/planar.yaml) and as printed (config/planar_table1.yaml),
 each for every eta of ``etas`` (the paper gives none; uaman's configs use 1).
@@ -36,7 +36,7 @@ from uaman_config.config import Config, load_config
 from uaman_control import make_law
 from uaman_sim.model import make_model
 from uaman_sim.metrics import metrics
-from uaman_tools.simulate import simulate
+from uaman_studies.simulate import simulate
 from uaman_sim.trace import Trace
 from uaman_traj.reference import Reference
 from uaman_traj.transfer import TABLE1, given_plan, plan_transfer
@@ -260,34 +260,37 @@ def _figure(case: str, tr: Trace, cfg: Config, path: Path, *, bound: float) -> P
     return path
 
 
-def _compare_nodes(case: str, cfg: Config, offline: Trace, out: Path, *, domain: int | None,
-                   log: Callable[..., None]) -> dict:
-    """Run the case through the three nodes in lockstep (recorded), against the offline samples."""
-    from uaman_tools.analyze import analyze_bag
-    from uaman_tools.runner import run
+RecordedRun = Callable[[Config, Path], Path]
+"""Runs a config through the nodes in lockstep, recorded into a directory; returns its bag.
+
+Raises RuntimeError with the reason when the run fails (uaman_tools.runner.recorded_run).
+"""
+
+
+def _compare_nodes(case: str, cfg: Config, offline: Trace, out: Path, *, through: RecordedRun) -> dict:
+    """Run the case through the three nodes (``through``), against the offline samples."""
+    from uaman_bags.analyze import analyze_bag
 
     where = out / 'nodes' / case
     where.mkdir(parents=True, exist_ok=True)
-    rep = run(cfg, out=where, mode='lockstep', domain=domain, record=True, log=log)
-    if not rep.ok:
-        raise RuntimeError(f'{case} through the nodes failed: {"; ".join(rep.messages)} (logs in {where})')
-    tr = analyze_bag(rep.bag).trace
+    bag = through(cfg, where)
+    tr = analyze_bag(bag).trace
     n = min(len(tr.t), len(offline.t))
     dx = float(np.abs(tr.x[:n] - offline.x[:n]).max())
     m = n - 1  # the last offline sample applies no torque
     du = float(np.abs(tr.u[:m] - offline.u[:m]).max()) if m > 0 else 0.0
-    return {'samples': n, 'max_state_difference': dx, 'max_torque_difference': du, 'bag': str(rep.bag),
+    return {'samples': n, 'max_state_difference': dx, 'max_torque_difference': du, 'bag': str(bag),
             'equal_1e-12': dx <= 1e-12 and du <= 1e-12}
 
 
 def reproduce(out: str | Path, *, duration: float | None = None, etas: tuple[float, ...] = ETAS,
-              nodes: bool = False, domain: int | None = None,
-              log: Callable[..., None] = print) -> dict:
+              nodes: RecordedRun | None = None, log: Callable[..., None] = print) -> dict:
     """Run both studies and write the figures, reproduction.md and reproduction.json into out.
 
     duration: shorten every run (s; default each config's 10 s). nodes: run
-    the eta = 1 case of each study through the nodes too (ROS domain
-    ``domain``, default random). Returns the report written to reproduction.json.
+    the eta = 1 case of each study through the nodes too, with this function
+    (the command line gives uaman_tools.runner.recorded_run). Returns the
+    report written to reproduction.json.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -318,9 +321,9 @@ def reproduce(out: str | Path, *, duration: float | None = None, etas: tuple[flo
                                bound=cfg.run['divergence_bound']).name)
     claims = [_property1(), _eq36(), *_table1(), *_coupling(runs, cfgs), *_behaviour_rows(sweep)]
     through = {}
-    if nodes:
+    if nodes is not None:
         for case, cfg in cfgs.items():
-            through[case] = _compare_nodes(case, cfg, runs[case], out, domain=domain, log=log)
+            through[case] = _compare_nodes(case, cfg, runs[case], out, through=nodes)
     report = {'claims': claims, 'sweep': {c: {str(e): m for e, m in s.items()} for c, s in sweep.items()},
               'nodes': through, 'figures': figures, 'duration': duration,
               'references': {c: cfg.make_reference().info for c, cfg in cfgs.items()}}

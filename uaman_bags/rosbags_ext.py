@@ -127,6 +127,11 @@ class Rosbag2Writer(Writer):
         if timestamp > self.max_timestamp:
             self.max_timestamp = timestamp
 
+    def flush(self) -> None:
+        """Put everything written so far into the file (the storages above)."""
+        if isinstance(self.storage, (_McapStorage, _Sqlite3Storage)):
+            self.storage.flush()
+
     def close(self) -> None:
         """Close the bag as rosbags does, then mark metadata.yaml's ``ros_distro``."""
         super().close()

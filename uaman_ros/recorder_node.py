@@ -6,7 +6,7 @@ Subscribes, as raw CDR bytes (no decoding in the loop), to ``state``,
 TRANSIENT_LOCAL for ``reference``, so the window streamed before the
 recorder matched is delivered too; VOLATILE for the others), and writes each
 message with its receive time (ns since the epoch) as log time through
-uaman_tools.bag (rosbags; MCAP or sqlite3). A topic enters the bag with the
+uaman_bags (rosbags; MCAP or sqlite3). A topic enters the bag with the
 QoS its publishers offer when its first message arrives, as rosbag2 does.
 
 Before it subscribes to ``state`` it fetches the parameters of the nodes in
@@ -27,11 +27,11 @@ endpoints' order is known on a silent stream too), and the receive times of the 
 while another endpoint published there go, as spans per role, into the bag's
 metadata ``custom_data`` (``uaman.strays``, JSON {role: [[first_ns, last_ns],
 ...]}) and their count into the statistics; ``uaman analyze`` leaves them out
-(and every state or reference stamp whose messages differ: uaman_tools.analyze.owners_only).
+(and every state or reference stamp whose messages differ: uaman_bags.analyze.owners_only).
 
 SIGINT and SIGTERM stop it cleanly: it keeps taking messages until none has
 come for 0.3 s (at most 5 s; a second signal cuts that short), then closes
-the bag (summary, footer, metadata.yaml). See uaman_tools.bag for SIGKILL.
+the bag (summary, footer, metadata.yaml). See uaman_bags for SIGKILL.
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ from typing import Any, cast
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from rcl_interfaces.msg import ParameterDescriptor, ParameterEvent, ParameterType
+from rcl_interfaces.msg import ParameterEvent, ParameterType
 from rclpy.executors import Executor
 from rclpy.node import Node
 from rclpy.parameter import parameter_value_to_python
@@ -60,10 +60,11 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 
 from uaman_config.files import os_cause
-from uaman_config.params import NODES
-from uaman_tools.bag import CONFIG_TOPIC, STORAGES, STRAYS_KEY, TOPICS, BagWriter
+from uaman_bags import CONFIG_TOPIC, STRAYS_KEY, TOPICS, BagWriter
+from uaman_config.params import NODES, RECORDER
 from uaman_ros.messages import StreamPin
 from uaman_ros.node import UamanNode
+from uaman_ros.ros_params import ParameterSet
 from uaman_ros.ros_common import check_sections, run_nodes
 
 __all__ = ['CONFIG_QOS', 'OWNERS', 'RecorderNode', 'main', 'subscription_qos', 'versions']
@@ -230,27 +231,6 @@ class _Parameters:
         return False
 
 
-_PARAMS = (
-    ('bag', '', 'bag directory to create (must not exist); empty: bag_<date>-<time> here'),
-    ('storage', 'mcap', f'storage of the bag: {", ".join(STORAGES)}'),
-    ('nodes', ['plant', 'trajectory', 'controller'], 'nodes whose parameters go into the bag\'s '
-     'configuration; the recorder subscribes to state once it holds them (or after config_timeout)'),
-    ('run', '', 'JSON of the run section (duration, divergence_bound) the analysis applies'),
-    ('source', '', 'the config file the run was made from (recorded, not read)'),
-    ('stats_file', '', 'write the message count per topic (JSON) here at close; empty: none'),
-    ('flush_period', 1.0, 'seconds between flushes of the bag to its file (what a SIGKILL can lose)'),
-    ('config_timeout', 30.0, 'seconds to wait for the parameters of the nodes before recording anyway'),
-    ('controller', 'controller', 'the node whose torque and switch_torque are the run\'s (the plant\'s '
-     'torque_source; uaman run --controller NAME)'),
-    ('external', False, 'the controller is not uaman\'s (docs/contract.md): its parameters, where it '
-     'offers any, are recorded as they come, never waited for; the configuration says '
-     '"controller: external NAME"'),
-    ('controller_command', '', 'the command that started the external controller (recorded, not run)'),
-    ('priority', 0, 'SCHED_FIFO priority 1..99 of the process, memory locked (uaman run gives the '
-     "loop's priority - 1 in realtime); 0: the default scheduler"),
-)
-
-
 class RecorderNode(UamanNode):
     """See the module docstring."""
 
@@ -258,17 +238,8 @@ class RecorderNode(UamanNode):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('recorder', **kwargs)
-        p = {}
-        for name, default, description in _PARAMS:
-            p[name] = self.declare_parameter(
-                name, default, ParameterDescriptor(description=description, read_only=True)).value
+        p = ParameterSet(self, RECORDER).values
         check_sections(self, self.param_docs)  # before the bag is created
-        if p['storage'] not in STORAGES:
-            raise ValueError(f"storage must be one of {list(STORAGES)}, got {p['storage']!r}")
-        if p['flush_period'] < 0 or p['config_timeout'] < 0:
-            raise ValueError('flush_period and config_timeout must be >= 0')
-        if not 0 <= p['priority'] <= 99:
-            raise ValueError(f"priority must be in 0..99 (0: off), got {p['priority']}")
         try:
             self.run_section = json.loads(p['run']) if p['run'] else {}
         except json.JSONDecodeError as exc:
@@ -282,7 +253,8 @@ class RecorderNode(UamanNode):
         self.last_message = self.t_start
         self.config: dict | None = None
         self.controller = p['controller'] or 'controller'
-        nodes = [n for n in p['nodes'] if n and not (p['external'] and n in ('controller', self.controller))]
+        skip = ('controller', self.controller) if p['external'] else ()
+        nodes = [n for n in (v.strip() for v in p['nodes'].split(',')) if n and n not in skip]
         self._fetch = [_Parameters(self, n, started=_section(self.param_docs, n)) for n in nodes]
         # an external controller's parameters: taken when it offers them, never waited for
         self._external = _Parameters(self, self.controller) if p['external'] else None

@@ -3,7 +3,7 @@
 For each law of a study file (or the one law of a config file), a grid of
 initial errors (e1, e2) around q_r(0), the plant starting with the config's
 initial velocity (at rest in the shipped configs), runs the batch closed
-loop (``uaman_tools.batch``) for ``duration`` seconds and classifies each
+loop (``uaman_studies.batch``) for ``duration`` seconds and classifies each
 cell:
 
     settles   not diverged and |e| < 0.01 rad on both joints from some time
@@ -15,7 +15,7 @@ Each cell also carries the study's convergence rule (max |e| over the last
 ``window`` seconds below ``threshold``), so that the map can be read against
 the bisection basin of ``uaman study``. The grid is cut into chunks of runs,
 each a pure function of plain data (``basin_chunk``), run by
-``uaman_tools.chunks`` (a process pool or Dask).
+``uaman_studies.chunks`` (a process pool or Dask).
 
 Writes DIR/basin.json and DIR/basin.png.
 """
@@ -40,7 +40,7 @@ SETTLE_THRESHOLD = 0.01
 
 def load_target(path: str | Path):
     """Read a study file (with laws) or a config file (its own law) as a Study."""
-    from uaman_tools.study import Study, StudyError
+    from uaman_studies.study import Study, StudyError
 
     from uaman_config.config import ConfigError, read_yaml
 
@@ -65,11 +65,11 @@ def basin_chunk(case: dict, drifts: list[list[float]]) -> dict[str, list]:
     converged (the study's rule), final_max_error (rad, or None) and
     divergence_time (s, or None).
     """
-    from uaman_tools.batch import Runs, default_state, simulate_batch
-    from uaman_tools.study import _config, _reference_start
+    from uaman_studies.batch import Runs, default_state, simulate_batch
+    from uaman_studies.cases import case_config, reference_start
 
-    cfg = _config(case)
-    q0 = _reference_start(cfg.trajectory)
+    cfg = case_config(case)
+    q0 = reference_start(cfg.trajectory)
     v0 = default_state(cfg)[2:]
     d = np.asarray(drifts, dtype=float).reshape(-1, 2)
     states = np.column_stack([q0[0] + d[:, 0], q0[1] + d[:, 1],
@@ -103,7 +103,7 @@ def basin_map(study, *, grid: tuple[int, int] = (41, 41), span: tuple[float, flo
     study's basin duration, else its duration). chunk: runs per chunk.
     cache_dir: TVLQR gain cache shared by the workers (when UAMAN_GAIN_CACHE is unset).
     """
-    from uaman_tools.chunks import run_chunks
+    from uaman_studies.chunks import run_chunks
 
     laws = laws or list(study.laws)
     for law in laws:

@@ -3,7 +3,7 @@
 The runs share the plant's model, the reference and the law's gains; each
 run has its own initial state, noise seed, controller model error, actuator
 delay and actuator torque limit (``Runs``). Per control step k, for every run
-at once, exactly as ``uaman_tools.simulate.closed_loop``:
+at once, exactly as ``uaman_studies.simulate.closed_loop``:
 
     x_k --BatchSensor.measure--> law --u_k--> BatchActuator.apply --> BatchPlant.step
 
@@ -31,7 +31,7 @@ from uaman_sim.imperfections import BatchActuator, BatchSensor, imperfection_fro
 from uaman_sim.metrics import DivergenceRule, RunningMetrics
 from uaman_sim.model import UnphysicalModelError
 from uaman_sim.trace import Trace
-from uaman_tools.kernel import KERNELS, PaperChunk, usable
+from uaman_studies.kernel import KERNELS, PaperChunk, usable
 from uaman_traj.reference import Reference
 
 __all__ = ['BatchResult', 'Runs', 'batch_loop', 'make_batch', 'simulate_batch']
@@ -224,7 +224,7 @@ def batch_loop(plant: BatchPlant, reference: Reference, law: BatchPaperLaw | Bat
         windows: extra name -> t_from (s): max |e| per joint over t >= t_from per run
             (BatchResult.window_max); 'after_0_5s' (0.5 s) is always there.
         chunk: samples per evaluation of the divergence rule and the metrics.
-        kernel: 'auto' (the compiled paper-law steps of uaman_tools.kernel where they
+        kernel: 'auto' (the compiled paper-law steps of uaman_studies.kernel where they
             apply, else numpy's), 'numba' (those or ValueError saying why not), 'numpy'.
             BatchResult.extra['kernel'] says which ran.
     """

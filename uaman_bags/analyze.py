@@ -2,7 +2,7 @@
 
 A bag becomes the same Trace as an offline run (uaman_sim.trace) and goes
 through the same metrics (uaman_sim.metrics) and figures
-(uaman_tools.figures), so a lockstep run and ``uaman simulate`` of its config
+(uaman_bags.figures), so a lockstep run and ``uaman simulate`` of its config
 give the same numbers:
 
 - samples: the ``state`` messages, one per stamp (a repeated stamp, such as a
@@ -44,7 +44,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from uaman_control import LAW_KEYS
-from uaman_tools.bag import BagError, Recording, Stream, in_spans, parse_stray_spans, read_bag
+from uaman_bags import BagError, Recording, Stream, in_spans, parse_stray_spans, read_bag
 from uaman_config.config import Config, ConfigError, resolve
 from uaman_sim.metrics import DivergenceRule, metrics, percentiles
 from uaman_config.params import NODES
@@ -486,7 +486,7 @@ def analyze(paths: Sequence[str | Path], *, out: str | Path, fallback: Config | 
     plus timing, parameter_changes and bag) or, for several bags,
     ``{"runs": [...]}`` in the order given.
     """
-    from uaman_tools.figures import plot_timing, plot_traces
+    from uaman_bags.figures import plot_timing, plot_traces
 
     if not paths:
         raise BagError('no bag given')

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from uaman_config.config import ConfigError, read_yaml
+from uaman_studies.cases import case_config
 
 __all__ = ['Study', 'StudyError', 'basin_search', 'load_study', 'run_case', 'run_study']
 
@@ -43,7 +44,7 @@ _STUDY_KEYS = {'base', 'duration', 'after', 'convergence', 'laws', 'scenarios',
                'model_error_vertices', 'basin', 'workers'}
 _SCENARIO_KEYS = {'drift', 'plant', 'controller', 'run', 'samples', 'seed', 'draw'}
 ROBUST_CHUNK = 10
-"""Samples per chunk of a drawn scenario (uaman_tools.robustness)."""
+"""Samples per chunk of a drawn scenario (uaman_studies.robustness)."""
 
 
 class Study:
@@ -92,8 +93,8 @@ class Study:
             if bad:
                 raise StudyError(f'{source}: scenario {name!r}: unknown keys {sorted(bad)}; '
                                  f'known: {sorted(_SCENARIO_KEYS)}')
-            if 'samples' in s or 'draw' in s:  # drawn over N samples: uaman_tools.robustness
-                from uaman_tools.robustness import check_draw
+            if 'samples' in s or 'draw' in s:  # drawn over N samples: uaman_studies.robustness
+                from uaman_studies.robustness import check_draw
                 try:
                     check_draw(s.get('draw'), samples=s.get('samples'), where=f'scenario {name!r}')
                 except ValueError as exc:
@@ -111,7 +112,7 @@ class Study:
         # validate every case's parameters now, not in a worker
         for law, scenario in itertools.product(self.laws, self.scenarios):
             try:
-                _config(self.case(law, scenario))
+                case_config(self.case(law, scenario))
             except (ConfigError, ValueError) as exc:
                 raise StudyError(f'{source}: law {law!r}, scenario {scenario!r}: {exc}') from None
 
@@ -162,30 +163,6 @@ def load_study(path: str | Path) -> Study:
 
 
 # -- one case -------------------------------------------------------------------------------------
-def _config(case: dict):
-    from uaman_config.config import resolve
-
-    cfg = resolve(copy.deepcopy(case['base']), case['base_path'])
-    cfg = cfg.with_overrides('controller', **case['law_params'])
-    s = case['settings']
-    for node in ('plant', 'controller', 'run'):
-        if s.get(node):
-            cfg = cfg.with_overrides(node, **s[node])
-    if s.get('drift') is not None:
-        q0 = _reference_start(cfg.trajectory)
-        d = [float(v) for v in s['drift']]
-        cfg = cfg.with_overrides('plant', initial_position=[q0[0] + d[0], q0[1] + d[1]])
-    cfg.model('controller')  # model errors must keep Property 1
-    return cfg
-
-
-def _reference_start(traj: dict) -> tuple[float, float]:
-    """q_r(0) of a reference from its parameters (rad)."""
-    if traj['kind'] == 'acrobot_orbit':
-        return traj['q1_0'], traj['phi'] - 2.0 * traj['q1_0']
-    return traj['waypoints'][0], traj['waypoints'][1]
-
-
 def run_case(case: dict) -> dict[str, Any]:
     """Run one (law, scenario) case; a pure function of its plain-data description.
 
@@ -194,13 +171,13 @@ def run_case(case: dict) -> dict[str, Any]:
     last ``window`` s, rad), converged, and the wall time (s); or an 'error'.
     """
     from uaman_sim.metrics import metrics
-    from uaman_tools.simulate import simulate
+    from uaman_studies.simulate import simulate
 
     t0 = time.perf_counter()
     out: dict[str, Any] = {'law': case['law'], 'scenario': case['scenario'],
                            'drift': case['settings'].get('drift')}
     try:
-        cfg = _config(case)
+        cfg = case_config(case)
         tr = simulate(cfg, duration=case['duration'], label=f"{case['law']} / {case['scenario']}")
     except (ValueError, RuntimeError) as exc:
         out.update(error=str(exc), converged=False, wall_s=time.perf_counter() - t0)
@@ -251,7 +228,7 @@ def basin_search(study: Study, law: str) -> dict[str, Any]:
 
 def _robust_calls(study: Study, drawn: list[str]) -> list[tuple[tuple[str, str], tuple]]:
     """((law, scenario), chunk call) of every drawn scenario, ROBUST_CHUNK samples a chunk."""
-    from uaman_tools.robustness import draw_samples, robustness_chunk
+    from uaman_studies.robustness import draw_samples, robustness_chunk
 
     out = []
     for scenario in drawn:
@@ -259,7 +236,7 @@ def _robust_calls(study: Study, drawn: list[str]) -> list[tuple[tuple[str, str],
         n = spec['samples']
         for law in study.laws:
             case = study.case(law, scenario)
-            n_params = len(_config(case).model('controller').params)
+            n_params = len(case_config(case).model('controller').params)
             draws = draw_samples(spec['draw'], samples=n, seed=int(spec.get('seed', 0)),
                                  n_params=n_params)
             for i in range(0, n, ROBUST_CHUNK):
@@ -269,7 +246,7 @@ def _robust_calls(study: Study, drawn: list[str]) -> list[tuple[tuple[str, str],
 
 
 def _robust_report(calls: list, results: list) -> list[dict[str, Any]]:
-    from uaman_tools.robustness import wilson
+    from uaman_studies.robustness import wilson
 
     merged: dict[tuple[str, str], dict[str, list]] = {}
     for (key, _), res in zip(calls, results):
@@ -290,7 +267,7 @@ def run_study(study: Study, out: str | Path, *, workers: int | None = None,
     """Run every case and basin search in a process pool or on Dask; write tables and figure.
 
     progress: True writes a progress bar on stderr, a file object writes it there,
-    False or None writes none. scheduler: see uaman_tools.chunks.run_chunks.
+    False or None writes none. scheduler: see uaman_studies.chunks.run_chunks.
     """
     if progress is True:
         progress = sys.stderr
@@ -314,7 +291,7 @@ def _run(study: Study, out: Path, workers: int | None, progress, scheduler: str)
     n_basin = len(study.laws) if study.basin else 0
     t0 = time.perf_counter()
     workers = workers or study.workers or os.cpu_count() or 1
-    from uaman_tools.chunks import apply, run_chunks
+    from uaman_studies.chunks import apply, run_chunks
 
     calls: list[tuple] = [(basin_search, study, law) for law in (study.laws if study.basin else ())]
     calls += [(run_case, c) for c in cases]  # the basin searches, the longest jobs, first

@@ -1,6 +1,6 @@
 """The batch's compiled inner loop (beyond the paper): a chunk of paper-law steps per run, in numba.
 
-``batch_loop`` (uaman_tools.batch) steps N runs of the paper's law chunk by
+``batch_loop`` (uaman_studies.batch) steps N runs of the paper's law chunk by
 chunk; with numba installed and neither a sensor nor an actuator model in
 the loop, ``paper_chunk`` makes the chunk's steps run by run, each step the
 single run's arithmetic (``uaman_control.law.paper_torque`` compiled here,

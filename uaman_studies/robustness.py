@@ -12,7 +12,7 @@ on top of the scenario's fixed settings (plant, controller, run, drift), from
 the random generator numpy.random.default_rng(seed) (``seed``, default 0).
 A sample succeeds when it converges by the study's rule; the report gives the
 success rate k / N with its 95 % Wilson score interval (scipy.stats.binomtest).
-The samples run in the batch simulator (``uaman_tools.batch``), in chunks of
+The samples run in the batch simulator (``uaman_studies.batch``), in chunks of
 plain data (``robustness_chunk``).
 """
 
@@ -89,10 +89,10 @@ def robustness_chunk(case: dict, draws: dict[str, list]) -> dict[str, list]:
 
     Per sample: converged, diverged, final_max_error (rad, or None).
     """
-    from uaman_tools.batch import Runs, default_state, simulate_batch
-    from uaman_tools.study import _config
+    from uaman_studies.batch import Runs, default_state, simulate_batch
+    from uaman_studies.cases import case_config
 
-    cfg = _config(case)
+    cfg = case_config(case)
     n = len(next(iter(draws.values())))
     states = np.tile(np.asarray(default_state(cfg), dtype=float), (n, 1))
     runs = Runs(initial_state=states,
