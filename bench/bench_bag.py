@@ -89,7 +89,7 @@ def bench_recorder(n: int, publishers: int, storage: str, domain: int, rate: flo
     with tempfile.TemporaryDirectory() as tmp:
         bag = Path(tmp) / 'bag'
         rec = subprocess.Popen([sys.executable, '-m', 'uaman_ros.recorder_node', '--ros-args', '-p',
-                                f'bag:={bag}', '-p', f'storage:={storage}', '-p', "nodes:=['']", '-p',
+                                f'bag:={bag}', '-p', f'storage:={storage}', '-p', "nodes:=''", '-p',
                                 f'stats_file:={tmp}/stats.json'], env=env,
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         pubs = [subprocess.Popen([sys.executable, '-c', _PUBLISHER, str(n), f'flood{i}', str(rate)], env=env,
