@@ -24,7 +24,8 @@ import tempfile
 from pathlib import Path
 
 from uaman_config.config import load_config
-from uaman_tools.runner import node_env, write_params
+from uaman_tools.domains import node_env
+from uaman_tools.runner import write_params
 
 ROOT = Path(__file__).resolve().parents[1]
 

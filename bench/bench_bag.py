@@ -84,7 +84,8 @@ rclpy.shutdown()
 def bench_recorder(n: int, publishers: int, storage: str, domain: int, rate: float = 0.0) -> None:
     """n pairs per publisher, as fast as possible or paced at ``rate`` msg/s per publisher."""
     from uaman_bags import read_bag
-    from uaman_tools.runner import _cpu_seconds, node_env
+    from uaman_tools.domains import node_env
+    from uaman_tools.processes import cpu_seconds
     env = node_env(domain)
     with tempfile.TemporaryDirectory() as tmp:
         bag = Path(tmp) / 'bag'
@@ -96,10 +97,10 @@ def bench_recorder(n: int, publishers: int, storage: str, domain: int, rate: flo
                                  stdout=subprocess.PIPE, text=True) for i in range(publishers)]
         cpu0 = None
         while cpu0 is None:
-            cpu0 = _cpu_seconds(rec.pid)
+            cpu0 = cpu_seconds(rec.pid)
         t0 = time.monotonic()
         outs = [p.communicate(timeout=600)[0].split() for p in pubs]
-        cpu = _cpu_seconds(rec.pid)
+        cpu = cpu_seconds(rec.pid)
         wall = time.monotonic() - t0
         rec.send_signal(2)
         rec.wait(60)

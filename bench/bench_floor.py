@@ -31,7 +31,7 @@ import subprocess
 import threading
 import time
 
-from uaman_tools.runner import node_env, pick_domain
+from uaman_tools.domains import node_env, pick_domain
 
 
 def _rcl_loop(pub, sub, wire, count, stop: threading.Event) -> None:

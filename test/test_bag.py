@@ -466,7 +466,7 @@ def test_a_parameter_change_is_in_the_bag_and_the_analysis(rclpy, domain, tmp_pa
 
 
 def _recorder(tmp_path, domain, storage, **params):
-    from uaman_tools.runner import node_env
+    from uaman_tools.domains import node_env
     args = [sys.executable, '-m', 'uaman_ros.recorder_node', '--ros-args', '-p', f'bag:={tmp_path / "bag"}',
             '-p', f'storage:={storage}', '-p', "nodes:=''", '-p', f'stats_file:={tmp_path / "stats.json"}']
     for k, v in params.items():

@@ -20,7 +20,8 @@ from uaman_bags.analyze import analyze  # noqa: E402
 from uaman_bags import read_bag  # noqa: E402
 from uaman_config.config import load_config  # noqa: E402
 from uaman_ros.ros_common import QOS_STREAM  # noqa: E402
-from uaman_tools.runner import NODE_MODULES, node_env, run, write_params  # noqa: E402
+from uaman_tools.domains import node_env  # noqa: E402
+from uaman_tools.runner import NODE_MODULES, run, write_params  # noqa: E402
 from support.waiting import pid_of, run_in_thread, started, wait_for  # noqa: E402
 
 pytestmark = pytest.mark.nodes

@@ -143,7 +143,7 @@ def test_a_domain_with_another_runs_nodes_is_refused_before_anything_starts(ros,
 
 def test_a_free_domain_is_picked_and_costs_no_graph_wait(ros, domain):
     """A free domain is picked and costs no graph wait."""
-    from uaman_tools.runner import check_domain, domain_participants, pick_domain
+    from uaman_tools.domains import check_domain, domain_participants, pick_domain
 
     assert domain_participants(domain) == 0
     t0 = time.monotonic()

@@ -15,7 +15,8 @@ import yaml
 
 from uaman_config.config import load_config
 from uaman_ros import realtime
-from uaman_tools.runner import NODE_MODULES, node_env, write_params
+from uaman_tools.domains import node_env
+from uaman_tools.runner import NODE_MODULES, write_params
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'acrobot_tvlqr.yaml'
 _CAP_IPC_LOCK, _CAP_SYS_NICE, _PR_CAPBSET_DROP = 14, 23, 24
@@ -174,7 +175,7 @@ def test_a_lockstep_node_keeps_the_default_scheduler(domain, tmp_path):
 
 def test_cpu_over_the_loop_leaves_start_up_and_stop_out():
     """Cpu over the loop leaves start up and stop out."""
-    from uaman_tools.runner import cpu_over
+    from uaman_tools.processes import cpu_over
 
     # a node busy at start-up (2 s of CPU in 1 s), then 25 % of a core, then busy at the stop
     samples, cpu = [], 0.0

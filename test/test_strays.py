@@ -26,7 +26,8 @@ from uaman_ros.messages import MAX_JUMP  # noqa: E402
 from uaman_ros.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, joint_state, stamp_ns  # noqa: E402
 from uaman_bags.analyze import analyze  # noqa: E402
 from uaman_bags import read_bag  # noqa: E402
-from uaman_tools.runner import NODE_MODULES, RunReport, _check_recording  # noqa: E402
+from uaman_tools.runner import NODE_MODULES  # noqa: E402
+from uaman_tools.verdict import RunReport, check_recording  # noqa: E402
 from uaman_studies.simulate import simulate  # noqa: E402
 from support.waiting import pid_of, run_in_thread, started, wait_for  # noqa: E402
 
@@ -273,14 +274,14 @@ def test_extra_state_messages_never_give_a_negative_miss_count(tmp_path):
     stats.write_text(json.dumps({'counts': {'/state': 6541, '/clock': 5189}}))
     rep = RunReport(ok=True, out=tmp_path, mode='lockstep',
                     stats={'states_published': 5189, 'resent_states': 0})
-    _check_recording(rep, stats, lockstep=True)
+    check_recording(rep, stats, lockstep=True)
     assert 'recorder' not in rep.failed
     assert not any('-' in m.split('misses')[-1] for m in rep.messages if 'misses' in m)
     assert any('1352 more than 5189 on /state' in m for m in rep.messages)
     stats.write_text(json.dumps({'counts': {'/state': 5000, '/clock': 5000}}))  # a real loss still fails
     rep = RunReport(ok=True, out=tmp_path, mode='lockstep',
                     stats={'states_published': 5189, 'resent_states': 0})
-    _check_recording(rep, stats, lockstep=True)
+    check_recording(rep, stats, lockstep=True)
     assert 'recorder' in rep.failed and any('misses 189 of 5189 /state' in m for m in rep.messages)
 
 

@@ -1,10 +1,10 @@
-"""The run's verdict from the plant's statistics (uaman_tools.runner.check_steps), without ROS."""
+"""The run's verdict from the plant's statistics (uaman_tools.verdict.check_steps), without ROS."""
 
 from pathlib import Path
 
 import pytest
 
-from uaman_tools.runner import PACE_LATE, RunReport, check_steps
+from uaman_tools.verdict import PACE_LATE, RunReport, check_steps
 
 
 def _judge(**stats):
@@ -48,12 +48,12 @@ def test_a_divergence_of_the_law_is_a_result():
 
 def test_the_control_message_names_the_strays_that_held_the_loop():
     """The control message names the strays that held the loop."""
-    from uaman_tools.runner import _check_control
+    from uaman_tools.verdict import check_control
     held = "the graph holds 'stray' also publishing on /state (the controller refuses every state ...)"
     for stats, named in (({'held_by': held}, True), ({'held_by': None}, False)):
         rep = RunReport(ok=False, out=Path('.'), mode='realtime')
         rep.stats = {'watchdog': {'trips': 1, 'steps': 200, 'timeout_s': 0.1}, 'gaps': {'count': 0},
                      'rejected': {}} | stats
-        _check_control(rep, 0.001)
+        check_control(rep, 0.001)
         assert rep.failed == ['control'] and 'not controlled for 0.200 s' in rep.messages[0]
         assert ("'stray' also publishing on /state" in rep.messages[0]) == named

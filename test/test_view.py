@@ -584,7 +584,8 @@ def test_the_launch_argument_view_adds_the_view_node_with_its_port(tmp_path):
 
 def test_a_view_that_ends_during_a_run_is_said_once_and_the_run_goes_on(tmp_path):
     """A view that ends during a run is said once and the run goes on."""
-    from uaman_tools.runner import RunReport, _view_ended
+    from uaman_tools.runner import _view_ended
+    from uaman_tools.verdict import RunReport
     (tmp_path / 'view.log').write_text('[INFO] serving\nerror: cannot serve the view on 127.0.0.1:8765: '
                                        'the port is in use\n')
     proc = subprocess.Popen([sys.executable, '-c', 'raise SystemExit(2)'])

@@ -259,7 +259,8 @@ def cmd_view(args: argparse.Namespace) -> int:
     import subprocess
     from uaman_config.config import load_config
     from uaman_ros.realtime import die_with_parent
-    from uaman_tools.runner import check_view_port, node_env, view_parameters
+    from uaman_tools.domains import node_env
+    from uaman_tools.runner import check_view_port, view_parameters
     parent = os.getpid()
     cfg = load_config(source)
     check_view_port(args.port, args.host, option='--port')

@@ -24,7 +24,9 @@ from pathlib import Path
 
 from uaman_config.config import Config
 from uaman_tools.external import UAMAN_NODES, split_command
-from uaman_tools.runner import RunReport, pick_domain, run
+from uaman_tools.domains import pick_domain
+from uaman_tools.runner import run
+from uaman_tools.verdict import RunReport
 
 __all__ = ['EXTRA_WINDOW', 'Breach', 'Conformance', 'GraphWatch', 'breaches_of', 'conform', 'table']
 

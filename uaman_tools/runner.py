@@ -18,21 +18,18 @@ it is interrupted (Ctrl-C or SIGTERM).
 
 from __future__ import annotations
 
-import fcntl
 import json
 import math
 import os
-import random
 import shlex
 import signal
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -40,15 +37,18 @@ import yaml
 
 from uaman_config.config import (Config, ConfigError, check_run_length, check_run_memory, reference_from,
                                  reference_length)
-from uaman_config.files import os_cause, writable_dir
+from uaman_config.files import writable_dir
 from uaman_config.params import BAG_STORAGES
-from uaman_ros.realtime import die_with_parent
+from uaman_tools.domains import check_domain, node_env, take_domain
+from uaman_tools.processes import (CPU_HEAD, CPU_TAIL, cpu_over, cpu_seconds, die_with, last_reason,
+                                   signals_hurry, stop_process, term_as_interrupt, wait_for_exit)
+from uaman_tools.verdict import (RunReport, check_control, check_recording, check_steps, disk_full,
+                                 read_stats, reserve_run_json, write_report)
 from uaman_tools.external import (check_name, find_controller, last_line, split_command, start_command,
                                   stop_group)
 
-__all__ = ['NODE_MODULES', 'PACE_LATE', 'RunPlan', 'RunReport', 'recorded_run', 'check_domain', 'check_steps',
-           'check_view_port', 'cpu_over', 'domain_participants', 'node_env', 'pick_domain', 'prepare', 'run',
-           'start_view', 'view_parameters', 'write_params']
+__all__ = ['NODES', 'NODE_MODULES', 'RunPlan', 'START_ORDER', 'STOP_ORDER', 'check_view_port', 'prepare',
+           'recorded_run', 'run', 'start_view', 'view_parameters', 'write_params']
 
 NODE_MODULES = {
     'recorder': 'uaman_ros.recorder_node',
@@ -59,162 +59,6 @@ NODE_MODULES = {
 START_ORDER = ('trajectory', 'controller', 'plant')
 NODES = ('plant', 'trajectory', 'controller', 'recorder')
 STOP_ORDER = ('plant', 'controller', 'trajectory')
-
-
-@dataclass
-class RunReport:
-    """What a run did: success, output directory, messages, statistics, divergence."""
-
-    ok: bool
-    out: Path
-    mode: str
-    failed: list[str] = field(default_factory=list)
-    messages: list[str] = field(default_factory=list)
-    exit_codes: dict[str, int | None] = field(default_factory=dict)
-    cpu_percent: dict[str, float] = field(default_factory=dict)
-    cpu_loop_percent: dict[str, float] = field(default_factory=dict)
-    stats: dict = field(default_factory=dict)
-    bag: Path | None = None
-    recorder: dict = field(default_factory=dict)
-    diverged: dict | None = None
-    controller: str | None = None  # the external controller's node name (None: uaman's)
-
-
-def node_env(domain: int, discovery: str = 'LOCALHOST') -> dict[str, str]:
-    """Return this process's environment with the run's ROS domain and discovery range."""
-    env = dict(os.environ)
-    env['ROS_DOMAIN_ID'] = str(domain)
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = discovery
-    prefix = sys.prefix
-    if prefix not in env.get('AMENT_PREFIX_PATH', '').split(':'):
-        env['AMENT_PREFIX_PATH'] = ':'.join(p for p in (prefix, env.get('AMENT_PREFIX_PATH')) if p)
-    env.setdefault('PYTHONUNBUFFERED', '1')
-    return env
-
-
-def domain_participants(domain: int) -> int:
-    """Count the DDS participants of this host on a ROS domain.
-
-    They are the metatraffic unicast ports bound of the domain's RTPS port range (7400 + 250 domain
-    + 10 + 2 i, RTPS 2.x 9.6.1.1). Costs < 1 ms; does not see participants of other hosts.
-    """
-    base = 7400 + 250 * domain
-    ports = set()
-    for table in ('/proc/net/udp', '/proc/net/udp6'):
-        try:
-            lines = Path(table).read_text().splitlines()[1:]
-        except OSError:
-            continue
-        for line in lines:
-            ports.add(int(line.split()[1].rsplit(':', 1)[1], 16))
-    return sum(1 for p in ports if base + 10 <= p < base + 250 and (p - base - 10) % 2 == 0)
-
-
-def _lock_path(domain: int, name: str) -> Path:
-    return Path(tempfile.gettempdir()) / f'uaman-domain-{domain}-{name}.lock'
-
-
-def lock_domain(domain: int, names: Sequence[str]) -> list[int] | None:
-    """Take this host's locks of the nodes ``names`` on a ROS domain for one run: their descriptors.
-
-    None (nothing held) when another run here holds one of them. An flock on
-    ``<tmp>/uaman-domain-N-NAME.lock`` per node, held until the descriptor is closed (the run's
-    end, or the runner's death: the kernel lets it go): two runs started at the same instant
-    cannot both start a plant on one domain and wait for each other's nodes, while runs of
-    other nodes of one run (``--only``, hosts sharing this machine) take different locks.
-    """
-    fds: list[int] = []
-    for name in names:
-        fd = os.open(_lock_path(domain, name), os.O_RDWR | os.O_CREAT, 0o666)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
-            for held in fds:
-                os.close(held)
-            return None
-        os.ftruncate(fd, 0)
-        os.write(fd, str(os.getpid()).encode())
-        fds.append(fd)
-    return fds
-
-
-def _holders(domain: int, names: Sequence[str]) -> str:
-    out = []
-    for name in names:
-        try:
-            fd = os.open(_lock_path(domain, name), os.O_RDWR)
-        except OSError:
-            continue
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            fcntl.flock(fd, fcntl.LOCK_UN)
-        except BlockingIOError:
-            out.append(f"{name} (pid {_lock_path(domain, name).read_text().strip() or '?'})")
-        finally:
-            os.close(fd)
-    return ', '.join(out)
-
-
-def take_domain(domain: int | None, names: Sequence[str]) -> tuple[int, list[int]]:
-    """Return (domain, the locks' descriptors) for a run of ``names``: ``domain``, or a free one.
-
-    ValueError when another uaman run on this host runs one of ``names`` on ``domain``.
-    """
-    if domain is None:
-        for d in random.sample(range(1, 101), 100):
-            if not domain_participants(d):
-                fds = lock_domain(d, names)
-                if fds is not None:
-                    return d, fds
-        raise RuntimeError('no free ROS domain in 1..100: every one has DDS participants on this host '
-                           'or another run; give --domain')
-    fds = lock_domain(domain, names)
-    if fds is None:
-        raise ValueError(f'ROS_DOMAIN_ID={domain} is in use by another uaman run on this host: its '
-                         f'{_holders(domain, names)}; two runs on one domain wreck each other; choose '
-                         'another --domain, or leave it out to get a free one')
-    return domain, fds
-
-
-def pick_domain(candidates: list[int] | None = None) -> int:
-    """Pick a domain without any participant on this host, from ``candidates`` (default 1..100 shuffled)."""
-    if candidates is None:
-        candidates = random.sample(range(1, 101), 100)
-    for d in candidates:
-        if not domain_participants(d):
-            return d
-    raise RuntimeError(f'no free ROS domain among {len(candidates)}: every one has DDS participants '
-                       'on this host; give --domain')
-
-
-def check_domain(domain: int, names: tuple[str, ...], *, discovery: str = 'LOCALHOST',
-                 wait: float = 8.0) -> list[str]:
-    """Refuse (ValueError) a domain on which nodes of these names already run (another run).
-
-    Returns the other nodes seen there (observers). Without participants on the domain it costs
-    < 1 ms; with some it waits for the graph (rclpy) until it lists their nodes, at most ``wait`` s.
-    """
-    if not domain_participants(domain):
-        return []
-    from uaman_ros.ros_common import graph_probe
-
-    seen: set[str] = set()
-    with graph_probe(domain, discovery=discovery, name='uaman_domain_check') as node:
-        end = time.monotonic() + wait
-        settled = math.inf
-        while time.monotonic() < min(end, settled):
-            now = {n for n, _ in node.get_node_names_and_namespaces() if n != node.get_name()}
-            if now - seen:
-                settled = time.monotonic() + 0.5  # more may follow the first: name them all
-            seen |= now
-            time.sleep(0.05)
-    clash = sorted(seen & set(names))
-    if clash:
-        raise ValueError(f'ROS_DOMAIN_ID={domain} is in use: nodes {", ".join(clash)} already run there '
-                         f'(another run?) and two runs on one domain wreck each other; choose another '
-                         f'--domain, or leave it out to get a free one')
-    return sorted(seen)
 
 
 def write_params(cfg: Config, path: Path, *, mode: str, duration: float,
@@ -256,98 +100,6 @@ def write_params(cfg: Config, path: Path, *, mode: str, duration: float,
     doc = {name: {'ros__parameters': values} for name, values in sections}
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
     return path
-
-
-CPU_HEAD, CPU_TAIL = 20_000, 200
-"""Readings (every 50 ms) of each node's CPU the runner keeps: the first 1000 s, the last 10 s."""
-
-
-def cpu_over(samples: list[tuple[float, dict[str, float | None]]],
-             window: list[float] | None) -> dict[str, float]:
-    """Each node's CPU (% of one core) over the part of ``window`` that ``samples`` cover.
-
-    samples: (CLOCK_MONOTONIC s, CPU s per node), in time order; window: the plant's loop
-    [start, end] (monotonic s). Uses the first and last samples inside the window (at least
-    1 s apart), so start-up (imports, gains) and the stop are left out.
-    """
-    if not window:
-        return {}
-    inside = [s for s in samples if window[0] <= s[0] <= window[1]]
-    if len(inside) < 2 or inside[-1][0] - inside[0][0] < 1.0:
-        return {}
-    (t0, c0), (t1, c1) = inside[0], inside[-1]
-    return {n: 100.0 * (c1[n] - c0[n]) / (t1 - t0)  # type: ignore[operator]
-            for n in c0 if c0[n] is not None and c1.get(n) is not None}
-
-
-def _cpu_seconds(pid: int) -> float | None:
-    try:
-        fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
-    except (OSError, IndexError, ValueError):
-        return None
-
-
-def _die_with(parent: int):
-    """Return a preexec_fn: the node gets SIGINT when the runner dies, in a process group of its own.
-
-    SIGINT comes even when the runner dies by SIGKILL: the recorder then closes its bag itself.
-    With a process group of its own, a Ctrl-C on the terminal reaches the runner only, which
-    stops the nodes in order.
-    """
-    def preexec() -> None:
-        os.setpgid(0, 0)
-        die_with_parent(parent, signal.SIGINT)
-    return preexec
-
-
-HURRIED_WAIT = 1.0
-"""Seconds a node is given per stop step once a second signal hurries the stop."""
-
-
-def _wait(proc: subprocess.Popen, timeout: float, hurry: threading.Event | None) -> bool:
-    """Wait up to ``timeout`` s for proc to exit, at most HURRIED_WAIT more once ``hurry`` is set.
-
-    True if it did.
-    """
-    end = time.monotonic() + timeout
-    hurried = False
-    while proc.poll() is None:
-        now = time.monotonic()
-        if not hurried and hurry is not None and hurry.is_set():
-            hurried, end = True, min(end, now + HURRIED_WAIT)
-        if now > end:
-            return False
-        time.sleep(0.02)
-    return True
-
-
-def _stop(proc: subprocess.Popen, timeout: float = 10.0, *,
-          hurry: threading.Event | None = None) -> int | None:
-    """Stop proc: SIGINT, then SIGTERM after ``timeout`` s, then SIGKILL.
-
-    ``hurry`` set (a second Ctrl-C) cuts each wait to HURRIED_WAIT (None for the recorder: it
-    always gets its time to close).
-    """
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        if not _wait(proc, timeout, hurry):
-            proc.terminate()
-            if not _wait(proc, 3.0, hurry):
-                proc.kill()
-                proc.wait()
-    return proc.returncode
-
-
-def _reason(log: Path, limit: int = 300) -> str:
-    """Return the node's own words for why it stopped: its last 'error' line (or last line) of its log."""
-    try:
-        lines = [ln.strip() for ln in log.read_text(errors='replace').splitlines() if ln.strip()]
-    except OSError:
-        return ''
-    errors = [ln for ln in lines if 'error' in ln.lower()]
-    line = (errors or lines or [''])[-1]
-    return line if len(line) <= limit else line[:limit] + '...'
 
 
 @dataclass(frozen=True)
@@ -448,35 +200,6 @@ RUN_FILES = ('run.json', 'params.yaml', 'plant_stats.json', 'recorder_stats.json
 """Files of a run's directory (with the nodes' .log files): a directory holding one is not reused."""
 
 
-def _read_stats(path: Path, who: str, report: RunReport, out: Path | None) -> dict | None:
-    """Read a node's statistics file (JSON); None, the failure in ``report``, when it is empty or cut."""
-    try:
-        doc = json.loads(path.read_text())
-        if isinstance(doc, dict):
-            return doc
-        why = 'not a JSON object'
-    except (OSError, ValueError) as exc:
-        why = os_cause(exc) if isinstance(exc, OSError) else f'empty or cut ({exc})'
-    if who not in report.failed:
-        report.failed.append(who)
-    said = any('(ENOSPC:' in m for m in report.messages)
-    report.messages.append(f"the {who}'s statistics {path} cannot be read: {why}"
-                           + ('' if said else _disk_full(out)))
-    return None
-
-
-def _disk_full(out: Path | None) -> str:
-    """``'; the file system of OUT is full (ENOSPC)'`` when under 64 kB are free there, else ''."""
-    if out is None:
-        return ''
-    try:
-        st = os.statvfs(out)
-    except OSError:
-        return ''
-    free = st.f_bavail * st.f_frsize
-    return f'; the file system of {out} is full (ENOSPC: {free} bytes free)' if free < 65536 else ''
-
-
 def _started(only: list[str] | None, external: bool) -> tuple[str, ...]:
     """Return the uaman nodes a run starts here: ``only``'s or all, less an external controller."""
     names = tuple(only) if only is not None else NODES
@@ -564,7 +287,7 @@ def _run(cfg: Config, *, given: bool, out: Path, mode: str = 'lockstep', duratio
                               bag=bag, storage=storage, only=only, startup_timeout=startup_timeout,
                               priority=priority, external=external, controller_cmd=command)
     plan = prepare(cfg, controller=controller, **kw)
-    _reserve(out / 'run.json')  # so that the run's verdict fits on a disk the run fills
+    reserve_run_json(out / 'run.json')  # so that the run's verdict fits on a disk the run fills
     env = node_env(domain, discovery)
     procs: dict[str, subprocess.Popen] = {}
     logs = {}
@@ -582,10 +305,10 @@ def _run(cfg: Config, *, given: bool, out: Path, mode: str = 'lockstep', duratio
                 log(f'uaman run: the controller command\'s node is {controller!r}')
                 plan = prepare(cfg, controller=controller, again=True, **kw)
         except (RuntimeError, ValueError) as exc:
-            code = stop_group(procs['controller'], wait=_wait)
+            code = stop_group(procs['controller'], wait=wait_for_exit)
             report = RunReport(ok=False, out=out, mode=mode, failed=['controller'], messages=[str(exc)],
                                exit_codes={'controller': code})
-            _write_report(report, domain=domain, duration=plan.duration, only=only, command=command)
+            write_report(report, domain=domain, duration=plan.duration, only=only, command=command)
             return report
     names, params, duration, bag = plan.names, plan.params, plan.duration, plan.bag
     stats_file, recorder_file = plan.stats_file, plan.recorder_file
@@ -607,7 +330,7 @@ def _run(cfg: Config, *, given: bool, out: Path, mode: str = 'lockstep', duratio
         logs[name] = open(out / f'{name}.log', 'w')
         procs[name] = subprocess.Popen(
             [sys.executable, '-m', module, '--ros-args', '--params-file', str(params)],
-            env=env, stdout=logs[name], stderr=subprocess.STDOUT, preexec_fn=_die_with(os.getpid()))
+            env=env, stdout=logs[name], stderr=subprocess.STDOUT, preexec_fn=die_with(os.getpid()))
     main = 'composed' if composed else ('plant' if 'plant' in procs else None)
     # (the plant gives up itself after its own startup_timeout, naming who is missing)
     limit = (max(startup_timeout, cfg.plant['startup_timeout'])
@@ -616,16 +339,16 @@ def _run(cfg: Config, *, given: bool, out: Path, mode: str = 'lockstep', duratio
         limit = math.inf  # the plant runs elsewhere: until interrupted
         log('no plant here: running until Ctrl-C or SIGTERM')
     t0 = time.monotonic()
-    cpu0 = {n: _cpu_seconds(p.pid) for n, p in procs.items()}
+    cpu0 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
     # (monotonic s, CPU s per node) every 50 ms: all of the first CPU_HEAD (the loop starts in
     # there) and the last CPU_TAIL (it ends in there), so that a run of hours keeps a bounded list
     cpu_head: list[tuple[float, dict[str, float | None]]] = []
     cpu_tail: deque[tuple[float, dict[str, float | None]]] = deque(maxlen=CPU_TAIL)
-    old_term = _term_as_interrupt()
+    old_term = term_as_interrupt()
     try:
         while True:
             time.sleep(0.05)
-            sample = (time.monotonic(), {n: _cpu_seconds(p.pid) for n, p in procs.items()})
+            sample = (time.monotonic(), {n: cpu_seconds(p.pid) for n, p in procs.items()})
             (cpu_head if len(cpu_head) < CPU_HEAD else cpu_tail).append(sample)
             if 'view' in procs and procs['view'].poll() is not None:  # the run goes on without it
                 _view_ended(procs, logs, report, out, log)
@@ -633,7 +356,7 @@ def _run(cfg: Config, *, given: bool, out: Path, mode: str = 'lockstep', duratio
             if main in dead:
                 if procs[main].returncode != 0:
                     report.failed.append(main)
-                    why = _reason(out / f'{main}.log')  # such as a controller that never came
+                    why = last_reason(out / f'{main}.log')  # such as a controller that never came
                     report.messages.append(f'{main} exited with code {procs[main].returncode}'
                                            + (f': {why}' if why else ''))
                 break
@@ -644,7 +367,7 @@ def _run(cfg: Config, *, given: bool, out: Path, mode: str = 'lockstep', duratio
                         why = last_line(out / 'external_controller.log')
                         who = f'the external controller {controller!r} (its command)'
                     else:
-                        why, who = _reason(out / f'{n}.log'), n
+                        why, who = last_reason(out / f'{n}.log'), n
                     report.messages.append(f'{who} died during the run (exit code {procs[n].returncode})'
                                            + (f': {why}' if why else ''))
                 break
@@ -659,7 +382,7 @@ def _run(cfg: Config, *, given: bool, out: Path, mode: str = 'lockstep', duratio
     finally:
         # from here a signal (a second Ctrl-C, SIGTERM) hurries the ordered stop, never skips it
         hurry = threading.Event()
-        old = _signals_hurry(hurry, log)
+        old = signals_hurry(hurry, log)
         wall = time.monotonic() - t0
     try:
         cpu1 = _stop_all(procs, logs, report, composed=composed, hurry=hurry, group={'controller'} if command
@@ -679,62 +402,19 @@ def _run(cfg: Config, *, given: bool, out: Path, mode: str = 'lockstep', duratio
         elif code not in (0, None, -signal.SIGINT) and n not in report.failed:
             report.failed.append(n)
             report.messages.append(f'{n} exited with code {code} when stopped')
-    if stats_file.exists() and (stats := _read_stats(stats_file, 'plant', report, out)) is not None:
+    if stats_file.exists() and (stats := read_stats(stats_file, 'plant', report, out)) is not None:
         report.stats = stats
         report.cpu_loop_percent = cpu_over(cpu_head + list(cpu_tail), report.stats.get('loop_monotonic_s'))
         check_steps(report, expected=int(round(duration / cfg.plant['dt'])))
-        _check_control(report, cfg.plant['dt'])
+        check_control(report, cfg.plant['dt'])
     elif main is not None and 'plant' not in report.failed and main not in report.failed:
         report.failed.append(main)
-        report.messages.append('the plant wrote no statistics' + _disk_full(out))
+        report.messages.append('the plant wrote no statistics' + disk_full(out))
     if bag is not None:
-        _check_recording(report, recorder_file, lockstep=mode == 'lockstep', out=out)
+        check_recording(report, recorder_file, lockstep=mode == 'lockstep', out=out)
     report.ok = not report.failed
-    _write_report(report, domain=domain, duration=duration, only=only, command=command)
+    write_report(report, domain=domain, duration=duration, only=only, command=command)
     return report
-
-
-def _write_report(report: RunReport, *, domain: int, duration: float, only: list[str] | None,
-                  command: Sequence[str]) -> None:
-    """Write the run directory's run.json: what ``report`` holds, and the run's options."""
-    _write_run_json(report.out / 'run.json', report, {
-        'ok': report.ok, 'mode': report.mode, 'duration': duration, 'domain': domain,
-        'failed': report.failed, 'messages': report.messages, 'exit_codes': report.exit_codes,
-        'cpu_percent': report.cpu_percent, 'cpu_loop_percent': report.cpu_loop_percent,
-        'plant': report.stats, 'diverged': report.diverged,
-        'only': list(only) if only is not None else None,
-        'controller': f'external {report.controller}' if report.controller else 'uaman',
-        'controller_command': shlex.join(command) if command else None,
-        'bag': str(report.bag) if report.bag else None, 'recorder': report.recorder})
-
-
-RUN_JSON_RESERVE = 64 * 1024
-"""Bytes of run.json written (a placeholder) before the nodes start: the run's own run.json then
-overwrites them in place, which needs no free space (a run.json holds a few kB)."""
-
-
-def _reserve(path: Path) -> None:
-    """Write a placeholder run.json of RUN_JSON_RESERVE bytes (``{"ok": null, "running": true}``, spaces)."""
-    head = json.dumps({'ok': None, 'running': True})
-    try:
-        with open(path, 'w') as f:
-            f.write(head + ' ' * (RUN_JSON_RESERVE - len(head) - 1) + '\n')
-    except OSError:
-        path.unlink(missing_ok=True)  # too little room even for it: the end says why
-
-
-def _write_run_json(path: Path, report: RunReport, doc: dict) -> None:
-    """Write run.json over its placeholder; RuntimeError (the verdict, the messages) when it cannot be."""
-    text = json.dumps(doc, indent=2)
-    try:
-        with open(path, 'r+' if path.is_file() else 'w') as f:
-            f.write(text)
-            f.truncate()
-    except OSError as exc:
-        path.unlink(missing_ok=True)  # no cut run.json that a reader would take for the run's
-        verdict = 'ok' if report.ok else f"FAILED ({', '.join(report.failed)})"
-        raise RuntimeError(f'{path}: cannot write run.json: {os_cause(exc)}; the run was {verdict}'
-                           + (f": {'; '.join(report.messages)}" if report.messages else '')) from None
 
 
 # -- the view (uaman run --view) ----------------------------------------------------
@@ -780,7 +460,7 @@ def start_view(cfg: Config, *, out: Path, port: int, env: dict[str, str]):
     log = open(out / 'view.log', 'w')
     proc = subprocess.Popen([sys.executable, '-m', 'uaman_ros.view_node', '--ros-args', '--params-file',
                              str(path)], env=env, stdout=log, stderr=subprocess.STDOUT,
-                            preexec_fn=_die_with(os.getpid()))
+                            preexec_fn=die_with(os.getpid()))
     return proc, log
 
 
@@ -788,7 +468,7 @@ def _view_ended(procs: dict, logs: dict, report: RunReport, out: Path, log) -> N
     """Say once why the view process ended during the run; the run goes on without it."""
     proc = procs.pop('view')
     logs.pop('view').close()
-    why = _reason(out / 'view.log')
+    why = last_reason(out / 'view.log')
     text = (f'the view ended during the run (exit code {proc.returncode}); the run goes on without it'
             + (f': {why}' if why else ''))
     report.messages.append(text)
@@ -803,156 +483,16 @@ def _stop_all(procs: dict[str, subprocess.Popen], logs: dict, report: RunReport,
     stopped as a whole process group (the user's controller command). Returns each node's CPU
     seconds before the stop.
     """
-    cpu = {n: _cpu_seconds(p.pid) for n, p in procs.items()}
+    cpu = {n: cpu_seconds(p.pid) for n, p in procs.items()}
     for n in (STOP_ORDER if not composed else ('composed',)) + ('recorder',):
         if n in group:
-            report.exit_codes[n] = stop_group(procs[n], timeout=10.0, hurry=hurry, wait=_wait)
+            report.exit_codes[n] = stop_group(procs[n], timeout=10.0, hurry=hurry, wait=wait_for_exit)
         elif n in procs:
             recorder = n == 'recorder'
-            report.exit_codes[n] = _stop(procs[n], timeout=30.0 if recorder else 10.0,
-                                         hurry=None if recorder else hurry)
+            report.exit_codes[n] = stop_process(procs[n], timeout=30.0 if recorder else 10.0,
+                                                hurry=None if recorder else hurry)
             logs[n].close()
     for n in procs:  # (a subset of STOP_ORDER was not started)
         if procs[n].poll() is None:
-            report.exit_codes[n] = _stop(procs[n], hurry=hurry)
+            report.exit_codes[n] = stop_process(procs[n], hurry=hurry)
     return cpu
-
-
-def _signals_hurry(hurry: threading.Event, log) -> dict | None:
-    """SIGINT and SIGTERM set ``hurry`` (main thread only; returns the old handlers, else None)."""
-    if threading.current_thread() is not threading.main_thread():
-        return None
-
-    def handler(signum, frame):
-        if not hurry.is_set():
-            log('stopping faster: the nodes without waiting; the recorder still closes the bag')
-        hurry.set()
-    return {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
-
-
-def _term_as_interrupt():
-    """SIGTERM raises KeyboardInterrupt, so the run stops its nodes cleanly (main thread only)."""
-    import threading
-    if threading.current_thread() is not threading.main_thread():
-        return None
-
-    def handler(signum, frame):
-        raise KeyboardInterrupt
-    return signal.signal(signal.SIGTERM, handler)
-
-
-def _check_recording(report: RunReport, stats_file: Path, *, lockstep: bool, out: Path | None = None) -> None:
-    """Check that the bag holds every state (and, in lockstep, every /clock) the plant published."""
-    if not stats_file.exists():
-        if 'recorder' not in report.failed:
-            report.failed.append('recorder')
-            report.messages.append('the recorder wrote no statistics (was the bag closed?)' + _disk_full(out))
-        return
-    recorder = _read_stats(stats_file, 'recorder', report, out)
-    if recorder is None:
-        return
-    report.recorder = recorder
-    if recorder.get('write_error'):
-        if 'recorder' not in report.failed:
-            report.failed.append('recorder')
-        report.messages.append(f"the recorder stopped: {recorder['write_error']}")
-    if report.recorder.get('missing_nodes'):
-        report.messages.append('the bag holds no parameters of ' + ', '.join(report.recorder['missing_nodes'])
-                               + ' (they did not answer the recorder in time)')
-    s = report.stats
-    if not s or 'states_published' not in s:
-        return
-    counts = report.recorder.get('counts', {})
-    expect = {'/state': s['states_published']}
-    if lockstep:
-        expect['/clock'] = s['states_published'] - s.get('resent_states', 0)
-    lost = {t: n - counts.get(t, 0) for t, n in expect.items() if counts.get(t, 0) < n}
-    extra = {t: counts.get(t, 0) - n for t, n in expect.items() if counts.get(t, 0) > n}
-    report.recorder['expected'] = expect
-    if extra:
-        # another node published there too (the bag holds every message on the topic): the
-        # count cannot tell the plant's from the others', so a loss could hide behind them
-        marked = report.recorder.get('stray_messages') or {}
-        report.messages.append('the bag holds more messages than the plant published (another node '
-                               'published on the topic): ' + ', '.join(
-                                   f'{n} more than {expect[t]} on {t}'
-                                   + (f' ({marked[t]} taken while a stray published)'
-                                      if marked.get(t) else '')
-                                   for t, n in extra.items()))
-    if lost and 'recorder' not in report.failed:
-        report.failed.append('recorder')
-        report.messages.append('the bag misses ' + ', '.join(
-            f'{n} of {expect[t]} {t} messages' for t, n in lost.items()))
-
-
-PACE_LATE = 0.01
-"""A realtime run whose arm diverged fails ("pace") when more than this fraction of the steps it
-made were late (integrated after their slot), as when it did not keep pace (issue 14's 1 %)."""
-
-
-def check_steps(report: RunReport, *, expected: int) -> None:
-    """Judge the plant's statistics (``report.stats``).
-
-    A run that did not make its ``expected`` steps failed, unless the arm
-    diverged, which is a result of the law, not a failure: in lockstep always
-    (the offline run's own result), in real time only while the loop kept pace
-    up to the divergence (at most PACE_LATE of the steps late, no torque later
-    than torque_timeout, no gap); otherwise the machine, not the law, may have
-    made it fall ("pace").
-    """
-    s = report.stats
-    steps = s.get('steps', 0)
-    report.diverged = s.get('diverged')
-    stalled = s.get('stalled')
-    if report.diverged:
-        d = report.diverged
-        report.messages.append(f"diverged at t = {d['t']:.3f} s ({d['reason']}); the run ended there")
-        late, late_torques = s.get('late_steps', 0), s.get('late_torques', 0)
-        gaps = (s.get('gaps') or {}).get('count', 0)
-        if s.get('mode') == 'realtime' and (late > PACE_LATE * steps or late_torques or gaps):
-            if 'pace' not in report.failed:
-                report.failed.append('pace')
-            report.messages.append(
-                f'the loop did not keep pace before the divergence ({steps} of {expected} steps made, '
-                f'{late} of them late, {late_torques} torques later than torque_timeout, {gaps} gaps): '
-                'the machine, not the law, may have made the arm fall')
-    elif stalled:
-        if 'plant' not in report.failed:
-            report.failed.append('plant')
-        refused = (s.get('rejected') or {}).get('rejected_torque_unpinned', 0)
-        why = (f"; {refused} torques refused while another endpoint published torque "
-               f"({', '.join(s.get('stray_torque_publishers') or []) or 'a stray'}: two nodes of the "
-               "controller's name, or another node publishing torque)" if refused else '')
-        report.messages.append(f"stalled at t = {stalled['t']:.3f} s ({stalled['reason']}){why}; "
-                               'the run ended there')
-    elif steps != expected and not report.failed:
-        report.failed.append('plant')
-        report.messages.append(f'the plant took {steps} steps, expected {expected}')
-
-
-def _check_control(report: RunReport, dt: float) -> None:
-    """Fail the run ("control") if the plant's watchdog held the safe torque at any time.
-
-    The arm was then not controlled for longer than torque_timeout. Also say why, where known:
-    the plant's loop stopped (a gap), torque refused while a stray published (unpinned).
-    """
-    s = report.stats
-    wd = s.get('watchdog') or {}
-    if not wd.get('trips'):
-        return
-    why = []
-    gaps = s.get('gaps') or {}
-    if gaps.get('count'):
-        why.append(f"the plant's loop stopped {gaps['count']} times (longest {gaps['longest_s']:.3f} s)")
-    refused = (s.get('rejected') or {}).get('rejected_torque_unpinned', 0)
-    if refused:
-        strays = ', '.join(s.get('stray_torque_publishers') or []) or 'a stray'
-        why.append(f'{refused} torques refused while another endpoint published torque ({strays})')
-    if s.get('held_by'):  # the strays in the graph when the watchdog tripped (a state stray, too)
-        why.append(s['held_by'])
-    if 'control' not in report.failed:
-        report.failed.append('control')
-    report.messages.append(
-        f"the arm was not controlled for {wd['steps'] * dt:.3f} s in all: no torque for more than "
-        f"torque_timeout ({wd['timeout_s']:g} s) {wd['trips']} times, the safe torque held meanwhile"
-        + (f" ({'; '.join(why)})" if why else ''))

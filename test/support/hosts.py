@@ -143,7 +143,7 @@ def run_on_hosts(layout: Mapping[str, str], config: str | Path, out: Path, *, mo
     run ends with the plant's runner; the others are then interrupted (SIGINT),
     as one would press Ctrl-C on the other machines.
     """
-    from uaman_tools.runner import node_env  # not at import: the hosts need no ROS
+    from uaman_tools.domains import node_env  # not at import: the hosts need no ROS
 
     domain = random.randint(101, 200) if domain is None else domain
     env = node_env(domain, 'SUBNET')
