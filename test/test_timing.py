@@ -1,4 +1,4 @@
-"""The plant's bounded timing samples (uaman_ros.timing): exact within the buffer, binned past it."""
+"""The plant's bounded timing samples (uaman_sim.timing): exact within the buffer, binned past it."""
 
 import random
 import tracemalloc
@@ -6,7 +6,7 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from uaman_ros.timing import BINS_PER_DECADE, Samples, capacity_for
+from uaman_sim.timing import BINS_PER_DECADE, Samples, capacity_for
 
 
 def _exact(values, scale=1.0):

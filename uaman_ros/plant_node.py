@@ -39,7 +39,7 @@ from uaman_config.params import NODES
 from uaman_ros.ros_common import JOINT_NAMES, LOCKSTEP_RESEND, QOS_CLOCK, QOS_STREAM, run_nodes
 from uaman_ros.node import UamanNode
 from uaman_ros.ros_params import ParameterSet
-from uaman_ros.timing import Samples, capacity_for
+from uaman_sim.timing import Samples, capacity_for
 from uaman_ros.wire import JointStateWire, read_float64
 
 __all__ = ['PlantNode', 'QUARANTINE', 'main']
@@ -94,7 +94,7 @@ class PlantNode(UamanNode):
         self.torque_count = 0
         self.last_torque_wall = None
         self.late_steps = 0
-        # preallocated for the run's length (uaman_ros.timing): nothing grows per step
+        # preallocated for the run's length (uaman_sim.timing): nothing grows per step
         capacity = capacity_for(duration=p['duration'], dt=p['dt'])
         self.ticks = Samples(capacity)  # real time: periods between the timer's calls (s)
         self._last_tick: float | None = None

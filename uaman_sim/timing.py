@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import math
 from array import array
+from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 
@@ -65,11 +67,11 @@ class Samples:
     def __len__(self) -> int:
         return self.n
 
-    def __getitem__(self, index):
+    def __getitem__(self, index: Any) -> Any:
         """Return the exact samples, indexed as a numpy array (only while not binned)."""
         return self.values()[index]
 
-    def __iter__(self):
+    def __iter__(self) -> Iterator[float]:
         return iter(self.values().tolist())
 
     def add(self, v: float) -> None:
