@@ -53,7 +53,8 @@ def report():
     keep = [tracemalloc.Filter(True, '*/uaman_*/*.py')]
     diff = s1.filter_traces(keep).compare_to(s0.filter_traces(keep), 'lineno')
     top = [(str(d.traceback[0]), d.size_diff, d.count_diff) for d in diff[:5]]
-    plant = sum(d.size_diff for d in diff if d.traceback[0].filename.endswith(('plant_node.py', 'timing.py')))
+    own = ('plant_node.py', 'loop.py', 'timing.py')
+    plant = sum(d.size_diff for d in diff if d.traceback[0].filename.endswith(own))
     json.dump({'steps': k1 - k0, 'grown': sum(d.size_diff for d in diff), 'top': top, 'plant': plant,
                'rss': [r0, r1]}, open(out, 'w'))
 atexit.register(report)
@@ -80,7 +81,7 @@ def main() -> None:
     rss = ' -> '.join(f'{v / 2**20:.1f}' for v in r['rss'])
     print(f"{args.mode}, {r['steps']} steps: {r['grown']} B allocated during the loop and still held in "
           f"uaman's files ({r['grown'] / steps:.1f} B/step); VmRSS {rss} MiB")
-    print(f"  of it in the plant's own files (plant_node.py, timing.py): {r['plant']} B "
+    print(f"  of it in the plant's own files (plant_node.py, loop.py, timing.py): {r['plant']} B "
           f"({r['plant'] / steps:.1f} B/step)")
     for where, size, count in r['top']:
         print(f'  {size:+10d} B {count:+7d} blocks  {where}')

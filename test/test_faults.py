@@ -380,15 +380,15 @@ def test_watchdog_applies_the_safe_torque_and_recovers(ros):
     assert _spin(ex, lambda: plant.started)
     # while the controller answers, its torque is applied (a stall of this busy test process
     # longer than the timeout may trip the watchdog meanwhile: it recovers with the next torque)
-    assert _answer(ex, pub, -0.5, lambda: applied and applied[-1] == -0.5 and not plant.watchdog.tripped)
-    trips = plant.watchdog.trips
-    assert _spin(ex, lambda: plant.watchdog.tripped, 2.0)  # ... then falls silent: tripped
+    assert _answer(ex, pub, -0.5, lambda: applied and applied[-1] == -0.5 and not plant.loop.watchdog.tripped)
+    trips = plant.loop.watchdog.trips
+    assert _spin(ex, lambda: plant.loop.watchdog.tripped, 2.0)  # ... then falls silent: tripped
     assert _spin(ex, lambda: applied[-1] == 0.125, 2.0)  # safe torque
-    assert plant.watchdog.trips == trips + 1  # one trip for one silence
+    assert plant.loop.watchdog.trips == trips + 1  # one trip for one silence
     # and comes back: its torque again
-    assert _answer(ex, pub, -0.25, lambda: applied[-1] == -0.25 and not plant.watchdog.tripped)
+    assert _answer(ex, pub, -0.25, lambda: applied[-1] == -0.25 and not plant.loop.watchdog.tripped)
     values = {v.key: v.value for v in plant.diagnostics.status().values}
-    assert values['watchdog_trips'] == str(plant.watchdog.trips)
+    assert values['watchdog_trips'] == str(plant.loop.watchdog.trips)
     probe.destroy_node()
     plant.destroy_node()
 
@@ -404,10 +404,10 @@ def test_late_torques_are_counted_and_reported(ros):
     _spin(ex, lambda: time.monotonic() - first > 0.12)  # a slow loop: 120 ms from the first state
     for _ in range(3):
         pub.publish(Float64(data=0.0))
-    assert _spin(ex, lambda: plant.torque_count == 3, 3.0)
-    assert plant.late_torques >= 1 and max(plant.latencies) > 0.1
+    assert _spin(ex, lambda: plant.loop.torque_count == 3, 3.0)
+    assert plant.loop.late_torques >= 1 and max(plant.loop.latencies) > 0.1
     assert _spin(ex, lambda: any('after their state' in d.status[0].message for d in diags), 3.0)
-    assert plant.stats()['late_torques'] == plant.late_torques
+    assert plant.stats()['late_torques'] == plant.loop.late_torques
     probe.destroy_node()
     plant.destroy_node()
 
@@ -425,19 +425,19 @@ def test_torques_resumed_after_an_outage_are_not_late(ros):
     probe.create_subscription(JointState, 'state',
                               lambda m: answering[0] and pub.publish(Float64(data=0.0)), QOS_STREAM)
     ex.add_node(probe)
-    assert _spin(ex, lambda: plant.torque_count > 100)
+    assert _spin(ex, lambda: plant.loop.torque_count > 100)
     answering[0] = False
-    assert _spin(ex, lambda: plant.watchdog.tripped, 2.0)
+    assert _spin(ex, lambda: plant.loop.watchdog.tripped, 2.0)
     outage = 0.5  # s without torque after the trip
     _spin(ex, lambda: False, outage)
     answering[0] = True
-    n, seen = plant.torque_count, len(plant.latencies)
-    assert _spin(ex, lambda: plant.torque_count > n + 100 and not plant.watchdog.tripped)
-    assert plant.watchdog.trips >= 1
+    n, seen = plant.loop.torque_count, len(plant.loop.latencies)
+    assert _spin(ex, lambda: plant.loop.torque_count > n + 100 and not plant.loop.watchdog.tripped)
+    assert plant.loop.watchdog.trips >= 1
     # the states sent during the outage stay unanswered: each torque after it is matched to a state
     # sent after the outage, so its latency is a round trip, never the outage's 0.5 s (a stall of
     # this test process may make a round trip late, that is counted as it should be)
-    assert max(plant.latencies[seen:]) < outage
+    assert max(plant.loop.latencies[seen:]) < outage
     probe.destroy_node()
     plant.destroy_node()
 
@@ -452,8 +452,8 @@ def test_state_out_of_bounds_stops_the_run_as_diverged(ros):
         if not _spin(ex, lambda: len(states) > n or plant.done, 5.0):
             break
         pub.publish(Float64(data=0.0))  # free fall from q = (0.5, pi - 0.2)
-    assert plant.done and plant.diverged is not None
-    assert "|q'| > 0.2 rad/s" in plant.diverged['reason'] and 0 < plant.diverged['t'] < 0.1
+    assert plant.done and plant.loop.diverged is not None
+    assert "|q'| > 0.2 rad/s" in plant.loop.diverged['reason'] and 0 < plant.loop.diverged['t'] < 0.1
     steps = plant.k
     pub.publish(Float64(data=0.0))
     _spin(ex, lambda: any(d.status[0].level == DiagnosticStatus.ERROR for d in diags), 3.0)
@@ -477,7 +477,7 @@ def test_the_plant_saturates_and_reports_it(ros):
     assert _spin(ex, lambda: len(states) == 5)
     # effort of state k + 1: the torque applied over step k, on the actuated joint (q2)
     assert [s.effort[1] for s in states[1:]] == [0.1, 0.25, -0.25, 0.2]
-    assert plant.actuator.saturated_steps == 2
+    assert plant.loop.saturated_steps == 2
     plant.diagnostics.publish()
     assert _spin(ex, lambda: any(d.status[0].level == DiagnosticStatus.WARN for d in diags), 3.0)
     warn = next(d.status[0] for d in diags if d.status[0].level == DiagnosticStatus.WARN)
@@ -495,12 +495,12 @@ def test_a_lockstep_run_without_torque_ends_as_stalled(ros):
     assert _spin(ex, lambda: states)
     pub.publish(Float64(data=0.0))
     assert _spin(ex, lambda: plant.k == 1)
-    t0, resent = time.monotonic(), plant.resent_states  # from here on the controller is silent
+    t0, resent = time.monotonic(), plant.loop.resent_states  # from here on the controller is silent
     assert _spin(ex, lambda: plant.done, 10.0)
     waited = time.monotonic() - t0
-    assert plant.stalled is not None and plant.stalled['step'] == 1
-    assert 'stall_timeout' in plant.stalled['reason'] and waited >= 3.0 - 0.05
-    assert plant.resent_states - resent == 1  # at 2 s
+    assert plant.loop.stalled is not None and plant.loop.stalled['step'] == 1
+    assert 'stall_timeout' in plant.loop.stalled['reason'] and waited >= 3.0 - 0.05
+    assert plant.loop.resent_states - resent == 1  # at 2 s
     assert [s.header.stamp.nanosec for s in states[-2:]] == [1_000_000, 1_000_000]
     assert _spin(ex, lambda: any(d.status[0].level == DiagnosticStatus.ERROR for d in diags), 3.0)
     assert plant.stats()['stalled']['step'] == 1 and plant.k == 1

@@ -81,7 +81,7 @@ def test_plant_steps_once_per_torque_in_lockstep(ros):
     pub.publish(Float64(data=0.25))
     assert spin_until(ex, lambda: len(states) == 2)
     # one explicit Euler step of eq. 1 with u = 0.25
-    m = plant.plant.model
+    m = plant.loop.rig.plant.model
     x0 = np.array(x0)
     expect = x0 + 1e-3 * np.concatenate([x0[2:], m.accel_matrix(x0[:2], x0[2:], m.B * 0.25)])
     np.testing.assert_allclose([*states[1].position, *states[1].velocity], expect, rtol=1e-13)

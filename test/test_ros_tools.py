@@ -103,8 +103,9 @@ def test_integers_for_doubles_at_start(ros, tmp_path):
                         ('duration', 3.0)):
         p = ctl.get_parameter(name)
         assert p.value == value and p.type_ in (Parameter.Type.DOUBLE, Parameter.Type.DOUBLE_ARRAY)
-    assert plant.bounds.position == 12.0 and plant.get_parameter('safe_torque').type_ == Parameter.Type.DOUBLE
-    assert plant.max_steps == 3000
+    assert plant.loop.rig.bounds.position == 12.0
+    assert plant.get_parameter('safe_torque').type_ == Parameter.Type.DOUBLE
+    assert plant.loop.max_steps == 3000
     # uaman's own config files and --set take integers too
     cfg = load_config(CONFIG / 'acrobot.yaml', ['controller.eta=5', '/**.duration=4'])
     assert cfg.controller['eta'] == 5.0 and isinstance(cfg.controller['eta'], float)
@@ -191,8 +192,8 @@ def _lockstep_in_process(ros, change_at):
             # between two callbacks, as the parameter service would: the state of this step waits
             assert ctl.set_parameters([Parameter('beta', value=3)])[0].successful
             changed = True
-    assert plant.finished and not plant.diverged
-    out = {'x': list(plant.plant.state), 'torques': list(torques), 'changes': list(ctl.law_changes),
+    assert plant.finished and not plant.loop.diverged
+    out = {'x': list(plant.loop.rig.state), 'torques': list(torques), 'changes': list(ctl.law_changes),
            'beta': getattr(ctl.law, 'beta', None)}
     for n in nodes + [probe]:
         n.destroy_node()

@@ -232,8 +232,8 @@ def test_a_lockstep_stall_names_the_stray_that_holds_the_loop(ros):
     stray.create_publisher(JointState, 'state', QOS_STREAM)  # opened, never sends
     ex.add_node(stray)
     assert spin_until(ex, lambda: plant.done, 10.0)
-    assert plant.stalled is not None
-    for text in (plant.stalled['reason'], *[m for m in said if 'sending it again' in m]):
+    assert plant.loop.stalled is not None
+    for text in (plant.loop.stalled['reason'], *[m for m in said if 'sending it again' in m]):
         assert "'stray' also publishing on /state" in text and 'DDS lease' in text, text
     assert any('sending it again' in m for m in said)
     stray.destroy_node()
@@ -291,8 +291,8 @@ def test_a_realtime_watchdog_trip_names_the_stray_in_the_graph(ros):
     stray.create_publisher(JointState, 'state', QOS_STREAM)  # opened, never sends
     ex.add_node(stray)
     answer(1.0)  # the graph shows it; the torque goes on (a state stray does not touch the torque pin)
-    trips = plant.watchdog.trips
-    assert spin_until(ex, lambda: plant.watchdog.trips > trips, 5.0)  # the controller went silent
+    trips = plant.loop.watchdog.trips
+    assert spin_until(ex, lambda: plant.loop.watchdog.trips > trips, 5.0)  # the controller went silent
     held = plant.stats()['held_by']
     assert held and "'stray' also publishing on /state" in held, held
     stray.destroy_node()
