@@ -254,7 +254,7 @@ class PlantNode(UamanNode):
 
     @property
     def started(self) -> bool:
-        """Whether the run has started (its controller found)."""
+        """Tell whether the run has started: its controller was found."""
         return self.loop.started
 
     @property
