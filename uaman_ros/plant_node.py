@@ -17,6 +17,10 @@ publishes torque, whatever its node name, every torque is refused and the stray
 is named. A real-time gap (the plant's process stopped or starved for more than
 ``torque_timeout``) is counted and reported; the states go on from the plant's
 clock. Counts go out on /diagnostics.
+
+The loop itself (torques taken or refused, steps, the real-time tick, resends,
+stalls, statistics) is uaman_sim.loop.PlantLoop, free of ROS; this node wires
+it to parameters, topics, timers and the graph.
 """
 
 from __future__ import annotations
@@ -48,7 +52,7 @@ WAIT_REPORT = 5.0  # s between the log lines that say what the plant still waits
 
 
 class PlantNode(UamanNode):
-    """Stands in for the robot; see the module docstring for topics. The loop: ``loop`` (uaman_sim.loop)."""
+    """Stands in for the robot; see the module docstring for topics. Its loop: ``loop`` (uaman_sim.loop)."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('plant', **kwargs)

@@ -30,19 +30,6 @@ LOG_PERIOD = 1.0
 """Seconds between two log lines of one kind (saturation, late torques)."""
 
 
-def _silent(level: str, text: str) -> None:
-    """Say nothing (the default ``say``)."""
-
-
-def _unrefused(reason: str, detail: str) -> None:
-    """Count nothing (the default ``refuse``)."""
-
-
-def _nobody() -> str:
-    """Name no stray (the default ``holding``)."""
-    return ''
-
-
 class PlantLoop:
     """The plant's run: torques in, steps taken, states to send, statistics out.
 
@@ -65,9 +52,8 @@ class PlantLoop:
     def __init__(self, plant: Plant, *, mode: str, duration: float, sensor: Sensor | None = None,
                  actuator: Actuator | None = None, torque_timeout: float = 0.0, safe_torque: float = 0.0,
                  position_bound: float = 0.0, velocity_bound: float = 0.0, extra_torque_window: float = 0.0,
-                 stall_timeout: float = 0.0, resend_after: float = math.inf,
-                 say: Callable[[str, str], None] = _silent, refuse: Callable[[str, str], None] = _unrefused,
-                 holding: Callable[[], str] = _nobody) -> None:
+                 stall_timeout: float = 0.0, resend_after: float = math.inf, say: Callable[[str, str], None],
+                 refuse: Callable[[str, str], None], holding: Callable[[], str]) -> None:
         self.lockstep = mode == 'lockstep'
         self.watchdog = Watchdog(timeout=0.0 if self.lockstep else torque_timeout, safe_torque=safe_torque)
         self.rig = Rig(plant, sensor=sensor, actuator=actuator, watchdog=self.watchdog,
