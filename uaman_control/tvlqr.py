@@ -49,7 +49,7 @@ from uaman_traj.cache import write_atomically
 from uaman_traj.reference import Reference, feedforward
 
 __all__ = ['DISCRETISATIONS', 'GainCache', 'MEMORY', 'TVLQR', 'TVLQRSMC', 'discretise', 'linearise',
-           'riccati_gains', 'tracking_gains']
+           'riccati_gains', 'state_weights', 'tracking_gains']
 
 DISCRETISATIONS = ('euler', 'zoh')
 """'euler' matches an explicit-Euler plant, 'zoh' (exact zero-order hold) an RK4 plant."""
@@ -273,6 +273,16 @@ def tracking_gains(model: Model, reference: Reference, *, q_weights: Sequence[fl
 
 
 # -- laws ----------------------------------------------------------------------
+def state_weights(q_weights: Sequence[float]) -> list[float]:
+    """Return the 4 state weights (q1, q2, dq1, dq2) as floats: each >= 0, one at least > 0, else ValueError."""
+    if isinstance(q_weights, (str, bytes)) or len(q_weights) != 4:
+        raise ValueError(f'q_weights must hold 4 weights (q1, q2, dq1, dq2), got {q_weights!r}')
+    qw = [gain('q_weights entry', w) for w in q_weights]
+    if not any(w > 0.0 for w in qw):
+        raise ValueError(f'q_weights must have at least one positive entry, got {qw}')
+    return qw
+
+
 class TVLQR:
     """Time-varying LQR about the reference: u = u_ff,k - K_k (x - x_r,k).
 
@@ -297,12 +307,7 @@ class TVLQR:
     def __init__(self, model: Model, reference: Reference, *, q_weights: Sequence[float],
                  r_weight: float, beta: float, horizon_extension: float, discretisation: str,
                  integral_weight: float, torque_limit: float, cache: GainCache = MEMORY) -> None:
-        if isinstance(q_weights, (str, bytes)) or len(q_weights) != 4:
-            raise ValueError(f'q_weights must hold 4 weights (q1, q2, dq1, dq2), got {q_weights!r}')
-        qw = [gain('q_weights entry', w) for w in q_weights]
-        if not any(w > 0.0 for w in qw):
-            raise ValueError(f'q_weights must have at least one positive entry, got {qw}')
-        self.q_weights = qw
+        self.q_weights = qw = state_weights(q_weights)
         self.r_weight = gain('r_weight', r_weight, positive=True)
         self.beta = gain('beta', beta)
         self.horizon_extension = gain('horizon_extension', horizon_extension)

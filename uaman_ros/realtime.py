@@ -17,6 +17,8 @@ import gc
 import os
 from dataclasses import dataclass, field
 
+from uaman_config.processes import die_with_parent
+
 __all__ = ['FIX', 'GC_THRESHOLD', 'Result', 'die_with_parent', 'enable', 'keep_gc_out_of_the_loop',
            'lock_memory', 'set_fifo', 'thread_policies']
 
@@ -75,23 +77,6 @@ def set_fifo(priority: int) -> tuple[int, str]:
             error = f'sched_setscheduler: {exc.strerror or exc}'
             break
     return done, error
-
-
-_PR_SET_PDEATHSIG = 1
-
-
-def die_with_parent(parent: int, signum: int) -> None:
-    """Have this process get ``signum`` when ``parent`` dies, even by SIGKILL (prctl PDEATHSIG).
-
-    Exits at once if ``parent`` has died already (before the call). Called in a child: a
-    node started by the runner, the controller's gains worker.
-    """
-    try:
-        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signum), 0, 0, 0)
-    except (OSError, AttributeError):  # not Linux: the child outlives its parent
-        pass
-    if os.getppid() != parent:
-        os._exit(1)
 
 
 def lock_memory() -> str:
