@@ -25,7 +25,7 @@ def die_with_parent(parent: int, signum: int) -> None:
 
 
 def yield_cpu(pid: int, nice: int) -> None:
-    """Give process ``pid`` (0: this one) the normal policy (not a node's SCHED_FIFO) and niceness ``nice``."""
+    """Give process ``pid`` (0: this one) the normal policy (not SCHED_FIFO) and niceness ``nice``."""
     try:
         os.sched_setscheduler(pid, os.SCHED_OTHER, os.sched_param(0))
     except (AttributeError, OSError):

@@ -274,7 +274,7 @@ def tracking_gains(model: Model, reference: Reference, *, q_weights: Sequence[fl
 
 # -- laws ----------------------------------------------------------------------
 def state_weights(q_weights: Sequence[float]) -> list[float]:
-    """Return the 4 state weights (q1, q2, dq1, dq2) as floats: each >= 0, one at least > 0, else ValueError."""
+    """Return the 4 state weights (q1, q2, dq1, dq2) as floats: all >= 0, one > 0 (else ValueError)."""
     if isinstance(q_weights, (str, bytes)) or len(q_weights) != 4:
         raise ValueError(f'q_weights must hold 4 weights (q1, q2, dq1, dq2), got {q_weights!r}')
     qw = [gain('q_weights entry', w) for w in q_weights]

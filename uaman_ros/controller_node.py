@@ -14,11 +14,12 @@ every streamed sample is checked against that copy. The gains cover the run's
 at start what it does past them (the last gain and feedforward are held) and,
 once, when a run outlasts them.
 
-A run-time change never stalls the loop: a change of a gain law's key is
-checked at once (refused with a reason, or accepted), its gains are computed
-in a worker process (off the executor and off the interpreter lock; in real
-time at nice WORKER_NICE) while the old law keeps running, and the new law takes over at a step
-boundary, logged with that step. With use_sim_time (lockstep) the controller
+A run-time change never stalls the loop: a change is checked at once (refused
+with a reason, or accepted; the check builds nothing), then the gain worker
+(uaman_config.gain_worker, ROS-free) builds its law: a law without new gains
+at once, new gains in a worker process (off the executor and off the
+interpreter lock; in real time at nice WORKER_NICE) while the old law keeps
+running. The new law takes over at a step boundary, logged with that step. With use_sim_time (lockstep) the controller
 holds the state that arrives meanwhile until the new law is ready (simulated
 time waits), so the step at which a change takes effect is the first state
 after it and the run stays deterministic. Each change that took effect is
@@ -33,29 +34,22 @@ endpoint publishes on it, every message is refused and counted (``unpinned``).
 from __future__ import annotations
 
 import math
-import multiprocessing
-import os
-import signal
 import sys
-import tempfile
 import time
-from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 
 from rclpy.clock import Clock, ClockType
+from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
-from uaman_control.registry import LAW_KEYS, gains_reusable
-from uaman_config.config import GAIN_LAWS, GAIN_REFERENCE_KEYS, gain_reference_from, law_from
-from uaman_control.tvlqr import CACHE_ENV
-from uaman_traj.reference import Reference
-from uaman_ros.messages import MAX_JUMP, Diagnostics, StreamPin, Throttle
-from uaman_config.params import check_combinations
+from uaman_config.config import GAIN_LAWS
+from uaman_config.gain_worker import WORKER_NICE, GainWorker, LawChange, check_law
 from uaman_config.params import NODES
+from uaman_control.registry import LAW_KEYS
+from uaman_ros.messages import MAX_JUMP, Diagnostics, StreamPin, Throttle
 from uaman_ros.ros_common import (JOINT_NAMES, LOCKSTEP_RESEND, QOS_REFERENCE, QOS_STREAM, run_nodes,
                                   stamp_ns)
 from uaman_ros.node import UamanNode
-from uaman_ros.realtime import die_with_parent
 from uaman_ros.ros_params import ParameterSet
 from uaman_ros.wire import JointStateWire, float64
 
@@ -78,60 +72,23 @@ REFERENCE_TOLERANCE = 1e-6
 """Largest difference (rad, rad/s) between a streamed sample and the gains' reference."""
 
 
-WORKER_NICE = 10
-"""Niceness of the gains' worker in real time (about a tenth of the CPU share of a normal
-process beside it; nice 19 starved it for tens of seconds on a loaded machine). In lockstep
-it runs at normal priority: the run waits for it."""
-
-
-def _yield_cpu(pid: int, nice: int) -> None:
-    """Give process ``pid`` the normal policy (not a node's SCHED_FIFO) and niceness ``nice``."""
-    try:
-        os.sched_setscheduler(pid, os.SCHED_OTHER, os.sched_param(0))
-    except (AttributeError, OSError):
-        pass
-    try:
-        os.setpriority(os.PRIO_PROCESS, pid, nice)
-    except OSError:
-        pass
-
-
-def _worker_init(nice: int, parent: int) -> None:
-    """Make the gains' worker yield the CPU to the loop (again, from inside) and die with the node."""
-    _yield_cpu(0, nice)
-    die_with_parent(parent, signal.SIGTERM)  # also when the controller dies by SIGKILL
-
-
-def _compute_gains(p: dict) -> float:
-    """Worker process: build the law of ``p`` (its gains land in the gain cache); seconds taken."""
-    t0 = time.monotonic()
-    law_from(p, gain_reference_from(p), plant_integrator=p['integrator'])
-    return time.monotonic() - t0
-
-
 class ControllerNode(UamanNode):
     """Closes the loop: one torque per state; see the module docstring."""
 
     def __init__(self, **kwargs) -> None:
         super().__init__('controller', **kwargs)
-        self._references: dict[tuple, object] = {}
-        self._candidate = None
-        self._workers: ProcessPoolExecutor | None = None
-        self._builder: ThreadPoolExecutor | None = None
-        self._job: tuple[Future, dict, list[str], float] | None = None  # gains being computed
         self._poll = None  # timer that takes the job's law over once it is ready
-        self._queued: list[str] = []  # accepted changes whose gains are still to be computed
-        self._took_over: list[str] | None = None  # changes whose law starts at the next step
-        self._took_over_note = ''
+        self._took_over: LawChange | None = None  # the change whose law starts at the next step
         self._answered_at = -math.inf  # lockstep: wall time of the last state's answer
-        self.law = None
         self.law_changes: list[str] = []  # 'step:name=value,...' of every change that took effect
-        self.params = ParameterSet(self, NODES['controller'], on_change=self._on_change,
-                                   check=self._check)
+        self.params = ParameterSet(self, NODES['controller'], check=check_law)  # validates only
         p = self.params.values
         self.dt_ns = int(round(p['dt'] * 1e9))
-        self.law = self._candidate
         self.lockstep = bool(self.get_parameter('use_sim_time').value)
+        self.gains = GainWorker(p, nice=0 if self.lockstep else WORKER_NICE)  # builds the start-up law
+        if self.gains.along:
+            self.get_logger().info(self.gains.along)
+        self.add_post_set_parameters_callback(self._changed)  # builds, once a change is accepted
         self.refs: dict[int, list[float]] = {}
         self.pending: tuple[int, list[float]] | None = None
         self.names = JOINT_NAMES[p['model']]
@@ -166,146 +123,60 @@ class ControllerNode(UamanNode):
             f'{k} = {p[k]}' for k in LAW_KEYS[p['law']]))
         self._say_coverage()
         if p['law'] in GAIN_LAWS and not self.lockstep:
-            self._start_workers()  # before the loop (and the memory lock): a change only hands it a job
+            self.gains.start()  # before the loop (and the memory lock): a change only hands it a job
 
     # -- parameters ---------------------------------------------------------------
-    def _make_law(self, p: dict):
-        """Build the law of the parameters; for gain laws, gains along the reference (seconds)."""
-        t0 = time.monotonic()
-        reference = self._gain_reference(p) if p['law'] in GAIN_LAWS else None
-        law = law_from(p, reference, plant_integrator=p['integrator'])
-        if reference is not None:
-            self.get_logger().info(f"{p['law']}: gains along {reference.description} "
-                                   f'({len(reference)} samples) in {time.monotonic() - t0:.2f} s')
-        return law
-
-    def _check(self, values: dict) -> None:
-        check_combinations('controller', values)  # these raise ValueError with the reason
-        same_gains = (self.law is not None and not self.computing
-                      and gains_reusable(self.params.values, values))
-        if self.law is None or values['law'] not in GAIN_LAWS or same_gains:
-            # at start, a law without gains, or the gains in use (kept in memory): milliseconds
-            self._candidate = self._make_law(values)
-            return
-        # a gain law at run time: every check of the law on a two-sample copy of its reference
-        # (instant); the gains themselves are computed off the loop (_on_change)
-        ref = self._gain_reference(values)
-        law_from(values | {'horizon_extension': 0.0},
-                 Reference(model=ref.model, dt=ref.dt, q=ref.q[:2], dq=ref.dq[:2], ddq=ref.ddq[:2]),
-                 plant_integrator=values['integrator'])
-        self._candidate = None
-
-    def _gain_reference(self, p: dict) -> Reference:
-        key = tuple(repr(p[k]) for k in GAIN_REFERENCE_KEYS)
-        if key not in self._references:
-            self._references = {key: gain_reference_from(p)}
-        return self._references[key]
+    @property
+    def law(self):
+        """The law in use (the gain worker's)."""
+        return self.gains.law
 
     @property
     def computing(self) -> bool:
         """An accepted change waits for its gains (the old law runs; in lockstep the state waits)."""
-        return self._job is not None or bool(self._queued)
+        return self.gains.busy
 
-    def _on_change(self, name: str, value) -> None:
-        if self._candidate is not None:  # built already: it takes over at the next step
-            self._job, self._queued = None, []  # a computation still running is outdated
-            self._take_over(self._candidate, [f'{name}={value}'])
-            return
-        # started from the timer, once the whole request (maybe several keys) is in
-        self._queued.append(f'{name}={value}')
-        if self._poll is None:
+    @property
+    def _workers(self):
+        """The gains' worker process pool (None until it starts)."""
+        return self.gains.pool
+
+    def _changed(self, _params: list[Parameter]) -> None:
+        """Post-set: hand the accepted values to the gain worker (checked by check_law before)."""
+        self._report(self.gains.change(dict(self.params.values)))
+        if self.gains.busy and self._poll is None:
             # on the wall clock: with use_sim_time, /clock waits for this very law
-            self._poll = self.create_timer(0.005, self._poll_job,
+            self._poll = self.create_timer(0.005, self._poll_gains,
                                            clock=Clock(clock_type=ClockType.STEADY_TIME))
 
-    def _start_workers(self) -> None:
-        """Start the gains' worker process (once): at start-up for a gain law in real time.
-
-        Spawning it takes the executor's thread for about 100 ms (a process with
-        locked memory and a dozen threads): done before the loop runs, a
-        change of gains during the run only hands it a job.
-        """
-        if self._workers is not None:
+    def _poll_gains(self) -> None:
+        """Take the job's law over once it is ready; then, in lockstep, answer the state held meanwhile."""
+        self._report(self.gains.poll())
+        if self.gains.busy:
             return
-        if not os.environ.get(CACHE_ENV):  # the worker hands the gains over through this cache
-            os.environ[CACHE_ENV] = tempfile.mkdtemp(prefix='uaman-gains-')
-        nice = 0 if self.lockstep else WORKER_NICE
-        self._workers = ProcessPoolExecutor(max_workers=1, initializer=_worker_init,
-                                            initargs=(nice, os.getpid()),
-                                            mp_context=multiprocessing.get_context('spawn'))
-        self._builder = ThreadPoolExecutor(max_workers=1)
-        self._workers.submit(os.getpid)  # starts the worker process now: yield its CPU from the
-        for proc in list(self._workers._processes.values()):  # start, before its imports
-            _yield_cpu(proc.pid, nice)
+        self._poll.cancel()
+        self.destroy_timer(self._poll)
+        self._poll = None
+        if self.pending is not None and self.pending[0] in self.refs:
+            self._control(*self.pending)  # lockstep: the state held meanwhile
 
-    def _stop_workers(self) -> None:
-        """End the gains' worker process now, whatever it does: the node stops on the first signal.
-
-        A shutdown alone leaves the exit waiting for the worker to read its sentinel, which a
-        worker at WORKER_NICE beside busy processes (or stopped) did not do for tens of seconds:
-        the runner then killed the controller (-9), its semaphores leaked and a good run failed.
-        The gains it may be computing are not needed any more (the cache is written atomically).
-        """
-        if self._workers is None:
+    def _report(self, change: LawChange | None) -> None:
+        """Log what became of a change; a new law takes over at the next step."""
+        if change is None:
             return
-        procs = list((self._workers._processes or {}).values())
-        self._workers.shutdown(wait=False, cancel_futures=True)
-        self._builder.shutdown(wait=False, cancel_futures=True)
-        for proc in procs:
-            proc.kill()  # SIGKILL: also a stopped or starved worker
-        for proc in procs:
-            proc.join(timeout=2.0)
-        self._workers = None
-
-    def _start_job(self, p: dict, changed: list[str]) -> None:
-        """Compute the gains of ``p`` in the worker process; the old law runs meanwhile."""
-        self._start_workers()
-        self._job = (self._builder.submit(self._build_law, p), p, changed, time.monotonic())
-        self.get_logger().info(f"{', '.join(changed)}: computing the new gains off the loop; law "
-                               f"{self.law.name} with the old values runs until they are ready"
-                               + (' (use_sim_time: the next state waits for them)' if self.lockstep else ''))
-
-    def _build_law(self, p: dict):
-        """Return (law, s): the gains from the worker process, then the law from its gain cache.
-
-        Runs in a thread: building the law from the cache the worker filled
-        takes tens of ms of Python, interleaved with the executor instead of
-        blocking it.
-        """
-        seconds = self._workers.submit(_compute_gains, p).result()
-        return self._make_law(p), seconds
-
-    def _poll_job(self) -> None:
-        if self._job is not None:
-            fut, p, changed, t0 = self._job
-            if not fut.done():
-                return
-            self._job = None
-            if self._queued:  # changed again meanwhile: compute the latest values instead
-                self._queued = changed + self._queued
-            else:
-                try:
-                    law, seconds = fut.result()
-                except Exception as exc:  # say so, keep the old law
-                    self.get_logger().error(f"{', '.join(changed)}: the new gains failed ({exc}); "
-                                            f'law {self.law.name} keeps its old values')
-                else:
-                    self._take_over(law, changed, f'; gains computed off the loop in {seconds:.2f} s '
-                                    f'({time.monotonic() - t0:.2f} s after the change)')
-        if self._queued:
-            self._start_job(dict(self.params.values), self._queued)
-            self._queued = []
-        elif self._job is None:
-            self._poll.cancel()
-            self._poll = None
-            if self.pending is not None and self.pending[0] in self.refs:
-                self._control(*self.pending)  # lockstep: the state held meanwhile
-
-    def _take_over(self, law, changed: list[str], note: str = '') -> None:
-        self.law = law
-        self._took_over = changed
-        self._took_over_note = note
-        self._say_coverage()
+        items = ', '.join(change.changed)
+        if change.state == 'started':
+            waits = ' (use_sim_time: the next state waits for them)' if self.lockstep else ''
+            self.get_logger().info(f'{items}: computing the new gains off the loop; law {self.law.name} '
+                                   f'with the old values runs until they are ready{waits}')
+        elif change.state == 'failed':
+            self.get_logger().error(f'{items}: the new gains failed ({change.error}); '
+                                    f'law {self.law.name} keeps its old values')
+        else:
+            if change.gains:
+                self.get_logger().info(change.gains)
+            self._took_over = change
+            self._say_coverage()
 
     # -- messages -------------------------------------------------------------------
     def _pinned(self, stream: str) -> bool:
@@ -466,10 +337,10 @@ class ControllerNode(UamanNode):
         self.counts['torques'] += 1
 
     def _log_take_over(self, k: int) -> None:
-        changed, self._took_over = self._took_over, None
-        self.law_changes.append(f"{k}:{','.join(changed)}")
-        self.get_logger().info(f"{', '.join(changed)}: law {self.law.name} in use from step {k} "
-                               f'(t = {k * self.dt_ns / 1e9:.3f} s){self._took_over_note}')
+        change, self._took_over = self._took_over, None
+        self.law_changes.append(f"{k}:{','.join(change.changed)}")
+        self.get_logger().info(f"{', '.join(change.changed)}: law {self.law.name} in use from step {k} "
+                               f'(t = {k * self.dt_ns / 1e9:.3f} s){change.note}')
         self.diagnostics.publish()  # the bag keeps the step
 
     def _outlasted(self, k: int, own) -> None:
@@ -484,7 +355,7 @@ class ControllerNode(UamanNode):
 
     def close(self) -> None:
         """Stop the gains' worker and publish the final diagnostics and counts."""
-        self._stop_workers()
+        self.gains.stop()
         self.diagnostics.publish()
         counts = {**self.counts, 'rejected': self.rejected.total(), **self.rejected.counts}
         self.get_logger().info(', '.join(f'{k} {v}' for k, v in counts.items()))
