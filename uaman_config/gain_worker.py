@@ -44,6 +44,10 @@ process beside it; nice 19 starved it for tens of seconds on a loaded machine). 
 it runs at normal priority: the run waits for it."""
 
 
+_ALONG = tuple(k for k in GAIN_REFERENCE_KEYS if k != 'law') + ('integrator', 'model_error')
+"""The keys besides a law's gain keys that its gains depend on: the reference's and the model's."""
+
+
 def check_law(p: dict[str, Any]) -> None:
     """Refuse (ValueError, with the reason) values no law can be built from; builds no law and no reference.
 
@@ -160,7 +164,7 @@ class GainWorker:
         if not changed:
             return None
         self.values = dict(p)
-        if p['law'] in GAIN_LAWS and (self.busy or not gains_reusable(self._in_use, p)):
+        if p['law'] in GAIN_LAWS and (self.busy or not self._reusable(p)):
             if self._job is not None:
                 self._queued += changed
                 return None
@@ -224,6 +228,10 @@ class GainWorker:
             assert reference is not None  # a gain law's
             self._references = {key: reference}
         return self._references[key]
+
+    def _reusable(self, p: dict[str, Any]) -> bool:
+        """Tell whether the gains of the law in use serve the law of ``p`` (no job needed)."""
+        return gains_reusable(self._in_use, p) and all(self._in_use[k] == p[k] for k in _ALONG)
 
     def _hand_over(self, law: Law, p: dict[str, Any], change: LawChange) -> LawChange:
         self.law, self._in_use = law, dict(p)
