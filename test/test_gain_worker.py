@@ -26,14 +26,14 @@ JOB_TIMEOUT = 120.0  # s: a job takes about 1 s; a loaded 2-core machine is give
 
 
 def _values(**changes):
-    """The controller values of acrobot_tvlqr on a short run, with ``changes``."""
+    """Return the controller values of acrobot_tvlqr on a short run, with ``changes``."""
     cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml', ['/**.duration=0.5', 'controller.horizon_extension=0.5'])
     return dict(cfg.controller) | changes
 
 
 @pytest.fixture
 def worker(tmp_path, monkeypatch):
-    """A gain worker of the short tvlqr run, its gain cache in tmp_path; stopped after the test."""
+    """Yield a gain worker of the short tvlqr run, its gain cache in tmp_path; stopped after the test."""
     monkeypatch.setenv(CACHE_ENV, str(tmp_path / 'gains'))
     w = GainWorker(_values(), nice=0)
     yield w
@@ -41,7 +41,7 @@ def worker(tmp_path, monkeypatch):
 
 
 def _pids(w: GainWorker) -> list[int]:
-    """The pids of the worker's process (one, once started)."""
+    """Return the pids of the worker's process (one, once started)."""
     assert w.pool is not None
     return list(w.pool._processes or {})
 
@@ -74,8 +74,8 @@ def test_a_jobs_gains_equal_those_computed_directly(worker, *, law, change, tmp_
     assert ready.state == 'ready' and ready.changed == started.changed
     assert 'gains computed off the loop in' in ready.note and 'gains along' in ready.gains
     assert list((tmp_path / 'gains').glob('tvlqr-*.npz'))  # the worker process computed them
-    direct = make_law(make_model('acrobot'), gain_reference_from(p), law=law, plant_integrator=p['integrator'],
-                      **{k: p[k] for k in LAW_KEYS[law]}, cache=GainCache())
+    direct = make_law(make_model('acrobot'), gain_reference_from(p), law=law,
+                      plant_integrator=p['integrator'], **{k: p[k] for k in LAW_KEYS[law]}, cache=GainCache())
     assert worker.law.name == law and worker.law.beta == change['beta']
     assert worker.law.gains.shape == direct.gains.shape
     assert np.max(np.abs(worker.law.gains - direct.gains)) <= 1e-12

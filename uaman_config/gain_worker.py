@@ -135,8 +135,8 @@ class GainWorker:
                                         mp_context=multiprocessing.get_context('spawn'))
         self._builder = ThreadPoolExecutor(max_workers=1)
         self.pool.submit(os.getpid)  # starts the worker process now: yield its CPU from the
-        for proc in list((self.pool._processes or {}).values()):  # start, before its imports
-            yield_cpu(proc.pid, self.nice)
+        for pid in list(self.pool._processes or {}):  # start, before its imports
+            yield_cpu(pid, self.nice)
 
     def stop(self) -> None:
         """End the worker process now, whatever it does: the node stops on the first signal.

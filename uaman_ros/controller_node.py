@@ -19,12 +19,14 @@ with a reason, or accepted; the check builds nothing), then the gain worker
 (uaman_config.gain_worker, ROS-free) builds its law: a law without new gains
 at once, new gains in a worker process (off the executor and off the
 interpreter lock; in real time at nice WORKER_NICE) while the old law keeps
-running. The new law takes over at a step boundary, logged with that step. With use_sim_time (lockstep) the controller
-holds the state that arrives meanwhile until the new law is ready (simulated
-time waits), so the step at which a change takes effect is the first state
-after it and the run stays deterministic. Each change that took effect is
-listed on /diagnostics (``law_changes``: ``step:name=value,...`` items), which
-the bag keeps and ``uaman analyze`` reports.
+running. The new law takes over at a step boundary, logged with that step.
+With use_sim_time (lockstep) the controller holds the state that arrives
+meanwhile until the new law is ready (simulated time waits), so the step at
+which a change takes effect is the first state after it and the run stays
+deterministic. Each change that took effect is listed on /diagnostics
+(``law_changes``: ``step:name=value,...`` items), which the bag keeps and
+``uaman analyze`` reports; a change whose law could not be built (its
+reference, say) is logged as an error and the old law runs on.
 
 Each stream is taken from its owner's endpoint only (``state``: the plant's,
 ``reference``: the trajectory node's; messages.StreamPin): while another
@@ -39,6 +41,8 @@ import time
 
 from rclpy.clock import Clock, ClockType
 from rclpy.parameter import Parameter
+from rclpy.subscription import Subscription
+from rclpy.timer import Timer
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
@@ -77,7 +81,7 @@ class ControllerNode(UamanNode):
 
     def __init__(self, **kwargs) -> None:
         super().__init__('controller', **kwargs)
-        self._poll = None  # timer that takes the job's law over once it is ready
+        self._poll: Timer | None = None  # takes the job's law over once it is ready
         self._took_over: LawChange | None = None  # the change whose law starts at the next step
         self._answered_at = -math.inf  # lockstep: wall time of the last state's answer
         self.law_changes: list[str] = []  # 'step:name=value,...' of every change that took effect
@@ -101,21 +105,19 @@ class ControllerNode(UamanNode):
                        'waited_for_reference': 0, 'reference_mismatches': 0, 'non_finite_torques': 0,
                        'held_copies': 0, 'references_identified_late': 0}
         self._log = Throttle()
-        self.diagnostics = Diagnostics(self, values=lambda: {'law': self.params.values['law'],
-                                                             **self.counts,
-                                                             'law_changes': ' '.join(self.law_changes),
-                                                             'computing_gains': self.computing},
-                                       rejections=self.rejected, warn=lambda: self.standing_warning)
+        self.diagnostics: Diagnostics = Diagnostics(self, values=lambda: {
+            'law': self.params.values['law'], **self.counts, 'law_changes': ' '.join(self.law_changes),
+            'computing_gains': self.computing}, rejections=self.rejected, warn=lambda: self.standing_warning)
         self.pub = self.create_publisher(Float64, 'torque', QOS_STREAM)
         self.pub_switch = self.create_publisher(Float64, 'switch_torque', QOS_STREAM)
         self._ref_sub = self.create_subscription(JointState, 'reference', self.on_reference, QOS_REFERENCE,
                                                  raw=True)
         self.pins = {'reference': StreamPin(self, self._ref_sub, owner='trajectory')}
         self._unidentified: list = []  # reference messages of an endpoint not identified yet
-        self._identify = None
+        self._identify: Timer | None = None
         # subscribed once the first reference sample is in: the plant starts the
         # run when it sees a node that publishes torque and subscribes to state
-        self._state_sub = None
+        self._state_sub: Subscription | None = None
         self._waiting_since = time.monotonic()
         self._wait_log = self.create_timer(WAIT_REPORT, self._say_what_is_missing,
                                            clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -154,8 +156,7 @@ class ControllerNode(UamanNode):
         self._report(self.gains.poll())
         if self.gains.busy:
             return
-        self._poll.cancel()
-        self.destroy_timer(self._poll)
+        self._end(self._poll)
         self._poll = None
         if self.pending is not None and self.pending[0] in self.refs:
             self._control(*self.pending)  # lockstep: the state held meanwhile
@@ -202,14 +203,19 @@ class ControllerNode(UamanNode):
             return
         self._take_reference(msg)
 
+    def _end(self, timer: Timer | None) -> None:
+        """Cancel and destroy ``timer``: its work is done."""
+        if timer is not None:
+            timer.cancel()
+            self.destroy_timer(timer)
+
     def _identify_reference(self) -> None:
         """Take the held reference messages once their endpoint is the owner's; drop them for a stray's."""
         pin = self.pins['reference']
         pin.check()
         if pin.unidentified() and not pin.ok:
             return
-        self._identify.cancel()
-        self.destroy_timer(self._identify)
+        self._end(self._identify)
         self._identify = None
         held, self._unidentified = self._unidentified, []
         if pin.ok:
@@ -313,7 +319,7 @@ class ControllerNode(UamanNode):
     def _control(self, k: int, x: list[float]) -> None:
         self.pending = None
         if self._took_over is not None:
-            self._log_take_over(k)
+            self._log_take_over(k, self._took_over)
         own = getattr(self.law, 'reference', None)
         if own is not None and not self.standing_warning and k >= len(own):
             self._outlasted(k, own)
@@ -336,8 +342,8 @@ class ControllerNode(UamanNode):
             self._answered_at = time.monotonic()
         self.counts['torques'] += 1
 
-    def _log_take_over(self, k: int) -> None:
-        change, self._took_over = self._took_over, None
+    def _log_take_over(self, k: int, change: LawChange) -> None:
+        self._took_over = None
         self.law_changes.append(f"{k}:{','.join(change.changed)}")
         self.get_logger().info(f"{', '.join(change.changed)}: law {self.law.name} in use from step {k} "
                                f'(t = {k * self.dt_ns / 1e9:.3f} s){change.note}')
