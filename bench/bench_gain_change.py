@@ -6,7 +6,7 @@ A Python loop on an absolute 1 ms grid (as the plant's timer; the work per
 slot is nothing) runs for ``--seconds`` while the gains of the config's law,
 with beta changed, are computed (1) nowhere (baseline), (2) in a thread of
 this process, (3) in a spawned worker process at nice 10 (what the controller
-does in real time, uaman_ros.controller_node.WORKER_NICE). Prints per case: slots missed, wake-up
+does in real time, uaman_config.gain_worker.WORKER_NICE). Prints per case: slots missed, wake-up
 lateness p50 / p99 / max (ms), and the seconds the gains took. Asserts nothing.
 """
 
