@@ -66,11 +66,10 @@ def _finish(w: GainWorker) -> list[LawChange]:
 def test_a_jobs_gains_equal_those_computed_directly(worker, *, law, change, tmp_path):
     """A job's gains equal those computed directly."""
     p = _values(law=law, **change)
-    started = worker.change(p)
-    assert started is not None and started.state == 'started'
-    assert sorted(started.changed) == sorted(f'{k}={v}' for k, v in ({'law': law} | change).items()
-                                             if v != _values()[k])
-    (ready,) = _finish(worker)
+    assert worker.change(p) is None  # queued: the node's next poll starts the job
+    started, ready = _finish(worker)
+    expected = [f'{k}={v}' for k, v in ({'law': law} | change).items() if v != _values()[k]]
+    assert started.state == 'started' and sorted(started.changed) == sorted(expected)
     assert ready.state == 'ready' and ready.changed == started.changed
     assert 'gains computed off the loop in' in ready.note and 'gains along' in ready.gains
     assert list((tmp_path / 'gains').glob('tvlqr-*.npz'))  # the worker process computed them
@@ -89,7 +88,8 @@ def test_the_old_law_runs_while_a_job_computes_and_a_later_change_waits_for_it(w
     (pid,) = _pids(worker)
     os.kill(pid, signal.SIGSTOP)  # the job cannot end before the checks below
     try:
-        assert worker.change(_values(beta=1.0)).state == 'started'
+        assert worker.change(_values(beta=1.0)) is None and worker.busy
+        assert worker.poll().state == 'started' and worker.law is old
         assert worker.busy and worker.poll() is None and worker.law is old
         assert worker.change(_values(beta=1.5)) is None  # queued behind the job in hand
         assert worker.busy and worker.poll() is None and worker.law is old
@@ -106,15 +106,15 @@ def test_a_failed_job_keeps_the_old_law_and_says_why(worker):
     """A failed job keeps the old law and says why."""
     # a reference that cannot be built (the check builds none): the job fails, the old law stays
     old = worker.law
-    started = worker.change(_values(kind='transfers', times=[0.0], waypoints=[]))
+    assert worker.change(_values(kind='transfers', times=[0.0], waypoints=[])) is None
+    started, failed = _finish(worker)
     assert started.state == 'started'
-    (failed,) = _finish(worker)
     assert failed.state == 'failed' and failed.changed == started.changed
     assert 'waypoints must hold one (q_a, q_u) pair per entry of times' in failed.error
     assert worker.law is old
     # the next change is computed from the law in use, not taken as reusing the failed one
-    assert worker.change(_values(beta=1.0)).state == 'started'
-    (ready,) = _finish(worker)
+    assert worker.change(_values(beta=1.0)) is None
+    started, ready = _finish(worker)
     assert ready.state == 'ready' and worker.law.beta == 1.0
 
 
@@ -139,7 +139,7 @@ def test_stop_kills_a_stopped_worker_process(worker):
     procs = list(worker.pool._processes.values())
     (proc,) = procs
     os.kill(proc.pid, signal.SIGSTOP)  # the worker at its limit: starved, it never reads a sentinel
-    assert worker.change(_values(beta=1.0)).state == 'started'  # and a job in hand
+    assert worker.change(_values(beta=1.0)) is None and worker.poll().state == 'started'  # a job in hand
     t0 = time.monotonic()
     worker.stop()
     took = time.monotonic() - t0

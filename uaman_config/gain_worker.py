@@ -6,11 +6,11 @@ node only wires this class to its parameters and a timer:
 - ``check_law(values)`` validates a change (its on-set callback): it refuses values no law can be
   built from, with the reason, and builds neither a law nor a reference;
 - ``change(values)`` takes an accepted change (its post-set callback): a law without gains, or
-  whose gains serve the new values, is built at once (milliseconds); new gains are a job;
-- a job computes the gains in a worker process (off the interpreter lock, at ``nice``) while
-  the old law keeps running, and a builder thread then builds the law from the gain cache the
-  worker filled; ``poll()`` (from the node's timer) hands the new law over, reports a failed
-  job (the old law stays) or starts the job of changes made meanwhile;
+  whose gains serve the new values, is built at once (milliseconds); new gains are queued;
+- ``poll()`` (from the node's timer) starts the job of the queued changes, hands its law over
+  once ready or reports its failure (the old law stays); a job computes the gains in a worker
+  process (off the interpreter lock, at ``nice``) while the old law keeps running, then a
+  builder thread builds the law from the gain cache the worker filled;
 - ``stop()`` kills the worker process whatever it does, so the node stops on the first signal.
 
 Each step returns a LawChange for the node to log. The reference along which the gains are
@@ -108,7 +108,7 @@ class GainWorker:
         self.pool: ProcessPoolExecutor | None = None  # the worker process, once started
         self._builder: ThreadPoolExecutor | None = None
         self._job: _Job | None = None
-        self._queued: list[str] = []  # changed while the job ran: computed once it ends
+        self._queued: list[str] = []  # changes whose job the next poll starts (once a running one ends)
         self._references: dict[tuple[str, ...], Reference] = {}
         self.values = dict(p)  # the latest accepted values
         self._in_use = dict(p)  # the values of ``law``
@@ -117,7 +117,7 @@ class GainWorker:
     @property
     def busy(self) -> bool:
         """Tell whether an accepted change waits for its gains (the old law runs meanwhile)."""
-        return self._job is not None
+        return self._job is not None or bool(self._queued)
 
     def start(self) -> None:
         """Start the worker process (once; a job starts it too).
@@ -165,10 +165,8 @@ class GainWorker:
             return None
         self.values = dict(p)
         if p['law'] in GAIN_LAWS and (self.busy or not self._reusable(p)):
-            if self._job is not None:
-                self._queued += changed
-                return None
-            return self._start_job(changed)
+            self._queued += changed  # the next poll starts the job, once the whole request is in
+            return None
         self._job, self._queued = None, []  # a computation still running is outdated
         try:
             law, gains = self._build(p)
@@ -177,13 +175,21 @@ class GainWorker:
         return self._hand_over(law, p, LawChange(changed, 'ready', gains=gains))
 
     def poll(self) -> LawChange | None:
-        """Hand over the job's law once ready, say why it failed, or start the next job (None: it runs)."""
-        if self._job is None or not self._job.future.done():
+        """Start the job of the changes made, hand its law over or say why it failed (None: no news)."""
+        if self._job is not None:
+            if not self._job.future.done():
+                return None
+            job, self._job = self._job, None
+            if not self._queued:
+                return self._result(job)
+            self._queued = job.changed + self._queued  # changed again meanwhile: compute the latest
+        if not self._queued:
             return None
-        job, self._job = self._job, None
-        if self._queued:  # changed again meanwhile: compute the latest values instead
-            changed, self._queued = job.changed + self._queued, []
-            return self._start_job(changed)
+        changed, self._queued = self._queued, []
+        return self._start_job(changed)
+
+    def _result(self, job: _Job) -> LawChange:
+        """Hand the ended job's law over, or say why it failed (the old law stays)."""
         try:
             law, gains, seconds = job.future.result()
         except Exception as exc:  # said; the old law stays
