@@ -258,7 +258,7 @@ def cmd_view(args: argparse.Namespace) -> int:
     import signal
     import subprocess
     from uaman_config.config import load_config
-    from uaman_ros.realtime import die_with_parent
+    from uaman_config.processes import die_with_parent
     from uaman_tools.domains import node_env
     from uaman_tools.runner import check_view_port, view_parameters
     parent = os.getpid()

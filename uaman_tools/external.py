@@ -21,7 +21,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from uaman_ros.realtime import die_with_parent
+from uaman_config.processes import die_with_parent
 
 __all__ = ['FIND_TIMEOUT', 'UAMAN_NODES', 'check_name', 'find_controller', 'split_command',
            'start_command', 'stop_group']

@@ -9,7 +9,7 @@ import threading
 import time
 from pathlib import Path
 
-from uaman_ros.realtime import die_with_parent
+from uaman_config.processes import die_with_parent
 
 __all__ = ['CPU_HEAD', 'CPU_TAIL', 'HURRIED_WAIT', 'cpu_over', 'cpu_seconds', 'die_with', 'last_reason',
            'signals_hurry', 'stop_process', 'term_as_interrupt', 'wait_for_exit']
