@@ -13,6 +13,7 @@ from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
+from support.plant_probes import controller_probe, plant_node  # noqa: E402
 
 from uaman_ros.controller_node import ControllerNode  # noqa: E402
 from uaman_config.config import ConfigError, resolve  # noqa: E402
@@ -324,30 +325,6 @@ def test_handlers_survive_random_messages(ros):
 
 # -- the plant: watchdog, bounds, pinning ---------------------------------------------
 
-def _plant(ros, *overrides):
-    from uaman_ros.plant_node import PlantNode
-    args = ['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml')]
-    for o in overrides:
-        args += ['-p', f'plant:{o}']
-    ctx, ex = ros(args)
-    plant = PlantNode(context=ctx)
-    ex.add_node(plant)
-    return ctx, ex, plant
-
-
-def _controller_probe(ctx, ex, name='controller'):
-    """Return a node (a controller by name) that publishes torque and collects state and /diagnostics."""
-    from std_msgs.msg import Float64
-    from uaman_ros.ros_common import QOS_STREAM
-    probe = rclpy.create_node(name, context=ctx)
-    pub = probe.create_publisher(Float64, 'torque', QOS_STREAM)
-    states, diags = [], []
-    probe.create_subscription(JointState, 'state', states.append, QOS_STREAM)
-    probe.create_subscription(DiagnosticArray, '/diagnostics', diags.append, 10)
-    ex.add_node(probe)
-    return probe, pub, states, diags
-
-
 def _spin(ex, cond, timeout=10.0):
     t0 = time.monotonic()
     while not cond() and time.monotonic() - t0 < timeout:
@@ -370,8 +347,8 @@ def test_watchdog_applies_the_safe_torque_and_recovers(ros):
     from std_msgs.msg import Float64
     from uaman_ros.ros_common import QOS_STREAM
     # the light Acrobot spins up fast under these torques: no bounds, this is about the torque
-    ctx, ex, plant = _plant(ros, 'mode:=realtime', 'torque_timeout:=0.05', 'safe_torque:=0.125',
-                            'position_bound:=0.0', 'velocity_bound:=0.0')
+    ctx, ex, plant = plant_node(ros, 'mode:=realtime', 'torque_timeout:=0.05', 'safe_torque:=0.125',
+                                'position_bound:=0.0', 'velocity_bound:=0.0')
     probe = rclpy.create_node('controller', context=ctx)
     pub = probe.create_publisher(Float64, 'torque', QOS_STREAM)
     applied = []
@@ -396,9 +373,9 @@ def test_watchdog_applies_the_safe_torque_and_recovers(ros):
 def test_late_torques_are_counted_and_reported(ros):
     """Late torques are counted and reported."""
     from std_msgs.msg import Float64
-    ctx, ex, plant = _plant(ros, 'mode:=realtime', 'torque_timeout:=0.05',
-                            'position_bound:=0.0', 'velocity_bound:=0.0')
-    probe, pub, states, diags = _controller_probe(ctx, ex)
+    ctx, ex, plant = plant_node(ros, 'mode:=realtime', 'torque_timeout:=0.05',
+                                'position_bound:=0.0', 'velocity_bound:=0.0')
+    probe, pub, states, diags = controller_probe(ctx, ex)
     assert _spin(ex, lambda: states)
     first = time.monotonic()
     _spin(ex, lambda: time.monotonic() - first > 0.12)  # a slow loop: 120 ms from the first state
@@ -416,8 +393,8 @@ def test_torques_resumed_after_an_outage_are_not_late(ros):
     """Torques resumed after an outage are not late."""
     from std_msgs.msg import Float64
     from uaman_ros.ros_common import QOS_STREAM
-    ctx, ex, plant = _plant(ros, 'mode:=realtime', 'torque_timeout:=0.05',
-                            'position_bound:=0.0', 'velocity_bound:=0.0')
+    ctx, ex, plant = plant_node(ros, 'mode:=realtime', 'torque_timeout:=0.05',
+                                'position_bound:=0.0', 'velocity_bound:=0.0')
     probe = rclpy.create_node('controller', context=ctx)
     pub = probe.create_publisher(Float64, 'torque', QOS_STREAM)
     answering = [True]
@@ -445,8 +422,8 @@ def test_torques_resumed_after_an_outage_are_not_late(ros):
 def test_state_out_of_bounds_stops_the_run_as_diverged(ros):
     """State out of bounds stops the run as diverged."""
     from std_msgs.msg import Float64
-    ctx, ex, plant = _plant(ros, 'mode:=lockstep', 'velocity_bound:=0.2')
-    probe, pub, states, diags = _controller_probe(ctx, ex)
+    ctx, ex, plant = plant_node(ros, 'mode:=lockstep', 'velocity_bound:=0.2')
+    probe, pub, states, diags = controller_probe(ctx, ex)
     while not plant.done and len(states) < 100:
         n = len(states)
         if not _spin(ex, lambda: len(states) > n or plant.done, 5.0):
@@ -468,9 +445,9 @@ def test_state_out_of_bounds_stops_the_run_as_diverged(ros):
 def test_the_plant_saturates_and_reports_it(ros):
     """The plant saturates and reports it."""
     from std_msgs.msg import Float64
-    ctx, ex, plant = _plant(ros, 'mode:=lockstep', 'actuator_torque_limit:=0.25')
+    ctx, ex, plant = plant_node(ros, 'mode:=lockstep', 'actuator_torque_limit:=0.25')
     plant.diagnostics.timer.cancel()  # one report, after the four steps
-    probe, pub, states, diags = _controller_probe(ctx, ex)
+    probe, pub, states, diags = controller_probe(ctx, ex)
     for k, u in enumerate((0.1, 1.0, -3.0, 0.2)):
         assert _spin(ex, lambda: len(states) > k)
         pub.publish(Float64(data=u))
@@ -490,8 +467,8 @@ def test_the_plant_saturates_and_reports_it(ros):
 def test_a_lockstep_run_without_torque_ends_as_stalled(ros):
     """A lockstep run without torque ends as stalled."""
     from std_msgs.msg import Float64
-    ctx, ex, plant = _plant(ros, 'mode:=lockstep', 'stall_timeout:=3.0')
-    probe, pub, states, diags = _controller_probe(ctx, ex)
+    ctx, ex, plant = plant_node(ros, 'mode:=lockstep', 'stall_timeout:=3.0')
+    probe, pub, states, diags = controller_probe(ctx, ex)
     assert _spin(ex, lambda: states)
     pub.publish(Float64(data=0.0))
     assert _spin(ex, lambda: plant.k == 1)
@@ -513,10 +490,9 @@ def test_a_waiting_plant_says_what_the_graph_lacks(ros, monkeypatch):
     # a run that never starts (a node's name never discovered, a controller that does not take
     # state) said nothing for minutes: the plant says now, every WAIT_REPORT s, what it sees
     from std_msgs.msg import Float64
-    from uaman_ros import plant_node
     from uaman_ros.ros_common import QOS_STREAM
-    monkeypatch.setattr(plant_node, 'WAIT_REPORT', 0.3)
-    ctx, ex, plant = _plant(ros, 'wait_for:=recorder')
+    monkeypatch.setattr('uaman_ros.plant_node.WAIT_REPORT', 0.3)
+    ctx, ex, plant = plant_node(ros, 'wait_for:=recorder')
     said = []
     plant.get_logger = lambda: type('Log', (), {'warn': said.append, 'info': lambda m: None})()
     half = rclpy.create_node('controller', context=ctx)  # publishes torque, takes no state
@@ -536,7 +512,7 @@ def test_a_configured_torque_source_is_the_only_one_that_drives_the_arm(ros):
     from std_msgs.msg import Float64
     from uaman_ros.plant_node import QUARANTINE
     from uaman_ros.ros_common import QOS_STREAM
-    ctx, ex, plant = _plant(ros, 'mode:=lockstep', 'torque_source:=pilot')
+    ctx, ex, plant = plant_node(ros, 'mode:=lockstep', 'torque_source:=pilot')
     other = rclpy.create_node('controller', context=ctx)  # the usual name, not the configured one
     other.create_subscription(JointState, 'state', lambda m: None, QOS_STREAM)
     other_pub = other.create_publisher(Float64, 'torque', QOS_STREAM)
@@ -544,7 +520,7 @@ def test_a_configured_torque_source_is_the_only_one_that_drives_the_arm(ros):
     _spin(ex, lambda: plant.started, 1.5)
     assert not plant.started  # it waits for the pilot
     other.destroy_node()
-    pilot, pub, states, _ = _controller_probe(ctx, ex, 'pilot')
+    pilot, pub, states, _ = controller_probe(ctx, ex, 'pilot')
     assert _spin(ex, lambda: states)
     _spin(ex, lambda: False, QUARANTINE + 0.2)  # the other node left only just now
     pub.publish(Float64(data=0.1))
@@ -560,8 +536,8 @@ def test_torque_from_a_stray_node_is_refused(ros):
     from std_msgs.msg import Float64
     from uaman_ros.plant_node import QUARANTINE
     from uaman_ros.ros_common import QOS_STREAM
-    ctx, ex, plant = _plant(ros, 'mode:=lockstep')
-    probe, pub, states, _ = _controller_probe(ctx, ex)
+    ctx, ex, plant = plant_node(ros, 'mode:=lockstep')
+    probe, pub, states, _ = controller_probe(ctx, ex)
     assert _spin(ex, lambda: states)
     pub.publish(Float64(data=0.1))
     assert _spin(ex, lambda: plant.k == 1)

@@ -9,6 +9,7 @@ rclpy = pytest.importorskip('rclpy')
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.parameter_client import AsyncParameterClient  # noqa: E402
 
+from support.plant_probes import controller_probe, plant_node  # noqa: E402
 from support.waiting import spin_until  # noqa: E402
 
 pytestmark = pytest.mark.nodes
@@ -69,29 +70,6 @@ def test_use_sim_time_is_refused_at_run_time(ros, tmp_path, name):
 
 # -- start-up: every wait has a bound --------------------------------------------------
 
-def _plant(ros, *overrides):
-    from uaman_ros.plant_node import PlantNode
-    args = ['--ros-args', '--params-file', str(CONFIG / 'acrobot.yaml')]
-    for o in overrides:
-        args += ['-p', f'plant:{o}']
-    ctx, ex = ros(args)
-    plant = PlantNode(context=ctx)
-    ex.add_node(plant)
-    return ctx, ex, plant
-
-
-def _controller(ctx, ex, name='controller'):
-    """Return a node that publishes torque and takes state: what the plant waits for."""
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64
-    from uaman_ros.ros_common import QOS_STREAM
-    node = rclpy.create_node(name, context=ctx)
-    node.torque = node.create_publisher(Float64, 'torque', QOS_STREAM)
-    node.create_subscription(JointState, 'state', lambda m: None, QOS_STREAM)
-    ex.add_node(node)
-    return node
-
-
 @pytest.mark.parametrize('override, controller, missing', [
     ('torque_source:=nobody', 'controller', "missing 'nobody' (torque_source) publishing /torque and taking "
                                             '/state'),
@@ -104,8 +82,8 @@ def test_a_plant_waiting_for_a_node_that_never_comes_gives_up_naming_it(ros, ove
     # `plant.torque_source: nobody` or `wait_for: nobody` waited for ever
     import time
     t0 = time.monotonic()
-    ctx, ex, plant = _plant(ros, override, 'startup_timeout:=1.5')
-    other = _controller(ctx, ex, controller) if controller else None
+    ctx, ex, plant = plant_node(ros, override, 'startup_timeout:=1.5')
+    other = controller_probe(ctx, ex, controller)[0] if controller else None
     assert spin_until(ex, lambda: plant.done, 10.0)
     assert 1.5 <= time.monotonic() - t0 < 10.0 and not plant.started and plant.exit_code == 1
     assert missing in plant.not_started and 'startup_timeout' in plant.not_started
@@ -218,9 +196,8 @@ def test_a_lockstep_stall_names_the_stray_that_holds_the_loop(ros):
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64
     from uaman_ros.ros_common import QOS_STREAM
-    ctx, ex, plant = _plant(ros, 'mode:=lockstep', 'stall_timeout:=2.5')
-    probe = _controller(ctx, ex)
-    pub = probe.torque
+    ctx, ex, plant = plant_node(ros, 'mode:=lockstep', 'stall_timeout:=2.5')
+    probe, pub, _, _ = controller_probe(ctx, ex)
     assert spin_until(ex, lambda: plant.started, 20.0)
     pub.publish(Float64(data=0.0))
     assert spin_until(ex, lambda: plant.k == 1)
@@ -277,13 +254,13 @@ def test_a_realtime_watchdog_trip_names_the_stray_in_the_graph(ros):
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64
     from uaman_ros.ros_common import QOS_STREAM
-    ctx, ex, plant = _plant(ros, 'mode:=realtime', 'duration:=20.0')
-    probe = _controller(ctx, ex)
+    ctx, ex, plant = plant_node(ros, 'mode:=realtime', 'duration:=20.0')
+    probe, torque, _, _ = controller_probe(ctx, ex)
 
     def answer(seconds):
         end = time.monotonic() + seconds
         while time.monotonic() < end:
-            probe.torque.publish(Float64(data=0.0))
+            torque.publish(Float64(data=0.0))
             ex.spin_once(timeout_sec=0.002)
     assert spin_until(ex, lambda: plant.started, 20.0)
     answer(0.5)
