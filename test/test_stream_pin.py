@@ -1,6 +1,6 @@
 """StreamPin on a stand-in graph: who may speak, and when a refusal is only the owner having left."""
 
-from uaman_ros.messages import StreamPin
+from uaman_ros.messages import ReferenceWindow, StreamPin
 
 
 class _Info:
@@ -72,3 +72,16 @@ def test_a_stray_named_as_the_owner_while_the_owner_is_there_is_refused():
     assert pin.admit(0.0)
     g.endpoints[b'B'] = 'controller'
     assert not pin.admit(0.1) and not pin.owner_left(0.1) and pin.pinned == {b'A'}
+
+
+def test_a_reference_window_keeps_the_newest_samples_up_to_its_limit_and_drops_those_before_a_state():
+    """A reference window keeps the newest samples up to its limit and drops those before a state."""
+    refs = ReferenceWindow(limit=3)
+    for k in range(5):
+        refs.keep(k * 1_000_000, [float(k)])
+    assert list(refs) == [2_000_000, 3_000_000, 4_000_000]
+    refs.drop_before(3_000_000)
+    assert refs.get(3_000_000) == [3.0] and 2_000_000 not in refs and len(refs) == 2
+    refs.drop_before(9_000_000)
+    assert not refs
+

@@ -45,7 +45,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from uaman_sim.kinematics import chain, link_lengths, to_world
 from uaman_sim.model import MODELS
-from uaman_ros.messages import Diagnostics
+from uaman_ros.messages import Diagnostics, ReferenceWindow
 from uaman_config.params import MARKERS, SHARED
 from uaman_ros.ros_common import JOINT_NAMES, QOS_REFERENCE, run_nodes, stamp_ns
 from uaman_ros.node import UamanNode
@@ -70,7 +70,6 @@ _ARM = (0.12, 0.47, 0.71)
 _JOINTS = (0.15, 0.15, 0.15)
 _GHOST = (1.0, 0.5, 0.05)
 _TEXT = (0.95, 0.95, 0.95)
-_REFERENCE_LIMIT = 5000  # samples kept at most (the trajectory node streams 500 ahead)
 
 
 def _color(rgb: tuple[float, float, float], alpha: float) -> ColorRGBA:
@@ -174,7 +173,7 @@ class MarkersNode(UamanNode):
         self.frame_id = p['frame_id']
         self.ghost_alpha = p['ghost_alpha']
         self.latest: tuple[int, list[float], float] | None = None  # stamp (ns), q, u
-        self.references: dict[int, list[float]] = {}  # stamp (ns) -> q_r, in arrival order
+        self.references = ReferenceWindow()  # stamp (ns) -> q_r
         self.fresh = False
         self.counts: Counter[str] = Counter()
         self.dt_ns = int(round(p['dt'] * 1e9))
@@ -216,9 +215,7 @@ class MarkersNode(UamanNode):
         if q is None:
             return
         self.counts['references'] += 1
-        self.references[stamp_ns(msg)] = q
-        if len(self.references) > _REFERENCE_LIMIT:
-            del self.references[next(iter(self.references))]
+        self.references.keep(stamp_ns(msg), q)
 
     def on_state(self, msg: JointState) -> None:
         """Take a state (from the plant only); the arm is drawn at the next timer."""
@@ -231,11 +228,7 @@ class MarkersNode(UamanNode):
         self.latest = (t, q, u)
         self.fresh = True
         refs = self.references
-        while refs:  # samples before this state are no longer needed
-            first = next(iter(refs))
-            if first >= t:
-                break
-            del refs[first]
+        refs.drop_before(t)  # no longer needed
 
     def build(self) -> MarkerArray | None:
         """Build the array for the latest state (None before the first one)."""

@@ -27,7 +27,7 @@ from sensor_msgs.msg import JointState
 
 from uaman_ros.ros_common import stamp_ns
 
-__all__ = ['DIAGNOSTICS_TOPIC', 'MAX_JUMP', 'QUARANTINE', 'REASONS', 'Diagnostics',
+__all__ = ['DIAGNOSTICS_TOPIC', 'MAX_JUMP', 'QUARANTINE', 'REASONS', 'Diagnostics', 'ReferenceWindow',
            'Rejections', 'StreamPin', 'Throttle', 'joint_state_row']
 
 REASONS = ('wrong_size', 'unknown_names', 'non_finite', 'stamp_backwards', 'stamp_jump', 'unpinned')
@@ -376,3 +376,29 @@ class Diagnostics:
         msg.header.stamp = self._node.get_clock().now().to_msg()
         msg.status = [self.status()]
         self.pub.publish(msg)
+
+
+class ReferenceWindow(dict):
+    """Reference samples by stamp (ns), in arrival order, for the states still to come.
+
+    A state at stamp t finds its sample at ``get(t)``; ``drop_before(t)`` lets the older
+    ones go. At most ``limit`` are kept (the trajectory node streams 500 ahead).
+    """
+
+    def __init__(self, limit: int = 5000) -> None:
+        super().__init__()
+        self.limit = limit
+
+    def keep(self, t_ns: int, row: list[float]) -> None:
+        """Keep the sample of stamp ``t_ns``; the oldest goes when more than ``limit`` are held."""
+        self[t_ns] = row
+        if len(self) > self.limit:
+            del self[next(iter(self))]
+
+    def drop_before(self, t_ns: int) -> None:
+        """Let the samples of stamps before ``t_ns`` go (in arrival order, up to the first at or after it)."""
+        while self:
+            first = next(iter(self))
+            if first >= t_ns:
+                break
+            del self[first]

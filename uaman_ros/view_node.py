@@ -48,7 +48,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
 from uaman_config.params import MARKERS, SHARED, VIEW
-from uaman_ros.messages import Diagnostics
+from uaman_ros.messages import Diagnostics, ReferenceWindow
 from uaman_ros.node import UamanNode
 from uaman_ros.ros_common import JOINT_NAMES, QOS_REFERENCE, run_nodes, stamp_ns
 from uaman_ros.ros_params import ParameterSet
@@ -68,8 +68,6 @@ QOS_VIEW = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=Re
 
 REQUEST_TIMEOUT = 10.0
 """Seconds a client's get or set waits for the controller's parameter services."""
-
-_REFERENCE_LIMIT = 5000
 
 
 class _Listener(ServerListener):
@@ -110,7 +108,7 @@ class ViewNode(UamanNode):
         self.counts: Counter[str] = Counter()
         self.values: dict[str, Any] = {}  # the controller's run-time parameters, as it holds them
         self._values_lock = threading.Lock()
-        self.references: dict[int, list[float]] = {}
+        self.references = ReferenceWindow()  # stamp (ns) -> q, q'
         self.pending: dict | None = None
         self.clock_ns = 0
         self.scene = Decimator(p['scene_rate'])
@@ -156,9 +154,7 @@ class ViewNode(UamanNode):
         if got is None:
             return
         msg, row = got
-        self.references[stamp_ns(msg)] = row[:4]
-        if len(self.references) > _REFERENCE_LIMIT:
-            del self.references[next(iter(self.references))]
+        self.references.keep(stamp_ns(msg), row[:4])
 
     def on_state(self, raw: bytes) -> None:
         """Take a state (raw CDR): log the channels and the scene when due."""
@@ -170,11 +166,7 @@ class ViewNode(UamanNode):
         t = stamp_ns(msg)
         self._flush()
         refs = self.references
-        while refs:  # samples before this state are no longer needed
-            first = next(iter(refs))
-            if first >= t:
-                break
-            del refs[first]
+        refs.drop_before(t)  # no longer needed
         if t > self.clock_ns or t < self.clock_ns - 10 * self.scene.period_ns:
             self.clock_ns = t
         scene, plot = self.scene.due(t), self.plot.due(t)
