@@ -84,4 +84,3 @@ def test_a_reference_window_keeps_the_newest_samples_up_to_its_limit_and_drops_t
     assert refs.get(3_000_000) == [3.0] and 2_000_000 not in refs and len(refs) == 2
     refs.drop_before(9_000_000)
     assert not refs
-
