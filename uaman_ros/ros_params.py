@@ -52,15 +52,14 @@ def fixed_reason(node: Node, params: list[Parameter]) -> str:
 class ParameterSet:
     """The validated parameters of one node, as a plain dict in ``values``.
 
-    ``on_change(name, value)`` is called after an accepted run-time change.
+    ``check(values)`` refuses a combination (ValueError with the reason) of a run-time change;
+    what an accepted change starts is the node's post-set callback.
     """
 
     def __init__(self, node: Node, table: tuple[Param, ...], *,
-                 on_change: Callable[[str, Any], None] | None = None,
                  check: Callable[[dict[str, Any]], None] | None = None) -> None:
         self._node = node
         self._table = {p.name: p for p in table}
-        self._on_change = on_change
         self._check = check
         self.values: dict[str, Any] = {}
         self._declaring = True
@@ -132,9 +131,5 @@ class ParameterSet:
                 self._check(new)
         except ValueError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
-        changed = [k for k in new if new[k] != self.values.get(k)]
         self.values = new
-        if not self._declaring and self._on_change is not None:
-            for k in changed:
-                self._on_change(k, new[k])
         return SetParametersResult(successful=True)

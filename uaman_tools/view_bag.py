@@ -147,9 +147,6 @@ def _listener(player: Player):
             return player.request(request)
     return Listener()
 
-    def on_playback_control_request(self, request):
-        return self.player.request(request)
-
 
 def play(path: str | Path, *, host: str = '127.0.0.1', port: int = 8765, speed: float = 1.0,
          loop: bool = False, config: str | None = None, once: bool = False,
