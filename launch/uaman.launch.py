@@ -30,7 +30,7 @@ from launch.events.process import SignalProcess
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from uaman_config.params import BAG_STORAGES
+from uaman_config.params import BAG_STORAGES, MODES
 from uaman_tools.launch_plan import launch_plan, stop_chain
 
 
@@ -64,15 +64,19 @@ def _nodes(context):
 def generate_launch_description():
     default = os.path.join(get_package_share_directory('uaman'), 'config', 'acrobot.yaml')
     return LaunchDescription([
-        DeclareLaunchArgument('config', default_value=default),
-        DeclareLaunchArgument('mode', default_value='lockstep'),
+        DeclareLaunchArgument('config', default_value=default, description='the config file of the run'),
+        DeclareLaunchArgument('mode', default_value='lockstep', choices=list(MODES),
+                              description='lockstep: one step per torque, on /clock; realtime: 1 kHz'),
         DeclareLaunchArgument('only', default_value='',
                               description='comma-separated subset: plant,trajectory,controller,recorder'),
-        DeclareLaunchArgument('record', default_value='true'),
-        DeclareLaunchArgument('bag', default_value=''),
+        DeclareLaunchArgument('record', default_value='true',
+                              description='true: the recorder writes the bag'),
+        DeclareLaunchArgument('bag', default_value='', description="the bag directory; '': out/bag"),
         DeclareLaunchArgument('storage', default_value='mcap', choices=list(BAG_STORAGES)),
-        DeclareLaunchArgument('out', default_value=''),
-        DeclareLaunchArgument('markers', default_value='false'),
+        DeclareLaunchArgument('out', default_value='',
+                              description="the run directory; '': runs/<config>-<time>-launch"),
+        DeclareLaunchArgument('markers', default_value='false',
+                              description='true: the RViz markers node too'),
         DeclareLaunchArgument('priority', default_value='',
                               description="realtime: SCHED_FIFO priority 1..99, 0 off; '': the config's"),
         DeclareLaunchArgument('controller', default_value='',

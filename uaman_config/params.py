@@ -13,8 +13,8 @@ from typing import Any
 
 from uaman_control.registry import DEFAULT_LAW, LAW_DEFAULTS, LAWS, laws_with_option
 
-__all__ = ['BAG_STORAGES', 'GAIN_REFERENCE', 'NODES', 'RECORDER', 'REALTIME', 'SHARED', 'Param', 'ParamError',
-           'check_combinations', 'check_value']
+__all__ = ['BAG_STORAGES', 'GAIN_REFERENCE', 'MODES', 'NODES', 'RECORDER', 'REALTIME', 'SHARED', 'Param',
+           'ParamError', 'check_combinations', 'check_value']
 
 
 class ParamError(ValueError):
@@ -95,6 +95,9 @@ def check_value(p: Param, value: Any) -> Any:
 
 _BIG = 1.0e4
 
+MODES = ('realtime', 'lockstep')
+"""The clock modes of a run (the nodes' ``mode``, ``uaman run --mode``, the launch argument)."""
+
 SHARED = (
     Param('model', 'acrobot', 'arm model: acrobot (class I, eq. 31) or planar (class II, eq. 37)',
           choices=('acrobot', 'planar'), read_only=True),
@@ -139,7 +142,7 @@ IMPERFECTIONS = (
 PLANT_NODE = (
     Param('mode', 'realtime', 'clock mode: realtime (1 kHz on the wall clock, late steps still '
           'integrated) or lockstep (publishes /clock, one step per received torque)',
-          choices=('realtime', 'lockstep'), read_only=True),
+          choices=MODES, read_only=True),
     Param('stats_file', '', 'write loop statistics (JSON) here at shutdown; empty: none',
           read_only=True),
     Param('wait_for', '', 'comma-separated names of nodes (such as a recorder) that must subscribe '

@@ -8,7 +8,7 @@ import sys
 from functools import partial
 from pathlib import Path
 
-from uaman_config.params import BAG_STORAGES
+from uaman_config.params import BAG_STORAGES, MODES
 from uaman_tools.options import finite
 
 __all__ = ['main']
@@ -421,7 +421,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser('run', help='run the plant, trajectory and controller nodes on a config')
     p.add_argument('config', help='config YAML, e.g. config/acrobot.yaml')
-    p.add_argument('--mode', choices=('realtime', 'lockstep'), default='lockstep')
+    p.add_argument('--mode', choices=MODES, default='lockstep')
     p.add_argument('--duration', type=_duration, help='override the run duration (s)')
     p.add_argument('--composed', action='store_true',
                    help='all three nodes in one process on one executor (still over topics)')
