@@ -53,18 +53,25 @@ class Broken(Node):
                                                 else ReliabilityPolicy.RELIABLE))
         self.kind = Float32 if breach == 'type' else Float64
         self.pub = self.create_publisher(self.kind, 'torque', qos)
-        self.create_subscription(JointState, 'state', self.on_state, 10)
+        self.early = 5 if breach == 'early' else 0
+        if not self.early:
+            self.create_subscription(JointState, 'state', self.on_state, 10)
         if breach == 'state':
             self.create_publisher(JointState, 'state', 10)
-        self.early = 5 if breach == 'early' else 0
-        self.create_timer(0.01, self.before_start)
+        self._early_timer = self.create_timer(0.01, self.before_start) if self.early else None
 
     def before_start(self) -> None:
-        """'early': once the plant and the recorder listen, publish torques before any state."""
+        """'early': once the plant and the recorder listen, publish torques, then take states.
+
+        The plant starts only once a node takes state (and 0.3 s later): the torques come before
+        its first state however late their reader matches.
+        """
         if self.early and self.pub.get_subscription_count() >= 2:
             for _ in range(self.early):
                 self.pub.publish(Float64(data=0.0))
             self.early = 0
+            self.destroy_timer(self._early_timer)
+            self.create_subscription(JointState, 'state', self.on_state, 10)
 
     def on_state(self, msg: JointState) -> None:
         """Answer the state (zero torque), the breach's way."""
