@@ -600,6 +600,8 @@ def test_the_recorder_asks_again_for_parameters_whose_answer_was_lost(ros, tmp_p
                        (SetParametersAtomically, 'set_parameters_atomically')):  # the client waits for these
         arm.create_service(kind, f'/arm/{name}', lambda req, res: res)
     values = {'dt': 0.001, 'integrator': 'rk4'}
+    from std_msgs.msg import Float64
+    arm.create_publisher(Float64, 'torque', 10)  # the recorder takes state once a torque writer matched
 
     def answer(kind, req, res):
         if kind is ListParameters:
@@ -649,6 +651,8 @@ def test_the_recorder_believes_only_the_runs_node_of_a_name(ros, tmp_path, decla
     ctx, ex = ros()
     section = {'law': 'tvlqr', 'beta': 2.0, 'priority': 0}
     node = Node('controller', context=ctx)
+    from std_msgs.msg import Float64
+    node.create_publisher(Float64, 'torque', 10)  # the recorder takes state once a torque writer matched
     if declares:
         for k, v in section.items():
             node.declare_parameter(k, v)
@@ -728,3 +732,39 @@ def test_messages_taken_before_an_endpoint_was_named_are_decided_once_it_is(ros,
     finally:
         rec.close()
         rec.destroy_node()
+
+
+def test_the_recorder_takes_state_only_once_a_torque_writer_is_matched(ros, tmp_path):
+    """The recorder takes state only once a torque writer is matched.
+
+    The plant starts once the recorder takes state: a torque sent before the recorder's torque
+    reader matched the controller's writer was missing from the bag (a CI run: the first 17 of
+    an external controller's 3000).
+    """
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from std_msgs.msg import Float64
+
+    from uaman_ros.recorder_node import RecorderNode
+    from uaman_ros.ros_common import QOS_STREAM
+    ctx, ex = ros()
+    rec = RecorderNode(context=ctx, parameter_overrides=[Parameter('bag', value=str(tmp_path / 'bag')),
+                                                         Parameter('nodes', value='')])
+    controller = Node('controller', context=ctx)
+    ex.add_node(rec)
+    ex.add_node(controller)
+    try:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 1.0:
+            ex.spin_once(timeout_sec=0.01)
+        assert 'state' not in rec._subs and rec.config is None  # nobody publishes torque yet
+        controller.create_publisher(Float64, 'torque', QOS_STREAM)
+        t0 = time.monotonic()
+        while 'state' not in rec._subs and time.monotonic() - t0 < 20.0:
+            ex.spin_once(timeout_sec=0.01)
+        assert 'state' in rec._subs and rec.config is not None
+        assert rec._subs['torque'].get_publisher_count() == 1
+    finally:
+        rec.close()
+        rec.destroy_node()
+        controller.destroy_node()

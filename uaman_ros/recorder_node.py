@@ -352,8 +352,14 @@ class RecorderNode(UamanNode):
                     values = cast(dict, f.values)  # poll() filled them
                     self.get_logger().info(f'{len(values)} parameters of {f.name} after '
                                            f'{time.monotonic() - self.t_start:.2f} s{again}')
-            ready = all(f.values is not None for f in self._fetch)
+            # and the controller's torque writer matched: the plant starts once this takes state,
+            # and a torque sent before the match would be missing from the bag
+            ready = (all(f.values is not None for f in self._fetch)
+                     and self._subs['torque'].get_publisher_count() > 0)
             if ready or time.monotonic() - self.t_start > self.p['config_timeout']:
+                if not self._subs['torque'].get_publisher_count():
+                    self.get_logger().warn(f"no torque publisher matched within config_timeout = "
+                                           f"{self.p['config_timeout']:g} s; taking state all the same")
                 self._write_config()
                 self._subscribe('state')
                 for role in OWNERS:  # before the plant starts: the owners are the endpoints seen first
