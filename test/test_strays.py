@@ -4,6 +4,7 @@ Lockstep where the cause must be exact (the plant's states equal the offline
 run's although a stray talked), real time where the watchdog matters.
 """
 
+import contextlib
 import json
 import math
 import os
@@ -41,6 +42,28 @@ STRAY_RUN = 8.0
 run has, must be discovered before then (4 s ended within one participant announcement, ~3 s)."""
 
 
+@contextlib.contextmanager
+def _beside_a_run(domain, tmp_path, cfg, *, name: str, mode: str = 'lockstep', duration: float = STRAY_RUN,
+                  start_wait: float = 60.0):
+    """Start cfg's run in a thread; once its plant has started, yield (stray, the run's thread, its box).
+
+    stray is a node named ``name`` on the run's domain, destroyed on leaving;
+    the run is then joined (up to 120 s) and its report is box['report'].
+    """
+    th, box = run_in_thread(cfg=cfg, out=tmp_path, mode=mode, duration=duration, domain=domain,
+                            log=lambda *a: None)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    try:
+        assert wait_for(lambda: started(tmp_path / 'plant.log'), start_wait)
+        stray = rclpy.create_node(name, context=ctx)
+        yield stray, th, box
+        stray.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
+    th.join(120.0)
+
+
 def _stray_run(domain, tmp_path, *, name: str, topic: str, make, subscribers: int,
                duration: float = STRAY_RUN):
     """Run acrobot_tvlqr in lockstep with a stray; return the run's report and the stray's count.
@@ -49,19 +72,13 @@ def _stray_run(domain, tmp_path, *, name: str, topic: str, make, subscribers: in
     about 1 kHz during the run.
     """
     cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml')
-    th, box = run_in_thread(cfg=cfg, out=tmp_path, mode='lockstep', duration=duration, domain=domain,
-                            log=lambda *a: None)
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=domain)
     sent = 0
-    try:
-        assert wait_for(lambda: started(tmp_path / 'plant.log'), 60.0)
-        stray = rclpy.create_node(name, context=ctx)
+    with _beside_a_run(domain, tmp_path, cfg, name=name, duration=duration) as (stray, th, box):
         latest = []
         stray.create_subscription(JointState, 'state', lambda m: latest.append(m), QOS_STREAM)
         msg_type = Float64 if topic == 'torque' else JointState
         pub = stray.create_publisher(msg_type, topic, QOS_REFERENCE if topic == 'reference' else QOS_STREAM)
-        ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
+        ex = rclpy.executors.SingleThreadedExecutor(context=stray.context)
         ex.add_node(stray)
         t0 = time.monotonic()
         while (pub.get_subscription_count() < subscribers or not latest) and time.monotonic() - t0 < 20.0:
@@ -73,10 +90,6 @@ def _stray_run(domain, tmp_path, *, name: str, topic: str, make, subscribers: in
             pub.publish(make(latest[-1]))
             sent += 1
             time.sleep(0.001)
-        stray.destroy_node()
-    finally:
-        rclpy.shutdown(context=ctx)
-    th.join(120.0)
     return cfg, box['report'], sent
 
 
@@ -296,15 +309,11 @@ def test_a_stray_torque_flood_neither_drives_the_arm_nor_ends_ok(domain, tmp_pat
     cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml')
     cfg = cfg.with_overrides('plant', position_bound=0.0, velocity_bound=0.0)
     # 20 s: the flood must come while the plant runs, however long a loaded machine takes to match it
-    th, box = run_in_thread(cfg=cfg, out=tmp_path, mode='realtime', duration=20.0, domain=domain,
-                            log=lambda *a: None)
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=domain)
     sent, flood_s, during = 0, 0.0, False
-    try:
-        assert wait_for(lambda: started(tmp_path / 'plant.log'), 120.0)  # the gains, on a loaded machine
+    # start_wait 120 s: the gains, on a loaded machine
+    with _beside_a_run(domain, tmp_path, cfg, name='stray', mode='realtime', duration=20.0,
+                       start_wait=120.0) as (stray, th, box):
         time.sleep(1.0)
-        stray = rclpy.create_node('stray', context=ctx)
         pub = stray.create_publisher(Float64, 'torque', QOS_STREAM)
         assert wait_for(lambda: pub.get_subscription_count() >= 2, 20.0)  # plant and recorder matched
         raw = serialize_message(Float64(data=FLOOD))  # no conversion per message: the fastest rclpy sends
@@ -318,10 +327,6 @@ def test_a_stray_torque_flood_neither_drives_the_arm_nor_ends_ok(domain, tmp_pat
             sent += 1
         flood_s = time.monotonic() - t0
         during = 'run complete' not in (tmp_path / 'plant.log').read_text()
-        stray.destroy_node()
-    finally:
-        rclpy.shutdown(context=ctx)
-    th.join(120.0)
     rep = box['report']
     print(f'flood: {sent} torques in {flood_s:.3f} s ({sent / max(flood_s, 1e-9):.0f} Hz)')
     assert sent > 50  # the rate is what this (busy) machine gives the stray: printed, not asserted
@@ -347,14 +352,8 @@ def test_a_strays_diagnostics_never_become_the_runs(domain, tmp_path):
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
     cfg = load_config(CONFIG / 'acrobot_tvlqr.yaml')
-    th, box = run_in_thread(cfg=cfg, out=tmp_path, mode='lockstep', duration=STRAY_RUN, domain=domain,
-                            log=lambda *a: None)
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=domain)
     sent = 0
-    try:
-        assert wait_for(lambda: started(tmp_path / 'plant.log'), 60.0)
-        stray = rclpy.create_node('diagnostician', context=ctx)
+    with _beside_a_run(domain, tmp_path, cfg, name='diagnostician') as (stray, th, box):
         pub = stray.create_publisher(DiagnosticArray, '/diagnostics', 10)
         forged = [KeyValue(key='rejected_state_malformed', value='999999'),
                   KeyValue(key='law_changes', value='1500:law=paper')]
@@ -367,10 +366,6 @@ def test_a_strays_diagnostics_never_become_the_runs(domain, tmp_path):
             pub.publish(fake)
             sent += 1
             time.sleep(0.05)
-        stray.destroy_node()
-    finally:
-        rclpy.shutdown(context=ctx)
-    th.join(120.0)
     report = box['report']
     assert report.ok, report.messages
     assert sent > 10
