@@ -768,3 +768,47 @@ def test_the_recorder_takes_state_only_once_a_torque_writer_is_matched(ros, tmp_
         rec.close()
         rec.destroy_node()
         controller.destroy_node()
+
+
+@pytest.mark.parametrize('writer', ['type', 'qos'])
+def test_the_recorder_does_not_wait_for_a_torque_writer_that_cannot_match(ros, domain, tmp_path, writer):
+    """The recorder does not wait for a torque writer that cannot match.
+
+    A controller publishing Float32 or BEST_EFFORT torques never matches the
+    recorder's reader: the recorder takes state at once and says why, where it
+    waited config_timeout (30 s) and so delayed the run. (The controller is a
+    participant of its own: one participant cannot hold two types of a topic.)
+    """
+    import rclpy
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Float32, Float64
+
+    from uaman_ros.recorder_node import RecorderNode
+    ctx, ex = ros()
+    rec = RecorderNode(context=ctx, parameter_overrides=[Parameter('bag', value=str(tmp_path / 'bag')),
+                                                         Parameter('nodes', value='')])
+    assert rec.p['config_timeout'] >= 30.0
+    other = rclpy.Context()
+    rclpy.init(context=other, domain_id=domain)
+    controller = Node('controller', context=other)
+    if writer == 'type':
+        controller.create_publisher(Float32, 'torque', 10)
+    else:
+        controller.create_publisher(Float64, 'torque', QoSProfile(depth=10,
+                                                                  reliability=ReliabilityPolicy.BEST_EFFORT))
+    ex.add_node(rec)
+    try:
+        t0 = time.monotonic()
+        while 'state' not in rec._subs and time.monotonic() - t0 < 20.0:
+            ex.spin_once(timeout_sec=0.01)
+        assert 'state' in rec._subs and rec.config is not None
+        assert rec._subs['torque'].get_publisher_count() == 0
+        why = rec._unmatchable_torque()
+        assert ('Float32' if writer == 'type' else 'Best effort') in why
+    finally:
+        rec.close()
+        rec.destroy_node()
+        controller.destroy_node()
+        rclpy.shutdown(context=other)

@@ -289,7 +289,8 @@ RECORDER = (
     Param('storage', 'mcap', 'storage of the bag', choices=BAG_STORAGES, read_only=True),
     Param('nodes', 'plant,trajectory,controller', "comma-separated names of the nodes whose parameters "
           "go into the bag's configuration; the recorder subscribes to state once it holds them and a "
-          'torque publisher is matched (or after config_timeout)', read_only=True),
+          'torque publisher is matched (or the graph holds only torque publishers that cannot match, '
+          'or after config_timeout)', read_only=True),
     Param('run', '', 'JSON of the run section (duration, divergence_bound) the analysis applies',
           read_only=True),
     Param('source', '', 'the config file the run was made from (recorded, not read)', read_only=True),

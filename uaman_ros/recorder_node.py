@@ -52,7 +52,8 @@ from rclpy.executors import Executor
 from rclpy.node import Node
 from rclpy.parameter import parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSCompatibility, QoSProfile, ReliabilityPolicy,
+                       qos_check_compatible)
 from rclpy.serialization import serialize_message
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosgraph_msgs.msg import Clock
@@ -281,6 +282,25 @@ class RecorderNode(UamanNode):
             _CLASSES[TOPICS[role]], role, functools.partial(self._on_message, role, topic),
             subscription_qos(role), raw=True)
 
+    def _unmatchable_torque(self) -> str:
+        """Why no torque publisher on the graph can match the recorder's reader ('' when one may, or none is).
+
+        A publisher of another type, or with a QoS incompatible with the
+        recorder's (BEST_EFFORT against RELIABLE), never matches: waiting for it
+        only delays the run.
+        """
+        why = []
+        for info in self.get_publishers_info_by_topic(self.names['torque']):
+            name = 'a node not named yet' if 'UNKNOWN' in info.node_name else info.node_name
+            if info.topic_type != TOPICS['torque']:
+                why.append(f'{name}: type {info.topic_type}')
+                continue
+            compat, reason = qos_check_compatible(info.qos_profile, subscription_qos('torque'))
+            if compat != QoSCompatibility.ERROR:
+                return ''
+            why.append(f'{name}: {reason}')
+        return '; '.join(why)
+
     # -- messages -------------------------------------------------------------------
     def _on_message(self, role: str, topic: str, raw: bytes) -> None:
         now = time.time_ns()
@@ -353,11 +373,16 @@ class RecorderNode(UamanNode):
                     self.get_logger().info(f'{len(values)} parameters of {f.name} after '
                                            f'{time.monotonic() - self.t_start:.2f} s{again}')
             # and the controller's torque writer matched: the plant starts once this takes state,
-            # and a torque sent before the match would be missing from the bag
-            ready = (all(f.values is not None for f in self._fetch)
-                     and self._subs['torque'].get_publisher_count() > 0)
+            # and a torque sent before the match would be missing from the bag (no wait for
+            # writers that can never match)
+            matched = self._subs['torque'].get_publisher_count() > 0
+            unmatchable = '' if matched else self._unmatchable_torque()
+            ready = all(f.values is not None for f in self._fetch) and (matched or bool(unmatchable))
             if ready or time.monotonic() - self.t_start > self.p['config_timeout']:
-                if not self._subs['torque'].get_publisher_count():
+                if unmatchable:
+                    self.get_logger().warn(f'no torque publisher can match the recorder ({unmatchable}): '
+                                           f'their torques are not in the bag; taking state')
+                elif not matched:
                     self.get_logger().warn(f"no torque publisher matched within config_timeout = "
                                            f"{self.p['config_timeout']:g} s; taking state all the same")
                 self._write_config()
