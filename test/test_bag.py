@@ -770,14 +770,15 @@ def test_the_recorder_takes_state_only_once_a_torque_writer_is_matched(ros, tmp_
         controller.destroy_node()
 
 
-@pytest.mark.parametrize('writer', ['type', 'qos'])
+@pytest.mark.parametrize('writer', ['type', 'qos', 'stray'])
 def test_the_recorder_does_not_wait_for_a_torque_writer_that_cannot_match(ros, domain, tmp_path, writer):
     """The recorder does not wait for a torque writer that cannot match.
 
     A controller publishing Float32 or BEST_EFFORT torques never matches the
     recorder's reader: the recorder takes state at once and says why, where it
-    waited config_timeout (30 s) and so delayed the run. (The controller is a
-    participant of its own: one participant cannot hold two types of a topic.)
+    waited config_timeout (30 s) and so delayed the run. A stray's such writer
+    does not end the wait for the controller's. (The writer is a participant of
+    its own: one participant cannot hold two types of a topic.)
     """
     import rclpy
     from rclpy.node import Node
@@ -792,8 +793,8 @@ def test_the_recorder_does_not_wait_for_a_torque_writer_that_cannot_match(ros, d
     assert rec.p['config_timeout'] >= 30.0
     other = rclpy.Context()
     rclpy.init(context=other, domain_id=domain)
-    controller = Node('controller', context=other)
-    if writer == 'type':
+    controller = Node('stray' if writer == 'stray' else 'controller', context=other)
+    if writer in ('type', 'stray'):
         controller.create_publisher(Float32, 'torque', 10)
     else:
         controller.create_publisher(Float64, 'torque', QoSProfile(depth=10,
@@ -801,12 +802,16 @@ def test_the_recorder_does_not_wait_for_a_torque_writer_that_cannot_match(ros, d
     ex.add_node(rec)
     try:
         t0 = time.monotonic()
-        while 'state' not in rec._subs and time.monotonic() - t0 < 20.0:
+        while 'state' not in rec._subs and time.monotonic() - t0 < (5.0 if writer == 'stray' else 20.0):
             ex.spin_once(timeout_sec=0.01)
-        assert 'state' in rec._subs and rec.config is not None
         assert rec._subs['torque'].get_publisher_count() == 0
+        if writer == 'stray':
+            assert 'state' not in rec._subs and rec.config is None and rec._unmatchable_torque() == ''
+            assert rec.get_publishers_info_by_topic('/torque')  # the stray's writer was seen all along
+            return
+        assert 'state' in rec._subs and rec.config is not None
         why = rec._unmatchable_torque()
-        assert ('Float32' if writer == 'type' else 'Best effort') in why
+        assert ('controller: type std_msgs/msg/Float32' if writer == 'type' else 'Best effort') in why
     finally:
         rec.close()
         rec.destroy_node()

@@ -283,22 +283,24 @@ class RecorderNode(UamanNode):
             subscription_qos(role), raw=True)
 
     def _unmatchable_torque(self) -> str:
-        """Why no torque publisher on the graph can match the recorder's reader ('' when one may, or none is).
+        """Why the controller's torque publishers cannot match the recorder ('' if one may or none is).
 
         A publisher of another type, or with a QoS incompatible with the
         recorder's (BEST_EFFORT against RELIABLE), never matches: waiting for it
-        only delays the run.
+        only delays the run. Only the controller's count (a stray's does not
+        end the wait for the controller's), once the graph names them.
         """
         why = []
         for info in self.get_publishers_info_by_topic(self.names['torque']):
-            name = 'a node not named yet' if 'UNKNOWN' in info.node_name else info.node_name
+            if info.node_name != self.controller:
+                continue
             if info.topic_type != TOPICS['torque']:
-                why.append(f'{name}: type {info.topic_type}')
+                why.append(f'{info.node_name}: type {info.topic_type}')
                 continue
             compat, reason = qos_check_compatible(info.qos_profile, subscription_qos('torque'))
             if compat != QoSCompatibility.ERROR:
                 return ''
-            why.append(f'{name}: {reason}')
+            why.append(f'{info.node_name}: {reason}')
         return '; '.join(why)
 
     # -- messages -------------------------------------------------------------------
