@@ -18,7 +18,8 @@ from support.plant_probes import controller_probe, plant_node  # noqa: E402
 from uaman_ros.controller_node import ControllerNode  # noqa: E402
 from uaman_config.config import ConfigError, resolve  # noqa: E402
 from uaman_ros.messages import joint_state_row  # noqa: E402
-from uaman_ros.ros_common import LOCKSTEP_RESEND, joint_state  # noqa: E402
+from uaman_ros.ros_common import joint_state  # noqa: E402
+from uaman_sim.loop import LOCKSTEP_RESEND  # noqa: E402
 from uaman_ros.trajectory_node import MAX_JUMP, TrajectoryNode  # noqa: E402
 
 pytestmark = pytest.mark.nodes
@@ -598,16 +599,3 @@ def test_a_misspelt_key_in_a_nodes_section_is_refused(tmp_path, domain, module, 
     assert res.returncode == 2, res.stderr
     assert f'{f}: section {section}: {section} has no parameter {key!r} ({hint})' in res.stderr
     assert not (tmp_path / 'bag').exists()  # nothing written by a node refused at start
-
-
-def test_throttle_lets_one_log_through_per_period_and_key(monkeypatch):
-    """Throttle lets one log through per period and key."""
-    from uaman_ros import messages
-    now = [100.0]
-    monkeypatch.setattr(messages.time, 'monotonic', lambda: now[0])
-    log = messages.Throttle(period=1.0)
-    assert log.due('late') and not log.due('late') and log.due('saturated')
-    now[0] += 0.999
-    assert not log.due('late')
-    now[0] += 0.002
-    assert log.due('late') and not log.due('late')

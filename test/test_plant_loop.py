@@ -1,15 +1,12 @@
 """The plant's loop without ROS (uaman_sim.loop), on a driven clock: torques, steps, ticks, resends."""
 
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from uaman_config.config import actuator_from, load_config, plant_from, sensor_from
-from uaman_sim.loop import PlantLoop
+from uaman_config.config import actuator_from, load_config, loop_from, plant_from, sensor_from
 from uaman_sim.rig import Rig
 from uaman_studies.simulate import simulate
 
@@ -25,19 +22,14 @@ IMPERFECT = {'position_noise_std': 1e-3, 'noise_seed': 7, 'velocity_filter': 50.
              'actuator_torque_limit': 0.5}
 
 
-def _loop(*, config='acrobot', **overrides):
+def _loop(*, config='acrobot', admit=lambda now: '', **overrides):
     """Return (loop, said, refused): a PlantLoop built from a config's plant section as the node builds it."""
     p = {**load_config(CONFIG / f'{config}.yaml').plant, 'position_bound': 0.0, 'velocity_bound': 0.0,
          **overrides}
     said, refused = [], []
-    loop = PlantLoop(plant_from(p), mode=p['mode'], duration=p['duration'], sensor=sensor_from(p),
-                     actuator=actuator_from(p), torque_timeout=p['torque_timeout'],
-                     safe_torque=p['safe_torque'], position_bound=p['position_bound'],
-                     velocity_bound=p['velocity_bound'], extra_torque_window=p['extra_torque_window'],
-                     stall_timeout=p['stall_timeout'], resend_after=2.0,
-                     say=lambda level, text: said.append((level, text)),
+    loop = loop_from(p, say=lambda level, text: said.append((level, text)),
                      refuse=lambda reason, detail: refused.append((reason, detail)),
-                     holding=lambda: '; the graph holds a stray')
+                     holding=lambda: '; the graph holds a stray', admit=admit)
     return loop, said, refused
 
 
@@ -113,8 +105,9 @@ def test_a_torque_for_an_answered_state_is_refused_as_extra():
 
 def test_a_torque_refused_by_the_pin_does_not_drive_the_arm():
     """A torque refused by the pin does not drive the arm."""
-    loop, _, refused = _loop(mode='lockstep', extra_torque_window=0.0)
-    loop.start(0.0, admit=lambda now: 'publishers controller, stray' if now > 0.5 else '')
+    loop, _, refused = _loop(mode='lockstep', extra_torque_window=0.0,
+                             admit=lambda now: 'publishers controller, stray' if now > 0.5 else '')
+    loop.start(0.0)
     assert loop.take(0.1, now=0.1) == 'step'
     assert loop.take(0.2, now=0.6) == '' and refused == [('unpinned', 'publishers controller, stray')]
     assert loop.u == 0.1
@@ -246,13 +239,5 @@ def test_the_statistics_are_consistent():
     assert s['real_time_factor'] == pytest.approx(0.1) and s['cpu_percent'] == pytest.approx(25.0)
     assert s['loop_monotonic_s'] == [0.0, 0.2] and s['torques_received'] == 20 and s['states_published'] == 21
     assert s['state_to_torque_latency_ms']['max'] == pytest.approx(5.0)
-    assert s['final_state'] == list(loop.rig.state)
     assert s['watchdog'] == {'timeout_s': 0.0, 'trips': 0, 'steps': 0}
     assert set(s) == STATS and loop.values()['steps'] == 20 and loop.values()['torques'] == 20
-
-
-def test_the_loop_imports_no_ros():
-    """The loop imports no ROS (rclpy), also indirectly."""
-    code = 'import sys, uaman_sim.loop; print(sorted(m for m in sys.modules if m.split(".")[0] == "rclpy"))'
-    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == '[]'

@@ -6,7 +6,7 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from uaman_sim.timing import BINS_PER_DECADE, Samples, capacity_for
+from uaman_sim.timing import BINS_PER_DECADE, Samples, Throttle, capacity_for
 
 
 def _exact(values, scale=1.0):
@@ -61,3 +61,14 @@ def test_adding_samples_allocates_nothing_that_grows():
         tracemalloc.stop()
     assert len(s) == 10100
     assert grown < 1000  # bytes for 10 000 samples (an array('d') append: 80 000)
+
+
+def test_throttle_lets_one_log_through_per_period_and_key():
+    """Throttle lets one log through per period and key."""
+    log = Throttle(period=1.0)
+    now = 100.0
+    assert log.due('late', now) and not log.due('late', now) and log.due('saturated', now)
+    now += 0.999
+    assert not log.due('late', now)
+    now += 0.002
+    assert log.due('late', now) and not log.due('late', now)

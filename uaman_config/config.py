@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 import os
 import re
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,6 +24,7 @@ from uaman_control import GAIN_LAWS, LAW_KEYS, make_law
 from uaman_control.tvlqr import CACHE_ENV, MEMORY, GainCache
 from uaman_control.law import Law
 from uaman_sim.imperfections import Actuator, Sensor, imperfection_from
+from uaman_sim.loop import PlantLoop
 from uaman_sim.model import DEFAULTS, Model, make_model
 from uaman_sim.plant import Plant
 from uaman_config.files import FileRefused, read_text_file
@@ -34,7 +35,8 @@ from uaman_traj.reference import Reference
 
 __all__ = ['GAIN_LAWS', 'GAIN_REFERENCE_KEYS',
            'Config', 'ConfigError', 'actuator_from', 'check_run_length', 'check_run_memory',
-           'gain_reference_from', 'law_from', 'load_config', 'model_from', 'read_yaml', 'plant_from',
+           'gain_reference_from', 'law_from', 'load_config', 'loop_from', 'model_from', 'read_yaml',
+           'plant_from',
            'reference_from', 'reference_length',
            'sensor_from']
 
@@ -168,6 +170,16 @@ def sensor_from(p: dict[str, Any]) -> Sensor | None:
 def actuator_from(p: dict[str, Any]) -> Actuator | None:
     """Return the plant's actuator delay and saturation, or None when both are off."""
     return imperfection_from('actuator', p)
+
+
+def loop_from(p: dict[str, Any], *, say: Callable[[str, str], None], refuse: Callable[[str, str], None],
+              holding: Callable[[], str], admit: Callable[[float], str]) -> PlantLoop:
+    """Return the plant node's loop for its parameters p, with the node's hooks (uaman_sim.loop.PlantLoop)."""
+    return PlantLoop(plant_from(p), mode=p['mode'], duration=p['duration'], sensor=sensor_from(p),
+                     actuator=actuator_from(p), torque_timeout=p['torque_timeout'],
+                     safe_torque=p['safe_torque'], position_bound=p['position_bound'],
+                     velocity_bound=p['velocity_bound'], extra_torque_window=p['extra_torque_window'],
+                     stall_timeout=p['stall_timeout'], say=say, refuse=refuse, holding=holding, admit=admit)
 
 
 UNBOUNDED_LENGTH = 10.0

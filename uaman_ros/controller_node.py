@@ -50,12 +50,13 @@ from uaman_config.config import GAIN_LAWS
 from uaman_config.gain_worker import WORKER_NICE, GainWorker, LawChange, check_law
 from uaman_config.params import NODES
 from uaman_control.registry import LAW_KEYS
-from uaman_ros.messages import MAX_JUMP, Diagnostics, StreamPin, Throttle
-from uaman_ros.ros_common import (JOINT_NAMES, LOCKSTEP_RESEND, QOS_REFERENCE, QOS_STREAM, run_nodes,
-                                  stamp_ns)
+from uaman_ros.messages import MAX_JUMP, Diagnostics, StreamPin
+from uaman_ros.ros_common import JOINT_NAMES, QOS_REFERENCE, QOS_STREAM, run_nodes, stamp_ns
 from uaman_ros.node import UamanNode
 from uaman_ros.ros_params import ParameterSet
 from uaman_ros.wire import JointStateWire, float64
+from uaman_sim.loop import LOCKSTEP_RESEND
+from uaman_sim.timing import Throttle
 
 __all__ = ['ControllerNode', 'main']
 

@@ -26,9 +26,10 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from uaman_ros.ros_common import stamp_ns
+from uaman_sim.timing import Throttle
 
 __all__ = ['DIAGNOSTICS_TOPIC', 'MAX_JUMP', 'QUARANTINE', 'REASONS', 'Diagnostics', 'ReferenceWindow',
-           'Rejections', 'StreamPin', 'Throttle', 'joint_state_row']
+           'Rejections', 'StreamPin', 'joint_state_row']
 
 REASONS = ('wrong_size', 'unknown_names', 'non_finite', 'stamp_backwards', 'stamp_jump', 'unpinned')
 """Why a message is rejected (keys of the counts)."""
@@ -61,27 +62,6 @@ def joint_state_row(msg: JointState, names: Sequence[str], n_effort: int
     if not all(math.isfinite(v) for v in row):
         return None, 'non_finite'
     return row, ''
-
-
-class Throttle:
-    """Log throttling: ``due(key)`` says whether to log now.
-
-    At most once per ``period`` s per key, decided before the message is
-    built. rclpy's own ``throttle_duration_sec`` costs about 0.2 ms a call
-    here, a fifth of a 1 kHz step, on every call it suppresses.
-    """
-
-    def __init__(self, period: float = 1.0) -> None:
-        self.period = period
-        self._next: dict[str, float] = {}
-
-    def due(self, key: str) -> bool:
-        """Whether ``key`` may be logged now (at most once a period); if so, start its period."""
-        now = time.monotonic()
-        if now < self._next.get(key, 0.0):
-            return False
-        self._next[key] = now + self.period
-        return True
 
 
 class Rejections:

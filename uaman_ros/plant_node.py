@@ -37,11 +37,10 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
-from uaman_sim.loop import PlantLoop
-from uaman_config.config import actuator_from, plant_from, sensor_from
+from uaman_config.config import loop_from
 from uaman_ros.messages import QUARANTINE, Diagnostics, StreamPin
 from uaman_config.params import NODES
-from uaman_ros.ros_common import JOINT_NAMES, LOCKSTEP_RESEND, QOS_CLOCK, QOS_STREAM, run_nodes
+from uaman_ros.ros_common import JOINT_NAMES, QOS_CLOCK, QOS_STREAM, run_nodes
 from uaman_ros.node import UamanNode
 from uaman_ros.ros_params import ParameterSet
 from uaman_ros.wire import JointStateWire, read_float64
@@ -58,16 +57,13 @@ class PlantNode(UamanNode):
         super().__init__('plant', **kwargs)
         self.params = ParameterSet(self, NODES['plant'])
         p = self.params.values
-        self.loop = PlantLoop(  # the step chain uaman simulate runs, with the rig's safety and the counts
-            plant_from(p), mode=p['mode'], duration=p['duration'], sensor=sensor_from(p),
-            actuator=actuator_from(p), torque_timeout=p['torque_timeout'], safe_torque=p['safe_torque'],
-            position_bound=p['position_bound'], velocity_bound=p['velocity_bound'],
-            extra_torque_window=p['extra_torque_window'], stall_timeout=p['stall_timeout'],
-            resend_after=LOCKSTEP_RESEND, say=self._say, refuse=partial(self.rejected, 'torque'),
-            holding=self._who_holds_the_loop)
+        # the step chain uaman simulate runs, with the rig's safety and the counts
+        self.loop = loop_from(p, say=self._say, refuse=partial(self.rejected, 'torque'),
+                              holding=self._who_holds_the_loop, admit=self._unpinned)
         model = self.loop.rig.plant.model
         self.actuated = model.actuated
-        self.dt_ns = int(round(p['dt'] * 1e9))
+        self.dt_ns = int(round(self.loop.dt * 1e9))
+        self._effort = [0.0, 0.0]  # the state's effort, reused every step
         self._wire = JointStateWire(JOINT_NAMES[model.name])
         self._last_state: bytes | None = None  # the latest state, serialized (uaman_ros.wire)
         self.not_started = ''  # why the plant gave up waiting for its controller (startup_timeout)
@@ -192,7 +188,7 @@ class PlantNode(UamanNode):
             return
         self.pin = StreamPin(self, self.torque_sub, owner=self.source, quarantine=QUARANTINE)
         self.pin.check()
-        self.loop.start(time.monotonic(), cpu=time.process_time(), admit=self._unpinned)
+        self.loop.start(time.monotonic(), cpu=time.process_time())
         self.get_logger().info(f'controller {self.source!r} found; starting (its torque only)')
         self.publish_state()
         if self.loop.lockstep:  # a lost state is sent again, a run without torques stalls
@@ -270,7 +266,7 @@ class PlantNode(UamanNode):
         """Publish the measured state of step k (and /clock in lockstep)."""
         x = self.loop.rig.measured
         t_ns = self.k * self.dt_ns
-        effort = [0.0, 0.0]
+        effort = self._effort
         effort[self.actuated] = self.applied
         if self.clock_pub is not None:
             c = Clock()

@@ -27,14 +27,11 @@ from uaman_ros import realtime
 if TYPE_CHECKING:
     from uaman_ros.node import UamanNode
 
-__all__ = ['JOINT_NAMES', 'LOCKSTEP_RESEND', 'QOS_CLOCK', 'QOS_REFERENCE', 'QOS_STREAM', 'STREAM_DEPTH',
+__all__ = ['JOINT_NAMES', 'QOS_CLOCK', 'QOS_REFERENCE', 'QOS_STREAM', 'STREAM_DEPTH',
            'deliver', 'go_realtime', 'graph_probe', 'joint_state', 'make_executor', 'rt_priority',
            'run_nodes', 'spin_until', 'stamp_ns', 'stop_signals']
 
 JOINT_NAMES = {'acrobot': ('q1', 'q2'), 'planar': ('q_a', 'q_u')}
-
-LOCKSTEP_RESEND = 2.0
-"""Lockstep: wall seconds without a torque after which the plant sends its latest state again."""
 
 STREAM_DEPTH = 5000
 """Samples a publisher keeps for a reader that has not acknowledged them yet (5 s at 1 kHz)."""

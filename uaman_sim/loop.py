@@ -22,12 +22,15 @@ from uaman_sim.imperfections import Actuator, Sensor
 from uaman_sim.plant import Plant
 from uaman_sim.rig import Rig
 from uaman_sim.safety import StateBounds, Watchdog
-from uaman_sim.timing import Samples, capacity_for
+from uaman_sim.timing import Samples, Throttle, capacity_for
 
-__all__ = ['LOG_PERIOD', 'PlantLoop']
+__all__ = ['LOCKSTEP_RESEND', 'LOG_PERIOD', 'PlantLoop']
 
 LOG_PERIOD = 1.0
 """Seconds between two log lines of one kind (saturation, late torques)."""
+
+LOCKSTEP_RESEND = 2.0
+"""Lockstep: wall seconds without a torque after which the plant sends its latest state again."""
 
 
 class PlantLoop:
@@ -47,13 +50,15 @@ class PlantLoop:
         say: logs a line, ``say(level, text)``.
         refuse: counts a refused torque, ``refuse(reason, detail)`` (``rejected_torque_<reason>``).
         holding: why no torque comes, from the graph ('; the graph holds ...', or '').
+        admit: why a torque received at ``now`` is refused for its sender, ``admit(now)`` ('' if not).
     """
 
     def __init__(self, plant: Plant, *, mode: str, duration: float, sensor: Sensor | None = None,
                  actuator: Actuator | None = None, torque_timeout: float = 0.0, safe_torque: float = 0.0,
                  position_bound: float = 0.0, velocity_bound: float = 0.0, extra_torque_window: float = 0.0,
-                 stall_timeout: float = 0.0, resend_after: float = math.inf, say: Callable[[str, str], None],
-                 refuse: Callable[[str, str], None], holding: Callable[[], str]) -> None:
+                 stall_timeout: float = 0.0, resend_after: float = LOCKSTEP_RESEND,
+                 say: Callable[[str, str], None], refuse: Callable[[str, str], None],
+                 holding: Callable[[], str], admit: Callable[[float], str]) -> None:
         self.lockstep = mode == 'lockstep'
         self.watchdog = Watchdog(timeout=0.0 if self.lockstep else torque_timeout, safe_torque=safe_torque)
         self.rig = Rig(plant, sensor=sensor, actuator=actuator, watchdog=self.watchdog,
@@ -63,8 +68,7 @@ class PlantLoop:
         self.extra_window = extra_torque_window if self.lockstep else 0.0
         self.stall_timeout = stall_timeout
         self.resend_after = resend_after
-        self._say, self._refuse, self._holding = say, refuse, holding
-        self.admit: Callable[[float], str] | None = None  # set by start: why a torque's sender is refused
+        self._say, self._refuse, self._holding, self._admit = say, refuse, holding, admit
         self.u = 0.0  # latest commanded torque
         self.started = False
         self.finished = False
@@ -100,7 +104,7 @@ class PlantLoop:
         self.stalled: dict[str, Any] | None = None  # lockstep: no torque answered the state for stall_timeout
         self.held_by = ''  # the strays in the graph at the last watchdog trip (``holding``)
         self._reported = {'saturated': 0, 'late': 0}  # counts in the last warning
-        self._next_log: dict[str, float] = {}  # kind -> when its next log line may go out
+        self._log = Throttle(LOG_PERIOD)  # one line of a kind per LOG_PERIOD
 
     @property
     def k(self) -> int:
@@ -119,12 +123,11 @@ class PlantLoop:
                 or (self.max_steps is not None and self.k >= self.max_steps))
 
     # -- the run ----------------------------------------------------------------
-    def start(self, now: float, *, cpu: float = 0.0, admit: Callable[[float], str] | None = None) -> None:
-        """Start the run at ``now`` (CPU time ``cpu``); ``admit(now)``: why a torque is refused, or ''."""
+    def start(self, now: float, *, cpu: float = 0.0) -> None:
+        """Start the run at ``now`` (CPU time ``cpu``)."""
         self.started = True
         self.t_start = self._progress = self._resent = now
         self.cpu_start = cpu
-        self.admit = admit
 
     def state_sent(self, now: float) -> None:
         """Note that the state of step k goes out at ``now`` (the torque that answers it gives a latency)."""
@@ -152,7 +155,7 @@ class PlantLoop:
         sent = self._answered()  # refused or not, a torque answers a state
         if not math.isfinite(u):
             return self._refused('non_finite', f'{u}; keeping {self.u}')
-        why = self.admit(now) if self.admit is not None else ''
+        why = self._admit(now)
         if why:
             return self._refused('unpinned', why)
         if self.window is not None:  # a second torque for the state of this step
@@ -205,7 +208,7 @@ class PlantLoop:
                               f'applying the safe torque {self.watchdog.safe_torque} N m{held}')
         elif rig.event == 'recovered':
             self._say('info', f'torque resumed at t = {t:.3f} s')
-        if rig.saturated and self._due('saturated', now):
+        if rig.saturated and self._log.due('saturated', now):
             self._say('warn', f'torque saturated at t = {t:.3f} s: {rig.applied:+g} N m applied '
                               f'(actuator_torque_limit); {self.saturated_steps} steps so far')
         if rig.violation:
@@ -282,7 +285,7 @@ class PlantLoop:
             # applied all the same (it is the latest torque), but the loop is too slow
             self.late_torques += 1
             self._first('late')
-            if self._due('late', now):
+            if self._log.due('late', now):
                 self._say('warn', f'a torque arrived {latency * 1e3:.0f} ms after its state (torque_timeout '
                                   f'{self.watchdog.timeout * 1e3:.0f} ms); {self.late_torques} late so far')
 
@@ -294,13 +297,6 @@ class PlantLoop:
 
     def _first(self, event: str) -> None:
         self.first_steps.setdefault(event, self.k)
-
-    def _due(self, kind: str, now: float) -> bool:
-        """Whether a log line of ``kind`` may go out at ``now`` (one per LOG_PERIOD)."""
-        if now < self._next_log.get(kind, -math.inf):
-            return False
-        self._next_log[kind] = now + LOG_PERIOD
-        return True
 
     # -- report -----------------------------------------------------------------
     def error(self) -> str:

@@ -16,6 +16,7 @@ marked ``binned`` in the report.
 from __future__ import annotations
 
 import math
+import time
 from array import array
 from collections.abc import Iterator
 from typing import Any
@@ -24,7 +25,7 @@ import numpy as np
 
 from uaman_sim.metrics import percentiles
 
-__all__ = ['BINS_PER_DECADE', 'HISTOGRAM_RANGE', 'Samples', 'capacity_for']
+__all__ = ['BINS_PER_DECADE', 'HISTOGRAM_RANGE', 'Samples', 'Throttle', 'capacity_for']
 
 BINS_PER_DECADE = 100
 """Histogram bins per factor of 10 (bin width 2.3 %, centre within 1.2 % of any value in it)."""
@@ -131,3 +132,25 @@ class Samples:
 
         return {'p50': centre(50), 'p99': centre(99), 'max': self._max * scale,
                 'mean': self._sum / self.n * scale, 'binned': True}
+
+
+class Throttle:
+    """Log throttling: ``due(key)`` says whether to log now.
+
+    At most once per ``period`` s per key, decided before the message is
+    built. rclpy's own ``throttle_duration_sec`` costs about 0.2 ms a call
+    here, a fifth of a 1 kHz step, on every call it suppresses.
+    """
+
+    def __init__(self, period: float = 1.0) -> None:
+        self.period = period
+        self._next: dict[str, float] = {}
+
+    def due(self, key: str, now: float | None = None) -> bool:
+        """Whether ``key`` may be logged at ``now`` (s; None: monotonic time); if so, start its period."""
+        if now is None:
+            now = time.monotonic()
+        if now < self._next.get(key, -math.inf):
+            return False
+        self._next[key] = now + self.period
+        return True
