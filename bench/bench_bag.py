@@ -31,10 +31,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def bench_writer(n: int) -> None:
-    from rosbags.typesys import Stores, get_typestore
-
-    from uaman_bags import BagWriter, qos
-    ts = get_typestore(Stores.ROS2_JAZZY)
+    from uaman_bags import BagWriter, qos, typestore
+    ts = typestore()
     js, header, stamp = (ts.types[t] for t in ('sensor_msgs/msg/JointState', 'std_msgs/msg/Header',
                                                'builtin_interfaces/msg/Time'))
     import numpy as np

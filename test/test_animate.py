@@ -172,7 +172,7 @@ def _write_bag(path, *, states=0, references=0, torques=0, reference_offset_ns=0
     States k = 0.. (q_a = 0.01 k, effort on q_a 0.01 k), references (q_r =
     the same angles, stamped k dt + reference_offset_ns), torques.
     """
-    bag = pytest.importorskip('uaman_bags')
+    import uaman_bags as bag
     ts = bag.typestore()
     w = bag.BagWriter(path, flush_period=0.0)
     try:

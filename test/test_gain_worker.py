@@ -66,13 +66,14 @@ def _finish(w: GainWorker) -> list[LawChange]:
 def test_a_jobs_gains_equal_those_computed_directly(worker, *, law, change, tmp_path):
     """A job's gains equal those computed directly."""
     p = _values(law=law, **change)
+    before = set((tmp_path / 'gains').glob('tvlqr-*.npz'))  # the start-up law's, computed in this process
     assert worker.change(p) is None  # queued: the node's next poll starts the job
     started, ready = _finish(worker)
     expected = [f'{k}={v}' for k, v in ({'law': law} | change).items() if v != _values()[k]]
     assert started.state == 'started' and sorted(started.changed) == sorted(expected)
     assert ready.state == 'ready' and ready.changed == started.changed
     assert 'gains computed off the loop in' in ready.note and 'gains along' in ready.gains
-    assert list((tmp_path / 'gains').glob('tvlqr-*.npz'))  # the worker process computed them
+    assert set((tmp_path / 'gains').glob('tvlqr-*.npz')) - before  # the worker process computed them
     direct = make_law(make_model('acrobot'), gain_reference_from(p), law=law,
                       plant_integrator=p['integrator'], **{k: p[k] for k in LAW_KEYS[law]}, cache=GainCache())
     assert worker.law.name == law and worker.law.beta == change['beta']
@@ -112,7 +113,11 @@ def test_a_failed_job_keeps_the_old_law_and_says_why(worker):
     assert failed.state == 'failed' and failed.changed == started.changed
     assert 'waypoints must hold one (q_a, q_u) pair per entry of times' in failed.error
     assert worker.law is old
-    # the next change is computed from the law in use, not taken as reusing the failed one
+    # the next change is measured against the law in use, not the failed values: one that keeps the
+    # gains in use (the reference back, a key they do not depend on) takes over at once
+    got = worker.change(_values(torque_limit=1.0))
+    assert got is not None and got.state == 'ready' and worker.law.gains is old.gains
+    # and one that needs new gains computes them from the law in use
     assert worker.change(_values(beta=1.0)) is None
     started, ready = _finish(worker)
     assert ready.state == 'ready' and worker.law.beta == 1.0

@@ -19,8 +19,13 @@ LAYERS = {
                     'uaman_ros'},
 }
 ROS_FREE = ('uaman_sim', 'uaman_traj', 'uaman_control', 'uaman_config', 'uaman_bags', 'uaman_studies')
-ROS_MODULES = {'rclpy', 'rosidl_runtime_py', 'sensor_msgs', 'std_msgs', 'diagnostic_msgs',
-               'rosgraph_msgs', 'visualization_msgs', 'builtin_interfaces', 'rcl_interfaces'}
+ROS_MODULES = {'rclpy', 'rosidl_runtime_py', 'rosidl_parser', 'rosbag2_py', 'launch', 'launch_ros',
+               'ament_index_python', 'builtin_interfaces', 'rcl_interfaces'}
+"""Top-level ROS 2 modules; any ``*_msgs``, ``*_srvs`` or ``*_interfaces`` package is one too."""
+
+
+def _ros(names: set[str]) -> set[str]:
+    return {n for n in names if n in ROS_MODULES or n.endswith(('_msgs', '_srvs', '_interfaces'))}
 
 
 def _imports(path: Path) -> set[str]:
@@ -53,5 +58,5 @@ def test_a_package_imports_only_the_layers_below_it(package):
 def test_the_lower_layers_are_free_of_ros(package):
     """The lower layers are free of ROS."""
     for path in sorted((ROOT / package).glob('*.py')):
-        ros = _imports(path) & ROS_MODULES
+        ros = _ros(_imports(path))
         assert not ros, f'{path.relative_to(ROOT)} imports {sorted(ros)}'

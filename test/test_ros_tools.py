@@ -162,7 +162,7 @@ def test_a_realtime_change_of_a_key_the_gains_do_not_depend_on_reuses_them(ros, 
     monkeypatch.setenv(CACHE_ENV, '')  # no cache directory named yet, as a user's run starts
     ctx, _ = ros(['--ros-args', '--params-file', str(CONFIG / 'acrobot_tvlqr.yaml'), '-p', 'duration:=1.0'])
     ctl = ControllerNode(context=ctx)
-    assert not ctl.lockstep and ctl._workers is not None
+    assert not ctl.lockstep and ctl.gains.pool is not None
     started = ctl.law
     assert ctl.set_parameters([Parameter('eta', value=2.0)])[0].successful
     assert ctl.law is not started and ctl.get_parameter('eta').value == 2.0 and not ctl.computing

@@ -21,13 +21,12 @@ has no summary, footer or metadata.yaml, and ``repair`` rewrites what it
 holds into a closed bag.
 """
 
-from uaman_bags.layout import (CONFIG_TOPIC, STORAGES, STRAYS_KEY, SUFFIX, TOPICS, BagError, bag_files, qos,
-                               typestore)
+from uaman_bags.layout import CONFIG_TOPIC, STRAYS_KEY, TOPICS, BagError, bag_files, qos, typestore
 from uaman_bags.reader import Recording, Stream, in_spans, parse_stray_spans, read_bag
 from uaman_bags.repair import repair
 from uaman_bags.rosbags_ext import ROS_DISTRO
 from uaman_bags.writer import BagWriter
 
-__all__ = ['BagError', 'BagWriter', 'CONFIG_TOPIC', 'ROS_DISTRO', 'Recording', 'STORAGES', 'STRAYS_KEY',
-           'SUFFIX', 'Stream', 'TOPICS', 'bag_files', 'in_spans', 'parse_stray_spans', 'qos', 'read_bag',
+__all__ = ['BagError', 'BagWriter', 'CONFIG_TOPIC', 'ROS_DISTRO', 'Recording', 'STRAYS_KEY', 'Stream',
+           'TOPICS', 'bag_files', 'in_spans', 'parse_stray_spans', 'qos', 'read_bag',
            'repair', 'typestore']

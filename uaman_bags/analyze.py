@@ -44,7 +44,8 @@ from typing import Any, TextIO
 import numpy as np
 
 from uaman_control import LAW_KEYS
-from uaman_bags import BagError, Recording, Stream, in_spans, parse_stray_spans, read_bag
+from uaman_bags.layout import BagError
+from uaman_bags.reader import Recording, Stream, in_spans, parse_stray_spans, read_bag
 from uaman_config.config import Config, ConfigError, resolve
 from uaman_sim.metrics import DivergenceRule, metrics, percentiles
 from uaman_config.params import NODES

@@ -272,7 +272,8 @@ def trace_from_bag(path: str | Path, *, fallback: Config | None = None) -> tuple
     the run's divergence rule stops an offline run.
     """
     from uaman_bags.analyze import config_of, trace_of
-    from uaman_bags import BagError, read_bag
+    from uaman_bags.layout import BagError
+    from uaman_bags.reader import read_bag
 
     rec = read_bag(path)
     missing = [name for name in ('state', 'reference')

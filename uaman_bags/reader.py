@@ -108,7 +108,8 @@ def read_bag(path: str | Path, *, progress: Callable[[int, int], None] | None = 
     """
     path = Path(path)
     _check(path)
-    for file in [path] if path.is_file() else bag_files(path):
+    files = [path] if path.is_file() else bag_files(path)
+    for file in files:
         if storage_of(file) == 'mcap':
             check_mcap(file, repairable=path.is_dir())
     ts = typestore()
@@ -118,7 +119,7 @@ def read_bag(path: str | Path, *, progress: Callable[[int, int], None] | None = 
     except Exception as exc:  # rosbags raises several kinds
         raise BagError(f'{path}: cannot read the bag: {exc}') from None
     try:
-        storage = storage_of(path if path.is_file() else bag_files(path)[0]) or 'mcap'
+        storage = (storage_of(files[0]) if files else None) or 'mcap'
         counts = {c.topic: c.msgcount for c in reader.connections}
         if reader.message_count == 0:
             raise BagError(f'{path}: the bag is empty (no messages)')

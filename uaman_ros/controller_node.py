@@ -139,11 +139,6 @@ class ControllerNode(UamanNode):
         """An accepted change waits for its gains (the old law runs; in lockstep the state waits)."""
         return self.gains.busy
 
-    @property
-    def _workers(self):
-        """The gains' worker process pool (None until it starts)."""
-        return self.gains.pool
-
     def _changed(self, _params: list[Parameter]) -> None:
         """Post-set: hand the accepted values to the gain worker (checked by check_law before)."""
         self._report(self.gains.change(dict(self.params.values)))

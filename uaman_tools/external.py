@@ -21,7 +21,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from uaman_config.processes import die_with_parent
+from uaman_tools.processes import die_with, wait_for_exit
 
 __all__ = ['FIND_TIMEOUT', 'UAMAN_NODES', 'check_name', 'find_controller', 'split_command',
            'start_command', 'stop_group']
@@ -64,11 +64,10 @@ def start_command(command: Sequence[str], *, env: dict[str, str], log: Path,
     inherits it; where not permitted it starts on the default scheduler). Raises ValueError
     when the command cannot be started (not found, not executable).
     """
-    parent = os.getpid()
+    in_group = die_with(os.getpid())
 
     def preexec() -> None:
-        os.setpgid(0, 0)
-        die_with_parent(parent, signal.SIGINT)
+        in_group()
         if priority:
             try:
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
@@ -126,19 +125,18 @@ def _signal_group(proc: subprocess.Popen, signum: int) -> None:
         pass
 
 
-def stop_group(proc: subprocess.Popen, *, timeout: float = 10.0, hurry: threading.Event | None = None,
-               wait=None) -> int | None:
+def stop_group(proc: subprocess.Popen, *, timeout: float = 10.0,
+               hurry: threading.Event | None = None) -> int | None:
     """Stop the user's process group: SIGINT, then SIGTERM after ``timeout`` s, then SIGKILL.
 
     The group, not only the process: a command such as ``ros2 run`` or a shell script passes
-    a signal to its node only through the group. ``wait(proc, timeout, hurry)`` is the
-    runner's wait. Returns the process's exit code.
+    a signal to its node only through the group. Returns the process's exit code.
     """
     for signum, limit in ((signal.SIGINT, timeout), (signal.SIGTERM, 3.0)):
         if proc.poll() is not None:
             break
         _signal_group(proc, signum)
-        if wait(proc, limit, hurry):
+        if wait_for_exit(proc, limit, hurry):
             break
     else:
         _signal_group(proc, signal.SIGKILL)

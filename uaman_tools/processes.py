@@ -122,7 +122,6 @@ def signals_hurry(hurry: threading.Event, log) -> dict | None:
 
 def term_as_interrupt():
     """SIGTERM raises KeyboardInterrupt, so the run stops its nodes cleanly (main thread only)."""
-    import threading
     if threading.current_thread() is not threading.main_thread():
         return None
 

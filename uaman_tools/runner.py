@@ -41,7 +41,7 @@ from uaman_config.files import writable_dir
 from uaman_config.params import BAG_STORAGES
 from uaman_tools.domains import check_domain, node_env, take_domain
 from uaman_tools.processes import (CPU_HEAD, CPU_TAIL, cpu_over, cpu_seconds, die_with, last_reason,
-                                   signals_hurry, stop_process, term_as_interrupt, wait_for_exit)
+                                   signals_hurry, stop_process, term_as_interrupt)
 from uaman_tools.verdict import (RunReport, check_control, check_recording, check_steps, disk_full,
                                  read_stats, reserve_run_json, write_report)
 from uaman_tools.external import (check_name, find_controller, last_line, split_command, start_command,
@@ -305,7 +305,7 @@ def _run(cfg: Config, *, given: bool, out: Path, mode: str = 'lockstep', duratio
                 log(f'uaman run: the controller command\'s node is {controller!r}')
                 plan = prepare(cfg, controller=controller, again=True, **kw)
         except (RuntimeError, ValueError) as exc:
-            code = stop_group(procs['controller'], wait=wait_for_exit)
+            code = stop_group(procs['controller'])
             report = RunReport(ok=False, out=out, mode=mode, failed=['controller'], messages=[str(exc)],
                                exit_codes={'controller': code})
             write_report(report, domain=domain, duration=plan.duration, only=only, command=command)
@@ -486,7 +486,7 @@ def _stop_all(procs: dict[str, subprocess.Popen], logs: dict, report: RunReport,
     cpu = {n: cpu_seconds(p.pid) for n, p in procs.items()}
     for n in (STOP_ORDER if not composed else ('composed',)) + ('recorder',):
         if n in group:
-            report.exit_codes[n] = stop_group(procs[n], timeout=10.0, hurry=hurry, wait=wait_for_exit)
+            report.exit_codes[n] = stop_group(procs[n], timeout=10.0, hurry=hurry)
         elif n in procs:
             recorder = n == 'recorder'
             report.exit_codes[n] = stop_process(procs[n], timeout=30.0 if recorder else 10.0,
