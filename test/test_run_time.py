@@ -196,7 +196,9 @@ def test_a_lockstep_stall_names_the_stray_that_holds_the_loop(ros):
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64
     from uaman_ros.ros_common import QOS_STREAM
-    ctx, ex, plant = plant_node(ros, 'mode:=lockstep', 'stall_timeout:=2.5')
+    # stall_timeout 4.5 s: the resend (at LOCKSTEP_RESEND, 2 s) is decided by a 0.5 s timer, which a
+    # loaded machine delays; with 2.5 s its one chance could come after the stall (a CI run)
+    ctx, ex, plant = plant_node(ros, 'mode:=lockstep', 'stall_timeout:=4.5')
     probe, pub, _, _ = controller_probe(ctx, ex)
     assert spin_until(ex, lambda: plant.started, 20.0)
     pub.publish(Float64(data=0.0))
@@ -208,7 +210,7 @@ def test_a_lockstep_stall_names_the_stray_that_holds_the_loop(ros):
     stray = rclpy.create_node('stray', context=ctx)
     stray.create_publisher(JointState, 'state', QOS_STREAM)  # opened, never sends
     ex.add_node(stray)
-    assert spin_until(ex, lambda: plant.done, 10.0)
+    assert spin_until(ex, lambda: plant.done, 20.0)
     assert plant.loop.stalled is not None
     for text in (plant.loop.stalled['reason'], *[m for m in said if 'sending it again' in m]):
         assert "'stray' also publishing on /state" in text and 'DDS lease' in text, text
