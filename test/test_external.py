@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import socket
 import subprocess
 import sys
 import time
@@ -98,8 +99,11 @@ def test_a_controller_the_user_started_is_taken_by_name_without_a_wait(tmp_path,
                             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         out = tmp_path / 'run'
+        with socket.socket() as free:
+            free.bind(('127.0.0.1', 0))
+            port = free.getsockname()[1]
         done = _uaman('run', str(CONFIG), '--duration', '2', '--domain', str(domain), '--out', str(out),
-                      '--controller', 'my_controller')
+                      '--controller', 'my_controller', '--view', str(port))
     finally:
         user.terminate()
         user.wait(10)
@@ -111,6 +115,9 @@ def test_a_controller_the_user_started_is_taken_by_name_without_a_wait(tmp_path,
     assert run['plant']['torque_source'] == 'my_controller' and not run['plant']['stray_torque_publishers']
     assert run['plant']['torques_received'] >= 2000 and run['plant']['rejected_torques'] == 0
     assert read_bag(out / 'bag').config['controller'] == 'external my_controller'
+    # the view serves the external controller's run-time parameters: it declares none of uaman's
+    assert 'parameters of /my_controller: 0 run-time ones served (it does not declare ' \
+        in (out / 'view.log').read_text()
 
 
 @pytest.mark.parametrize('args, says', [

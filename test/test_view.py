@@ -187,6 +187,69 @@ def test_a_view_that_saw_some_declarations_only_asks_the_controller_for_the_rest
     assert got['/controller.eta'] == controller.get_parameter('eta').value
 
 
+@pytest.mark.nodes
+def test_a_foreign_controller_is_served_the_run_time_parameters_it_declares(ros):
+    """A foreign controller is served the run-time parameters it declares, none it lacks."""
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+
+    from uaman_ros.view_node import ViewNode
+    ctx, executor = ros()
+    controller = Node('my_controller', context=ctx)  # a user's node: gains of its own, one uaman name
+    controller.declare_parameter('kp', 4.0)
+    controller.declare_parameter('eta', 2.5)
+    view = ViewNode(context=ctx, parameter_overrides=[Parameter('port', value=_free_port()),
+                                                      Parameter('diagnostics', value=False),
+                                                      Parameter('controller_name', value='my_controller')])
+    for node in (controller, view):
+        executor.add_node(node)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    try:
+        got = {p.name: p.get_value() for p in view.get_for_client([])}
+        known = view._known()
+    finally:
+        view.close()
+        executor.shutdown()
+    assert got == {'/my_controller.eta': 2.5}  # kp is not a uaman run-time parameter
+    assert known  # the view asks no more: the rest are not declared
+
+
+@pytest.mark.nodes
+def test_a_controller_without_parameter_services_makes_one_get_wait_not_every_one(ros, monkeypatch):
+    """A controller without parameter services makes one get wait, not every one."""
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+
+    import uaman_ros.view_node as view_node
+    monkeypatch.setattr(view_node, 'REQUEST_TIMEOUT', 0.5)
+    ctx, executor = ros()
+    controller = Node('controller', context=ctx, start_parameter_services=False)
+    view = view_node.ViewNode(context=ctx, parameter_overrides=[Parameter('port', value=_free_port()),
+                                                                Parameter('diagnostics', value=False)])
+    view.destroy_timer(view._fetch_timer)
+    calls = []
+    call = view._call
+
+    def counted(request, *, timeout):
+        calls.append(timeout)
+        return call(request, timeout=timeout)
+    view._call = counted
+    for node in (controller, view):
+        executor.add_node(node)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    try:
+        first = view.get_for_client([])
+        asked = len(calls)
+        second = view.get_for_client([])
+    finally:
+        view.close()
+        executor.shutdown()
+    assert first == [] and second == []
+    assert asked >= 1 and len(calls) == asked  # the second get answered what the view holds at once
+
+
 def test_the_sink_never_makes_the_caller_wait_for_a_stuck_logger():
     """The sink never makes the caller wait for a stuck logger."""
     release = threading.Event()
@@ -259,6 +322,8 @@ def test_uaman_run_view_on_a_port_in_use_refuses_before_starting_anything(tmp_pa
 @pytest.mark.parametrize('argv, message', [
     (['view', str(CONFIG)], 'give --domain N'),
     (['run', str(CONFIG), '--view', '70000'], 'the port must be in 1..65535'),
+    (['view', str(CONFIG), '--domain', '3', '--controller', 'plant'], "is the name of one of uaman's nodes"),
+    (['view', str(CONFIG), '--domain', '3', '--controller', '9lives'], 'is not a ROS 2 node name'),
 ])
 def test_view_arguments_that_cannot_work_are_refused(argv, message, capsys, tmp_path):
     """View arguments that cannot work are refused."""
@@ -576,6 +641,10 @@ def test_the_launch_argument_view_adds_the_view_node_with_its_port(tmp_path):
     assert specs[0].name == 'view' and specs[0].executable == 'view'
     params = yaml.safe_load(Path(specs[0].parameters[0]).read_text())['view']['ros__parameters']
     assert params['port'] == port and params['model'] == 'acrobot' and params['dt'] == 0.001
+    assert params['controller_name'] == 'controller'
+    specs, _ = launch_plan(config=CONFIG, view=port, out=str(tmp_path / 'e'), controller='my_controller')
+    params = yaml.safe_load(Path(specs[0].parameters[0]).read_text())['view']['ros__parameters']
+    assert params['controller_name'] == 'my_controller'  # an external controller's parameters are served
     chain = dict(stop_chain([s.name for s in specs]))
     assert chain['view'] == 'recorder' and chain['trajectory'] == 'view'  # stopped after the loop
     with socket.socket() as busy:

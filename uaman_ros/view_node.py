@@ -18,10 +18,11 @@ server, whose clients each have ``backlog`` messages of buffer.
 
 Parameters (the protocol's Parameters capability): the run-time parameters of
 ``controller_name`` (the parameter table's controller parameters that are not
-read-only), named ``/controller.<name>``. A get answers the values the view
-holds (fetched from the controller's parameter services at start, kept by
-``/parameter_events``); a set is refused with its reason when it names another
-node, an unknown or read-only parameter or a value of the wrong kind;
+read-only) that it declares, named ``/<controller_name>.<name>``. A get
+answers the values the view holds (listed and fetched from the controller's
+parameter services at start, so that a controller that declares some or none
+of them is served at once; kept by ``/parameter_events``); a set is refused
+with its reason when it names another node, an unknown or read-only parameter or a value of the wrong kind;
 otherwise it goes to the controller's SetParameters service, so that its own
 validation applies, and a refusal's reason comes back to the clients as an
 error status, the old value staying. Accepted changes reach the bag as any
@@ -133,7 +134,9 @@ class ViewNode(UamanNode):
         self.create_subscription(Clock, '/clock', self.on_clock, QOS_VIEW)
         self.create_subscription(DiagnosticArray, '/diagnostics', self.on_diagnostics, 10)
         self.create_subscription(ParameterEvent, '/parameter_events', self.on_parameter_event, 100)
-        self._fetch: Any = None  # the pending get_parameters future
+        self.declared: set[str] | None = None  # the run-time parameters the controller declares
+        self._fetch: Any = None  # the pending list_parameters or get_parameters future
+        self._unanswered = False  # a client's get found no parameter services: later ones do not wait
         self._fetch_timer = self.create_timer(0.5, self._fetch_values)
         self.get_logger().info(
             f"serving the run on ws://{p['host']}:{self.server.port} (Foxglove WebSocket, "
@@ -211,31 +214,45 @@ class ViewNode(UamanNode):
     # -- parameters -----------------------------------------------------------------
 
     def _known(self) -> bool:
-        """Whether every run-time parameter's value is known (events may have given only some)."""
+        """Whether the view knows which run-time parameters the controller declares, and their values."""
         with self._values_lock:
-            return all(n in self.values for n in self.gate.params)
+            return self.declared is not None and self.declared <= self.values.keys()
+
+    def _missing(self) -> list[str]:
+        """The declared run-time parameters whose value the view does not hold yet."""
+        with self._values_lock:
+            return sorted((self.declared or set()) - self.values.keys())
 
     def _fetch_values(self) -> None:
-        """Timer: ask the controller for its run-time parameters until every value is known."""
+        """Timer: list the controller's parameters, then get the run-time ones it declares."""
         if self._known():
             self.destroy_timer(self._fetch_timer)
+            with self._values_lock:
+                n, left = len(self.values), sorted(set(self.gate.params) - self.values.keys())
+            self.get_logger().info(f'parameters of /{self.gate.node}: {n} run-time ones served'
+                                   + (f' (it does not declare {", ".join(left)})' if left else ''))
             return
         if (self._fetch is None or self._fetch.done()) and self.client.services_are_ready():
-            self._fetch = self.client.get_parameters(list(self.gate.params))
-            self._fetch.add_done_callback(self._fetched)
+            if self.declared is None:
+                self._fetch = self.client.list_parameters()
+                self._fetch.add_done_callback(lambda f: self._listed(f.result()))
+            else:
+                names = self._missing()
+                self._fetch = self.client.get_parameters(names)
+                self._fetch.add_done_callback(lambda f: self._answered(names, f.result()))
 
-    def _fetched(self, future) -> None:
-        self._answered(future.result())
-        if self._known():
-            n = len(self.gate.params)
-            self.get_logger().info(f'parameters of /{self.gate.node}: {n} run-time ones served')
+    def _listed(self, res) -> None:
+        """Keep which of the run-time parameters a ListParameters answer names (the controller declares)."""
+        if res is not None:
+            with self._values_lock:
+                self.declared = (self.declared or set()) | (set(res.result.names) & set(self.gate.params))
 
-    def _answered(self, res) -> None:
-        """Keep a GetParameters answer's values; one not declared yet (NOT_SET) stays unknown."""
-        if res is None or len(res.values) != len(self.gate.params):
+    def _answered(self, names: list[str], res) -> None:
+        """Keep a GetParameters answer's values for ``names`` (empty: one was undeclared meanwhile)."""
+        if res is None or len(res.values) != len(names):
             return
         with self._values_lock:
-            for name, v in zip(self.gate.params, res.values):
+            for name, v in zip(names, res.values):
                 value = parameter_value_to_python(v)
                 if value is not None:
                     self.values.setdefault(name, value)  # an event may be newer
@@ -250,6 +267,12 @@ class ViewNode(UamanNode):
                 if prm.name in self.gate.params:
                     self.values[prm.name] = parameter_value_to_python(prm.value)
                     changed.append(prm.name)
+                    if self.declared is not None:
+                        self.declared.add(prm.name)
+            for prm in msg.deleted_parameters:
+                self.values.pop(prm.name, None)
+                if self.declared is not None:
+                    self.declared.discard(prm.name)
             values = {n: self.values[n] for n in changed}
         if changed:
             self.server.publish_parameter_values([to_foxglove(self.gate.full_name(n), v)
@@ -277,14 +300,26 @@ class ViewNode(UamanNode):
         return None
 
     def get_for_client(self, names: list[str]) -> list:
-        """Return the served parameters (all when ``names`` is empty) as foxglove Parameters."""
+        """Return the served parameters (all when ``names`` is empty) as foxglove Parameters.
+
+        The first get waits (up to REQUEST_TIMEOUT) for the controller's parameter
+        services; once they did not come, a get answers at once with what the view holds.
+        """
         self.counts['parameter_gets'] += 1
-        end = time.monotonic() + REQUEST_TIMEOUT
-        while not self._known() and time.monotonic() < end:  # events may have given some only
-            self._answered(self._call(lambda: self.client.get_parameters(list(self.gate.params)),
-                                      timeout=max(end - time.monotonic(), 0.05)))
-            if not self._known():
-                time.sleep(0.2)  # not declared yet
+        end = time.monotonic() + (0.0 if self._unanswered else REQUEST_TIMEOUT)
+        while not self._known() and time.monotonic() < end:
+            left = max(end - time.monotonic(), 0.05)
+            if self.declared is None:
+                self._listed(self._call(lambda: self.client.list_parameters(), timeout=left))
+            else:
+                missing = self._missing()
+                self._answered(missing, self._call(lambda: self.client.get_parameters(missing), timeout=left))
+        if not self._known() and not self._unanswered:
+            self._unanswered = True
+            self.get_logger().warn(f'/{self.gate.node} did not answer for its parameters within '
+                                   f'{REQUEST_TIMEOUT:g} s: the clients get what the view holds')
+        elif self._known():
+            self._unanswered = False
         with self._values_lock:
             values = dict(self.values)
         out = []

@@ -235,6 +235,8 @@ def add_view_arguments(sub) -> None:
                    help='ROS_AUTOMATIC_DISCOVERY_RANGE (with --domain; default LOCALHOST)')
     p.add_argument('--port', type=int, default=8765, help='TCP port of the server (default 8765)')
     p.add_argument('--host', default='127.0.0.1', help='address to listen on (default 127.0.0.1)')
+    p.add_argument('--controller', default='controller', help='with --domain: the node whose run-time '
+                   'parameters are served (an external controller\'s name; default controller)')
     p.add_argument('--speed', type=float, default=1.0, help='BAG: playback speed, 1 real time (default 1)')
     p.add_argument('--loop', action='store_true', help='BAG: start again at the end (until Ctrl-C)')
     p.add_argument('--once', action='store_true', help='BAG: end once played to the end (default: serve '
@@ -260,9 +262,11 @@ def cmd_view(args: argparse.Namespace) -> int:
     from uaman_config.config import load_config
     from uaman_config.processes import die_with_parent
     from uaman_tools.domains import node_env
+    from uaman_tools.external import check_name
     from uaman_tools.runner import check_view_port, view_parameters
     parent = os.getpid()
     cfg = load_config(source)
+    check_name(args.controller)
     check_view_port(args.port, args.host, option='--port')
     if not 0 <= args.domain <= 232:
         raise ValueError(f'domain must be a ROS_DOMAIN_ID in 0..232, got {args.domain}')
@@ -271,7 +275,8 @@ def cmd_view(args: argparse.Namespace) -> int:
         # a name of its own: the run may have its view node (uaman run --view) on that domain too
         name = f'view_{os.getpid()}'
         params = view_parameters(cfg, Path(tmp) / 'view.yaml', port=args.port, host=args.host, name=name,
-                                 diagnostics=False)  # an observer: the run's /diagnostics stay its nodes'
+                                 diagnostics=False,  # an observer: the run's /diagnostics stay its nodes'
+                                 controller=args.controller)
         env = node_env(args.domain, args.discovery)
         print(f'uaman view: ROS_DOMAIN_ID={args.domain}, ws://{args.host}:{args.port}; Ctrl-C ends it',
               file=sys.stderr)

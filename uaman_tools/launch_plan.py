@@ -66,7 +66,8 @@ def launch_plan(*, config: str | Path, mode: str = 'lockstep', only: str = '', r
     if markers:
         specs.append(NodeSpec(executable='markers', name='markers', parameters=(str(config),)))
     if view is not None:
-        params = runner.view_parameters(cfg, run_dir / 'view.yaml', port=view)
+        params = runner.view_parameters(cfg, run_dir / 'view.yaml', port=view,
+                                        controller=controller or 'controller')
         specs.insert(0, NodeSpec(executable='view', name='view', parameters=(str(params),)))
     return specs, run_dir
 

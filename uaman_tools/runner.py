@@ -323,7 +323,8 @@ def _run(cfg: Config, *, given: bool, out: Path, mode: str = 'lockstep', duratio
         log(f'other nodes on ROS_DOMAIN_ID={domain}: {", ".join(others)}')
     if view is not None:  # --view: one more process, started first (subscribed before the plant
         # starts), stopped after the others
-        procs['view'], logs['view'] = start_view(cfg, out=out, port=view, env=env)
+        served = controller if external and controller else 'controller'
+        procs['view'], logs['view'] = start_view(cfg, out=out, port=view, env=env, controller=served)
         log(f'view: ws://127.0.0.1:{view} (Foxglove WebSocket; log {out / "view.log"})')
     for name in names:
         module = 'uaman_tools.composed' if name == 'composed' else NODE_MODULES[name]
@@ -436,27 +437,29 @@ def check_view_port(port: int, host: str = '127.0.0.1', *, option: str = '--view
 
 
 def view_parameters(cfg: Config, path: Path, *, port: int, host: str = '127.0.0.1',
-                    name: str = 'view', diagnostics: bool = True) -> Path:
+                    name: str = 'view', diagnostics: bool = True, controller: str = 'controller') -> Path:
     """Write the view node's parameter file: the config's shared keys (model, dt, ...), host, port.
 
     ``name``: the node's name (its section of the file); ``diagnostics``: whether it publishes
-    its status on /diagnostics (not when it joins another run's domain).
+    its status on /diagnostics (not when it joins another run's domain); ``controller``: the
+    node whose run-time parameters it serves (an external controller's name).
     """
     from uaman_config.params import SHARED
     values = {p.name: cfg.controller[p.name] for p in SHARED if p.name in cfg.controller}
     values = {k: v for k, v in values.items() if not (isinstance(v, list) and not v)}
-    values |= {'port': int(port), 'host': host, 'diagnostics': bool(diagnostics)}
+    values |= {'port': int(port), 'host': host, 'diagnostics': bool(diagnostics),
+               'controller_name': controller}
     path.write_text(yaml.safe_dump({name: {'ros__parameters': values}}, sort_keys=False))
     return path
 
 
-def start_view(cfg: Config, *, out: Path, port: int, env: dict[str, str]):
+def start_view(cfg: Config, *, out: Path, port: int, env: dict[str, str], controller: str = 'controller'):
     """Start the view node on the run's config and domain; (process, its log file).
 
-    Its parameters (out/view.yaml, view_parameters): the config's shared keys (model, dt, ...)
-    and the port; the others keep their defaults.
+    Its parameters (out/view.yaml, view_parameters): the config's shared keys (model, dt, ...),
+    the port and the controller's node name; the others keep their defaults.
     """
-    path = view_parameters(cfg, out / 'view.yaml', port=port)
+    path = view_parameters(cfg, out / 'view.yaml', port=port, controller=controller)
     log = open(out / 'view.log', 'w')
     proc = subprocess.Popen([sys.executable, '-m', 'uaman_ros.view_node', '--ros-args', '--params-file',
                              str(path)], env=env, stdout=log, stderr=subprocess.STDOUT,
