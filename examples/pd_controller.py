@@ -25,6 +25,8 @@ class PDController(Node):
         super().__init__('pd_controller')
         self.kp = self.declare_parameter('kp', 4.0).value  # N m/rad
         self.kd = self.declare_parameter('kd', 0.3).value  # N m s/rad
+        self.add_post_set_parameters_callback(  # set at run time (ros2 param set, the view): taken
+            lambda params: [setattr(self, p.name, p.value) for p in params if p.name in ('kp', 'kd')])
         self.reference, self.waiting, self.answered = {}, None, (None, 0.0)
         window = QoSProfile(depth=1000, durability=DurabilityPolicy.TRANSIENT_LOCAL)  # and RELIABLE
         self.create_subscription(JointState, 'reference', self.on_reference, window)

@@ -92,6 +92,30 @@ def test_the_example_controller_closes_the_loop_through_its_command(tmp_path, do
     assert 'paper' not in analysed.stdout  # the config's law never ran
 
 
+def test_the_example_takes_its_gains_set_at_run_time(domain):
+    """The example (no uaman import, at most 60 lines) takes kp and kd set at run time."""
+    import importlib.util
+
+    import rclpy
+    from rclpy.parameter import Parameter
+    text = EXAMPLE.read_text()
+    assert not [line for line in text.splitlines() if line.startswith(('import', 'from')) and 'uaman' in line]
+    assert len(text.splitlines()) <= 60
+    spec = importlib.util.spec_from_file_location('pd_controller', EXAMPLE)
+    assert spec is not None and spec.loader is not None
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)  # (its main runs under __name__ == '__main__' only)
+    rclpy.init(domain_id=domain)  # the example's node is on the default context
+    try:
+        node = example.PDController()
+        results = node.set_parameters([Parameter('kp', value=1.5), Parameter('kd', value=0.1)])
+        assert all(r.successful for r in results)
+        assert (node.kp, node.kd) == (1.5, 0.1)  # the values its on_state uses
+        node.destroy_node()
+    finally:
+        rclpy.shutdown()
+
+
 def test_a_controller_the_user_started_is_taken_by_name_without_a_wait(tmp_path, domain):
     """A node named my_controller, already running, is the run's controller with --controller."""
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
@@ -115,8 +139,8 @@ def test_a_controller_the_user_started_is_taken_by_name_without_a_wait(tmp_path,
     assert run['plant']['torque_source'] == 'my_controller' and not run['plant']['stray_torque_publishers']
     assert run['plant']['torques_received'] >= 2000 and run['plant']['rejected_torques'] == 0
     assert read_bag(out / 'bag').config['controller'] == 'external my_controller'
-    # the view serves the external controller's run-time parameters: it declares none of uaman's
-    assert 'parameters of /my_controller: 0 run-time ones served (it does not declare ' \
+    # the view serves the external controller's parameters: its own two, none of uaman's
+    assert 'parameters of /my_controller: 2 served; of the run-time ones not declared there: ' \
         in (out / 'view.log').read_text()
 
 

@@ -154,6 +154,28 @@ def test_the_gate_passes_the_rest_on_as_the_controller_declares_it(name, value, 
     assert got == expected and type(got[1]) is type(expected[1])
 
 
+@pytest.mark.parametrize('name, value, expected', [
+    ('/my_controller.kp', 1, ('kp', 1.0)),  # a parameter of its own takes the kind of the value held
+    ('/my_controller.weights', [1, 0.5], ('weights', [1.0, 0.5])),
+    ('/my_controller.mode', 'hold', ('mode', 'hold')),
+    ('/my_controller.eta', 2, ('eta', 2.0)),  # one of uaman's names keeps uaman's kind
+    ('/my_controller.kp', 'fast', ('kp', 'fast')),  # another kind is the node's to refuse
+    ('/my_controller.eta', 'fast', 'eta must be a float, got str'),
+    ('/my_controller.gamma', 1.0, "/my_controller does not declare 'gamma'"),
+    ('/my_controller.kpp', 1.0, "no run-time parameter 'kpp' (did you mean 'kp'?)"),
+    ('/my_controller.dt', 0.01, 'read-only at run time'),
+    ('/my_controller.use_sim_time', True, "no run-time parameter 'use_sim_time'"),
+])
+def test_the_gate_serves_an_external_controllers_own_parameters(name, value, expected):
+    """The gate serves an external controller's own parameters, in the kind of the value it holds."""
+    declared = {'kp': 4.0, 'weights': [0.5, 0.5], 'mode': 'track', 'eta': 1.0}
+    got = ParameterGate('my_controller').check(name, value, declared=declared)
+    if isinstance(expected, str):
+        assert isinstance(got, str) and expected in got and got.startswith(name)
+    else:
+        assert got == expected and type(got[1]) is type(expected[1])
+
+
 @pytest.mark.nodes
 def test_a_view_that_saw_some_declarations_only_asks_the_controller_for_the_rest(ros):
     """A view that saw some declarations only asks the controller for the rest."""
@@ -188,8 +210,9 @@ def test_a_view_that_saw_some_declarations_only_asks_the_controller_for_the_rest
 
 
 @pytest.mark.nodes
-def test_a_foreign_controller_is_served_the_run_time_parameters_it_declares(ros):
-    """A foreign controller is served the run-time parameters it declares, none it lacks."""
+def test_a_foreign_controller_is_served_the_parameters_it_declares(ros):
+    """A foreign controller is served the parameters it declares (its own, uaman's names), set through it."""
+    from foxglove import Parameter as FoxParameter
     from rclpy.node import Node
     from rclpy.parameter import Parameter
 
@@ -198,6 +221,7 @@ def test_a_foreign_controller_is_served_the_run_time_parameters_it_declares(ros)
     controller = Node('my_controller', context=ctx)  # a user's node: gains of its own, one uaman name
     controller.declare_parameter('kp', 4.0)
     controller.declare_parameter('eta', 2.5)
+    controller.declare_parameter('blob', [b'a'])  # a byte array: the protocol's parameters carry none
     view = ViewNode(context=ctx, parameter_overrides=[Parameter('port', value=_free_port()),
                                                       Parameter('diagnostics', value=False),
                                                       Parameter('controller_name', value='my_controller')])
@@ -208,11 +232,16 @@ def test_a_foreign_controller_is_served_the_run_time_parameters_it_declares(ros)
     try:
         got = {p.name: p.get_value() for p in view.get_for_client([])}
         known = view._known()
+        answered = {p.name: p.get_value() for p in view.set_for_client([
+            FoxParameter('/my_controller.kp', value=1), FoxParameter('/my_controller.gamma', value=1.0)])}
+        kp = controller.get_parameter('kp').value
     finally:
         view.close()
         executor.shutdown()
-    assert got == {'/my_controller.eta': 2.5}  # kp is not a uaman run-time parameter
+    assert got == {'/my_controller.eta': 2.5, '/my_controller.kp': 4.0}  # not use_sim_time, not blob
     assert known  # the view asks no more: the rest are not declared
+    assert kp == 1.0 and answered == {'/my_controller.kp': 1.0, '/my_controller.gamma': None}
+    assert view.counts['parameter_sets'] == 1 and view.counts['parameter_refusals'] == 1
 
 
 @pytest.mark.nodes

@@ -38,7 +38,7 @@ import json
 import math
 import threading
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -185,14 +185,20 @@ def run_time_parameters(table: Sequence[Param] = NODES['controller']) -> dict[st
     return {p.name: p for p in table if not p.read_only}
 
 
+NOT_SERVED = ('use_sim_time', 'start_type_description_service')
+"""Parameters every rclpy node declares, never served (use_sim_time is refused at run time)."""
+
+
 class ParameterGate:
     """Which parameters the view serves, and what it refuses before asking the node.
 
     Names are ``/<node>.<parameter>`` (as foxglove_bridge names ROS 2
-    parameters). Only ``node``'s run-time parameters are served; a set of
-    anything else, or of a value of the wrong kind, is refused here with the
-    reason; ranges, choices and combinations are the node's own validation
-    (its on-set callback, as for ``ros2 param set``).
+    parameters). Served: ``node``'s run-time parameters of the table that it
+    declares, and any other parameter it declares (an external controller's
+    own gains), except NOT_SERVED, ``qos_overrides.*`` and the table's
+    read-only ones. A set of anything else, or of a value of the wrong kind,
+    is refused here with the reason; ranges, choices and combinations are the
+    node's own validation (its on-set callback, as for ``ros2 param set``).
     """
 
     def __init__(self, node: str = 'controller', table: Sequence[Param] = NODES['controller']) -> None:
@@ -209,24 +215,37 @@ class ParameterGate:
         head, dot, tail = full.lstrip('/').partition('.')
         return (head, tail) if dot else ('', head)
 
-    def check(self, full: str, value: Any) -> tuple[str, Any] | str:
-        """Return (parameter, value as the node declares it), or the refusal's reason (a str)."""
+    def serves(self, name: str) -> bool:
+        """Whether a parameter of this name, when the node declares it, is served."""
+        return not (name in NOT_SERVED or name.startswith('qos_overrides.')
+                    or (name in self._all and name not in self.params))
+
+    def check(self, full: str, value: Any, *, declared: Mapping[str, Any] | None = None
+              ) -> tuple[str, Any] | str:
+        """Return (parameter, value as the node declares it), or the refusal's reason (a str).
+
+        ``declared``: the served parameters the node declares, with their values (None: not
+        known yet, then the table's run-time parameters only); a parameter outside the table
+        takes the kind of its value there.
+        """
         node, name = self.split(full)
         if node != self.node:
             other = f'/{node}' if node else 'a name without a node'
             return (f'{full}: only /{self.node} parameters can be set from the view '
                     f'(names /{self.node}.<parameter>), not {other}')
-        p = self.params.get(name)
-        if p is None:
-            if name in self._all:
-                return f'{full}: read-only at run time (set it in the config file before the run)'
-            close = difflib.get_close_matches(name, list(self.params), n=1)
-            return (f'{full}: /{self.node} has no run-time parameter {name!r}'
-                    + (f" (did you mean {close[0]!r}?)" if close else ''))
         if value is None:
             return f'{full}: no value given'
+        p = self.params.get(name)
+        if p is not None and declared is not None and name not in declared:
+            return f'{full}: /{self.node} does not declare {name!r}'
+        if p is None and not (declared is not None and name in declared and self.serves(name)):
+            if name in self._all:
+                return f'{full}: read-only at run time (set it in the config file before the run)'
+            close = difflib.get_close_matches(name, sorted({*self.params, *(declared or ())}), n=1)
+            return (f'{full}: /{self.node} has no run-time parameter {name!r}'
+                    + (f" (did you mean {close[0]!r}?)" if close else ''))
         try:
-            return name, _as_kind(p, value)
+            return name, (_as_kind(p, value) if p is not None else _as_held(value, (declared or {})[name]))
         except ValueError as exc:
             return f'{full}: {exc}'
 
@@ -245,6 +264,22 @@ def _as_kind(p: Param, value: Any) -> Any:
         value = [float(v) for v in value]
     if kind is not list and not isinstance(value, kind) or (kind is float and isinstance(value, bool)):
         raise ValueError(f'{p.name} must be a {kind.__name__}, got {type(value).__name__} {value!r}')
+    return value
+
+
+def _as_held(value: Any, held: Any) -> Any:
+    """Return the value as the kind of the one the node holds (a parameter outside the table).
+
+    JSON has no 2.0: an integer for a double, or in a list of doubles, becomes that double.
+    Any other mismatch is the node's to refuse (rclpy refuses another type, with its reason).
+    """
+    def number(v: Any) -> bool:
+        return isinstance(v, (int, float)) and not isinstance(v, bool)
+    if isinstance(held, float) and number(value):
+        return float(value)
+    if isinstance(held, (list, tuple)) and held and all(isinstance(v, float) for v in held) \
+            and isinstance(value, (list, tuple)) and all(number(v) for v in value):
+        return [float(v) for v in value]
     return value
 
 

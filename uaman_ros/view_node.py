@@ -16,17 +16,18 @@ A due state waits for the controller's answer to it (the next
 own that logs it (uaman_ros.view.Sink): the callbacks never wait for the
 server, whose clients each have ``backlog`` messages of buffer.
 
-Parameters (the protocol's Parameters capability): the run-time parameters of
-``controller_name`` (the parameter table's controller parameters that are not
-read-only) that it declares, named ``/<controller_name>.<name>``. A get
-answers the values the view holds (listed and fetched from the controller's
-parameter services at start, so that a controller that declares some or none
-of them is served at once; kept by ``/parameter_events``); a set is refused
-with its reason when it names another node, an unknown or read-only parameter or a value of the wrong kind;
-otherwise it goes to the controller's SetParameters service, so that its own
-validation applies, and a refusal's reason comes back to the clients as an
-error status, the old value staying. Accepted changes reach the bag as any
-other (``/parameter_events``, the controller's ``law_changes``).
+Parameters (the protocol's Parameters capability): those that
+``controller_name`` declares and uaman_ros.view.ParameterGate serves (the
+parameter table's run-time controller parameters, and an external
+controller's own), named ``/<controller_name>.<name>``. A get answers the
+values the view holds (listed and fetched from the controller's parameter
+services at start, kept by ``/parameter_events``); a set is refused with its
+reason when it names another node, an unknown, undeclared or read-only
+parameter or a value of the wrong kind; otherwise it goes to the
+controller's SetParameters service, so that its own validation applies, and
+a refusal's reason comes back to the clients as an error status, the old
+value staying. Accepted changes reach the bag as any other
+(``/parameter_events``, the controller's ``law_changes``).
 """
 
 from __future__ import annotations
@@ -219,7 +220,7 @@ class ViewNode(UamanNode):
             return self.declared is not None and self.declared <= self.values.keys()
 
     def _missing(self) -> list[str]:
-        """The declared run-time parameters whose value the view does not hold yet."""
+        """Return the served parameters the controller declares whose value the view lacks."""
         with self._values_lock:
             return sorted((self.declared or set()) - self.values.keys())
 
@@ -229,8 +230,9 @@ class ViewNode(UamanNode):
             self.destroy_timer(self._fetch_timer)
             with self._values_lock:
                 n, left = len(self.values), sorted(set(self.gate.params) - self.values.keys())
-            self.get_logger().info(f'parameters of /{self.gate.node}: {n} run-time ones served'
-                                   + (f' (it does not declare {", ".join(left)})' if left else ''))
+            self.get_logger().info(f'parameters of /{self.gate.node}: {n} served'
+                                   + (f'; of the run-time ones not declared there: {", ".join(left)}'
+                                      if left else ''))
             return
         if (self._fetch is None or self._fetch.done()) and self.client.services_are_ready():
             if self.declared is None:
@@ -242,10 +244,11 @@ class ViewNode(UamanNode):
                 self._fetch.add_done_callback(lambda f: self._answered(names, f.result()))
 
     def _listed(self, res) -> None:
-        """Keep which of the run-time parameters a ListParameters answer names (the controller declares)."""
+        """Keep which served parameters a ListParameters answer names (the controller declares)."""
         if res is not None:
             with self._values_lock:
-                self.declared = (self.declared or set()) | (set(res.result.names) & set(self.gate.params))
+                served = {n for n in res.result.names if self.gate.serves(n)}
+                self.declared = (self.declared or set()) | served
 
     def _answered(self, names: list[str], res) -> None:
         """Keep a GetParameters answer's values for ``names`` (empty: one was undeclared meanwhile)."""
@@ -253,9 +256,25 @@ class ViewNode(UamanNode):
             return
         with self._values_lock:
             for name, v in zip(names, res.values):
-                value = parameter_value_to_python(v)
-                if value is not None:
-                    self.values.setdefault(name, value)  # an event may be newer
+                self._keep(name, parameter_value_to_python(v), newer=False)  # an event may be newer
+
+    def _keep(self, name: str, value: Any, *, newer: bool) -> bool:
+        """Keep a served parameter's value (the values lock held); False when it cannot be served.
+
+        A value the protocol cannot carry (not set, a byte array) leaves the parameter unserved.
+        """
+        if value is None or (isinstance(value, list) and any(isinstance(v, bytes) for v in value)):
+            self.values.pop(name, None)
+            if self.declared is not None:
+                self.declared.discard(name)
+            return False
+        if newer:
+            self.values[name] = value
+        else:
+            self.values.setdefault(name, value)
+        if self.declared is not None:
+            self.declared.add(name)
+        return True
 
     def on_parameter_event(self, msg: ParameterEvent) -> None:
         """Forward a controller's parameter change to the clients."""
@@ -264,11 +283,9 @@ class ViewNode(UamanNode):
         changed = []
         with self._values_lock:
             for prm in list(msg.changed_parameters) + list(msg.new_parameters):
-                if prm.name in self.gate.params:
-                    self.values[prm.name] = parameter_value_to_python(prm.value)
+                value = parameter_value_to_python(prm.value)
+                if self.gate.serves(prm.name) and self._keep(prm.name, value, newer=True):
                     changed.append(prm.name)
-                    if self.declared is not None:
-                        self.declared.add(prm.name)
             for prm in msg.deleted_parameters:
                 self.values.pop(prm.name, None)
                 if self.declared is not None:
@@ -334,8 +351,10 @@ class ViewNode(UamanNode):
         from foxglove import Parameter as FoxParameter, StatusLevel
         refusals: list[str] = []
         accepted: list[tuple[str, str, Any]] = []
+        with self._values_lock:
+            declared = None if self.declared is None else {n: self.values.get(n) for n in self.declared}
         for prm in parameters:
-            checked = self.gate.check(prm.name, prm.get_value())
+            checked = self.gate.check(prm.name, prm.get_value(), declared=declared)
             if isinstance(checked, str):
                 refusals.append(checked)
             else:
