@@ -5,6 +5,7 @@ installed by .ci/run with ``npm ci --prefix test/support/foxglove_client``;
 without node or that folder the tests that need it skip and say why.
 """
 
+import contextlib
 import json
 import math
 import shutil
@@ -176,6 +177,28 @@ def test_the_gate_serves_an_external_controllers_own_parameters(name, value, exp
         assert got == expected and type(got[1]) is type(expected[1])
 
 
+def _view(ctx, **values):
+    """Return a view node on ``ctx``: a free port, no diagnostics, ``values`` as its other parameters."""
+    from rclpy.parameter import Parameter
+
+    from uaman_ros.view_node import ViewNode
+    values = {'port': _free_port(), 'diagnostics': False} | values
+    return ViewNode(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in values.items()])
+
+
+@contextlib.contextmanager
+def _spun(executor, controller, view):
+    """Spin the controller and the view on one thread; close the view and shut down after."""
+    for node in (controller, view):
+        executor.add_node(node)
+    threading.Thread(target=executor.spin, daemon=True).start()
+    try:
+        yield
+    finally:
+        view.close()
+        executor.shutdown()
+
+
 @pytest.mark.nodes
 def test_a_view_that_saw_some_declarations_only_asks_the_controller_for_the_rest(ros):
     """A view that saw some declarations only asks the controller for the rest."""
@@ -185,25 +208,16 @@ def test_a_view_that_saw_some_declarations_only_asks_the_controller_for_the_rest
 
     from uaman_config.params import NODES
     from uaman_ros.ros_params import ParameterSet
-    from uaman_ros.view_node import ViewNode
     ctx, executor = ros()
     controller = Node('controller', context=ctx)
     ParameterSet(controller, NODES['controller'])
-    view = ViewNode(context=ctx, parameter_overrides=[Parameter('port', value=_free_port()),
-                                                      Parameter('diagnostics', value=False)])
+    view = _view(ctx)
     # the view joined as the controller declared law: the event of eta and the rest came before
     view.destroy_timer(view._fetch_timer)
     view.on_parameter_event(ParameterEvent(node='/controller', new_parameters=[
         ParameterMsg(name='law', value=Parameter('law', value='sliding').to_parameter_msg().value)]))
-    for node in (controller, view):
-        executor.add_node(node)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
-    spinner.start()
-    try:
+    with _spun(executor, controller, view):
         got = {p.name: p.get_value() for p in view.get_for_client([])}
-    finally:
-        view.close()
-        executor.shutdown()
     assert set(got) == {f'/controller.{n}' for n in view.gate.params}
     assert got['/controller.law'] == 'sliding'  # an event's value is not overwritten by an older answer
     assert got['/controller.eta'] == controller.get_parameter('eta').value
@@ -214,30 +228,18 @@ def test_a_foreign_controller_is_served_the_parameters_it_declares(ros):
     """A foreign controller is served the parameters it declares (its own, uaman's names), set through it."""
     from foxglove import Parameter as FoxParameter
     from rclpy.node import Node
-    from rclpy.parameter import Parameter
-
-    from uaman_ros.view_node import ViewNode
     ctx, executor = ros()
     controller = Node('my_controller', context=ctx)  # a user's node: gains of its own, one uaman name
     controller.declare_parameter('kp', 4.0)
     controller.declare_parameter('eta', 2.5)
     controller.declare_parameter('blob', [b'a'])  # a byte array: the protocol's parameters carry none
-    view = ViewNode(context=ctx, parameter_overrides=[Parameter('port', value=_free_port()),
-                                                      Parameter('diagnostics', value=False),
-                                                      Parameter('controller_name', value='my_controller')])
-    for node in (controller, view):
-        executor.add_node(node)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
-    spinner.start()
-    try:
+    view = _view(ctx, controller_name='my_controller')
+    with _spun(executor, controller, view):
         got = {p.name: p.get_value() for p in view.get_for_client([])}
         known = view._known()
         answered = {p.name: p.get_value() for p in view.set_for_client([
             FoxParameter('/my_controller.kp', value=1), FoxParameter('/my_controller.gamma', value=1.0)])}
         kp = controller.get_parameter('kp').value
-    finally:
-        view.close()
-        executor.shutdown()
     assert got == {'/my_controller.eta': 2.5, '/my_controller.kp': 4.0}  # not use_sim_time, not blob
     assert known  # the view asks no more: the rest are not declared
     assert kp == 1.0 and answered == {'/my_controller.kp': 1.0, '/my_controller.gamma': None}
@@ -248,14 +250,12 @@ def test_a_foreign_controller_is_served_the_parameters_it_declares(ros):
 def test_a_controller_without_parameter_services_makes_one_get_wait_not_every_one(ros, monkeypatch):
     """A controller without parameter services makes one get wait, not every one."""
     from rclpy.node import Node
-    from rclpy.parameter import Parameter
 
     import uaman_ros.view_node as view_node
     monkeypatch.setattr(view_node, 'REQUEST_TIMEOUT', 0.5)
     ctx, executor = ros()
     controller = Node('controller', context=ctx, start_parameter_services=False)
-    view = view_node.ViewNode(context=ctx, parameter_overrides=[Parameter('port', value=_free_port()),
-                                                                Parameter('diagnostics', value=False)])
+    view = _view(ctx)
     view.destroy_timer(view._fetch_timer)
     calls = []
     call = view._call
@@ -264,17 +264,10 @@ def test_a_controller_without_parameter_services_makes_one_get_wait_not_every_on
         calls.append(timeout)
         return call(request, timeout=timeout)
     view._call = counted
-    for node in (controller, view):
-        executor.add_node(node)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
-    spinner.start()
-    try:
+    with _spun(executor, controller, view):
         first = view.get_for_client([])
         asked = len(calls)
         second = view.get_for_client([])
-    finally:
-        view.close()
-        executor.shutdown()
     assert first == [] and second == []
     assert asked >= 1 and len(calls) == asked  # the second get answered what the view holds at once
 
