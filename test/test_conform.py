@@ -82,3 +82,24 @@ def test_conform_without_a_command_is_refused_in_one_line(tmp_path):
     done = subprocess.run([sys.executable, '-m', 'uaman_tools.cli', 'conform', str(CONFIG)],
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 2 and 'give the controller\'s command after --' in done.stderr
+
+
+@pytest.mark.parametrize('type_name, reliability, expected', [
+    ('std_msgs/msg/Float64', 'reliable', set()),
+    ('std_msgs/msg/Float32', 'reliable', {'type'}),
+    ('std_msgs/msg/Float64', 'best_effort', {'qos'}),
+    ('std_msgs/msg/Float32', 'best_effort', {'type', 'qos'}),
+])
+def test_a_torque_writer_that_cannot_match_is_named_by_type_and_qos(type_name, reliability, expected):
+    """A torque writer that cannot match the plant's (and the recorder's) reliable reader says why."""
+    from types import SimpleNamespace
+
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from uaman_ros.ros_common import QOS_STREAM, cannot_match
+    writer = SimpleNamespace(topic_type=type_name, qos_profile=QoSProfile(
+        depth=10, reliability=ReliabilityPolicy.RELIABLE if reliability == 'reliable'
+        else ReliabilityPolicy.BEST_EFFORT))
+    why = cannot_match(writer, type_name='std_msgs/msg/Float64', reader=QOS_STREAM)
+    assert set(why) == expected
+    assert why.get('type', type_name) == type_name and ('Best effort' in why['qos'] if 'qos' in why else True)

@@ -52,8 +52,7 @@ from rclpy.executors import Executor
 from rclpy.node import Node
 from rclpy.parameter import parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
-from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSCompatibility, QoSProfile, ReliabilityPolicy,
-                       qos_check_compatible)
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosgraph_msgs.msg import Clock
@@ -66,7 +65,7 @@ from uaman_config.params import NODES, RECORDER
 from uaman_ros.messages import StreamPin
 from uaman_ros.node import UamanNode
 from uaman_ros.ros_params import ParameterSet
-from uaman_ros.ros_common import check_sections, run_nodes
+from uaman_ros.ros_common import cannot_match, check_sections, run_nodes
 
 __all__ = ['CONFIG_QOS', 'OWNERS', 'RecorderNode', 'main', 'subscription_qos', 'versions']
 
@@ -294,13 +293,11 @@ class RecorderNode(UamanNode):
         for info in self.get_publishers_info_by_topic(self.names['torque']):
             if info.node_name != self.controller:
                 continue
-            if info.topic_type != TOPICS['torque']:
-                why.append(f'{info.node_name}: type {info.topic_type}')
-                continue
-            compat, reason = qos_check_compatible(info.qos_profile, subscription_qos('torque'))
-            if compat != QoSCompatibility.ERROR:
+            cannot = cannot_match(info, type_name=TOPICS['torque'], reader=subscription_qos('torque'))
+            if not cannot:
                 return ''
-            why.append(f'{info.node_name}: {reason}')
+            why.append(f"{info.node_name}: type {cannot['type']}" if 'type' in cannot
+                       else f"{info.node_name}: {cannot['qos']}")
         return '; '.join(why)
 
     # -- messages -------------------------------------------------------------------

@@ -17,7 +17,8 @@ from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSCompatibility, QoSProfile, ReliabilityPolicy,
+                       qos_check_compatible)
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
@@ -27,7 +28,7 @@ from uaman_ros import realtime
 if TYPE_CHECKING:
     from uaman_ros.node import UamanNode
 
-__all__ = ['JOINT_NAMES', 'QOS_CLOCK', 'QOS_REFERENCE', 'QOS_STREAM', 'STREAM_DEPTH',
+__all__ = ['JOINT_NAMES', 'QOS_CLOCK', 'QOS_REFERENCE', 'QOS_STREAM', 'STREAM_DEPTH', 'cannot_match',
            'deliver', 'go_realtime', 'graph_probe', 'joint_state', 'make_executor', 'rt_priority',
            'run_nodes', 'spin_until', 'stamp_ns', 'stop_signals']
 
@@ -59,6 +60,21 @@ def stamp_ns(msg) -> int:
     """header.stamp of a message in integer nanoseconds."""
     s = msg.header.stamp
     return s.sec * 1_000_000_000 + s.nanosec
+
+
+def cannot_match(info, *, type_name: str, reader: QoSProfile) -> dict[str, str]:
+    """Why a publisher of the graph (a TopicEndpointInfo) can never match a reader; {} if it may.
+
+    ``{'type': its type}`` when it is not ``type_name``, ``{'qos': the reason}`` when its QoS
+    is incompatible with ``reader`` (BEST_EFFORT against RELIABLE, ...); both when both hold.
+    """
+    why = {}
+    if info.topic_type != type_name:
+        why['type'] = info.topic_type
+    compat, reason = qos_check_compatible(info.qos_profile, reader)
+    if compat == QoSCompatibility.ERROR:
+        why['qos'] = reason
+    return why
 
 
 def joint_state(names: Sequence[str], t_ns: int, position: Sequence[float],

@@ -135,7 +135,7 @@ class ViewNode(UamanNode):
         self.create_subscription(Clock, '/clock', self.on_clock, QOS_VIEW)
         self.create_subscription(DiagnosticArray, '/diagnostics', self.on_diagnostics, 10)
         self.create_subscription(ParameterEvent, '/parameter_events', self.on_parameter_event, 100)
-        self.declared: set[str] | None = None  # the run-time parameters the controller declares
+        self.declared: set[str] | None = None  # the served parameters the controller declares
         self._fetch: Any = None  # the pending list_parameters or get_parameters future
         self._unanswered = False  # a client's get found no parameter services: later ones do not wait
         self._fetch_timer = self.create_timer(0.5, self._fetch_values)
@@ -215,7 +215,7 @@ class ViewNode(UamanNode):
     # -- parameters -----------------------------------------------------------------
 
     def _known(self) -> bool:
-        """Whether the view knows which run-time parameters the controller declares, and their values."""
+        """Whether the view knows which served parameters the controller declares, and their values."""
         with self._values_lock:
             return self.declared is not None and self.declared <= self.values.keys()
 
@@ -225,7 +225,7 @@ class ViewNode(UamanNode):
             return sorted((self.declared or set()) - self.values.keys())
 
     def _fetch_values(self) -> None:
-        """Timer: list the controller's parameters, then get the run-time ones it declares."""
+        """Timer: list the controller's parameters, then get the served ones it declares."""
         if self._known():
             self.destroy_timer(self._fetch_timer)
             with self._values_lock:
@@ -235,13 +235,16 @@ class ViewNode(UamanNode):
                                       if left else ''))
             return
         if (self._fetch is None or self._fetch.done()) and self.client.services_are_ready():
-            if self.declared is None:
-                self._fetch = self.client.list_parameters()
-                self._fetch.add_done_callback(lambda f: self._listed(f.result()))
-            else:
-                names = self._missing()
-                self._fetch = self.client.get_parameters(names)
-                self._fetch.add_done_callback(lambda f: self._answered(names, f.result()))
+            request, take = self._next_request()
+            self._fetch = request()
+            self._fetch.add_done_callback(lambda f: take(f.result()))
+
+    def _next_request(self) -> tuple[Callable[[], Any], Callable[[Any], None]]:
+        """Return (send, take) of the next parameter request: the list first, then the missing values."""
+        if self.declared is None:
+            return self.client.list_parameters, self._listed
+        names = self._missing()
+        return (lambda: self.client.get_parameters(names)), (lambda res: self._answered(names, res))
 
     def _listed(self, res) -> None:
         """Keep which served parameters a ListParameters answer names (the controller declares)."""
@@ -264,9 +267,7 @@ class ViewNode(UamanNode):
         A value the protocol cannot carry (not set, a byte array) leaves the parameter unserved.
         """
         if value is None or (isinstance(value, list) and any(isinstance(v, bytes) for v in value)):
-            self.values.pop(name, None)
-            if self.declared is not None:
-                self.declared.discard(name)
+            self._drop(name)
             return False
         if newer:
             self.values[name] = value
@@ -275,6 +276,12 @@ class ViewNode(UamanNode):
         if self.declared is not None:
             self.declared.add(name)
         return True
+
+    def _drop(self, name: str) -> None:
+        """Serve a parameter no more (the values lock held): deleted, or not carried by the protocol."""
+        self.values.pop(name, None)
+        if self.declared is not None:
+            self.declared.discard(name)
 
     def on_parameter_event(self, msg: ParameterEvent) -> None:
         """Forward a controller's parameter change to the clients."""
@@ -287,9 +294,7 @@ class ViewNode(UamanNode):
                 if self.gate.serves(prm.name) and self._keep(prm.name, value, newer=True):
                     changed.append(prm.name)
             for prm in msg.deleted_parameters:
-                self.values.pop(prm.name, None)
-                if self.declared is not None:
-                    self.declared.discard(prm.name)
+                self._drop(prm.name)
             values = {n: self.values[n] for n in changed}
         if changed:
             self.server.publish_parameter_values([to_foxglove(self.gate.full_name(n), v)
@@ -325,12 +330,8 @@ class ViewNode(UamanNode):
         self.counts['parameter_gets'] += 1
         end = time.monotonic() + (0.0 if self._unanswered else REQUEST_TIMEOUT)
         while not self._known() and time.monotonic() < end:
-            left = max(end - time.monotonic(), 0.05)
-            if self.declared is None:
-                self._listed(self._call(lambda: self.client.list_parameters(), timeout=left))
-            else:
-                missing = self._missing()
-                self._answered(missing, self._call(lambda: self.client.get_parameters(missing), timeout=left))
+            request, take = self._next_request()
+            take(self._call(request, timeout=max(end - time.monotonic(), 0.05)))
         if not self._known() and not self._unanswered:
             self._unanswered = True
             self.get_logger().warn(f'/{self.gate.node} did not answer for its parameters within '

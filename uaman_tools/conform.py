@@ -105,7 +105,7 @@ class GraphWatch(threading.Thread):
             self._ready.set()
 
     def _look(self, node, plant_qos) -> None:
-        from rclpy.qos import QoSCompatibility, qos_check_compatible
+        from uaman_ros.ros_common import cannot_match
 
         s = self.seen
         pubs = [i for i in node.get_publishers_info_by_topic('/torque')
@@ -118,11 +118,11 @@ class GraphWatch(threading.Thread):
         for info in (i for i in pubs if i.node_name == s.name):
             gid = bytes(info.endpoint_gid).hex()  # (one participant per process: the whole GID)
             s.endpoints.setdefault(gid, [now, now])[1] = now
-            if info.topic_type != TORQUE_TYPE:
-                s.wrong_type[gid] = info.topic_type
-            compat, reason = qos_check_compatible(info.qos_profile, plant_qos)
-            if compat == QoSCompatibility.ERROR:
-                s.incompatible_qos[gid] = reason
+            cannot = cannot_match(info, type_name=TORQUE_TYPE, reader=plant_qos)
+            if 'type' in cannot:
+                s.wrong_type[gid] = cannot['type']
+            if 'qos' in cannot:
+                s.incompatible_qos[gid] = cannot['qos']
         # a restart: an endpoint that left while one seen after it stayed on (by a second or more;
         # at the end of the run all leave together)
         spans = list(s.endpoints.values())

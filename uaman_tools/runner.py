@@ -323,8 +323,8 @@ def _run(cfg: Config, *, given: bool, out: Path, mode: str = 'lockstep', duratio
         log(f'other nodes on ROS_DOMAIN_ID={domain}: {", ".join(others)}')
     if view is not None:  # --view: one more process, started first (subscribed before the plant
         # starts), stopped after the others
-        served = controller if external and controller else 'controller'
-        procs['view'], logs['view'] = start_view(cfg, out=out, port=view, env=env, controller=served)
+        procs['view'], logs['view'] = start_view(cfg, out=out, port=view, env=env,
+                                                 controller=controller or 'controller')
         log(f'view: ws://127.0.0.1:{view} (Foxglove WebSocket; log {out / "view.log"})')
     for name in names:
         module = 'uaman_tools.composed' if name == 'composed' else NODE_MODULES[name]
