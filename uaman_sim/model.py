@@ -4,7 +4,7 @@ M(q) q'' + C(q, q') q' + G(q) = tau, with tau = B u for the actuated arm
 (plus friction in the plant). Each model has two forms that agree to 1e-12:
 
 - a matrix form (``inertia``, ``bias``, ``accel_matrix``) in numpy, for
-  analysis and tests;
+  analysis and tests (``inertia`` puts the fast form's entries in a matrix);
 - a fast form (``terms``: the functions ``trig_of`` and ``terms_of``) with
   hand-expanded algebra, on Python floats for the 1 kHz loop, on arrays for a
   batch of runs, compiled by numba for the batch kernel.
@@ -166,8 +166,13 @@ class Model:
         return b
 
     def inertia(self, q: np.ndarray) -> np.ndarray:
-        """M(q), shape (2, 2) (kg m^2)."""
-        raise NotImplementedError
+        """M(q), shape (2, 2) (kg m^2): ``terms_of``'s entries (they depend on q2 only)."""
+        m11, m12, m22 = self._inertia_entries(np.cos(q[1]))
+        return np.array([[m11, m12], [m12, m22]])
+
+    def _inertia_entries(self, c2: Any) -> tuple[Any, Any, Any]:
+        """(M11, M12, M22) at cos q2 = c2 (a float or an array), by ``terms_of``."""
+        return terms_of(self.kind, self.params, 0.0, 0.0, 0.0, c2, 0.0, 0.0)[:3]
 
     def bias(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """h(q, q') = C(q, q') q' + G(q), shape (2,) (N m)."""
@@ -193,7 +198,7 @@ class Model:
 
     def det_inertia(self, q2: np.ndarray | float) -> np.ndarray | float:
         """Return det M as a function of q2 (vectorised)."""
-        m11, m12, m22 = terms_of(self.kind, self.params, 0.0, 0.0, 0.0, np.cos(q2), 0.0, 0.0)[:3]
+        m11, m12, m22 = self._inertia_entries(np.cos(q2))
         return m11 * m22 - m12 * m12
 
     def check_property1(self, samples: int = 3601) -> None:
@@ -204,7 +209,7 @@ class Model:
         """
         q2 = np.linspace(-math.pi, math.pi, samples)
         det = np.asarray(self.det_inertia(q2))
-        m11 = terms_of(self.kind, self.params, 0.0, 0.0, 0.0, np.cos(q2), 0.0, 0.0)[0]
+        m11 = self._inertia_entries(np.cos(q2))[0]
         bad = (det <= 0.0) | (m11 <= 0.0)
         if bad.any():
             k = int(np.argmin(det))
@@ -242,12 +247,6 @@ class Acrobot(Model):
     def potential(self, q1: float, q2: float) -> float:
         """V(q) with G = dV/dq (N m)."""
         return self.a4 * math.cos(q1) - self.a5 * math.cos(q1 + q2)
-
-    def inertia(self, q: np.ndarray) -> np.ndarray:
-        """M(q), shape (2, 2) (kg m^2), eq. 31."""
-        c2 = np.cos(q[1])
-        return np.array([[self.a1 + self.a2 - 2 * self.a3 * c2, self.a2 - self.a3 * c2],
-                         [self.a2 - self.a3 * c2, self.a2]])
 
     def bias(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """h(q, q') = C(q, q') q' + G(q), shape (2,) (N m), eq. 31."""
@@ -290,12 +289,6 @@ class Planar(Model):
     def potential(self, q1: float, q2: float) -> float:
         """V(q) with G = dV/dq (N m): 0, no gravity."""
         return 0.0
-
-    def inertia(self, q: np.ndarray) -> np.ndarray:
-        """M(q), shape (2, 2) (kg m^2), eq. 37."""
-        c = np.cos(q[1])
-        return np.array([[self.a1 + 2 * self.a2 * c, self.a3 + self.a2 * c],
-                         [self.a3 + self.a2 * c, self.a3]])
 
     def bias(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """h(q, q') = C(q, q') q' + G(q), shape (2,) (N m), eq. 37."""
