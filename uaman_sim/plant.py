@@ -94,8 +94,3 @@ class Plant:
         """Mechanical energy of the current state (J)."""
         x = self.state
         return self.model.energy(np.array(x[:2]), np.array(x[2:]))
-
-    @property
-    def finite(self) -> bool:
-        """Whether every component of the state is finite."""
-        return all(math.isfinite(v) for v in self.state)
