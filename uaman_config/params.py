@@ -35,17 +35,8 @@ class Param:
 
     @property
     def kind(self) -> type:
-        """The Python type of the value: bool, float, int, str or list (from the default)."""
-        d = self.default
-        if isinstance(d, bool):
-            return bool
-        if isinstance(d, float):
-            return float
-        if isinstance(d, int):
-            return int
-        if isinstance(d, str):
-            return str
-        return list
+        """The Python type of the value: bool, float, int, str or list (the default's)."""
+        return type(self.default)
 
 
 def _check_range(p: Param, value: float) -> None:
