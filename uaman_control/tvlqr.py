@@ -179,21 +179,19 @@ def discretise(a: np.ndarray, b: np.ndarray, dt: float, method: str = 'euler',
     return (ad[0], bd[0]) if single else (ad, bd)
 
 
-def riccati_gains(ad: np.ndarray, bd: np.ndarray, q: np.ndarray, r: float,
-                  p_final: np.ndarray | None = None) -> np.ndarray:
+def riccati_gains(ad: np.ndarray, bd: np.ndarray, q: np.ndarray, r: float) -> np.ndarray:
     """Backward Riccati recursion of the discrete LQR, one gain row per step.
 
     Minimises sum_k x_k^T Q x_k + R u_k^2 for x_k+1 = A_k x_k + B_k u_k.
 
     Args:
-        ad: shape (N, n, n); bd: shape (N, n); q: shape (n, n); r > 0.
-        p_final: terminal cost P_N, shape (n, n); default Q.
+        ad: shape (N, n, n); bd: shape (N, n); q: shape (n, n), also the terminal cost P_N; r > 0.
 
     Returns:
         K, shape (N, n): u_k = -K_k x_k.
     """
     n_steps, n = bd.shape
-    p = np.array(q if p_final is None else p_final, dtype=float)
+    p = np.array(q, dtype=float)
     gains = np.empty((n_steps, n))
     for k in range(n_steps - 1, -1, -1):
         a = ad[k]
