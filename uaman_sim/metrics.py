@@ -234,10 +234,10 @@ class RunningMetrics:
         settle = self.settle(end, time_of, diverged)
         t0, t_end = time_of(np.zeros_like(end)), time_of(end)
         duration = (t_end - t0).tolist()
-        emax, rmsl = _floats(self.emax.T), _floats(rms.T)
-        late, late_n = _floats(self.wmax['after_0_5s'].T), self.wcount['after_0_5s'].tolist()
-        s01, s05 = _floats(settle[0.01]), _floats(settle[0.05])
-        peak, urmsl, ucount = _floats(self.upeak), _floats(urms), self.ucount.tolist()
+        emax, rmsl = _plain(self.emax.T), _plain(rms.T)
+        late, late_n = _plain(self.wmax['after_0_5s'].T), self.wcount['after_0_5s'].tolist()
+        s01, s05 = _plain(settle[0.01]), _plain(settle[0.05])
+        peak, urmsl, ucount = _plain(self.upeak), _plain(urms), self.ucount.tolist()
         ends, changes, div, t_div = samples.tolist(), self.changes.tolist(), diverged.tolist(), t_end.tolist()
         return [{
             'label': labels[i],
@@ -253,29 +253,18 @@ class RunningMetrics:
             'divergence_reason': reasons[i] or None,
             'peak_torque': peak[i] if ucount[i] else None,
             'rms_torque': urmsl[i] if ucount[i] else None,
-            'switches_per_second': (None if not switch else _finite(changes[i] / duration[i])
+            'switches_per_second': (None if not switch else _plain(changes[i] / duration[i])
                                     if duration[i] > 0 else 0.0),
         } for i in range(self.n)]
 
 
-def _finite(v: float) -> float | None:
+def _plain(v: Any) -> Any:
+    """Return a float, or an array of floats as lists (shape (N,) or (N, 2)), with None where not finite."""
+    if isinstance(v, np.ndarray):
+        v = v.tolist()
+    if isinstance(v, list):
+        return [_plain(x) for x in v]
     return v if math.isfinite(v) else None
-
-
-def _floats(a: np.ndarray) -> list:
-    """a.tolist() with None for every non-finite value (shape (N,) or (N, 2))."""
-    if a.ndim == 1:
-        return [v if math.isfinite(v) else None for v in a.tolist()]
-    return [[v if math.isfinite(v) else None for v in row] for row in a.tolist()]
-
-
-def _round(v: Any) -> Any:
-    if isinstance(v, (list, tuple, np.ndarray)):
-        return [_round(x) for x in v]
-    if v is None or isinstance(v, (bool, str, int)):
-        return v
-    v = float(v)
-    return None if not math.isfinite(v) else v
 
 
 def metrics(tr: Trace, *, after: float = 0.5) -> dict[str, Any]:
@@ -287,5 +276,4 @@ def metrics(tr: Trace, *, after: float = 0.5) -> dict[str, Any]:
     out = acc.result([tr.label], np.array([n - 1]), lambda k: tr.t[k], np.array([bool(tr.diverged)]),
                      [tr.divergence_reason], switch=tr.switch is not None)[0]
     out['divergence_time'] = tr.divergence_time
-    out.update({k: _round(v) for k, v in tr.extra.items()})
     return out

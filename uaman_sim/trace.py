@@ -36,7 +36,6 @@ class Trace:
     divergence_reason: str = ''
     label: str = 'run'
     events: list[tuple[float, str]] = field(default_factory=list)
-    extra: dict = field(default_factory=dict)
 
     @property
     def q(self) -> np.ndarray:
