@@ -253,12 +253,8 @@ def plan_transfer(model: Planar, *, start: tuple[float, float], goal: tuple[floa
                'root': plan.root, 'table1': plan.table1,
                'start': list(tr.start), 'goal': list(tr.goal), 't0': tr.t0, 'tf': tr.tf, 'tm': tr.t_m,
                'method': _METHOD}
-
-        def write(tmp: Path) -> None:
-            tmp.write_text(json.dumps(doc, indent=1) + '\n')
-
         try:
-            cache.write_atomically(path, write)
+            cache.write_atomically(path, lambda tmp: tmp.write_text(json.dumps(doc, indent=1) + '\n'))
         except OSError:
             pass  # a cache that cannot be written only costs the next start-up its shooting
     return plan
@@ -278,8 +274,7 @@ def _kept(model: Planar, base: Transfer, doc: Any, *, tol: float) -> TransferPla
 def _plan(model: Planar, base: Transfer, *, alpha: tuple[float, float], iterations: int,
           residual: tuple[float, float] | None = None) -> TransferPlan:
     """Return the plan of base with these alphas; ``residual`` integrated unless given."""
-    tr = Transfer(start=base.start, goal=base.goal, t0=base.t0, tf=base.tf, tm=base.tm,
-                  alpha=(float(alpha[0]), float(alpha[1])))
+    tr = replace(base, alpha=(float(alpha[0]), float(alpha[1])))
     r = tr.end_error(model) if residual is None else residual
     qa_t0 = float(tr.actuated(tr.t0)[0]) - tr.start[0]
     qa_tf = float(tr.actuated(tr.tf)[0]) - tr.goal[0]
@@ -290,11 +285,9 @@ def _plan(model: Planar, base: Transfer, *, alpha: tuple[float, float], iteratio
 def _solve(model: Planar, base: Transfer, *, guess: tuple[float, float] | None, case: str,
            tol: float) -> TransferPlan:
     """Run the shooting itself (the root rule of plan_transfer)."""
-    start, goal, t0, tf, tm = base.start, base.goal, base.t0, base.tf, base.tm
 
     def err(alpha: np.ndarray) -> np.ndarray:
-        return np.array(Transfer(start=base.start, goal=base.goal, t0=t0, tf=tf, tm=tm,
-                                 alpha=(float(alpha[0]), float(alpha[1]))).end_error(model))
+        return np.array(replace(base, alpha=(float(alpha[0]), float(alpha[1]))).end_error(model))
 
     def shoot(g: Sequence[float] | np.ndarray) -> tuple[OptimizeResult, np.ndarray] | None:
         sol = root(err, np.asarray(g, dtype=float), method='hybr', tol=1e-13, options={'factor': 0.1})
@@ -310,8 +303,8 @@ def _solve(model: Planar, base: Transfer, *, guess: tuple[float, float] | None, 
     starts = [np.asarray(g, dtype=float) for g in _STARTS] + _scan(model, base)
     found = [got for got in map(shoot, starts) if got is not None]
     if not found:
-        raise RuntimeError(
-            f'shooting did not converge for start {start} -> goal {goal} on [{t0}, {tf}] s')
+        raise RuntimeError(f'shooting did not converge for start {base.start} -> goal {base.goal} '
+                           f'on [{base.t0}, {base.tf}] s')
     got = min(found, key=lambda f: float(np.hypot(*f[0].x)))
     return _found(model, base, got, case=case,
                   root_rule=f'smallest |alpha| of {len(found)} roots from {len(starts)} fixed starts')
