@@ -28,7 +28,8 @@ from uaman_sim.loop import PlantLoop
 from uaman_sim.model import DEFAULTS, Model, make_model
 from uaman_sim.plant import Plant
 from uaman_config.files import FileRefused, read_text_file
-from uaman_config.params import MARKERS, NODES, SHARED, ParamError, check_combinations, check_value
+from uaman_config.params import (MARKERS, NODES, SHARED, TRAJECTORY, Param, ParamError, check_combinations,
+                                 check_value)
 from uaman_traj.build import make_reference
 from uaman_traj.cache import reference_cache_dir
 from uaman_traj.reference import Reference
@@ -41,8 +42,7 @@ __all__ = ['GAIN_LAWS', 'GAIN_REFERENCE_KEYS',
            'sensor_from']
 
 SECTIONS = ('/**', 'plant', 'trajectory', 'controller', 'run', 'markers')
-_SHARED_REFERENCE = ('model', 'model_parameters', 'allow_unphysical', 'dt', 'kind', 'q1_0', 'phi',
-                     'waypoints', 'times', 'alphas')
+_SHARED_REFERENCE = tuple(p.name for p in SHARED + TRAJECTORY if p.name != 'duration')
 GAIN_REFERENCE_KEYS = _SHARED_REFERENCE + ('law', 'horizon_extension', 'duration')
 """The controller keys that ``gain_reference_from`` depends on."""
 
@@ -326,14 +326,7 @@ def resolve(raw: dict[str, Any], source: str = '<dict>') -> Config:
                               '"ros__parameters"')
         sections[name] = body['ros__parameters']
     # the markers node reads its section itself (ros2 launch ... markers:=true): checked, not kept
-    display = {p.name: p for p in SHARED + MARKERS}
-    for key, value in sections.pop('markers', {}).items():
-        if key not in display:
-            raise ConfigError(f'{source}: markers: unknown parameter {key!r}; known: {sorted(display)}')
-        try:
-            check_value(display[key], value)
-        except ParamError as exc:
-            raise ConfigError(f'{source}: markers: {exc}') from None
+    _checked(f'{source}: markers', SHARED + MARKERS, sections.pop('markers', {}))
     # /** reaches every node that declares the key, as in ROS
     shared = dict(sections.get('/**', {}))
     # one run length for every node: /** duration (an older file's run.duration is taken too)
@@ -355,21 +348,10 @@ def resolve(raw: dict[str, Any], source: str = '<dict>') -> Config:
             raise ConfigError(f'{source}: /**: unknown parameter {key!r}; no node declares it')
     out: dict[str, dict[str, Any]] = {}
     for node, table in NODES.items():
-        params = {p.name: p for p in table}
-        given = {k: v for k, v in shared.items() if k in params} if node != 'run' else {}
+        names = {p.name for p in table}
+        given = {k: v for k, v in shared.items() if k in names} if node != 'run' else {}
         given.update(sections.get(node, {}))
-        values: dict[str, Any] = {}
-        for key, value in given.items():
-            if key not in params:
-                raise ConfigError(f'{source}: {node}: unknown parameter {key!r}; known: '
-                                  f'{sorted(params)}')
-            try:
-                values[key] = check_value(params[key], value)
-            except ParamError as exc:
-                raise ConfigError(f'{source}: {node}: {exc}') from None
-            except OverflowError:  # an integer too large for a double
-                raise ConfigError(f'{source}: {node}: {key} = an integer of {len(str(value))} digits '
-                                  'is too large for a floating-point number') from None
+        values = _checked(f'{source}: {node}', table, given)
         for p in table:
             values.setdefault(p.name, list(p.default) if isinstance(p.default, list) else p.default)
         try:
@@ -395,6 +377,23 @@ def resolve(raw: dict[str, Any], source: str = '<dict>') -> Config:
                     f"the reference, but its {key} = {c[key]!r} differs from the {node}'s "
                     f'{getattr(cfg, node)[key]!r}: give {key} under /** so that both nodes share it')
     return cfg
+
+
+def _checked(where: str, table: tuple[Param, ...], given: dict[str, Any]) -> dict[str, Any]:
+    """Return the values ``given`` for the parameters of ``table``, checked (ConfigError naming ``where``)."""
+    params = {p.name: p for p in table}
+    values = {}
+    for key, value in given.items():
+        if key not in params:
+            raise ConfigError(f'{where}: unknown parameter {key!r}; known: {sorted(params)}')
+        try:
+            values[key] = check_value(params[key], value)
+        except ParamError as exc:
+            raise ConfigError(f'{where}: {exc}') from None
+        except OverflowError:  # an integer too large for a double
+            raise ConfigError(f'{where}: {key} = an integer of {len(str(value))} digits '
+                              'is too large for a floating-point number') from None
+    return values
 
 
 def _check_transfers(p: dict[str, Any], where: str) -> None:
