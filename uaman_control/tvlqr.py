@@ -374,8 +374,7 @@ class TVLQRSMC(TVLQR):
         uff, s = self.feedback(k, x, r)
         phi = self.smc_boundary_layer
         if phi > 0.0:
-            y = s / phi
-            w = -self.smc_eta * (1.0 if y > 1.0 else (-1.0 if y < -1.0 else y))
+            w = -self.smc_eta * clip(s / phi, 1.0)
         else:
             w = -self.smc_eta if s > 0.0 else (self.smc_eta if s < 0.0 else 0.0)
         self.switch_torque = w
