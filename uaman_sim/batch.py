@@ -191,11 +191,8 @@ class BatchPlant:
         dt = self.dt
         d = self._d
         if self.integrator == 'euler':
-            if terms is None:
-                terms = self.model.terms(x, self.model.trig(x, self.trig), self.terms)
-            np.multiply(x[2:4], dt, out=d[0:2])
-            self.accel(x, u, terms, d[2:4])
-            np.multiply(d[2:4], dt, out=d[2:4])
+            self._derivative(x, u, terms, d)
+            np.multiply(d, dt, out=d)
             return np.add(x, d, out=out)                 # x + dt f(x, u)
         k, xs = self._k, self._xs
         h = 0.5 * dt
