@@ -30,10 +30,10 @@ from typing import Any
 
 import numpy as np
 
+from uaman_sim.batch import Param
+
 __all__ = ['Actuator', 'BatchActuator', 'BatchSensor', 'IMPERFECTIONS', 'Imperfection', 'Sensor',
            'imperfection_from']
-
-Param = float | np.ndarray
 
 
 class Sensor:
