@@ -107,11 +107,9 @@ class PhysicalParams:
         return (a1, a2, a3, a4, a5)
 
     def planar(self) -> tuple[float, float, float]:
-        """Lumped (a1, a2, a3) of eq. 37 (horizontal plane, no gravity)."""
-        a3 = self.m2 * self.lc2 ** 2 + self.i2
-        a1 = self.m1 * self.lc1 ** 2 + self.m2 * self.l1 ** 2 + self.i1 + a3
-        a2 = self.m2 * self.l1 * self.lc2
-        return (a1, a2, a3)
+        """Lumped (a1, a2, a3) of eq. 37 (horizontal plane, no gravity): eq. 31's (a1 + a2, a3, a2)."""
+        a1, a2, a3 = self.acrobot()[:3]
+        return (a1 + a2, a3, a2)
 
 
 class Model:
