@@ -88,7 +88,6 @@ class BatchPaperLaw:
 
     def reset(self) -> None:
         """Nothing to forget: the paper's law keeps nothing from step to step."""
-        pass
 
     def torque(self, k: int, x: np.ndarray, r: np.ndarray, u: np.ndarray, switch: np.ndarray, *,
                terms: Terms | None = None, trig: Trig | None = None) -> None:
@@ -165,7 +164,6 @@ class BatchTVLQR:
         self.smc = isinstance(first, TVLQRSMC)
         if any(type(law) is not type(first) for law in laws):
             raise ValueError('every gain set of a batch belongs to one law')
-        self.n = int(n)
         self.dt = first.dt
         self._ia = first.model.actuated
         self._integral = first._integral
