@@ -92,10 +92,6 @@ class GainCache:
         """Keep in memory every gain set that ``other`` holds in memory (same keys, same gains)."""
         self._memory.update(other._memory)
 
-    def clear(self) -> None:
-        """Forget what is kept in memory (the directory stays)."""
-        self._memory.clear()
-
     def _path(self, key: str) -> Path | None:
         return None if self.directory is None else self.directory / f'tvlqr-{key}.npz'
 
