@@ -208,8 +208,8 @@ def given_plan(model: Planar, *, start: tuple[float, float], goal: tuple[float, 
     if not isinstance(model, Planar):
         raise ValueError('class-II transfers are defined for the planar model')
     base = Transfer(start=_pair(start), goal=_pair(goal), t0=t0, tf=tf, tm=tm)
-    plan = _plan(model, base, alpha=alpha, iterations=0)
-    return replace(plan, root='given', table1=table1_case(start=start, goal=goal, t0=t0, tf=tf, tm=tm))
+    return _plan(model, base, alpha=alpha, iterations=0, root='given',
+                 table1=table1_case(start=start, goal=goal, t0=t0, tf=tf, tm=tm))
 
 
 def plan_transfer(model: Planar, *, start: tuple[float, float], goal: tuple[float, float],
@@ -264,22 +264,22 @@ def _kept(model: Planar, base: Transfer, doc: Any, *, tol: float) -> TransferPla
     """Return the plan of a cache file, if it still solves the transfer to tol (one integration)."""
     try:
         a1, a2 = (float(a) for a in doc['alpha'])
-        plan = _plan(model, base, alpha=(a1, a2), iterations=int(doc['iterations']))
-        plan = replace(plan, root=str(doc['root']), table1=str(doc['table1']))
+        plan = _plan(model, base, alpha=(a1, a2), iterations=int(doc['iterations']), root=str(doc['root']),
+                     table1=str(doc['table1']))
     except (TypeError, KeyError, ValueError, RuntimeError, OverflowError):  # missing or damaged
         return None
     return plan if max(abs(r) for r in plan.residual) < tol else None
 
 
-def _plan(model: Planar, base: Transfer, *, alpha: tuple[float, float], iterations: int,
-          residual: tuple[float, float] | None = None) -> TransferPlan:
+def _plan(model: Planar, base: Transfer, *, alpha: tuple[float, float], iterations: int, root: str,
+          table1: str, residual: tuple[float, float] | None = None) -> TransferPlan:
     """Return the plan of base with these alphas; ``residual`` integrated unless given."""
     tr = replace(base, alpha=(float(alpha[0]), float(alpha[1])))
     r = tr.end_error(model) if residual is None else residual
     qa_t0 = float(tr.actuated(tr.t0)[0]) - tr.start[0]
     qa_tf = float(tr.actuated(tr.tf)[0]) - tr.goal[0]
     return TransferPlan(transfer=tr, residual=(float(r[0]), float(r[1])),
-                        actuated_end_error=(qa_t0, qa_tf), iterations=iterations)
+                        actuated_end_error=(qa_t0, qa_tf), iterations=iterations, root=root, table1=table1)
 
 
 def _solve(model: Planar, base: Transfer, *, guess: tuple[float, float] | None, case: str,
@@ -313,9 +313,8 @@ def _solve(model: Planar, base: Transfer, *, guess: tuple[float, float] | None, 
 def _found(model: Planar, base: Transfer, got: tuple[OptimizeResult, np.ndarray], *, root_rule: str,
            case: str) -> TransferPlan:
     sol, r = got
-    plan = _plan(model, base, alpha=(float(sol.x[0]), float(sol.x[1])), iterations=int(sol.nfev),
-                 residual=(float(r[0]), float(r[1])))
-    return replace(plan, root=root_rule, table1=case)
+    return _plan(model, base, alpha=(float(sol.x[0]), float(sol.x[1])), iterations=int(sol.nfev),
+                 root=root_rule, table1=case, residual=(float(r[0]), float(r[1])))
 
 
 def _scan(model: Planar, base: Transfer, *, span: float = 2.0, n: int = 17,
