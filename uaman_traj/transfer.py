@@ -382,13 +382,10 @@ def transfer_sequence(model: Planar, *, waypoints: list[tuple[float, float]],
     end = times[-1] if duration is None else duration
     n = int(round(end / dt)) + 1
     t = np.arange(n) * dt
-    q = np.empty((n, 2))
-    dq = np.empty((n, 2))
-    ddq = np.empty((n, 2))
     # before the first transfer and after the last: at rest
-    q[:] = waypoints[0]
-    dq[:] = 0.0
-    ddq[:] = 0.0
+    q = np.full((n, 2), waypoints[0], dtype=float)
+    dq = np.zeros((n, 2))
+    ddq = np.zeros((n, 2))
     plans = []
     for i in range(len(waypoints) - 1):
         if alphas is None:
@@ -410,10 +407,7 @@ def transfer_sequence(model: Planar, *, waypoints: list[tuple[float, float]],
         q[sel] = np.column_stack([qa, qu])
         dq[sel] = np.column_stack([dqa, dqu])
         ddq[sel] = np.column_stack([ddqa, ddqu])
-    after = t > times[-1] + 1e-12
-    q[after] = waypoints[-1]
-    dq[after] = 0.0
-    ddq[after] = 0.0
+    q[t > times[-1] + 1e-12] = waypoints[-1]  # no segment wrote there: q' and q'' are still 0
     info = {'kind': 'transfers', 'waypoints': [list(w) for w in waypoints], 'times': list(times),
             'alphas': [list(p.transfer.alpha) for p in plans],
             'alphas_source': 'solved' if alphas is None else 'given',
