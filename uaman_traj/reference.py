@@ -93,5 +93,4 @@ class Reference:
 
     def state(self, k: int) -> np.ndarray:
         """(q, q') of sample k, shape (4,)."""
-        r = self.sample(k)
-        return np.array(r[:4])
+        return np.array(self.sample(k)[:4])
