@@ -208,8 +208,8 @@ def given_plan(model: Planar, *, start: tuple[float, float], goal: tuple[float, 
     if not isinstance(model, Planar):
         raise ValueError('class-II transfers are defined for the planar model')
     base = Transfer(start=_pair(start), goal=_pair(goal), t0=t0, tf=tf, tm=tm)
-    plan = _plan(model, base, alpha=alpha, iterations=0)
-    return replace(plan, root='given', table1=table1_case(start=start, goal=goal, t0=t0, tf=tf, tm=tm))
+    return _plan(model, base, alpha=alpha, iterations=0, root='given',
+                 table1=table1_case(start=start, goal=goal, t0=t0, tf=tf, tm=tm))
 
 
 def plan_transfer(model: Planar, *, start: tuple[float, float], goal: tuple[float, float],
@@ -253,12 +253,8 @@ def plan_transfer(model: Planar, *, start: tuple[float, float], goal: tuple[floa
                'root': plan.root, 'table1': plan.table1,
                'start': list(tr.start), 'goal': list(tr.goal), 't0': tr.t0, 'tf': tr.tf, 'tm': tr.t_m,
                'method': _METHOD}
-
-        def write(tmp: Path) -> None:
-            tmp.write_text(json.dumps(doc, indent=1) + '\n')
-
         try:
-            cache.write_atomically(path, write)
+            cache.write_atomically(path, lambda tmp: tmp.write_text(json.dumps(doc, indent=1) + '\n'))
         except OSError:
             pass  # a cache that cannot be written only costs the next start-up its shooting
     return plan
@@ -268,33 +264,30 @@ def _kept(model: Planar, base: Transfer, doc: Any, *, tol: float) -> TransferPla
     """Return the plan of a cache file, if it still solves the transfer to tol (one integration)."""
     try:
         a1, a2 = (float(a) for a in doc['alpha'])
-        plan = _plan(model, base, alpha=(a1, a2), iterations=int(doc['iterations']))
-        plan = replace(plan, root=str(doc['root']), table1=str(doc['table1']))
+        plan = _plan(model, base, alpha=(a1, a2), iterations=int(doc['iterations']), root=str(doc['root']),
+                     table1=str(doc['table1']))
     except (TypeError, KeyError, ValueError, RuntimeError, OverflowError):  # missing or damaged
         return None
     return plan if max(abs(r) for r in plan.residual) < tol else None
 
 
-def _plan(model: Planar, base: Transfer, *, alpha: tuple[float, float], iterations: int,
-          residual: tuple[float, float] | None = None) -> TransferPlan:
+def _plan(model: Planar, base: Transfer, *, alpha: tuple[float, float], iterations: int, root: str,
+          table1: str, residual: tuple[float, float] | None = None) -> TransferPlan:
     """Return the plan of base with these alphas; ``residual`` integrated unless given."""
-    tr = Transfer(start=base.start, goal=base.goal, t0=base.t0, tf=base.tf, tm=base.tm,
-                  alpha=(float(alpha[0]), float(alpha[1])))
+    tr = replace(base, alpha=(float(alpha[0]), float(alpha[1])))
     r = tr.end_error(model) if residual is None else residual
     qa_t0 = float(tr.actuated(tr.t0)[0]) - tr.start[0]
     qa_tf = float(tr.actuated(tr.tf)[0]) - tr.goal[0]
     return TransferPlan(transfer=tr, residual=(float(r[0]), float(r[1])),
-                        actuated_end_error=(qa_t0, qa_tf), iterations=iterations)
+                        actuated_end_error=(qa_t0, qa_tf), iterations=iterations, root=root, table1=table1)
 
 
 def _solve(model: Planar, base: Transfer, *, guess: tuple[float, float] | None, case: str,
            tol: float) -> TransferPlan:
     """Run the shooting itself (the root rule of plan_transfer)."""
-    start, goal, t0, tf, tm = base.start, base.goal, base.t0, base.tf, base.tm
 
     def err(alpha: np.ndarray) -> np.ndarray:
-        return np.array(Transfer(start=base.start, goal=base.goal, t0=t0, tf=tf, tm=tm,
-                                 alpha=(float(alpha[0]), float(alpha[1]))).end_error(model))
+        return np.array(replace(base, alpha=(float(alpha[0]), float(alpha[1]))).end_error(model))
 
     def shoot(g: Sequence[float] | np.ndarray) -> tuple[OptimizeResult, np.ndarray] | None:
         sol = root(err, np.asarray(g, dtype=float), method='hybr', tol=1e-13, options={'factor': 0.1})
@@ -310,8 +303,8 @@ def _solve(model: Planar, base: Transfer, *, guess: tuple[float, float] | None, 
     starts = [np.asarray(g, dtype=float) for g in _STARTS] + _scan(model, base)
     found = [got for got in map(shoot, starts) if got is not None]
     if not found:
-        raise RuntimeError(
-            f'shooting did not converge for start {start} -> goal {goal} on [{t0}, {tf}] s')
+        raise RuntimeError(f'shooting did not converge for start {base.start} -> goal {base.goal} '
+                           f'on [{base.t0}, {base.tf}] s')
     got = min(found, key=lambda f: float(np.hypot(*f[0].x)))
     return _found(model, base, got, case=case,
                   root_rule=f'smallest |alpha| of {len(found)} roots from {len(starts)} fixed starts')
@@ -320,9 +313,8 @@ def _solve(model: Planar, base: Transfer, *, guess: tuple[float, float] | None, 
 def _found(model: Planar, base: Transfer, got: tuple[OptimizeResult, np.ndarray], *, root_rule: str,
            case: str) -> TransferPlan:
     sol, r = got
-    plan = _plan(model, base, alpha=(float(sol.x[0]), float(sol.x[1])), iterations=int(sol.nfev),
-                 residual=(float(r[0]), float(r[1])))
-    return replace(plan, root=root_rule, table1=case)
+    return _plan(model, base, alpha=(float(sol.x[0]), float(sol.x[1])), iterations=int(sol.nfev),
+                 root=root_rule, table1=case, residual=(float(r[0]), float(r[1])))
 
 
 def _scan(model: Planar, base: Transfer, *, span: float = 2.0, n: int = 17,
@@ -390,13 +382,10 @@ def transfer_sequence(model: Planar, *, waypoints: list[tuple[float, float]],
     end = times[-1] if duration is None else duration
     n = int(round(end / dt)) + 1
     t = np.arange(n) * dt
-    q = np.empty((n, 2))
-    dq = np.empty((n, 2))
-    ddq = np.empty((n, 2))
     # before the first transfer and after the last: at rest
-    q[:] = waypoints[0]
-    dq[:] = 0.0
-    ddq[:] = 0.0
+    q = np.full((n, 2), waypoints[0], dtype=float)
+    dq = np.zeros((n, 2))
+    ddq = np.zeros((n, 2))
     plans = []
     for i in range(len(waypoints) - 1):
         if alphas is None:
@@ -418,10 +407,7 @@ def transfer_sequence(model: Planar, *, waypoints: list[tuple[float, float]],
         q[sel] = np.column_stack([qa, qu])
         dq[sel] = np.column_stack([dqa, dqu])
         ddq[sel] = np.column_stack([ddqa, ddqu])
-    after = t > times[-1] + 1e-12
-    q[after] = waypoints[-1]
-    dq[after] = 0.0
-    ddq[after] = 0.0
+    q[t > times[-1] + 1e-12] = waypoints[-1]  # no segment wrote there: q' and q'' are still 0
     info = {'kind': 'transfers', 'waypoints': [list(w) for w in waypoints], 'times': list(times),
             'alphas': [list(p.transfer.alpha) for p in plans],
             'alphas_source': 'solved' if alphas is None else 'given',
