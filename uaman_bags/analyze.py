@@ -52,7 +52,7 @@ from uaman_config.params import NODES
 from uaman_sim.trace import Trace
 
 __all__ = ['Analysis', 'Progress', 'analyze', 'analyze_bag', 'check_timestamps', 'config_of',
-           'controller_label', 'external_controller', 'stray_spans', 'summary_table', 'trace_of']
+           'controller_label', 'external_controller', 'summary_table', 'trace_of']
 
 _NODES = ('plant', 'trajectory', 'controller')
 
@@ -365,7 +365,7 @@ def owners_only(rec: Recording) -> dict[str, int]:
       spans missed: a span is what the recorder's graph showed when it took the message,
       which can lag the message).
     """
-    spans = stray_spans(rec)
+    spans = parse_stray_spans(rec.custom_data, rec.path)
     left_out = {}
     for role, stream in list(rec.streams.items()):
         keep = np.ones(len(stream), dtype=bool)
@@ -381,11 +381,6 @@ def owners_only(rec: Recording) -> dict[str, int]:
                                    stamp_ns=None if stream.stamp_ns is None else stream.stamp_ns[keep],
                                    values=None if stream.values is None else stream.values[keep])
     return left_out
-
-
-def stray_spans(rec: Recording) -> dict[str, np.ndarray]:
-    """Return the recorder's stray spans (custom_data ``uaman.strays``) per role (bag.parse_stray_spans)."""
-    return parse_stray_spans(rec.custom_data, rec.path)
 
 
 SPAN_SLACK_NS = 1_000_000_000
