@@ -1,54 +1,40 @@
-"""The MCAP records of a bag's file, read without the mcap library: checked, or salvaged when unclosed."""
+"""The MCAP records of a bag's file, by rosbags' record readers: checked, or salvaged when unclosed.
+
+rosbags' McapReader refuses a file without footer; its record readers (``read_exact``,
+``read_sized``, ``read_bytes``, ``read_string`` of rosbags.rosbag2.storage_mcap) read the
+records one by one here.
+"""
 
 from __future__ import annotations
 
+import struct
 import zlib
+from collections.abc import Iterator
+from io import BytesIO
 from pathlib import Path
+
+from rosbags.rosbag2.errors import ReaderError
+from rosbags.rosbag2.storage_mcap import read_bytes, read_exact, read_sized, read_string
 
 from uaman_bags.layout import BagError
 
 __all__ = ['check_mcap', 'salvage_mcap']
 
 _MAGIC = b'\x89MCAP0\r\n'
+_CHUNK_HEAD = struct.Struct('<QQQI')
+"""A Chunk record's start and end time, uncompressed size and CRC; compression and records follow."""
+_SHORT = (ReaderError, OverflowError)
+"""What rosbags' record readers raise on a record cut short (or a length beyond any file)."""
 
 
-class _Buf:
-    """Little-endian reader over bytes."""
-
-    def __init__(self, data: bytes | memoryview) -> None:
-        self.data = memoryview(data)
-        self.pos = 0
-
-    def take(self, n: int) -> memoryview:
-        if self.pos + n > len(self.data):
-            raise EOFError
-        out = self.data[self.pos:self.pos + n]
-        self.pos += n
-        return out
-
-    def u16(self) -> int:
-        return int.from_bytes(self.take(2), 'little')
-
-    def u32(self) -> int:
-        return int.from_bytes(self.take(4), 'little')
-
-    def u64(self) -> int:
-        return int.from_bytes(self.take(8), 'little')
-
-    def string(self) -> str:
-        return bytes(self.take(self.u32())).decode()
-
-
-def _mcap_records(data: memoryview):
-    """(opcode, body) of every complete record; stops at a truncated one."""
-    buf = _Buf(data)
-    while True:
+def _records(bio: BytesIO) -> Iterator[tuple[int, bytes]]:
+    """(opcode, body) of every complete record from bio's position; stops at a truncated one."""
+    while op := bio.read(1):
         try:
-            op = buf.take(1)[0]
-            body = buf.take(buf.u64())
-        except EOFError:
+            body = read_sized(bio)
+        except _SHORT:
             return
-        yield op, body
+        yield op[0], body
 
 
 def check_mcap(file: Path, *, repairable: bool) -> None:
@@ -62,18 +48,18 @@ def check_mcap(file: Path, *, repairable: bool) -> None:
     if len(data) < 2 * len(_MAGIC) or not data.endswith(_MAGIC):
         hint = f'; `uaman repair {file.parent}` rewrites what it holds' if repairable else ''
         raise BagError(f'{file}: the MCAP file is truncated ({len(data)} bytes, no footer){hint}')
-    pos = len(_MAGIC)
-    for op, body in _mcap_records(memoryview(data)[len(_MAGIC):]):
-        start, pos = pos, pos + 9 + len(body)
+    bio = BytesIO(data)
+    pos = bio.seek(len(_MAGIC))
+    for op, body in _records(bio):
+        start, pos = pos, bio.tell()
         if op != 0x06:
             continue
         try:
-            b = _Buf(body)
-            b.u64(), b.u64(), b.u64()
-            crc = b.u32()
-            compression = b.string()
-            records = b.take(b.u64())
-        except (EOFError, UnicodeDecodeError):
+            chunk = BytesIO(body)
+            crc = _CHUNK_HEAD.unpack(read_exact(chunk, _CHUNK_HEAD.size))[3]
+            compression = read_string(chunk)
+            records = read_sized(chunk)
+        except (*_SHORT, UnicodeDecodeError):
             raise BagError(f'{file}: damaged: the chunk at bytes {start}..{pos} is malformed') from None
         if crc and not compression and zlib.crc32(records) != crc:
             raise BagError(f'{file}: damaged: the chunk at bytes {start}..{pos} fails its CRC '
@@ -86,48 +72,47 @@ def salvage_mcap(file: Path):
     if not data.startswith(_MAGIC):
         raise BagError(f'{file}: not an MCAP file')
     schemas: dict[int, tuple[str, str]] = {}
-    channels: dict[int, dict] = {}
+    channels: dict[int, tuple[int, str, dict[str, str]]] = {}
     messages: list[tuple[int, int, bytes]] = []
 
-    def visit(op: int, body: memoryview) -> None:
-        b = _Buf(body)
+    def visit(op: int, body: bytes) -> None:
+        b = BytesIO(body)
         if op == 0x03:
-            sid, name = b.u16(), b.string()
-            b.string()  # encoding: ros2msg
-            schemas[sid] = (name, b.string())
+            (sid,) = struct.unpack('<H', read_exact(b, 2))
+            name = read_string(b)
+            read_string(b)  # encoding: ros2msg
+            schemas[sid] = (name, read_string(b))
         elif op == 0x04:
-            cid, sid, topic, enc = b.u16(), b.u16(), b.string(), b.string()
-            meta_end = b.u32() + b.pos
-            meta = {}
-            while b.pos < meta_end:
-                k = b.string()
-                meta[k] = b.string()
-            channels[cid] = {'schema': sid, 'topic': topic, 'encoding': enc, 'metadata': meta}
+            cid, sid = struct.unpack('<HH', read_exact(b, 4))
+            topic = read_string(b)
+            read_string(b)  # message encoding: cdr
+            meta = BytesIO(read_bytes(b))
+            metadata = {}
+            while meta.tell() < len(meta.getbuffer()):
+                key = read_string(meta)
+                metadata[key] = read_string(meta)
+            channels[cid] = (sid, topic, metadata)
         elif op == 0x05:
-            cid = b.u16()
-            b.u32()  # sequence
-            log_time = b.u64()
-            b.u64()  # publish time
-            messages.append((cid, log_time, bytes(body[b.pos:])))
+            cid, _, log_time, _ = struct.unpack('<HIQQ', read_exact(b, 22))  # sequence, publish time
+            messages.append((cid, log_time, b.read()))
         elif op == 0x06:
-            b.u64(), b.u64(), b.u64(), b.u32()
-            compression = b.string()
-            records = b.take(b.u64())
+            read_exact(b, _CHUNK_HEAD.size)
+            compression = read_string(b)
+            records = read_sized(b)
             if compression:
                 raise BagError(f'{file}: compressed chunks ({compression}) cannot be repaired')
-            for op2, body2 in _mcap_records(records):
+            for op2, body2 in _records(BytesIO(records)):
                 visit(op2, body2)
 
-    for op, body in _mcap_records(memoryview(data)[len(_MAGIC):]):
+    bio = BytesIO(data)
+    bio.seek(len(_MAGIC))
+    for op, body in _records(bio):
         try:
             visit(op, body)
-        except (EOFError, UnicodeDecodeError):
+        except (*_SHORT, UnicodeDecodeError):
             break
-    topics = []
-    for cid, ch in sorted(channels.items()):
-        if ch['schema'] not in schemas:
-            continue  # its schema record was lost
-        name, msgdef = schemas[ch['schema']]
-        topics.append((cid, ch['topic'], name, msgdef, ch['metadata'].get('topic_type_hash', ''),
-                       ch['metadata'].get('offered_qos_profiles', '')))
+    # a channel whose schema record was lost is left out
+    topics = [(cid, topic, *schemas[sid], meta.get('topic_type_hash', ''),
+               meta.get('offered_qos_profiles', ''))
+              for cid, (sid, topic, meta) in sorted(channels.items()) if sid in schemas]
     return topics, messages
