@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from pathlib import Path
 from typing import Any
@@ -65,8 +64,9 @@ def basin_chunk(case: dict, drifts: list[list[float]]) -> dict[str, list]:
     converged (the study's rule), final_max_error (rad, or None) and
     divergence_time (s, or None).
     """
-    from uaman_studies.batch import Runs, default_state, simulate_batch
+    from uaman_studies.batch import Runs, default_state
     from uaman_studies.cases import case_config, reference_start
+    from uaman_studies.robustness import run_judged
 
     cfg = case_config(case)
     q0 = reference_start(cfg.trajectory)
@@ -74,20 +74,13 @@ def basin_chunk(case: dict, drifts: list[list[float]]) -> dict[str, list]:
     d = np.asarray(drifts, dtype=float).reshape(-1, 2)
     states = np.column_stack([q0[0] + d[:, 0], q0[1] + d[:, 1],
                               np.full(len(d), v0[0]), np.full(len(d), v0[1])])
-    duration = case['duration']
-    steps = int(round(duration / cfg.plant['dt']))
-    t_end = steps * cfg.plant['dt']
-    res = simulate_batch(cfg, Runs(initial_state=states), duration=duration,
-                         windows={'final': t_end - case['window'] - 1e-9})
+    res, judged = run_judged(case, cfg, Runs(initial_state=states))
     settle = res.settle[SETTLE_THRESHOLD]
-    final = res.window_max['final'].max(axis=1)
-    ran = ~res.diverged
     outcome = np.where(res.diverged, 'diverges', np.where(np.isfinite(settle), 'settles', 'bounded'))
     return {
         'outcome': outcome.tolist(),
         'settle_s': [None if not math.isfinite(s) else float(s) for s in settle],
-        'converged': (ran & (final < case['threshold'])).tolist(),
-        'final_max_error': [float(f) if r and math.isfinite(f) else None for f, r in zip(final, ran)],
+        **judged,
         'divergence_time': [m['divergence_time'] for m in res.metrics],
         'run_steps': res.run_steps,
     }
@@ -103,7 +96,7 @@ def basin_map(study, *, grid: tuple[int, int] = (41, 41), span: tuple[float, flo
     study's basin duration, else its duration). chunk: runs per chunk.
     cache_dir: TVLQR gain cache shared by the workers (when UAMAN_GAIN_CACHE is unset).
     """
-    from uaman_studies.chunks import run_chunks
+    from uaman_studies.chunks import run_chunks, shared_gains
 
     laws = laws or list(study.laws)
     for law in laws:
@@ -126,15 +119,9 @@ def basin_map(study, *, grid: tuple[int, int] = (41, 41), span: tuple[float, flo
         for i in range(0, len(cells), chunk):
             calls.append((case, cells[i:i + chunk]))
     t0 = time.perf_counter()
-    env_before = os.environ.get('UAMAN_GAIN_CACHE')
-    if env_before is None and cache_dir is not None:
-        os.environ['UAMAN_GAIN_CACHE'] = str(cache_dir)
-    try:
+    with shared_gains(cache_dir):
         results, where = run_chunks(basin_chunk, calls, scheduler=scheduler, workers=workers,
                                     progress=progress, label='uaman basin')
-    finally:
-        if env_before is None:
-            os.environ.pop('UAMAN_GAIN_CACHE', None)
     maps: dict[str, dict[str, Any]] = {}
     per_law = len(range(0, len(cells), chunk))
     for j, law in enumerate(laws):

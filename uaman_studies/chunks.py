@@ -18,10 +18,14 @@ from __future__ import annotations
 import os
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
-__all__ = ['AUTO_DASK_CHUNKS', 'Progress', 'apply', 'run_chunks']
+from uaman_control.tvlqr import CACHE_ENV
+
+__all__ = ['AUTO_DASK_CHUNKS', 'Progress', 'apply', 'run_chunks', 'shared_gains']
 
 AUTO_DASK_CHUNKS = 16
 """From this many chunks on, scheduler 'auto' starts a LocalCluster."""
@@ -52,6 +56,19 @@ class Progress:
         if self.done == self.total:
             self.stream.write('\n')
         self.stream.flush()
+
+
+@contextmanager
+def shared_gains(directory: str | Path | None) -> Iterator[None]:
+    """Share the workers' TVLQR gains in ``directory`` during the block, unless $UAMAN_GAIN_CACHE is set."""
+    setting = directory is not None and CACHE_ENV not in os.environ
+    if setting:
+        os.environ[CACHE_ENV] = str(directory)
+    try:
+        yield
+    finally:
+        if setting:
+            os.environ.pop(CACHE_ENV, None)
 
 
 def _stream(progress: Any):

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ['DRAW_KEYS', 'check_draw', 'draw_samples', 'robustness_chunk', 'wilson']
+__all__ = ['DRAW_KEYS', 'check_draw', 'draw_samples', 'robustness_chunk', 'run_judged', 'wilson']
 
 DRAW_KEYS = ('model_error', 'noise_seed', 'delay_steps')
 
@@ -89,7 +89,7 @@ def robustness_chunk(case: dict, draws: dict[str, list]) -> dict[str, list]:
 
     Per sample: converged, diverged, final_max_error (rad, or None).
     """
-    from uaman_studies.batch import Runs, default_state, simulate_batch
+    from uaman_studies.batch import Runs, default_state
     from uaman_studies.cases import case_config
 
     cfg = case_config(case)
@@ -99,16 +99,22 @@ def robustness_chunk(case: dict, draws: dict[str, list]) -> dict[str, list]:
                 noise_seed=np.asarray(draws['noise_seed']) if 'noise_seed' in draws else None,
                 model_error=np.asarray(draws['model_error']) if 'model_error' in draws else None,
                 delay_steps=np.asarray(draws['delay_steps']) if 'delay_steps' in draws else None)
+    res, judged = run_judged(case, cfg, runs)
+    return {**judged, 'diverged': res.diverged.tolist()}
+
+
+def run_judged(case: dict, cfg: Any, runs: Any) -> tuple[Any, dict[str, list]]:
+    """Run a case's batch (``runs``) and judge each run by the study's rule: converged, final_max_error."""
+    from uaman_studies.batch import simulate_batch
+
     duration = case['duration']
     t_end = int(round(duration / cfg.plant['dt'])) * cfg.plant['dt']
-    res = simulate_batch(cfg, runs, duration=duration,
-                         windows={'final': t_end - case['window'] - 1e-9})
+    res = simulate_batch(cfg, runs, duration=duration, windows={'final': t_end - case['window'] - 1e-9})
     final = res.window_max['final'].max(axis=1)
     ran = ~res.diverged
-    return {'converged': (ran & (final < case['threshold'])).tolist(),
-            'diverged': res.diverged.tolist(),
-            'final_max_error': [float(f) if r and math.isfinite(f) else None
-                                for f, r in zip(final, ran)]}
+    return res, {'converged': (ran & (final < case['threshold'])).tolist(),
+                 'final_max_error': [float(f) if r and math.isfinite(f) else None
+                                     for f, r in zip(final, ran)]}
 
 
 def wilson(successes: int, trials: int, confidence: float = 0.95) -> tuple[float, float]:

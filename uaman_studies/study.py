@@ -23,7 +23,6 @@ import itertools
 import json
 import math
 import os
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -269,36 +268,22 @@ def run_study(study: Study, out: str | Path, *, workers: int | None = None,
     progress: True writes a progress bar on stderr, a file object writes it there,
     False or None writes none. scheduler: see uaman_studies.chunks.run_chunks.
     """
-    if progress is True:
-        progress = sys.stderr
-    elif not progress:
-        progress = None
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    env_before = os.environ.get('UAMAN_GAIN_CACHE')
-    if env_before is None:  # share TVLQR gains between the worker processes
-        os.environ['UAMAN_GAIN_CACHE'] = str(out / 'gain_cache')
-    try:
-        return _run(study, out, workers, progress, scheduler)
-    finally:
-        if env_before is None:
-            os.environ.pop('UAMAN_GAIN_CACHE', None)
-
-
-def _run(study: Study, out: Path, workers: int | None, progress, scheduler: str) -> dict[str, Any]:
     drawn = [s for s, v in study.scenarios.items() if 'samples' in v]
     cases = [study.case(law, s) for law in study.laws for s in study.scenarios if s not in drawn]
     n_basin = len(study.laws) if study.basin else 0
     t0 = time.perf_counter()
     workers = workers or study.workers or os.cpu_count() or 1
-    from uaman_studies.chunks import apply, run_chunks
+    from uaman_studies.chunks import apply, run_chunks, shared_gains
 
     calls: list[tuple] = [(basin_search, study, law) for law in (study.laws if study.basin else ())]
     calls += [(run_case, c) for c in cases]  # the basin searches, the longest jobs, first
     robust, n_case = _robust_calls(study, drawn), len(calls)
     calls += [c for _, c in robust]
-    done, where = run_chunks(apply, calls, scheduler=scheduler, workers=workers,
-                             progress=progress or False, label='uaman study')
+    with shared_gains(out / 'gain_cache'):  # share TVLQR gains between the worker processes
+        done, where = run_chunks(apply, calls, scheduler=scheduler, workers=workers,
+                                 progress=progress, label='uaman study')
     basins, results = done[:n_basin], done[n_basin:n_case]
     robustness = _robust_report(robust, done[n_case:])
     order = {(c['law'], c['scenario']): i for i, c in enumerate(cases)}
