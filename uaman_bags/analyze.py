@@ -151,17 +151,13 @@ def controller_label(rec: Recording, cfg: Config) -> str:
 
 # -- the trace --------------------------------------------------------------------
 
-def _first(stamps_ns: np.ndarray, dt_ns: int) -> tuple[np.ndarray, np.ndarray]:
-    """Sample indices k (sorted, unique) and the index of each one's first message."""
-    return np.unique(stamps_ns // dt_ns, return_index=True)
-
-
 def trace_of(rec: Recording, cfg: Config, *, label: str | None = None) -> tuple[Trace, dict, np.ndarray]:
     """Return the run's Trace, its loop timing and the state-to-torque latencies (ms)."""
     st = rec.streams['state']
     dt = cfg.plant['dt']
     dt_ns = int(round(dt * 1e9))
-    ks, first = _first(st.stamp_ns, dt_ns)
+    # sample indices k (sorted, unique) and the index of each one's first message
+    ks, first = np.unique(st.stamp_ns // dt_ns, return_index=True)
     if ks.size == 0:
         raise BagError(f'{rec.path}: the bag holds no state message')
     x = st.values[first, :4]
@@ -172,7 +168,7 @@ def trace_of(rec: Recording, cfg: Config, *, label: str | None = None) -> tuple[
     ref = rec.streams.get('reference')
     ref_gaps = None
     if ref is not None and len(ref):
-        rk, rfirst = _first(ref.stamp_ns, dt_ns)
+        rk, rfirst = np.unique(ref.stamp_ns // dt_ns, return_index=True)
         pos = np.clip(np.searchsorted(rk, ks), 0, rk.size - 1)
         hit = rk[pos] == ks
         r[hit] = ref.values[rfirst[pos[hit]]]
@@ -183,28 +179,25 @@ def trace_of(rec: Recording, cfg: Config, *, label: str | None = None) -> tuple[
     cmd = rec.streams.get('torque')
     commanded = np.full(n, 0.0)
     latency = np.zeros(0)
-    if cmd is not None and len(cmd):
+    if cmd is not None:
         at, latency, value = by_step(rec, cmd, ks, dt_ns)
         commanded[at] = value
-    sw_stream = rec.streams.get('switch_torque')
     switch = None
-    if sw_stream is not None:
+    if 'switch_torque' in rec.streams:
         switch = np.full(n, np.nan)
-        if len(sw_stream):
-            at, _, value = by_step(rec, sw_stream, ks, dt_ns)
-            switch[at] = value
+        at, _, value = by_step(rec, rec.streams['switch_torque'], ks, dt_ns)
+        switch[at] = value
     # the offline divergence rule; the last sample's torque is not the run's
     end, reason = DivergenceRule(cfg.run['divergence_bound']).first(x, r, commanded[:-1])
     end = n if end is None else end
     keep = min(end + 1, n)
-    u = u[:keep].copy()
-    u[-1] = np.nan
+    u[keep - 1] = np.nan
     if switch is not None:
-        switch = switch[:keep].copy()
-        switch[-1] = np.nan
+        switch[keep - 1] = np.nan
     t = ks[:keep].astype(float) * dt
     diverged = end < n
-    tr = Trace(t=t, x=x[:keep], r=r[:keep], u=u, switch=switch, diverged=diverged,
+    tr = Trace(t=t, x=x[:keep], r=r[:keep], u=u[:keep], switch=None if switch is None else switch[:keep],
+               diverged=diverged,
                divergence_time=float(t[end]) if diverged else None, divergence_reason=reason,
                label=label or rec.name)
     # loop timing, over the whole bag (not only up to a divergence)
