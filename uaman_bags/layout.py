@@ -6,6 +6,7 @@ choices, ``uaman run --storage``); ``STORAGES`` maps each to its rosbags plugin.
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
@@ -37,15 +38,12 @@ TOPICS: dict[str, str] = {
 """What the recorder subscribes to: topic (relative names as the nodes use them) -> type."""
 
 _INFINITE = QosTime(9223372036, 854775807)  # RMW_DURATION_INFINITE, as rosbag2 writes it
-_TYPESTORE = None
 
 
+@functools.cache
 def typestore():
     """Return the ROS 2 Jazzy message definitions of rosbags (hashes equal rclpy's)."""
-    global _TYPESTORE
-    if _TYPESTORE is None:
-        _TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
-    return _TYPESTORE
+    return get_typestore(Stores.ROS2_JAZZY)
 
 
 class BagError(ValueError):
