@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import shutil
 import sqlite3
+from contextlib import closing
 from pathlib import Path
 
 from rosbags.rosbag2.metadata import parse_qos
@@ -15,35 +16,31 @@ from uaman_bags.writer import BagWriter
 
 __all__ = ['repair']
 
+_BAD_TIME = "typeof(timestamp) != 'integer' OR timestamp < 0"
+"""The messages rows whose timestamp is not ns since the epoch."""
+
 
 def _salvage_sqlite(file: Path):
     """Topics and the committed messages of a .db3 file."""
     try:
-        return _sqlite_rows(file)
+        with closing(sqlite3.connect(str(file))) as con:  # rolls back an interrupted transaction
+            defs = {row[0]: row[1] for row in con.execute(
+                'SELECT topic_type, encoded_message_definition FROM message_definitions')}
+            topics = [(tid, name, typ, defs.get(typ, ''), digest, qos_text)
+                      for tid, name, typ, qos_text, digest in con.execute(
+                          'SELECT id, name, type, offered_qos_profiles, type_description_hash '
+                          'FROM topics ORDER BY id')]
+            bad = list(con.execute(f'SELECT id, timestamp FROM messages WHERE {_BAD_TIME} '
+                                   'ORDER BY id LIMIT 6'))
+            if bad:
+                count = con.execute(f'SELECT COUNT(*) FROM messages WHERE {_BAD_TIME}').fetchone()[0]
+                rows = ', '.join(f'{i} ({str(t)[:20]!r})' for i, t in bad[:5])
+                raise BagError(f'{file}: cannot be repaired: {count} rows of messages have a timestamp that '
+                               f'is not ns since the epoch (rows {rows}{" ..." if count > 5 else ""}); '
+                               'the file was changed, its times cannot be trusted')
+            messages = list(con.execute('SELECT topic_id, timestamp, data FROM messages ORDER BY id'))
     except sqlite3.DatabaseError as exc:  # a corrupt file, a dropped table ...
         raise BagError(f'{file}: cannot be repaired: sqlite3 says "{exc}"') from None
-
-
-def _sqlite_rows(file: Path):
-    con = sqlite3.connect(str(file))  # rolls back an interrupted transaction
-    try:
-        defs = {row[0]: row[1] for row in con.execute(
-            'SELECT topic_type, encoded_message_definition FROM message_definitions')}
-        topics = [(tid, name, typ, defs.get(typ, ''), digest, qos_text) for tid, name, typ, qos_text, digest
-                  in con.execute('SELECT id, name, type, offered_qos_profiles, type_description_hash '
-                                 'FROM topics ORDER BY id')]
-        bad = list(con.execute('SELECT id, timestamp FROM messages WHERE typeof(timestamp) != \'integer\' '
-                               'OR timestamp < 0 ORDER BY id LIMIT 6'))
-        if bad:
-            count = con.execute('SELECT COUNT(*) FROM messages WHERE typeof(timestamp) != \'integer\' '
-                                'OR timestamp < 0').fetchone()[0]
-            rows = ', '.join(f'{i} ({str(t)[:20]!r})' for i, t in bad[:5])
-            raise BagError(f'{file}: cannot be repaired: {count} rows of messages have a timestamp that is '
-                           f'not ns since the epoch (rows {rows}{" ..." if count > 5 else ""}); '
-                           'the file was changed, its times cannot be trusted')
-        messages = list(con.execute('SELECT topic_id, timestamp, data FROM messages ORDER BY id'))
-    finally:
-        con.close()
     return topics, messages
 
 
