@@ -84,8 +84,7 @@ class BagWriter:
             self.dropped += 1
             return
         self.counts[name] += 1
-        if self._period_ns and log_time_ns - self._last_flush >= self._period_ns:
-            self.flush(log_time_ns)
+        self.maybe_flush(log_time_ns)
 
     def flush(self, now_ns: int = 0) -> None:
         """Put everything written so far into the file (survives a SIGKILL)."""
