@@ -27,7 +27,7 @@ import json
 import math
 import sys
 from pathlib import Path
-from typing import Any, Callable
+from typing import Callable
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -37,6 +37,7 @@ from uaman_control import make_law
 from uaman_sim.model import make_model
 from uaman_sim.metrics import metrics
 from uaman_studies.simulate import simulate
+from uaman_studies.study import fmt
 from uaman_sim.trace import Trace
 from uaman_traj.reference import Reference
 from uaman_traj.transfer import TABLE1, given_plan, plan_transfer
@@ -72,14 +73,6 @@ def _load(case: str, duration: float | None) -> Config:
     if duration is not None:
         cfg = cfg.with_overrides('run', duration=duration)
     return cfg
-
-
-def _fmt(v: Any, f: str = '{:.4f}') -> str:
-    if v is None:
-        return '-'
-    if isinstance(v, (list, tuple)):
-        return ' / '.join(_fmt(x, f) for x in v)
-    return f.format(v)
 
 
 # -- the claims -----------------------------------------------------------------------------
@@ -188,7 +181,7 @@ def _coupling(traces: dict[str, Trace], cfgs: dict[str, Config]) -> list[dict]:
 
 def _behaviour_rows(sweep: dict[str, dict[float, dict]]) -> list[dict]:
     acro = sweep['acrobot']
-    times = ', '.join(f'{_fmt(m["divergence_time"], "{:.3f}")} s (eta {eta:g})' for eta, m in acro.items())
+    times = ', '.join(f'{fmt(m["divergence_time"], "{:.3f}")} s (eta {eta:g})' for eta, m in acro.items())
     rows = [{'claim': 'Acrobot (Fig. 3): the errors converge to a small neighbourhood of zero after 0.5 s',
              'paper': 'gamma = 30, alpha = 15, drift (0.2, 0.4) rad, Euler 1 ms, eta not given',
              'uaman': f'the error passes 1 rad at {times}',
@@ -200,14 +193,14 @@ def _behaviour_rows(sweep: dict[str, dict[float, dict]]) -> list[dict]:
         span = 'after 0.5 s'
         if after[0] is None:  # a run shorter than 0.5 s
             after, span = m1['max_abs_error'], 'over the run'
-        late = _fmt(after)
+        late = fmt(after)
         div = (f"passes 1 rad at t = {m1['divergence_time']:.3f} s" if m1['diverged']
                else 'stays within 1 rad')
         rows.append({
             'claim': f'class II with friction (Fig. 4, {what}): tracking with small bounded errors',
             'paper': 'gamma = 7, alpha = 25, friction 0.005 on both joints unknown to the controller',
             'uaman': f'eta = 1: max |e| {span} {late} rad (q_a / q_u), the error {div}; '
-                     f"peak torque {_fmt(m1['peak_torque'], '{:.3f}')} N m",
+                     f"peak torque {fmt(m1['peak_torque'], '{:.3f}')} N m",
             'holds': (not m1['diverged']) and max(after) < 0.05})
     return rows
 
@@ -224,12 +217,11 @@ def _figure(case: str, tr: Trace, cfg: Config, path: Path, *, bound: float) -> P
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
-    model = cfg.plant['model']
-    # the paper's order: Fig. 3 the non-actuated joint first, Fig. 4 the actuated one
-    order, names = ((0, 1), ('q1 (non-actuated)', 'q2 (actuated)')) if model == 'acrobot' else \
-        ((0, 1), ('q_a (actuated)', 'q_u (non-actuated)'))
+    # the paper's order, the state's: Fig. 3 the non-actuated joint first, Fig. 4 the actuated one
+    names = (('q1 (non-actuated)', 'q2 (actuated)') if cfg.plant['model'] == 'acrobot'
+             else ('q_a (actuated)', 'q_u (non-actuated)'))
     fig, axes = plt.subplots(4, 1, sharex=True, figsize=(7.5, 9))
-    for ax, j, name in zip(axes[:2], order, names):
+    for ax, j, name in zip(axes[:2], (0, 1), names):
         ax.plot(tr.t, tr.q_r[:, j], '--', color='k', lw=1.2, label='reference')
         ax.plot(tr.t, tr.q[:, j], color='C0', lw=1.0, label='uaman')
         ax.set_ylabel(f'{name} (rad)')
@@ -370,9 +362,9 @@ def _markdown(report: dict, *, etas: tuple[float, ...]) -> str:
               '|---|---|---|---|---|---|']
     for case, per in report['sweep'].items():
         for eta, m in per.items():
-            lines.append(f"| {case} | {float(eta):g} | {_fmt(m['max_abs_error_after_0_5s'])} | "
-                         f"{_fmt(m['divergence_time'], '{:.3f}') if m['diverged'] else 'never'} | "
-                         f"{_fmt(m['peak_torque'], '{:.3f}')} | {_fmt(m['switches_per_second'], '{:.0f}')} |")
+            lines.append(f"| {case} | {float(eta):g} | {fmt(m['max_abs_error_after_0_5s'])} | "
+                         f"{fmt(m['divergence_time'], '{:.3f}') if m['diverged'] else 'never'} | "
+                         f"{fmt(m['peak_torque'], '{:.3f}')} | {fmt(m['switches_per_second'], '{:.0f}')} |")
     lines += ['', '## Both readings of Table 1', '']
     for case in ('planar', 'planar_table1'):
         info = report['references'][case]

@@ -32,7 +32,7 @@ import numpy as np
 from uaman_config.config import ConfigError, read_yaml
 from uaman_studies.cases import case_config
 
-__all__ = ['Study', 'StudyError', 'basin_search', 'load_study', 'run_case', 'run_study']
+__all__ = ['Study', 'StudyError', 'basin_search', 'fmt', 'load_study', 'run_case', 'run_study']
 
 
 class StudyError(ValueError):
@@ -313,10 +313,13 @@ def _clean(v):
     return v
 
 
-def _pair(v) -> str:
+def fmt(v: Any, f: str = '{:.4f}') -> str:
+    """Format a number with f, a list of them as 'a / b', None as '-' (the reports' tables)."""
     if v is None:
         return '-'
-    return ' / '.join('-' if x is None else f'{x:.4f}' for x in v)
+    if isinstance(v, (list, tuple)):
+        return ' / '.join(fmt(x, f) for x in v)
+    return f.format(v)
 
 
 def _status(r: dict) -> str:
@@ -335,7 +338,7 @@ def _cell(r: dict) -> str:
     if r['converged']:
         st = r.get('settling_time_0_01')
         return 'tracks' + ('' if st is None else f', < 0.01 rad from {st:.2f} s')
-    return f"does not converge (last 1 s: {_pair(r['final_max_error'])} rad)"
+    return f"does not converge (last 1 s: {fmt(r['final_max_error'])} rad)"
 
 
 def by_scenario(report: dict) -> list[str]:
@@ -370,12 +373,10 @@ def markdown(report: dict) -> str:
         if r.get('error'):
             lines.append(f"| {r['law']} | {r['scenario']} | error: {r['error']} | | | | | |")
             continue
-        st = r.get('settling_time_0_01')
         sw = r.get('switches_per_second')
-        pk = r.get('peak_torque')
-        lines.append(f"| {r['law']} | {r['scenario']} | {_status(r)} | {_pair(r['max_abs_error_late'])} | "
-                     f"{_pair(r['final_max_error'])} | {'-' if st is None else f'{st:.3f}'} | "
-                     f"{'-' if pk is None else f'{pk:.3f}'} | {'-' if not sw else f'{sw:.0f}'} |")
+        lines.append(f"| {r['law']} | {r['scenario']} | {_status(r)} | {fmt(r['max_abs_error_late'])} | "
+                     f"{fmt(r['final_max_error'])} | {fmt(r.get('settling_time_0_01'), '{:.3f}')} | "
+                     f"{fmt(r.get('peak_torque'), '{:.3f}')} | {'-' if not sw else f'{sw:.0f}'} |")
     if report.get('robustness'):
         lines += ['', '## Robustness over drawn parameters', '',
                   '| law | scenario | samples | converged | success rate | 95 % CI (Wilson) | diverged |',
