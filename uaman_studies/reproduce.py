@@ -35,7 +35,7 @@ from scipy.integrate import solve_ivp
 from uaman_config.config import Config, load_config
 from uaman_control import make_law
 from uaman_sim.model import make_model
-from uaman_sim.metrics import metrics
+from uaman_sim.metrics import DivergenceRule, metrics
 from uaman_studies.simulate import simulate
 from uaman_studies.study import fmt
 from uaman_sim.trace import Trace
@@ -207,11 +207,6 @@ def _behaviour_rows(sweep: dict[str, dict[float, dict]]) -> list[dict]:
 
 # -- runs and figures -----------------------------------------------------------------------
 
-def _first_crossing(tr: Trace, bound: float) -> float | None:
-    over = np.flatnonzero((np.abs(tr.error) > bound).any(axis=1))
-    return float(tr.t[over[0]]) if over.size else None
-
-
 def _figure(case: str, tr: Trace, cfg: Config, path: Path, *, bound: float) -> Path:
     import matplotlib
     matplotlib.use('Agg')
@@ -231,7 +226,8 @@ def _figure(case: str, tr: Trace, cfg: Config, path: Path, *, bound: float) -> P
     axes[3].plot(tr.t, tr.u, lw=0.6, color='C3')
     axes[3].set_ylabel('u (N m)')
     axes[3].set_xlabel('t (s)')
-    t1 = _first_crossing(tr, bound)
+    k1, _ = DivergenceRule(bound).first(tr.x, tr.r)  # the config's rule on the wider run
+    t1 = None if k1 is None else float(tr.t[k1])
     for ax in axes:
         ax.grid(alpha=0.3)
         if t1 is not None:
