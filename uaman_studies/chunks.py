@@ -71,12 +71,6 @@ def shared_gains(directory: str | Path | None) -> Iterator[None]:
             os.environ.pop(CACHE_ENV, None)
 
 
-def _stream(progress: Any):
-    if progress is True:
-        return sys.stderr
-    return progress or None
-
-
 def run_chunks(fn: Callable, calls: Sequence[tuple], *, scheduler: str = 'auto',
                workers: int | None = None, progress: Any = True,
                label: str = 'uaman') -> tuple[list, str]:
@@ -85,7 +79,7 @@ def run_chunks(fn: Callable, calls: Sequence[tuple], *, scheduler: str = 'auto',
     workers: processes of the pool or of the LocalCluster (default: the cores).
     progress: True (stderr), a stream, or False.
     """
-    bar = Progress(len(calls), label=label, stream=_stream(progress))
+    bar = Progress(len(calls), label=label, stream=sys.stderr if progress is True else progress or None)
     workers = workers or os.cpu_count() or 1
     if scheduler == 'auto':
         scheduler = 'local' if len(calls) >= AUTO_DASK_CHUNKS and _has_dask() else 'processes'

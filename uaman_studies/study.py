@@ -187,13 +187,10 @@ def run_case(case: dict) -> dict[str, Any]:
     final = tr.t >= tr.t[-1] - case['window'] - 1e-9
     ran_to_end = not tr.diverged and tr.t[-1] >= case['duration'] - 1e-9
     final_max = e[final].max(axis=0).tolist() if ran_to_end else None
-    m.update({
-        'law': case['law'], 'scenario': case['scenario'], 'drift': case['settings'].get('drift'),
-        'max_abs_error_late': e[late].max(axis=0).tolist() if late.any() and ran_to_end else None,
-        'final_max_error': final_max,
-        'converged': bool(final_max is not None and max(final_max) < case['threshold']),
-        'wall_s': time.perf_counter() - t0,
-    })
+    m.update(out, max_abs_error_late=e[late].max(axis=0).tolist() if late.any() and ran_to_end else None,
+             final_max_error=final_max,
+             converged=bool(final_max is not None and max(final_max) < case['threshold']),
+             wall_s=time.perf_counter() - t0)
     return m
 
 
