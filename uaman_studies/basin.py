@@ -39,9 +39,8 @@ SETTLE_THRESHOLD = 0.01
 
 def load_target(path: str | Path):
     """Read a study file (with laws) or a config file (its own law) as a Study."""
+    from uaman_config.config import ConfigError, read_yaml, resolve
     from uaman_studies.study import Study, StudyError
-
-    from uaman_config.config import ConfigError, read_yaml
 
     path = Path(path)
     try:
@@ -50,8 +49,6 @@ def load_target(path: str | Path):
         raise StudyError(str(exc)) from None
     if isinstance(data, dict) and 'laws' in data:
         return Study(data, str(path))
-    from uaman_config.config import resolve
-
     cfg = resolve(data, str(path))
     return Study({'base': path.name, 'duration': cfg.run['duration'],
                   'laws': {cfg.controller['law']: {}}}, str(path))
@@ -127,8 +124,7 @@ def basin_map(study, *, grid: tuple[int, int] = (41, 41), span: tuple[float, flo
     for j, law in enumerate(laws):
         part = results[j * per_law:(j + 1) * per_law]
         merged: dict[str, list] = {k: sum((p[k] for p in part), []) for k in part[0] if k != 'run_steps'}
-        shape = (n2, n1)
-        maps[law] = {k: np.array(v, dtype=object).reshape(shape).tolist() for k, v in merged.items()}
+        maps[law] = {k: np.array(v, dtype=object).reshape(n2, n1).tolist() for k, v in merged.items()}
         maps[law]['counts'] = {o: merged['outcome'].count(o) for o in OUTCOMES}
         maps[law]['run_steps'] = sum(p['run_steps'] for p in part)
     return {'study': study.source, 'base': study.base_path, 'duration_s': duration,

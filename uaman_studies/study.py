@@ -346,12 +346,11 @@ def by_scenario(report: dict) -> list[str]:
     lines = ['| scenario | ' + ' | '.join(laws) + ' |', '|---' * (len(laws) + 1) + '|']
     for sc in scenarios:
         lines.append(f'| {sc} | ' + ' | '.join(cells.get((law, sc), '-') for law in laws) + ' |')
-    for b in report['basin']:
-        if b is report['basin'][0]:
-            lines.append('| basin: largest drift c (1, 2) that converges | '
-                         + ' | '.join(next((f"{'>= ' if x['at_least'] else ''}{x['c']:.3f} rad"
-                                            for x in report['basin'] if x['law'] == law), '-')
-                                      for law in laws) + ' |')
+    if report['basin']:
+        lines.append('| basin: largest drift c (1, 2) that converges | '
+                     + ' | '.join(next((f"{'>= ' if x['at_least'] else ''}{x['c']:.3f} rad"
+                                        for x in report['basin'] if x['law'] == law), '-')
+                                  for law in laws) + ' |')
     return lines
 
 
