@@ -95,7 +95,10 @@ def robustness_chunk(case: dict, draws: dict[str, list]) -> dict[str, list]:
     cfg = case_config(case)
     n = len(next(iter(draws.values())))
     states = np.tile(np.asarray(default_state(cfg), dtype=float), (n, 1))
-    runs = Runs(initial_state=states, **{key: np.asarray(v) for key, v in draws.items()})  # DRAW_KEYS
+    runs = Runs(initial_state=states,
+                noise_seed=np.asarray(draws['noise_seed']) if 'noise_seed' in draws else None,
+                model_error=np.asarray(draws['model_error']) if 'model_error' in draws else None,
+                delay_steps=np.asarray(draws['delay_steps']) if 'delay_steps' in draws else None)
     res, judged = run_judged(case, cfg, runs)
     return {**judged, 'diverged': res.diverged.tolist()}
 
