@@ -40,34 +40,25 @@ def closed_loop(plant: Plant, reference: Reference, law: Law, *, steps: int,
     us: list = []
     sw: list = []
     rule = DivergenceRule(bound)
-    diverged_at = None
     reason = ''
-    k = 0
     for k in range(steps + 1):
         x = rig.state
         r = reference.sample(k)
         reason = rule.sample(x, r)
         xs.append(x)
         rs.append(r[:6])
-        if reason or k == steps:
-            us.append(math.nan)
-            sw.append(math.nan)
-            break
-        u = law.torque(k, rig.measured, r)
-        reason = rule.torque(u)
-        if reason:
+        if not reason and k < steps:
+            u = law.torque(k, rig.measured, r)
+            reason = rule.torque(u)
+        if reason or k == steps:  # the last sample applies no torque
             us.append(math.nan)
             sw.append(math.nan)
             break
         us.append(rig.step(u))
         sw.append(law.switch_torque)
-    if reason:
-        diverged_at = k
-    n = len(xs)
-    t = np.arange(n) * plant.dt
+    t = np.arange(len(xs)) * plant.dt
     return Trace(t=t, x=np.array(xs), r=np.array(rs), u=np.array(us), switch=np.array(sw),
-                 diverged=diverged_at is not None,
-                 divergence_time=None if diverged_at is None else float(t[diverged_at]),
+                 diverged=bool(reason), divergence_time=float(t[-1]) if reason else None,
                  divergence_reason=reason, label=label)
 
 
