@@ -129,8 +129,8 @@ class _Stats:
         return self.end < 0
 
     def add(self, k0: int, xs: np.ndarray, us: np.ndarray, laws: np.ndarray, sws: np.ndarray,
-            rows: np.ndarray) -> np.ndarray:
-        """Take the samples k0.. of a chunk; return the runs that stopped in it.
+            rows: np.ndarray) -> None:
+        """Take the samples k0.. of a chunk (a run that stops in it counts up to its end).
 
         States xs (m, 4, N), reference rows (m, 7), torques us and the law's
         torques laws (mu, N) with mu = m or m - 1, switch torques sws (mu, N).
@@ -166,18 +166,16 @@ class _Stats:
                     self.reason[cols[c]] = why
         if ks[-1] == self.steps:
             end[end < 0] = self.steps
-        stopping = end >= 0
-        if not stopping.any():   # every sample of the chunk counts for every run
+        stop = end >= 0
+        if not stop.any():   # every sample of the chunk counts for every run
             self.metrics.add(slice(None) if full else cols, ks, t, e, u, sw)
-            return cols[stopping]
-        go = ~stopping
+            return
+        go = ~stop
         if go.any():
             self.metrics.add(cols[go], ks, t, e[..., go], u[:, go], sw[:, go])
         # samples up to each run's end count, its end has no torque
-        s_ = stopping
-        self.metrics.add(cols[s_], ks, t, e[..., s_], u[:, s_], sw[:, s_], nvalid=end[s_] - k0 + 1)
-        self.end[cols[s_]] = end[s_]
-        return cols[stopping]
+        self.metrics.add(cols[stop], ks, t, e[..., stop], u[:, stop], sw[:, stop], nvalid=end[stop] - k0 + 1)
+        self.end[cols[stop]] = end[stop]
 
     def result(self, labels: list[str], wall_s: float) -> BatchResult:
         diverged = np.array([bool(r) for r in self.reason])
