@@ -112,13 +112,11 @@ def paper_chunk(kind: int, pp: Any, lp: Any, same: bool, integrator: int, dt: fl
             x0, x1, x2, x3 = xb[j, 0, i], xb[j, 1, i], xb[j, 2, i], xb[j, 3, i]
             s1, s2, s12, c2 = trig(kind, x0, x1)
             m11, m12, m22, h1, h2 = terms(kind, p, s1, s2, s12, c2, x2, x3)
-            if same:
-                u, sw = paper_torque(actuated, x0, x1, x2, x3, r, gamma, alpha, eta, eps, limit,
-                                     m11, m12, m22, h1, h2)
-            else:
-                l11, l12, l22, g1, g2 = terms(kind, q, s1, s2, s12, c2, x2, x3)
-                u, sw = paper_torque(actuated, x0, x1, x2, x3, r, gamma, alpha, eta, eps, limit,
-                                     l11, l12, l22, g1, g2)
+            # the law's model terms: the plant's where the models are equal
+            l11, l12, l22, g1, g2 = ((m11, m12, m22, h1, h2) if same
+                                     else terms(kind, q, s1, s2, s12, c2, x2, x3))
+            u, sw = paper_torque(actuated, x0, x1, x2, x3, r, gamma, alpha, eta, eps, limit,
+                                 l11, l12, l22, g1, g2)
             ub[j, i] = u
             swb[j, i] = sw
             k10, k11, k12, k13 = derivative_at(kind, f1, f2, x2, x3, u, m11, m12, m22, h1, h2)
