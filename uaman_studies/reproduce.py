@@ -332,20 +332,19 @@ def _markdown(report: dict, *, etas: tuple[float, ...]) -> str:
              f'Written by `{cmd}` (offline: explicit Euler at 1 ms, as the paper; runs of '
              f'{"10 s" if d is None else f"{d:g} s"}). One row per claim of the paper.', '',
              '| claim | the paper | uaman measures | holds | command |', '|---|---|---|---|---|']
-    cmds = ['`uaman reproduce`'] * len(report['claims'])
-    for i, c in enumerate(report['claims']):
+    for c in report['claims']:
+        command = '`uaman reproduce`'
         if c['claim'].startswith('Table 1'):
             case = TABLE1['T1' if 'T1' in c['claim'] else 'T2']
-            cmds[i] = (f"`uaman plan --start {case['start'][0]:.16g} {case['start'][1]:.16g} --goal "
+            command = (f"`uaman plan --start {case['start'][0]:.16g} {case['start'][1]:.16g} --goal "
                        f"{case['goal'][0]:g} {case['goal'][1]:.16g} --t0 {case['t0']:g} --tf {case['tf']:g}` "
                        f"(add `--alphas {case['alpha'][0]} {case['alpha'][1]}` for the printed ones)")
         elif c['claim'].startswith('Acrobot'):
-            cmds[i] = '`uaman simulate config/acrobot.yaml --out runs/acrobot`'
+            command = '`uaman simulate config/acrobot.yaml --out runs/acrobot`'
         elif 'as printed' in c['claim']:
-            cmds[i] = '`uaman simulate config/planar_table1.yaml --out runs/planar_table1`'
+            command = '`uaman simulate config/planar_table1.yaml --out runs/planar_table1`'
         elif 'alphas solved' in c['claim']:
-            cmds[i] = '`uaman simulate config/planar.yaml --out runs/planar`'
-    for c, command in zip(report['claims'], cmds):
+            command = '`uaman simulate config/planar.yaml --out runs/planar`'
         cells = [_cell(c['claim']), _cell(c['paper']), _cell(c['uaman']), 'yes' if c['holds'] else 'no',
                  command]
         lines.append('| ' + ' | '.join(cells) + ' |')

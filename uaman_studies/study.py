@@ -320,8 +320,6 @@ def fmt(v: Any, f: str = '{:.4f}') -> str:
 
 
 def _status(r: dict) -> str:
-    if r.get('error'):
-        return 'error'
     if r['diverged']:
         return f"diverged at {r['divergence_time']:.3f} s"
     return 'converged' if r['converged'] else 'not converged'
