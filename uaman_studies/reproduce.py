@@ -68,13 +68,6 @@ def config_dir() -> Path:
     return Path(sys.prefix) / 'share' / 'uaman' / 'config'
 
 
-def _load(case: str, duration: float | None) -> Config:
-    cfg = load_config(config_dir() / CASES[case][0])
-    if duration is not None:
-        cfg = cfg.with_overrides('run', duration=duration)
-    return cfg
-
-
 # -- the claims -----------------------------------------------------------------------------
 
 def _property1() -> dict:
@@ -288,7 +281,9 @@ def reproduce(out: str | Path, *, duration: float | None = None, etas: tuple[flo
     cfgs: dict[str, Config] = {}
     runs: dict[str, Trace] = {}
     for case in CASES:
-        cfg = _load(case, duration)
+        cfg = load_config(config_dir() / CASES[case][0])
+        if duration is not None:
+            cfg = cfg.with_overrides('run', duration=duration)
         cfgs[case] = cfg.with_overrides('controller', eta=1.0)
         sweep[case] = {}
         for eta in etas:
