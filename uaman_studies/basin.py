@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from pathlib import Path
 from typing import Any
@@ -40,9 +39,8 @@ SETTLE_THRESHOLD = 0.01
 
 def load_target(path: str | Path):
     """Read a study file (with laws) or a config file (its own law) as a Study."""
+    from uaman_config.config import ConfigError, read_yaml, resolve
     from uaman_studies.study import Study, StudyError
-
-    from uaman_config.config import ConfigError, read_yaml
 
     path = Path(path)
     try:
@@ -51,8 +49,6 @@ def load_target(path: str | Path):
         raise StudyError(str(exc)) from None
     if isinstance(data, dict) and 'laws' in data:
         return Study(data, str(path))
-    from uaman_config.config import resolve
-
     cfg = resolve(data, str(path))
     return Study({'base': path.name, 'duration': cfg.run['duration'],
                   'laws': {cfg.controller['law']: {}}}, str(path))
@@ -65,8 +61,9 @@ def basin_chunk(case: dict, drifts: list[list[float]]) -> dict[str, list]:
     converged (the study's rule), final_max_error (rad, or None) and
     divergence_time (s, or None).
     """
-    from uaman_studies.batch import Runs, default_state, simulate_batch
+    from uaman_studies.batch import Runs, default_state
     from uaman_studies.cases import case_config, reference_start
+    from uaman_studies.robustness import run_judged
 
     cfg = case_config(case)
     q0 = reference_start(cfg.trajectory)
@@ -74,20 +71,13 @@ def basin_chunk(case: dict, drifts: list[list[float]]) -> dict[str, list]:
     d = np.asarray(drifts, dtype=float).reshape(-1, 2)
     states = np.column_stack([q0[0] + d[:, 0], q0[1] + d[:, 1],
                               np.full(len(d), v0[0]), np.full(len(d), v0[1])])
-    duration = case['duration']
-    steps = int(round(duration / cfg.plant['dt']))
-    t_end = steps * cfg.plant['dt']
-    res = simulate_batch(cfg, Runs(initial_state=states), duration=duration,
-                         windows={'final': t_end - case['window'] - 1e-9})
+    res, judged = run_judged(case, cfg, Runs(initial_state=states))
     settle = res.settle[SETTLE_THRESHOLD]
-    final = res.window_max['final'].max(axis=1)
-    ran = ~res.diverged
     outcome = np.where(res.diverged, 'diverges', np.where(np.isfinite(settle), 'settles', 'bounded'))
     return {
         'outcome': outcome.tolist(),
         'settle_s': [None if not math.isfinite(s) else float(s) for s in settle],
-        'converged': (ran & (final < case['threshold'])).tolist(),
-        'final_max_error': [float(f) if r and math.isfinite(f) else None for f, r in zip(final, ran)],
+        **judged,
         'divergence_time': [m['divergence_time'] for m in res.metrics],
         'run_steps': res.run_steps,
     }
@@ -103,7 +93,7 @@ def basin_map(study, *, grid: tuple[int, int] = (41, 41), span: tuple[float, flo
     study's basin duration, else its duration). chunk: runs per chunk.
     cache_dir: TVLQR gain cache shared by the workers (when UAMAN_GAIN_CACHE is unset).
     """
-    from uaman_studies.chunks import run_chunks
+    from uaman_studies.chunks import run_chunks, shared_gains
 
     laws = laws or list(study.laws)
     for law in laws:
@@ -126,22 +116,15 @@ def basin_map(study, *, grid: tuple[int, int] = (41, 41), span: tuple[float, flo
         for i in range(0, len(cells), chunk):
             calls.append((case, cells[i:i + chunk]))
     t0 = time.perf_counter()
-    env_before = os.environ.get('UAMAN_GAIN_CACHE')
-    if env_before is None and cache_dir is not None:
-        os.environ['UAMAN_GAIN_CACHE'] = str(cache_dir)
-    try:
+    with shared_gains(cache_dir):
         results, where = run_chunks(basin_chunk, calls, scheduler=scheduler, workers=workers,
                                     progress=progress, label='uaman basin')
-    finally:
-        if env_before is None:
-            os.environ.pop('UAMAN_GAIN_CACHE', None)
     maps: dict[str, dict[str, Any]] = {}
     per_law = len(range(0, len(cells), chunk))
     for j, law in enumerate(laws):
         part = results[j * per_law:(j + 1) * per_law]
         merged: dict[str, list] = {k: sum((p[k] for p in part), []) for k in part[0] if k != 'run_steps'}
-        shape = (n2, n1)
-        maps[law] = {k: np.array(v, dtype=object).reshape(shape).tolist() for k, v in merged.items()}
+        maps[law] = {k: np.array(v, dtype=object).reshape(n2, n1).tolist() for k, v in merged.items()}
         maps[law]['counts'] = {o: merged['outcome'].count(o) for o in OUTCOMES}
         maps[law]['run_steps'] = sum(p['run_steps'] for p in part)
     return {'study': study.source, 'base': study.base_path, 'duration_s': duration,

@@ -18,10 +18,14 @@ from __future__ import annotations
 import os
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
-__all__ = ['AUTO_DASK_CHUNKS', 'Progress', 'apply', 'run_chunks']
+from uaman_control.tvlqr import CACHE_ENV
+
+__all__ = ['AUTO_DASK_CHUNKS', 'Progress', 'apply', 'run_chunks', 'shared_gains']
 
 AUTO_DASK_CHUNKS = 16
 """From this many chunks on, scheduler 'auto' starts a LocalCluster."""
@@ -54,10 +58,17 @@ class Progress:
         self.stream.flush()
 
 
-def _stream(progress: Any):
-    if progress is True:
-        return sys.stderr
-    return progress or None
+@contextmanager
+def shared_gains(directory: str | Path | None) -> Iterator[None]:
+    """Share the workers' TVLQR gains in ``directory`` during the block, unless $UAMAN_GAIN_CACHE is set."""
+    setting = directory is not None and CACHE_ENV not in os.environ
+    if setting:
+        os.environ[CACHE_ENV] = str(directory)
+    try:
+        yield
+    finally:
+        if setting:
+            os.environ.pop(CACHE_ENV, None)
 
 
 def run_chunks(fn: Callable, calls: Sequence[tuple], *, scheduler: str = 'auto',
@@ -68,7 +79,7 @@ def run_chunks(fn: Callable, calls: Sequence[tuple], *, scheduler: str = 'auto',
     workers: processes of the pool or of the LocalCluster (default: the cores).
     progress: True (stderr), a stream, or False.
     """
-    bar = Progress(len(calls), label=label, stream=_stream(progress))
+    bar = Progress(len(calls), label=label, stream=sys.stderr if progress is True else progress or None)
     workers = workers or os.cpu_count() or 1
     if scheduler == 'auto':
         scheduler = 'local' if len(calls) >= AUTO_DASK_CHUNKS and _has_dask() else 'processes'

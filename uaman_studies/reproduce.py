@@ -27,7 +27,7 @@ import json
 import math
 import sys
 from pathlib import Path
-from typing import Any, Callable
+from typing import Callable
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -35,8 +35,9 @@ from scipy.integrate import solve_ivp
 from uaman_config.config import Config, load_config
 from uaman_control import make_law
 from uaman_sim.model import make_model
-from uaman_sim.metrics import metrics
+from uaman_sim.metrics import DivergenceRule, metrics
 from uaman_studies.simulate import simulate
+from uaman_studies.study import fmt
 from uaman_sim.trace import Trace
 from uaman_traj.reference import Reference
 from uaman_traj.transfer import TABLE1, given_plan, plan_transfer
@@ -65,21 +66,6 @@ def config_dir() -> Path:
     if (here / 'acrobot.yaml').exists():
         return here
     return Path(sys.prefix) / 'share' / 'uaman' / 'config'
-
-
-def _load(case: str, duration: float | None) -> Config:
-    cfg = load_config(config_dir() / CASES[case][0])
-    if duration is not None:
-        cfg = cfg.with_overrides('run', duration=duration)
-    return cfg
-
-
-def _fmt(v: Any, f: str = '{:.4f}') -> str:
-    if v is None:
-        return '-'
-    if isinstance(v, (list, tuple)):
-        return ' / '.join(_fmt(x, f) for x in v)
-    return f.format(v)
 
 
 # -- the claims -----------------------------------------------------------------------------
@@ -188,7 +174,7 @@ def _coupling(traces: dict[str, Trace], cfgs: dict[str, Config]) -> list[dict]:
 
 def _behaviour_rows(sweep: dict[str, dict[float, dict]]) -> list[dict]:
     acro = sweep['acrobot']
-    times = ', '.join(f'{_fmt(m["divergence_time"], "{:.3f}")} s (eta {eta:g})' for eta, m in acro.items())
+    times = ', '.join(f'{fmt(m["divergence_time"], "{:.3f}")} s (eta {eta:g})' for eta, m in acro.items())
     rows = [{'claim': 'Acrobot (Fig. 3): the errors converge to a small neighbourhood of zero after 0.5 s',
              'paper': 'gamma = 30, alpha = 15, drift (0.2, 0.4) rad, Euler 1 ms, eta not given',
              'uaman': f'the error passes 1 rad at {times}',
@@ -200,36 +186,30 @@ def _behaviour_rows(sweep: dict[str, dict[float, dict]]) -> list[dict]:
         span = 'after 0.5 s'
         if after[0] is None:  # a run shorter than 0.5 s
             after, span = m1['max_abs_error'], 'over the run'
-        late = _fmt(after)
+        late = fmt(after)
         div = (f"passes 1 rad at t = {m1['divergence_time']:.3f} s" if m1['diverged']
                else 'stays within 1 rad')
         rows.append({
             'claim': f'class II with friction (Fig. 4, {what}): tracking with small bounded errors',
             'paper': 'gamma = 7, alpha = 25, friction 0.005 on both joints unknown to the controller',
             'uaman': f'eta = 1: max |e| {span} {late} rad (q_a / q_u), the error {div}; '
-                     f"peak torque {_fmt(m1['peak_torque'], '{:.3f}')} N m",
+                     f"peak torque {fmt(m1['peak_torque'], '{:.3f}')} N m",
             'holds': (not m1['diverged']) and max(after) < 0.05})
     return rows
 
 
 # -- runs and figures -----------------------------------------------------------------------
 
-def _first_crossing(tr: Trace, bound: float) -> float | None:
-    over = np.flatnonzero((np.abs(tr.error) > bound).any(axis=1))
-    return float(tr.t[over[0]]) if over.size else None
-
-
 def _figure(case: str, tr: Trace, cfg: Config, path: Path, *, bound: float) -> Path:
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
-    model = cfg.plant['model']
-    # the paper's order: Fig. 3 the non-actuated joint first, Fig. 4 the actuated one
-    order, names = ((0, 1), ('q1 (non-actuated)', 'q2 (actuated)')) if model == 'acrobot' else \
-        ((0, 1), ('q_a (actuated)', 'q_u (non-actuated)'))
+    # the paper's order, the state's: Fig. 3 the non-actuated joint first, Fig. 4 the actuated one
+    names = (('q1 (non-actuated)', 'q2 (actuated)') if cfg.plant['model'] == 'acrobot'
+             else ('q_a (actuated)', 'q_u (non-actuated)'))
     fig, axes = plt.subplots(4, 1, sharex=True, figsize=(7.5, 9))
-    for ax, j, name in zip(axes[:2], order, names):
+    for ax, j, name in zip(axes[:2], (0, 1), names):
         ax.plot(tr.t, tr.q_r[:, j], '--', color='k', lw=1.2, label='reference')
         ax.plot(tr.t, tr.q[:, j], color='C0', lw=1.0, label='uaman')
         ax.set_ylabel(f'{name} (rad)')
@@ -239,7 +219,8 @@ def _figure(case: str, tr: Trace, cfg: Config, path: Path, *, bound: float) -> P
     axes[3].plot(tr.t, tr.u, lw=0.6, color='C3')
     axes[3].set_ylabel('u (N m)')
     axes[3].set_xlabel('t (s)')
-    t1 = _first_crossing(tr, bound)
+    k1, _ = DivergenceRule(bound).first(tr.x, tr.r)  # the config's rule on the wider run
+    t1 = None if k1 is None else float(tr.t[k1])
     for ax in axes:
         ax.grid(alpha=0.3)
         if t1 is not None:
@@ -300,7 +281,9 @@ def reproduce(out: str | Path, *, duration: float | None = None, etas: tuple[flo
     cfgs: dict[str, Config] = {}
     runs: dict[str, Trace] = {}
     for case in CASES:
-        cfg = _load(case, duration)
+        cfg = load_config(config_dir() / CASES[case][0])
+        if duration is not None:
+            cfg = cfg.with_overrides('run', duration=duration)
         cfgs[case] = cfg.with_overrides('controller', eta=1.0)
         sweep[case] = {}
         for eta in etas:
@@ -344,20 +327,19 @@ def _markdown(report: dict, *, etas: tuple[float, ...]) -> str:
              f'Written by `{cmd}` (offline: explicit Euler at 1 ms, as the paper; runs of '
              f'{"10 s" if d is None else f"{d:g} s"}). One row per claim of the paper.', '',
              '| claim | the paper | uaman measures | holds | command |', '|---|---|---|---|---|']
-    cmds = ['`uaman reproduce`'] * len(report['claims'])
-    for i, c in enumerate(report['claims']):
+    for c in report['claims']:
+        command = '`uaman reproduce`'
         if c['claim'].startswith('Table 1'):
             case = TABLE1['T1' if 'T1' in c['claim'] else 'T2']
-            cmds[i] = (f"`uaman plan --start {case['start'][0]:.16g} {case['start'][1]:.16g} --goal "
+            command = (f"`uaman plan --start {case['start'][0]:.16g} {case['start'][1]:.16g} --goal "
                        f"{case['goal'][0]:g} {case['goal'][1]:.16g} --t0 {case['t0']:g} --tf {case['tf']:g}` "
                        f"(add `--alphas {case['alpha'][0]} {case['alpha'][1]}` for the printed ones)")
         elif c['claim'].startswith('Acrobot'):
-            cmds[i] = '`uaman simulate config/acrobot.yaml --out runs/acrobot`'
+            command = '`uaman simulate config/acrobot.yaml --out runs/acrobot`'
         elif 'as printed' in c['claim']:
-            cmds[i] = '`uaman simulate config/planar_table1.yaml --out runs/planar_table1`'
+            command = '`uaman simulate config/planar_table1.yaml --out runs/planar_table1`'
         elif 'alphas solved' in c['claim']:
-            cmds[i] = '`uaman simulate config/planar.yaml --out runs/planar`'
-    for c, command in zip(report['claims'], cmds):
+            command = '`uaman simulate config/planar.yaml --out runs/planar`'
         cells = [_cell(c['claim']), _cell(c['paper']), _cell(c['uaman']), 'yes' if c['holds'] else 'no',
                  command]
         lines.append('| ' + ' | '.join(cells) + ' |')
@@ -370,9 +352,9 @@ def _markdown(report: dict, *, etas: tuple[float, ...]) -> str:
               '|---|---|---|---|---|---|']
     for case, per in report['sweep'].items():
         for eta, m in per.items():
-            lines.append(f"| {case} | {float(eta):g} | {_fmt(m['max_abs_error_after_0_5s'])} | "
-                         f"{_fmt(m['divergence_time'], '{:.3f}') if m['diverged'] else 'never'} | "
-                         f"{_fmt(m['peak_torque'], '{:.3f}')} | {_fmt(m['switches_per_second'], '{:.0f}')} |")
+            lines.append(f"| {case} | {float(eta):g} | {fmt(m['max_abs_error_after_0_5s'])} | "
+                         f"{fmt(m['divergence_time'], '{:.3f}') if m['diverged'] else 'never'} | "
+                         f"{fmt(m['peak_torque'], '{:.3f}')} | {fmt(m['switches_per_second'], '{:.0f}')} |")
     lines += ['', '## Both readings of Table 1', '']
     for case in ('planar', 'planar_table1'):
         info = report['references'][case]

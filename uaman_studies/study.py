@@ -23,7 +23,6 @@ import itertools
 import json
 import math
 import os
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -33,7 +32,7 @@ import numpy as np
 from uaman_config.config import ConfigError, read_yaml
 from uaman_studies.cases import case_config
 
-__all__ = ['Study', 'StudyError', 'basin_search', 'load_study', 'run_case', 'run_study']
+__all__ = ['Study', 'StudyError', 'basin_search', 'fmt', 'load_study', 'run_case', 'run_study']
 
 
 class StudyError(ValueError):
@@ -188,13 +187,10 @@ def run_case(case: dict) -> dict[str, Any]:
     final = tr.t >= tr.t[-1] - case['window'] - 1e-9
     ran_to_end = not tr.diverged and tr.t[-1] >= case['duration'] - 1e-9
     final_max = e[final].max(axis=0).tolist() if ran_to_end else None
-    m.update({
-        'law': case['law'], 'scenario': case['scenario'], 'drift': case['settings'].get('drift'),
-        'max_abs_error_late': e[late].max(axis=0).tolist() if late.any() and ran_to_end else None,
-        'final_max_error': final_max,
-        'converged': bool(final_max is not None and max(final_max) < case['threshold']),
-        'wall_s': time.perf_counter() - t0,
-    })
+    m.update(out, max_abs_error_late=e[late].max(axis=0).tolist() if late.any() and ran_to_end else None,
+             final_max_error=final_max,
+             converged=bool(final_max is not None and max(final_max) < case['threshold']),
+             wall_s=time.perf_counter() - t0)
     return m
 
 
@@ -269,36 +265,22 @@ def run_study(study: Study, out: str | Path, *, workers: int | None = None,
     progress: True writes a progress bar on stderr, a file object writes it there,
     False or None writes none. scheduler: see uaman_studies.chunks.run_chunks.
     """
-    if progress is True:
-        progress = sys.stderr
-    elif not progress:
-        progress = None
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    env_before = os.environ.get('UAMAN_GAIN_CACHE')
-    if env_before is None:  # share TVLQR gains between the worker processes
-        os.environ['UAMAN_GAIN_CACHE'] = str(out / 'gain_cache')
-    try:
-        return _run(study, out, workers, progress, scheduler)
-    finally:
-        if env_before is None:
-            os.environ.pop('UAMAN_GAIN_CACHE', None)
-
-
-def _run(study: Study, out: Path, workers: int | None, progress, scheduler: str) -> dict[str, Any]:
     drawn = [s for s, v in study.scenarios.items() if 'samples' in v]
     cases = [study.case(law, s) for law in study.laws for s in study.scenarios if s not in drawn]
     n_basin = len(study.laws) if study.basin else 0
     t0 = time.perf_counter()
     workers = workers or study.workers or os.cpu_count() or 1
-    from uaman_studies.chunks import apply, run_chunks
+    from uaman_studies.chunks import apply, run_chunks, shared_gains
 
     calls: list[tuple] = [(basin_search, study, law) for law in (study.laws if study.basin else ())]
     calls += [(run_case, c) for c in cases]  # the basin searches, the longest jobs, first
     robust, n_case = _robust_calls(study, drawn), len(calls)
     calls += [c for _, c in robust]
-    done, where = run_chunks(apply, calls, scheduler=scheduler, workers=workers,
-                             progress=progress or False, label='uaman study')
+    with shared_gains(out / 'gain_cache'):  # share TVLQR gains between the worker processes
+        done, where = run_chunks(apply, calls, scheduler=scheduler, workers=workers,
+                                 progress=progress, label='uaman study')
     basins, results = done[:n_basin], done[n_basin:n_case]
     robustness = _robust_report(robust, done[n_case:])
     order = {(c['law'], c['scenario']): i for i, c in enumerate(cases)}
@@ -328,15 +310,16 @@ def _clean(v):
     return v
 
 
-def _pair(v) -> str:
+def fmt(v: Any, f: str = '{:.4f}') -> str:
+    """Format a number with f, a list of them as 'a / b', None as '-' (the reports' tables)."""
     if v is None:
         return '-'
-    return ' / '.join('-' if x is None else f'{x:.4f}' for x in v)
+    if isinstance(v, (list, tuple)):
+        return ' / '.join(fmt(x, f) for x in v)
+    return f.format(v)
 
 
 def _status(r: dict) -> str:
-    if r.get('error'):
-        return 'error'
     if r['diverged']:
         return f"diverged at {r['divergence_time']:.3f} s"
     return 'converged' if r['converged'] else 'not converged'
@@ -350,7 +333,7 @@ def _cell(r: dict) -> str:
     if r['converged']:
         st = r.get('settling_time_0_01')
         return 'tracks' + ('' if st is None else f', < 0.01 rad from {st:.2f} s')
-    return f"does not converge (last 1 s: {_pair(r['final_max_error'])} rad)"
+    return f"does not converge (last 1 s: {fmt(r['final_max_error'])} rad)"
 
 
 def by_scenario(report: dict) -> list[str]:
@@ -361,12 +344,11 @@ def by_scenario(report: dict) -> list[str]:
     lines = ['| scenario | ' + ' | '.join(laws) + ' |', '|---' * (len(laws) + 1) + '|']
     for sc in scenarios:
         lines.append(f'| {sc} | ' + ' | '.join(cells.get((law, sc), '-') for law in laws) + ' |')
-    for b in report['basin']:
-        if b is report['basin'][0]:
-            lines.append('| basin: largest drift c (1, 2) that converges | '
-                         + ' | '.join(next((f"{'>= ' if x['at_least'] else ''}{x['c']:.3f} rad"
-                                            for x in report['basin'] if x['law'] == law), '-')
-                                      for law in laws) + ' |')
+    if report['basin']:
+        lines.append('| basin: largest drift c (1, 2) that converges | '
+                     + ' | '.join(next((f"{'>= ' if x['at_least'] else ''}{x['c']:.3f} rad"
+                                        for x in report['basin'] if x['law'] == law), '-')
+                                  for law in laws) + ' |')
     return lines
 
 
@@ -385,12 +367,10 @@ def markdown(report: dict) -> str:
         if r.get('error'):
             lines.append(f"| {r['law']} | {r['scenario']} | error: {r['error']} | | | | | |")
             continue
-        st = r.get('settling_time_0_01')
         sw = r.get('switches_per_second')
-        pk = r.get('peak_torque')
-        lines.append(f"| {r['law']} | {r['scenario']} | {_status(r)} | {_pair(r['max_abs_error_late'])} | "
-                     f"{_pair(r['final_max_error'])} | {'-' if st is None else f'{st:.3f}'} | "
-                     f"{'-' if pk is None else f'{pk:.3f}'} | {'-' if not sw else f'{sw:.0f}'} |")
+        lines.append(f"| {r['law']} | {r['scenario']} | {_status(r)} | {fmt(r['max_abs_error_late'])} | "
+                     f"{fmt(r['final_max_error'])} | {fmt(r.get('settling_time_0_01'), '{:.3f}')} | "
+                     f"{fmt(r.get('peak_torque'), '{:.3f}')} | {'-' if not sw else f'{sw:.0f}'} |")
     if report.get('robustness'):
         lines += ['', '## Robustness over drawn parameters', '',
                   '| law | scenario | samples | converged | success rate | 95 % CI (Wilson) | diverged |',
