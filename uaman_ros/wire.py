@@ -16,11 +16,14 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Sequence
+from typing import NamedTuple
 
 __all__ = ['FLOAT64', 'JointStateView', 'JointStateWire', 'float64', 'read_float64', 'read_joint_state']
 
 _HEADER = b'\x00\x01\x00\x00'  # CDR_LE, no options
 _FLOAT64 = struct.Struct('<d')
+_U32 = struct.Struct('<I')
+_STAMP = struct.Struct('<iI')
 FLOAT64 = 'std_msgs/msg/Float64'
 
 
@@ -41,25 +44,24 @@ class JointStateWire:
         def string(s: str) -> None:
             align(4)
             raw = s.encode() + b'\x00'
-            body.extend(struct.pack('<I', len(raw)) + raw)
+            body.extend(_U32.pack(len(raw)) + raw)
 
         body.extend(b'\x00' * 8)  # stamp
         string(frame_id)
         align(4)
-        body.extend(struct.pack('<I', len(names)))
+        body.extend(_U32.pack(len(names)))
         for n in names:
             string(n)
         offsets = []
         for _ in range(3):  # position, velocity, effort: 2 doubles each
             align(4)
-            body.extend(struct.pack('<I', 2))
+            body.extend(_U32.pack(2))
             align(8)
             offsets.append(len(body))
             body.extend(b'\x00' * 16)
         if offsets != [offsets[0], offsets[0] + 24, offsets[0] + 48]:
             raise AssertionError('unexpected JointState layout')  # all three are 8-aligned
         self._template = bytes(_HEADER + body)
-        self._stamp = struct.Struct('<iI')
         self._values = struct.Struct('<ddI4xddI4xdd')
         self._at = 4 + offsets[0]
         self._names = tuple(names)
@@ -69,7 +71,7 @@ class JointStateWire:
              effort: Sequence[float]) -> bytes:
         """Return the message with stamp ``t_ns`` (ns) and the given two values each (rad, rad/s, N m)."""
         buf = bytearray(self._template)
-        self._stamp.pack_into(buf, 4, *divmod(t_ns, 1_000_000_000))
+        _STAMP.pack_into(buf, 4, *divmod(t_ns, 1_000_000_000))
         self._values.pack_into(buf, self._at, float(position[0]), float(position[1]),
                                2, float(velocity[0]), float(velocity[1]), 2,
                                float(effort[0]), float(effort[1]))
@@ -83,7 +85,7 @@ class JointStateWire:
         """
         if type(msg) is bytes and len(msg) == len(self._template) and (
                 msg[12:self._at] == self._template[12:self._at] and msg[:4] == _HEADER):
-            sec, nanosec = self._stamp.unpack_from(msg, 4)
+            sec, nanosec = _STAMP.unpack_from(msg, 4)
             p0, p1, n1, v0, v1, n2, e0, e1 = self._values.unpack_from(msg, self._at)
             if n1 == 2 and n2 == 2:
                 return JointStateView(_Header(_Stamp(sec, nanosec), self._frame_id), self._names,
@@ -91,23 +93,17 @@ class JointStateWire:
         return read_joint_state(msg)
 
 
-class _Stamp:
-    __slots__ = ('sec', 'nanosec')
-
-    def __init__(self, sec: int, nanosec: int) -> None:
-        self.sec = sec
-        self.nanosec = nanosec
+class _Stamp(NamedTuple):
+    sec: int
+    nanosec: int
 
 
-class _Header:
-    __slots__ = ('stamp', 'frame_id')
-
-    def __init__(self, stamp: _Stamp, frame_id: str) -> None:
-        self.stamp = stamp
-        self.frame_id = frame_id
+class _Header(NamedTuple):
+    stamp: _Stamp
+    frame_id: str
 
 
-class JointStateView:
+class JointStateView(NamedTuple):
     """The fields of a sensor_msgs/JointState read from its CDR bytes (``read_joint_state``).
 
     ``header.stamp.sec``/``nanosec``, ``header.frame_id``, ``name`` (tuple of
@@ -115,19 +111,11 @@ class JointStateView:
     rclpy message has them.
     """
 
-    __slots__ = ('header', 'name', 'position', 'velocity', 'effort')
-
-    def __init__(self, header: _Header, name: tuple[str, ...], position: tuple[float, ...],
-                 velocity: tuple[float, ...], effort: tuple[float, ...]) -> None:
-        self.header = header
-        self.name = name
-        self.position = position
-        self.velocity = velocity
-        self.effort = effort
-
-
-_U32 = struct.Struct('<I')
-_STAMP = struct.Struct('<iI')
+    header: _Header
+    name: tuple[str, ...]
+    position: tuple[float, ...]
+    velocity: tuple[float, ...]
+    effort: tuple[float, ...]
 
 
 def _parse_joint_state(data: bytes) -> JointStateView:
@@ -140,20 +128,20 @@ def _parse_joint_state(data: bytes) -> JointStateView:
         raise ValueError('not CDR little endian')
     body = memoryview(data)[4:]
     sec, nanosec = _STAMP.unpack_from(body, 0)
-    at = 8
+
+    def length(at: int) -> tuple[int, int]:
+        """Read the uint32 length of a string or sequence at ``at`` (4-aligned): (length, offset after)."""
+        at += -at % 4
+        return _U32.unpack_from(body, at)[0], at + 4
 
     def string(at: int) -> tuple[str, int]:
-        at += -at % 4
-        (n,) = _U32.unpack_from(body, at)
-        at += 4
+        n, at = length(at)
         if n == 0 or at + n > len(body) or body[at + n - 1] != 0:
             raise ValueError('bad string')
         return bytes(body[at:at + n - 1]).decode(), at + n
 
-    frame_id, at = string(at)
-    at += -at % 4
-    (count,) = _U32.unpack_from(body, at)
-    at += 4
+    frame_id, at = string(8)
+    count, at = length(at)
     if count > len(body):
         raise ValueError('bad sequence length')
     names = []
@@ -162,17 +150,12 @@ def _parse_joint_state(data: bytes) -> JointStateView:
         names.append(s)
     arrays = []
     for _ in range(3):
-        at += -at % 4
-        (n,) = _U32.unpack_from(body, at)
-        at += 4
-        if n:
-            at += -at % 8
-            if at + 8 * n > len(body):
-                raise ValueError('bad sequence length')
-            arrays.append(struct.unpack_from(f'<{n}d', body, at))
-            at += 8 * n
-        else:
-            arrays.append(())
+        n, at = length(at)
+        at += -at % 8 if n else 0  # no padding before an empty sequence
+        if at + 8 * n > len(body):
+            raise ValueError('bad sequence length')
+        arrays.append(struct.unpack_from(f'<{n}d', body, at))
+        at += 8 * n
     return JointStateView(_Header(_Stamp(sec, nanosec), frame_id), tuple(names), *arrays)
 
 
