@@ -108,7 +108,7 @@ class ControllerNode(UamanNode):
         self._log = Throttle()
         self.diagnostics: Diagnostics = Diagnostics(self, values=lambda: {
             'law': self.params.values['law'], **self.counts, 'law_changes': ' '.join(self.law_changes),
-            'computing_gains': self.computing}, rejections=self.rejected, warn=lambda: self.standing_warning)
+            'computing_gains': self.computing})
         self.pub = self.create_publisher(Float64, 'torque', QOS_STREAM)
         self.pub_switch = self.create_publisher(Float64, 'switch_torque', QOS_STREAM)
         self._ref_sub = self.create_subscription(JointState, 'reference', self.on_reference, QOS_REFERENCE,

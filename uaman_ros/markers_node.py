@@ -178,7 +178,7 @@ class MarkersNode(UamanNode):
         self.counts: Counter[str] = Counter()
         self.dt_ns = int(round(p['dt'] * 1e9))
         self.last_k = {'state': -1, 'reference': -1}
-        self.diagnostics = Diagnostics(self, values=lambda: dict(self.counts), rejections=self.rejected)
+        self.diagnostics = Diagnostics(self, values=lambda: dict(self.counts))
         self.pub = self.create_publisher(MarkerArray, 'markers', QOS_MARKERS)
         self.create_subscription(JointState, 'reference', self.on_reference, QOS_REFERENCE)
         # a display needs the latest state only: best effort, so that a stalled viewer

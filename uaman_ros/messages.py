@@ -20,6 +20,7 @@ import math
 import time
 from collections import Counter
 from collections.abc import Callable, Collection, Sequence
+from typing import TYPE_CHECKING
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
@@ -27,6 +28,9 @@ from sensor_msgs.msg import JointState
 
 from uaman_ros.ros_common import stamp_ns
 from uaman_sim.timing import Throttle
+
+if TYPE_CHECKING:
+    from uaman_ros.node import UamanNode
 
 __all__ = ['DIAGNOSTICS_TOPIC', 'MAX_JUMP', 'QUARANTINE', 'REASONS', 'Diagnostics', 'ReferenceWindow',
            'Rejections', 'StreamPin', 'joint_state_row']
@@ -308,18 +312,16 @@ class StreamPin:
 class Diagnostics:
     """Publishes one DiagnosticStatus ``uaman/<node>`` with the node's counts, once a second.
 
-    ``values`` returns the key/value pairs to report; the level is ERROR when
-    ``error`` returns a message, else WARN while any rejection has been
-    counted or ``warn`` returns a message, else OK. Each is called once per
-    status.
+    ``values`` returns the key/value pairs to report, besides the node's rejection counts;
+    the level is ERROR when ``error`` returns a message, else WARN while the node has a
+    standing warning (``warn_once``), ``warn`` returns a message or any rejection has been
+    counted, else OK. Each is called once per status.
     """
 
-    def __init__(self, node: Node, *, values: Callable[[], dict], rejections: Rejections,
-                 error: Callable[[], str] | None = None, warn: Callable[[], str] | None = None,
-                 period: float = 1.0) -> None:
+    def __init__(self, node: UamanNode, *, values: Callable[[], dict], error: Callable[[], str] | None = None,
+                 warn: Callable[[], str] | None = None, period: float = 1.0) -> None:
         self._node = node
         self._values = values
-        self._rejections = rejections
         self._error = error
         self._warn = warn
         self.pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
@@ -330,15 +332,17 @@ class Diagnostics:
         st = DiagnosticStatus()
         st.name = f'uaman/{self._node.get_name()}'
         st.hardware_id = 'uaman'
+        rejected = self._node.rejected
         err = self._error() if self._error is not None else ''
-        warn = self._warn() if self._warn is not None else ''
-        if self._rejections.total():
-            warn = '; '.join(w for w in (warn, f'{self._rejections.total()} messages rejected') if w)
-        gaps = sum(self._rejections.resynced.values())
+        parts = [self._node.standing_warning, self._warn() if self._warn is not None else '']
+        total, gaps = rejected.total(), sum(rejected.resynced.values())
+        if total:
+            parts.append(f'{total} messages rejected')
         if gaps:
-            warn = '; '.join(w for w in (warn, f'{gaps} stamp gaps resynchronised') if w)
-        values = {**self._values(), **self._rejections.counts,
-                  **{f'resynced_{k}': v for k, v in self._rejections.resynced.items()}}
+            parts.append(f'{gaps} stamp gaps resynchronised')
+        warn = '; '.join(w for w in parts if w)
+        values = {**self._values(), **rejected.counts,
+                  **{f'resynced_{k}': v for k, v in rejected.resynced.items()}}
         if err:
             st.level, st.message = DiagnosticStatus.ERROR, err
         elif warn:

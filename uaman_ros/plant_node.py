@@ -71,9 +71,8 @@ class PlantNode(UamanNode):
         self._wait_reports = 0
         self.source = p['torque_source']  # its endpoint is pinned once the run starts
         self.pin: StreamPin | None = None
-        self.diagnostics: Diagnostics = Diagnostics(
-            self, values=self._diagnostic_values, rejections=self.rejected, error=self.loop.error,
-            warn=self.loop.warning)
+        self.diagnostics: Diagnostics = Diagnostics(self, values=self._diagnostic_values,
+                                                    error=self.loop.error, warn=self.loop.warning)
 
         self.state_pub = self.create_publisher(JointState, 'state', QOS_STREAM)
         self.clock_pub = self.create_publisher(Clock, '/clock', QOS_CLOCK) if self.loop.lockstep else None

@@ -63,8 +63,7 @@ class TrajectoryNode(UamanNode):
                                                              'latest_state': self.last_state_k,
                                                              'duration': p['duration'],
                                                              'reference_length': self.reference_length,
-                                                             'republished': self.republished},
-                                       rejections=self.rejected, warn=lambda: self.standing_warning)
+                                                             'republished': self.republished})
         self.pub = self.create_publisher(JointState, 'reference', QOS_REFERENCE)
         sub = self.create_subscription(JointState, 'state', self.on_state, QOS_STREAM, raw=True)
         self.pin = StreamPin(self, sub, owner='plant')

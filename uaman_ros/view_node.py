@@ -125,8 +125,7 @@ class ViewNode(UamanNode):
         self.sink = Sink(self._log)
         self.diagnostics = Diagnostics(self, values=lambda: {
             **self.counts, 'logged': self.sink.done, 'dropped_before_logging': self.sink.dropped,
-            'log_errors': self.sink.errors, 'port': self.server.port},
-            rejections=self.rejected) if p['diagnostics'] else None
+            'log_errors': self.sink.errors, 'port': self.server.port}) if p['diagnostics'] else None
         # raw bytes, read by uaman_ros.wire as the controller reads them: no rclpy message built
         self._wire = JointStateWire(self.names)
         self.create_subscription(JointState, 'state', self.on_state, QOS_VIEW, raw=True)
