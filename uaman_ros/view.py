@@ -34,7 +34,6 @@ dropping the oldest for a client that does not read.
 from __future__ import annotations
 
 import difflib
-import json
 import math
 import threading
 from collections import deque
@@ -503,8 +502,3 @@ def statuses_json(statuses) -> list[dict]:
             out.append({'name': st.name, 'level': LEVELS.get(level, str(level)),
                         'message': st.message, 'values': {kv.key: kv.value for kv in st.values}})
     return out
-
-
-def dumps(value: Any) -> str:
-    """JSON of a parameter value (for log lines)."""
-    return json.dumps(value)
