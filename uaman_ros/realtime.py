@@ -85,7 +85,7 @@ def lock_memory() -> str:
     return ''
 
 
-def enable(priority: int, *, lock: bool = True) -> Result:
+def enable(priority: int) -> Result:
     """SCHED_FIFO at ``priority`` for all threads of the process, then its memory locked.
 
     ``priority`` 0 does nothing. Never raises for a missing permission: the
@@ -94,14 +94,10 @@ def enable(priority: int, *, lock: bool = True) -> Result:
     res = Result(priority=priority)
     if priority <= 0:
         return res
-    res.threads, error = set_fifo(priority)
-    if error:
-        res.errors.append(error)
-    if lock:
-        error = lock_memory()
-        res.locked = not error
-        if error:
-            res.errors.append(error)
+    res.threads, fifo_error = set_fifo(priority)
+    lock_error = lock_memory()
+    res.locked = not lock_error
+    res.errors = [e for e in (fifo_error, lock_error) if e]
     return res
 
 
