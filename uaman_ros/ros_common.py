@@ -51,8 +51,7 @@ QOS_REFERENCE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
 """reference: streamed ahead of the clock; a late joiner gets the last 1000 samples."""
 
-QOS_CLOCK = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=STREAM_DEPTH,
-                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+QOS_CLOCK = QOS_STREAM
 """/clock (lockstep): as QOS_STREAM, so the recorder gets every tick."""
 
 
