@@ -215,8 +215,7 @@ class ViewNode(UamanNode):
 
     def _known(self) -> bool:
         """Whether the view knows which served parameters the controller declares, and their values."""
-        with self._values_lock:
-            return self.declared is not None and self.declared <= self.values.keys()
+        return self.declared is not None and not self._missing()
 
     def _missing(self) -> list[str]:
         """Return the served parameters the controller declares whose value the view lacks."""
@@ -338,13 +337,8 @@ class ViewNode(UamanNode):
         elif self._known():
             self._unanswered = False
         with self._values_lock:
-            values = dict(self.values)
-        out = []
-        for name, value in values.items():
-            full = self.gate.full_name(name)
-            if not names or full in names:
-                out.append(to_foxglove(full, value))
-        return out
+            values = {self.gate.full_name(name): value for name, value in self.values.items()}
+        return [to_foxglove(full, value) for full, value in values.items() if not names or full in names]
 
     def set_for_client(self, parameters: list) -> list:
         """Set through the controller's SetParameters service; refusals as one error status."""
