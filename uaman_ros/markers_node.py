@@ -227,8 +227,7 @@ class MarkersNode(UamanNode):
         u = float(msg.effort[self.actuated])
         self.latest = (t, q, u)
         self.fresh = True
-        refs = self.references
-        refs.drop_before(t)  # no longer needed
+        self.references.drop_before(t)  # no longer needed
 
     def build(self) -> MarkerArray | None:
         """Build the array for the latest state (None before the first one)."""
