@@ -69,8 +69,9 @@ from uaman_ros.ros_common import cannot_match, check_sections, run_nodes
 
 __all__ = ['CONFIG_QOS', 'OWNERS', 'RecorderNode', 'main', 'subscription_qos', 'versions']
 
-OWNERS: dict[str, str | tuple[str, ...]] = {
-    'state': 'plant', 'reference': 'trajectory', 'torque': 'controller', 'switch_torque': 'controller',
+OWNERS: dict[str, tuple[str, ...]] = {
+    'state': ('plant',), 'reference': ('trajectory',), 'torque': ('controller',),
+    'switch_torque': ('controller',),
     '/diagnostics': ('plant', 'trajectory', 'controller', 'markers', 'view')}
 """Role -> the node(s) whose endpoints own it (controller: the plant's torque_source when set)."""
 _CLASSES = {'sensor_msgs/msg/JointState': JointState, 'std_msgs/msg/Float64': Float64,
@@ -317,9 +318,7 @@ class RecorderNode(UamanNode):
         if pin is None:
             plant = (self.config or {}).get('nodes', {}).get('plant') or {}
             controller = plant.get('torque_source') or self.controller
-            owner = OWNERS[role]
-            owner = (controller if owner == 'controller' else owner) if isinstance(owner, str) else \
-                tuple(controller if n == 'controller' else n for n in owner)
+            owner = tuple(controller if n == 'controller' else n for n in OWNERS[role])
             pin = self._pins[role] = StreamPin(self, self._subs[role], owner=owner)
             pin.check()
         return pin
