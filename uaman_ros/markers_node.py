@@ -34,7 +34,6 @@ from collections import Counter
 from collections.abc import Sequence
 from typing import Any
 
-import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point
 from rclpy.clock import Clock, ClockType
@@ -43,13 +42,14 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
-from uaman_sim.kinematics import chain, link_lengths, to_world
+from uaman_sim.kinematics import link_lengths
 from uaman_sim.model import MODELS
 from uaman_ros.messages import Diagnostics, ReferenceWindow
 from uaman_config.params import MARKERS, SHARED
 from uaman_ros.ros_common import JOINT_NAMES, QOS_REFERENCE, run_nodes, stamp_ns
 from uaman_ros.node import UamanNode
 from uaman_ros.ros_params import ParameterSet
+from uaman_ros.view import scene_points
 
 QOS_DISPLAY = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                          reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
@@ -91,7 +91,7 @@ def _marker(*, ns: str, name: str, kind: int, frame_id: str, stamp: Time) -> Mar
 def _pair(q: Sequence[float], *, ns: str, model: str, lengths: tuple[float, float], frame_id: str,
           stamp: Time, colour: tuple[float, float, float], alpha: float) -> list[Marker]:
     """LINE_STRIP of the links and SPHERE_LIST of the joints and tip at q."""
-    pts = to_world(chain(np.asarray(q, dtype=float), model=model, lengths=lengths), model=model)
+    pts = scene_points(q, model=model, lengths=lengths)
     points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in pts]
     width = 0.03 * (lengths[0] + lengths[1])
     links = _marker(ns=ns, name=f'{ns}_links', kind=Marker.LINE_STRIP, frame_id=frame_id, stamp=stamp)
@@ -128,9 +128,8 @@ def arm_markers(q: Sequence[float], *, model: str, lengths: tuple[float, float],
         out.markers += _pair(q_ref, ns='reference', model=model, lengths=lengths, frame_id=frame_id,
                              stamp=stamp, colour=_GHOST, alpha=ghost_alpha)
     else:
-        for name in ('reference_links', 'reference_joints'):
-            m = _marker(ns='reference', name=name, kind=Marker.LINE_STRIP if name.endswith('links')
-                        else Marker.SPHERE_LIST, frame_id=frame_id, stamp=stamp)
+        for name, kind in (('reference_links', Marker.LINE_STRIP), ('reference_joints', Marker.SPHERE_LIST)):
+            m = _marker(ns='reference', name=name, kind=kind, frame_id=frame_id, stamp=stamp)
             m.action = Marker.DELETE
             out.markers.append(m)
     reach = lengths[0] + lengths[1]
