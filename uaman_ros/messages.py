@@ -179,7 +179,6 @@ class StreamPin:
         self.strays: dict[bytes, str] = {}  # GID -> node name, in the graph now
         self.live = 0  # pinned endpoints in the graph now
         self.ok = False
-        self.refused = 0
         self._order: dict[bytes, int] = {}  # GID -> the graph read that first saw it (in the graph now)
         self._reads = 0
         self._matched = -1
@@ -278,10 +277,7 @@ class StreamPin:
         if now >= self._next_check or self.sub.get_publisher_count() != self._matched:
             self.check(now)
         self._last_msg = now
-        if self.ok and now >= self._quarantine_until:
-            return True
-        self.refused += 1
-        return False
+        return self.ok and now >= self._quarantine_until
 
     def unidentified(self) -> bool:
         """Tell whether a refusal may be only a late node name.
