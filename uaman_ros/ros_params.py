@@ -93,8 +93,7 @@ class ParameterSet:
             else:
                 param = node.declare_parameter(p.name, default, desc)
             value = param.value
-            self.values[p.name] = list(value) if p.kind is list and value is not None else (
-                [] if p.kind is list else value)
+            self.values[p.name] = list(value or ()) if p.kind is list else value
         self._declaring = False
         if check is not None:
             check(dict(self.values))
@@ -123,10 +122,8 @@ class ParameterSet:
                 p = self._table.get(prm.name)
                 if p is None:
                     continue  # use_sim_time and other ROS parameters
-                value = prm.value
-                if p.kind is list and value is not None:
-                    value = list(value)
-                new[p.name] = check_value(p, value if value is not None else p.default)
+                value = p.default if prm.value is None else prm.value
+                new[p.name] = check_value(p, list(value) if p.kind is list else value)
             if self._check is not None and not self._declaring:
                 self._check(new)
         except ValueError as exc:
