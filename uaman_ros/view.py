@@ -308,7 +308,6 @@ class Channels:
         self.lengths = lengths
         self.frame_id = frame_id
         self.ghost_alpha = ghost_alpha
-        self.actuated = MODELS[model].actuated
         self.scene = SceneUpdateChannel('/uaman/scene', context=context)
         self.tf = FrameTransformsChannel('/uaman/tf', context=context)
         self.json = {topic: Channel(topic, schema=schema, context=context)
