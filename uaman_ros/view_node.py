@@ -37,6 +37,7 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -111,7 +112,7 @@ class ViewNode(UamanNode):
         self.values: dict[str, Any] = {}  # the controller's run-time parameters, as it holds them
         self._values_lock = threading.Lock()
         self.references = ReferenceWindow()  # stamp (ns) -> q, q'
-        self.pending: dict | None = None
+        self.pending: Frame | None = None  # a due state waiting for the controller's answer
         self.clock_ns = 0
         self.scene = Decimator(p['scene_rate'])
         self.plot = Decimator(p['plot_rate'])
@@ -174,24 +175,22 @@ class ViewNode(UamanNode):
             self.clock_ns = t
         scene, plot = self.scene.due(t), self.plot.due(t)
         if scene or plot:
-            self.pending = {'t_ns': t, 'x': tuple(row[:4]), 'r': tuple(refs[t]) if t in refs else None,
-                            'u': float(row[4 + self.actuated]), 'switching': None,
-                            'scene': scene, 'plot': plot}
+            self.pending = Frame(t_ns=t, x=tuple(row[:4]), r=tuple(refs[t]) if t in refs else None,
+                                 u=float(row[4 + self.actuated]), switching=None, scene=scene, plot=plot)
 
     def on_switch(self, raw: bytes) -> None:
         """Keep the switching term (raw CDR) for the next state."""
         if self.pending is not None:
-            self.pending['switching'] = float(read_float64(raw))
+            self.pending = replace(self.pending, switching=float(read_float64(raw)))
             self._flush(complete=False)
 
     def _flush(self, *, complete: bool = True) -> None:
         """Hand the pending frame to the sink: now (``complete``) or once the controller answered it."""
         f = self.pending
-        if f is None or (not complete and f['switching'] is None):
+        if f is None or (not complete and f.switching is None):
             return
         self.pending = None
-        self.sink.put(Frame(t_ns=f['t_ns'], x=f['x'], r=f['r'], u=f['u'], switching=f['switching'],
-                            scene=f['scene'], plot=f['plot']))
+        self.sink.put(f)
         self.counts['frames'] += 1
 
     def on_clock(self, msg: Clock) -> None:
