@@ -176,6 +176,14 @@ class ControllerNode(UamanNode):
             self._say_coverage()
 
     # -- messages -------------------------------------------------------------------
+    def _pinned(self, stream: str) -> bool:
+        """Tell whether the message just received on ``stream`` may be taken (no stray publishes there)."""
+        pin = self.pins.get(stream)
+        if pin is not None and pin.admit():
+            return True
+        self.rejected(stream, 'unpinned', f'publishers {pin.describe() if pin else "none"}')
+        return False
+
     def on_reference(self, msg: JointState | bytes) -> None:
         """Keep a reference sample (from the trajectory node only)."""
         pin = self.pins['reference']
@@ -276,9 +284,7 @@ class ControllerNode(UamanNode):
 
     def on_state(self, msg: JointState | bytes) -> None:
         """Answer a state (from the plant only) with a torque and its switching term."""
-        pin = self.pins['state']  # made with the state's subscription
-        if not pin.admit():
-            self.rejected('state', 'unpinned', f'publishers {pin.describe()}')
+        if not self._pinned('state'):
             return
         msg = self._wire.read(msg)  # raw bytes (the subscription) or a JointState
         got = self.rejected.take('state', msg, names=self.names, dt_ns=self.dt_ns, last=self.last_k,
