@@ -52,20 +52,17 @@ class Result:
                 f"({'; '.join(self.errors)}): {what}; {FIX}")
 
 
-def _tids() -> list[int]:
-    try:
-        return sorted(int(t) for t in os.listdir('/proc/self/task'))
-    except OSError:
-        return [0]
-
-
 def set_fifo(priority: int) -> tuple[int, str]:
     """SCHED_FIFO at ``priority`` (1..99) for every thread of this process: (threads set, error or '')."""
     lo, hi = os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO)
     if not lo <= priority <= hi:
         raise ValueError(f'priority must be in {lo}..{hi} for SCHED_FIFO (0: off), got {priority}')
+    try:
+        tids = sorted(int(t) for t in os.listdir('/proc/self/task'))
+    except OSError:
+        tids = [0]  # no /proc: the calling thread
     done, error = 0, ''
-    for tid in _tids():
+    for tid in tids:
         try:
             os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
             done += 1
