@@ -52,20 +52,17 @@ class Result:
                 f"({'; '.join(self.errors)}): {what}; {FIX}")
 
 
-def _tids() -> list[int]:
-    try:
-        return sorted(int(t) for t in os.listdir('/proc/self/task'))
-    except OSError:
-        return [0]
-
-
 def set_fifo(priority: int) -> tuple[int, str]:
     """SCHED_FIFO at ``priority`` (1..99) for every thread of this process: (threads set, error or '')."""
     lo, hi = os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO)
     if not lo <= priority <= hi:
         raise ValueError(f'priority must be in {lo}..{hi} for SCHED_FIFO (0: off), got {priority}')
+    try:
+        tids = sorted(int(t) for t in os.listdir('/proc/self/task'))
+    except OSError:
+        tids = [0]  # no /proc: the calling thread
     done, error = 0, ''
-    for tid in _tids():
+    for tid in tids:
         try:
             os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
             done += 1
@@ -85,7 +82,7 @@ def lock_memory() -> str:
     return ''
 
 
-def enable(priority: int, *, lock: bool = True) -> Result:
+def enable(priority: int) -> Result:
     """SCHED_FIFO at ``priority`` for all threads of the process, then its memory locked.
 
     ``priority`` 0 does nothing. Never raises for a missing permission: the
@@ -94,14 +91,10 @@ def enable(priority: int, *, lock: bool = True) -> Result:
     res = Result(priority=priority)
     if priority <= 0:
         return res
-    res.threads, error = set_fifo(priority)
-    if error:
-        res.errors.append(error)
-    if lock:
-        error = lock_memory()
-        res.locked = not error
-        if error:
-            res.errors.append(error)
+    res.threads, fifo_error = set_fifo(priority)
+    lock_error = lock_memory()
+    res.locked = not lock_error
+    res.errors = [e for e in (fifo_error, lock_error) if e]
     return res
 
 

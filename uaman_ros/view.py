@@ -34,7 +34,6 @@ dropping the oldest for a client that does not read.
 from __future__ import annotations
 
 import difflib
-import json
 import math
 import threading
 from collections import deque
@@ -309,7 +308,6 @@ class Channels:
         self.lengths = lengths
         self.frame_id = frame_id
         self.ghost_alpha = ghost_alpha
-        self.actuated = MODELS[model].actuated
         self.scene = SceneUpdateChannel('/uaman/scene', context=context)
         self.tf = FrameTransformsChannel('/uaman/tf', context=context)
         self.json = {topic: Channel(topic, schema=schema, context=context)
@@ -503,8 +501,3 @@ def statuses_json(statuses) -> list[dict]:
             out.append({'name': st.name, 'level': LEVELS.get(level, str(level)),
                         'message': st.message, 'values': {kv.key: kv.value for kv in st.values}})
     return out
-
-
-def dumps(value: Any) -> str:
-    """JSON of a parameter value (for log lines)."""
-    return json.dumps(value)

@@ -37,6 +37,7 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -111,7 +112,7 @@ class ViewNode(UamanNode):
         self.values: dict[str, Any] = {}  # the controller's run-time parameters, as it holds them
         self._values_lock = threading.Lock()
         self.references = ReferenceWindow()  # stamp (ns) -> q, q'
-        self.pending: dict | None = None
+        self.pending: Frame | None = None  # a due state waiting for the controller's answer
         self.clock_ns = 0
         self.scene = Decimator(p['scene_rate'])
         self.plot = Decimator(p['plot_rate'])
@@ -125,8 +126,7 @@ class ViewNode(UamanNode):
         self.sink = Sink(self._log)
         self.diagnostics = Diagnostics(self, values=lambda: {
             **self.counts, 'logged': self.sink.done, 'dropped_before_logging': self.sink.dropped,
-            'log_errors': self.sink.errors, 'port': self.server.port},
-            rejections=self.rejected) if p['diagnostics'] else None
+            'log_errors': self.sink.errors, 'port': self.server.port}) if p['diagnostics'] else None
         # raw bytes, read by uaman_ros.wire as the controller reads them: no rclpy message built
         self._wire = JointStateWire(self.names)
         self.create_subscription(JointState, 'state', self.on_state, QOS_VIEW, raw=True)
@@ -175,24 +175,22 @@ class ViewNode(UamanNode):
             self.clock_ns = t
         scene, plot = self.scene.due(t), self.plot.due(t)
         if scene or plot:
-            self.pending = {'t_ns': t, 'x': tuple(row[:4]), 'r': tuple(refs[t]) if t in refs else None,
-                            'u': float(row[4 + self.actuated]), 'switching': None,
-                            'scene': scene, 'plot': plot}
+            self.pending = Frame(t_ns=t, x=tuple(row[:4]), r=tuple(refs[t]) if t in refs else None,
+                                 u=float(row[4 + self.actuated]), switching=None, scene=scene, plot=plot)
 
     def on_switch(self, raw: bytes) -> None:
         """Keep the switching term (raw CDR) for the next state."""
         if self.pending is not None:
-            self.pending['switching'] = float(read_float64(raw))
+            self.pending = replace(self.pending, switching=float(read_float64(raw)))
             self._flush(complete=False)
 
     def _flush(self, *, complete: bool = True) -> None:
         """Hand the pending frame to the sink: now (``complete``) or once the controller answered it."""
         f = self.pending
-        if f is None or (not complete and f['switching'] is None):
+        if f is None or (not complete and f.switching is None):
             return
         self.pending = None
-        self.sink.put(Frame(t_ns=f['t_ns'], x=f['x'], r=f['r'], u=f['u'], switching=f['switching'],
-                            scene=f['scene'], plot=f['plot']))
+        self.sink.put(f)
         self.counts['frames'] += 1
 
     def on_clock(self, msg: Clock) -> None:
@@ -216,8 +214,7 @@ class ViewNode(UamanNode):
 
     def _known(self) -> bool:
         """Whether the view knows which served parameters the controller declares, and their values."""
-        with self._values_lock:
-            return self.declared is not None and self.declared <= self.values.keys()
+        return self.declared is not None and not self._missing()
 
     def _missing(self) -> list[str]:
         """Return the served parameters the controller declares whose value the view lacks."""
@@ -339,13 +336,8 @@ class ViewNode(UamanNode):
         elif self._known():
             self._unanswered = False
         with self._values_lock:
-            values = dict(self.values)
-        out = []
-        for name, value in values.items():
-            full = self.gate.full_name(name)
-            if not names or full in names:
-                out.append(to_foxglove(full, value))
-        return out
+            values = {self.gate.full_name(name): value for name, value in self.values.items()}
+        return [to_foxglove(full, value) for full, value in values.items() if not names or full in names]
 
     def set_for_client(self, parameters: list) -> list:
         """Set through the controller's SetParameters service; refusals as one error status."""
