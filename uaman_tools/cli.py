@@ -9,7 +9,7 @@ from functools import partial
 from pathlib import Path
 
 from uaman_config.params import BAG_STORAGES, MODES
-from uaman_tools.options import finite
+from uaman_tools.options import columns, finite
 
 __all__ = ['main']
 
@@ -54,12 +54,7 @@ def _print_table(rows: list[dict]) -> None:
         if key == 'diverged' and v:
             return f"yes, t = {r['divergence_time']:.3f} s"
         return fmt.format(v)
-    table = [[c[1] for c in cols]] + [[cell(r, c[0], c[2]) for c in cols] for r in rows]
-    widths = [max(len(row[i]) for row in table) for i in range(len(cols))]
-    for n, row in enumerate(table):
-        print('  '.join(v.ljust(w) for v, w in zip(row, widths)))
-        if n == 0:
-            print('  '.join('-' * w for w in widths))
+    print('\n'.join(columns([[c[1] for c in cols]] + [[cell(r, c[0], c[2]) for c in cols] for r in rows])))
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:

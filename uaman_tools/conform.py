@@ -25,6 +25,7 @@ from pathlib import Path
 from uaman_config.config import Config
 from uaman_tools.external import UAMAN_NODES, split_command
 from uaman_tools.domains import pick_domain
+from uaman_tools.options import columns
 from uaman_tools.runner import run
 from uaman_tools.verdict import RunReport
 
@@ -246,11 +247,7 @@ def table(results: Sequence[Conformance]) -> str:
         for b in r.breaches:
             rows.append([r.mode, b.rule, str(b.count), '-' if b.first_step is None else str(b.first_step),
                          b.detail[:100]])
-    lines = []
-    if len(rows) > 1:
-        widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
-        lines = ['  '.join(v.ljust(w) for v, w in zip(row, widths)).rstrip() for row in rows]
-        lines.insert(1, '  '.join('-' * w for w in widths))
+    lines = columns(rows) if len(rows) > 1 else []
     for r in results:
         f = r.figures
         lat, age = f.get('state_to_torque_latency_ms') or {}, f.get('torque_age_ms') or {}

@@ -1,4 +1,4 @@
-"""Command-line value types of the ``uaman`` command (argparse ``type=``), each a refusal in one line."""
+"""The ``uaman`` command's value types (argparse ``type=``, each a refusal in one line) and its tables."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import argparse
 import math
 from collections.abc import Callable
 
-__all__ = ['finite']
+__all__ = ['columns', 'finite']
 
 
 def finite(*, expect: str, must: str, low: float = 0.0, high: float = math.inf,
@@ -25,3 +25,11 @@ def finite(*, expect: str, must: str, low: float = 0.0, high: float = math.inf,
             raise argparse.ArgumentTypeError(f'must be {must}, got {text[:40]!r}')
         return value
     return parse
+
+
+def columns(rows: list[list[str]]) -> list[str]:
+    """Return the lines of a text table: ``rows[0]`` the head, underlined; columns as wide as their widest."""
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ['  '.join(v.ljust(w) for v, w in zip(r, widths)).rstrip() for r in rows]
+    lines.insert(1, '  '.join('-' * w for w in widths))
+    return lines

@@ -31,6 +31,7 @@ import numpy as np
 from uaman_config.config import Config, load_config
 from uaman_bags.analyze import Analysis, analyze_bag
 from uaman_bags import BagError
+from uaman_tools.options import columns
 from uaman_tools.runner import run
 
 __all__ = ['CASES', 'CRITERIA', 'LAWS', 'NORMS', 'WEIGHTS', 'criteria_of', 'score', 'scorecard', 'table']
@@ -176,18 +177,10 @@ def table(doc: dict) -> str:
                       _cell(r['smoothness'], '{:.4f}'),
                       'yes' if r['bounded'] else ('diverged' if r['diverged'] else 'FAILED run')]
                      for r in doc['rows']]
-    lines = _lines(rows)
     card = [['entrant', 'robustness', 'score']] + [[n, f"{c['robustness']:.2f}", f"{c['score']:.3f}"]
                                                    for n, c in sorted(doc['scorecard'].items(),
                                                                       key=lambda kv: -kv[1]['score'])]
     weights = ', '.join(f'{k} {w:g}' for k, w in doc['weights'].items())
     norms = ', '.join(f'{k} {v:g}' if v else f'{k} the duration' for k, v in doc['norms'].items())
     legend = f'weights: {weights}; a criterion earns nothing at: {norms}'
-    return '\n'.join(lines + [''] + _lines(card) + [legend])
-
-
-def _lines(rows: list[list[str]]) -> list[str]:
-    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    lines = ['  '.join(v.ljust(w) for v, w in zip(r, widths)).rstrip() for r in rows]
-    lines.insert(1, '  '.join('-' * w for w in widths))
-    return lines
+    return '\n'.join(columns(rows) + [''] + columns(card) + [legend])
