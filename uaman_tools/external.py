@@ -21,7 +21,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from uaman_tools.processes import die_with, wait_for_exit
+from uaman_tools.processes import die_with, last_reason, wait_for_exit
 
 __all__ = ['FIND_TIMEOUT', 'UAMAN_NODES', 'check_name', 'find_controller', 'split_command',
            'start_command', 'stop_group']
@@ -81,16 +81,6 @@ def start_command(command: Sequence[str], *, env: dict[str, str], log: Path,
             raise ValueError(f'--controller-cmd: cannot start {command[0]!r}: {exc.strerror}') from None
 
 
-def last_line(log: Path, limit: int = 300) -> str:
-    """Return the last non-empty line of a log ('' if none), cut at ``limit`` characters."""
-    try:
-        lines = [ln.strip() for ln in log.read_text(errors='replace').splitlines() if ln.strip()]
-    except OSError:
-        return ''
-    line = lines[-1] if lines else ''
-    return line if len(line) <= limit else line[:limit] + '...'
-
-
 def find_controller(domain: int, *, discovery: str, proc: subprocess.Popen, log: Path,
                     timeout: float = FIND_TIMEOUT, topic: str = '/torque') -> str:
     """Return the name of the node that publishes ``topic`` on ``domain``, not one of uaman's.
@@ -108,7 +98,7 @@ def find_controller(domain: int, *, discovery: str, proc: subprocess.Popen, log:
             if names:
                 return names[0]
             if proc.poll() is not None:
-                why = last_line(log)
+                why = last_reason(log, errors=False)
                 raise RuntimeError(f'the controller command exited with code {proc.returncode} before '
                                    f'any node of it published {topic}' + (f': {why}' if why else ''))
             if time.monotonic() > end:

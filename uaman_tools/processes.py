@@ -97,14 +97,18 @@ def stop_process(proc: subprocess.Popen, timeout: float = 10.0, *,
     return proc.returncode
 
 
-def last_reason(log: Path, limit: int = 300) -> str:
-    """Return the node's own words for why it stopped: its last 'error' line (or last line) of its log."""
+def last_reason(log: Path, limit: int = 300, *, errors: bool = True) -> str:
+    """Return the node's own words for why it stopped: its last 'error' line (or last line) of its log.
+
+    ``errors=False``: its last non-empty line (a user's process: its words are its own). '' for
+    none; cut at ``limit`` characters.
+    """
     try:
         lines = [ln.strip() for ln in log.read_text(errors='replace').splitlines() if ln.strip()]
     except OSError:
         return ''
-    errors = [ln for ln in lines if 'error' in ln.lower()]
-    line = (errors or lines or [''])[-1]
+    found = [ln for ln in lines if 'error' in ln.lower()] if errors else []
+    line = (found or lines or [''])[-1]
     return line if len(line) <= limit else line[:limit] + '...'
 
 

@@ -44,8 +44,7 @@ from uaman_tools.processes import (CPU_HEAD, CPU_TAIL, cpu_over, cpu_seconds, di
                                    signals_hurry, stop_process, term_as_interrupt)
 from uaman_tools.verdict import (RunReport, check_control, check_recording, check_steps, disk_full,
                                  read_stats, reserve_run_json, write_report)
-from uaman_tools.external import (check_name, find_controller, last_line, split_command, start_command,
-                                  stop_group)
+from uaman_tools.external import check_name, find_controller, split_command, start_command, stop_group
 
 __all__ = ['NODES', 'NODE_MODULES', 'RunPlan', 'START_ORDER', 'STOP_ORDER', 'check_view_port', 'prepare',
            'recorded_run', 'run', 'start_view', 'view_parameters', 'write_params']
@@ -365,7 +364,7 @@ def _run(cfg: Config, *, given: bool, out: Path, mode: str = 'lockstep', duratio
                 for n in dead:
                     report.failed.append(n)
                     if n == 'controller' and command:
-                        why = last_line(out / 'external_controller.log')
+                        why = last_reason(out / 'external_controller.log', errors=False)
                         who = f'the external controller {controller!r} (its command)'
                     else:
                         why, who = last_reason(out / f'{n}.log'), n
