@@ -355,26 +355,23 @@ def _run(cfg: Config, *, given: bool, out: Path, mode: str = 'lockstep', duratio
             dead = [n for n, p in procs.items() if p.poll() is not None]
             if main in dead:
                 if procs[main].returncode != 0:
-                    report.failed.append(main)
                     why = last_reason(out / f'{main}.log')  # such as a controller that never came
-                    report.messages.append(f'{main} exited with code {procs[main].returncode}'
-                                           + (f': {why}' if why else ''))
+                    report.fail(main, f'{main} exited with code {procs[main].returncode}'
+                                + (f': {why}' if why else ''))
                 break
             if dead:
                 for n in dead:
-                    report.failed.append(n)
                     if n == 'controller' and command:
                         why = last_reason(out / 'external_controller.log', errors=False)
                         who = f'the external controller {controller!r} (its command)'
                     else:
                         why, who = last_reason(out / f'{n}.log'), n
-                    report.messages.append(f'{who} died during the run (exit code {procs[n].returncode})'
-                                           + (f': {why}' if why else ''))
+                    report.fail(n, f'{who} died during the run (exit code {procs[n].returncode})'
+                                + (f': {why}' if why else ''))
                 break
             if time.monotonic() - t0 > limit:
                 assert main is not None  # without a plant here the limit is infinite
-                report.failed.append(main)
-                report.messages.append(f'the run did not finish within {limit:.0f} s')
+                report.fail(main, f'the run did not finish within {limit:.0f} s')
                 break
     except KeyboardInterrupt:
         if main is not None:
@@ -400,16 +397,14 @@ def _run(cfg: Config, *, given: bool, out: Path, mode: str = 'lockstep', duratio
             if code not in (0, None, -signal.SIGINT) and n not in report.failed:
                 report.messages.append(f'the controller command exited with code {code} when stopped')
         elif code not in (0, None, -signal.SIGINT) and n not in report.failed:
-            report.failed.append(n)
-            report.messages.append(f'{n} exited with code {code} when stopped')
+            report.fail(n, f'{n} exited with code {code} when stopped')
     if stats_file.exists() and (stats := read_stats(stats_file, 'plant', report, out)) is not None:
         report.stats = stats
         report.cpu_loop_percent = cpu_over(cpu_head + list(cpu_tail), report.stats.get('loop_monotonic_s'))
         check_steps(report, expected=int(round(duration / cfg.plant['dt'])))
         check_control(report, cfg.plant['dt'])
     elif main is not None and 'plant' not in report.failed and main not in report.failed:
-        report.failed.append(main)
-        report.messages.append('the plant wrote no statistics' + disk_full(out))
+        report.fail(main, 'the plant wrote no statistics' + disk_full(out))
     if bag is not None:
         check_recording(report, recorder_file, lockstep=mode == 'lockstep', out=out)
     report.ok = not report.failed

@@ -33,6 +33,12 @@ class RunReport:
     diverged: dict | None = None
     controller: str | None = None  # the external controller's node name (None: uaman's)
 
+    def fail(self, who: str, message: str) -> None:
+        """Count ``who`` as failed (once) and say why."""
+        if who not in self.failed:
+            self.failed.append(who)
+        self.messages.append(message)
+
 
 def read_stats(path: Path, who: str, report: RunReport, out: Path | None) -> dict | None:
     """Read a node's statistics file (JSON); None, the failure in ``report``, when it is empty or cut."""
@@ -43,11 +49,9 @@ def read_stats(path: Path, who: str, report: RunReport, out: Path | None) -> dic
         why = 'not a JSON object'
     except (OSError, ValueError) as exc:
         why = os_cause(exc) if isinstance(exc, OSError) else f'empty or cut ({exc})'
-    if who not in report.failed:
-        report.failed.append(who)
     said = any('(ENOSPC:' in m for m in report.messages)
-    report.messages.append(f"the {who}'s statistics {path} cannot be read: {why}"
-                           + ('' if said else disk_full(out)))
+    report.fail(who, f"the {who}'s statistics {path} cannot be read: {why}"
+                + ('' if said else disk_full(out)))
     return None
 
 
@@ -67,17 +71,14 @@ def check_recording(report: RunReport, stats_file: Path, *, lockstep: bool, out:
     """Check that the bag holds every state (and, in lockstep, every /clock) the plant published."""
     if not stats_file.exists():
         if 'recorder' not in report.failed:
-            report.failed.append('recorder')
-            report.messages.append('the recorder wrote no statistics (was the bag closed?)' + disk_full(out))
+            report.fail('recorder', 'the recorder wrote no statistics (was the bag closed?)' + disk_full(out))
         return
     recorder = read_stats(stats_file, 'recorder', report, out)
     if recorder is None:
         return
     report.recorder = recorder
     if recorder.get('write_error'):
-        if 'recorder' not in report.failed:
-            report.failed.append('recorder')
-        report.messages.append(f"the recorder stopped: {recorder['write_error']}")
+        report.fail('recorder', f"the recorder stopped: {recorder['write_error']}")
     if report.recorder.get('missing_nodes'):
         report.messages.append('the bag holds no parameters of ' + ', '.join(report.recorder['missing_nodes'])
                                + ' (they did not answer the recorder in time)')
@@ -102,8 +103,7 @@ def check_recording(report: RunReport, stats_file: Path, *, lockstep: bool, out:
                                       if marked.get(t) else '')
                                    for t, n in extra.items()))
     if lost and 'recorder' not in report.failed:
-        report.failed.append('recorder')
-        report.messages.append('the bag misses ' + ', '.join(
+        report.fail('recorder', 'the bag misses ' + ', '.join(
             f'{n} of {expect[t]} {t} messages' for t, n in lost.items()))
 
 
@@ -132,24 +132,18 @@ def check_steps(report: RunReport, *, expected: int) -> None:
         late, late_torques = s.get('late_steps', 0), s.get('late_torques', 0)
         gaps = (s.get('gaps') or {}).get('count', 0)
         if s.get('mode') == 'realtime' and (late > PACE_LATE * steps or late_torques or gaps):
-            if 'pace' not in report.failed:
-                report.failed.append('pace')
-            report.messages.append(
-                f'the loop did not keep pace before the divergence ({steps} of {expected} steps made, '
-                f'{late} of them late, {late_torques} torques later than torque_timeout, {gaps} gaps): '
-                'the machine, not the law, may have made the arm fall')
+            report.fail('pace', f'the loop did not keep pace before the divergence ({steps} of {expected} '
+                        f'steps made, {late} of them late, {late_torques} torques later than torque_timeout, '
+                        f'{gaps} gaps): the machine, not the law, may have made the arm fall')
     elif stalled:
-        if 'plant' not in report.failed:
-            report.failed.append('plant')
         refused = (s.get('rejected') or {}).get('rejected_torque_unpinned', 0)
         why = (f"; {refused} torques refused while another endpoint published torque "
                f"({', '.join(s.get('stray_torque_publishers') or []) or 'a stray'}: two nodes of the "
                "controller's name, or another node publishing torque)" if refused else '')
-        report.messages.append(f"stalled at t = {stalled['t']:.3f} s ({stalled['reason']}){why}; "
-                               'the run ended there')
+        report.fail('plant', f"stalled at t = {stalled['t']:.3f} s ({stalled['reason']}){why}; "
+                    'the run ended there')
     elif steps != expected and not report.failed:
-        report.failed.append('plant')
-        report.messages.append(f'the plant took {steps} steps, expected {expected}')
+        report.fail('plant', f'the plant took {steps} steps, expected {expected}')
 
 
 def check_control(report: RunReport, dt: float) -> None:
@@ -172,12 +166,9 @@ def check_control(report: RunReport, dt: float) -> None:
         why.append(f'{refused} torques refused while another endpoint published torque ({strays})')
     if s.get('held_by'):  # the strays in the graph when the watchdog tripped (a state stray, too)
         why.append(s['held_by'])
-    if 'control' not in report.failed:
-        report.failed.append('control')
-    report.messages.append(
-        f"the arm was not controlled for {wd['steps'] * dt:.3f} s in all: no torque for more than "
-        f"torque_timeout ({wd['timeout_s']:g} s) {wd['trips']} times, the safe torque held meanwhile"
-        + (f" ({'; '.join(why)})" if why else ''))
+    report.fail('control', f"the arm was not controlled for {wd['steps'] * dt:.3f} s in all: no torque for "
+                f"more than torque_timeout ({wd['timeout_s']:g} s) {wd['trips']} times, the safe torque held "
+                'meanwhile' + (f" ({'; '.join(why)})" if why else ''))
 
 
 def write_report(report: RunReport, *, domain: int, duration: float, only: list[str] | None,
