@@ -168,6 +168,7 @@ def cmd_basin(args: argparse.Namespace) -> int:
 
 
 def _add_scheduler(p: argparse.ArgumentParser) -> None:
+    p.add_argument('--workers', type=int, default=None, help='worker processes; default: all cores')
     p.add_argument('--scheduler', default='auto', metavar='auto|processes|local|ADDRESS',
                    help='where the chunks run: auto (a Dask LocalCluster for 16 chunks or more, else '
                    'a process pool here), processes, local (a Dask LocalCluster), or the address of a '
@@ -175,14 +176,11 @@ def _add_scheduler(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    import time
-
     from uaman_config.config import load_config
     from uaman_tools.runner import run
 
     cfg = load_config(args.config, args.set)
-    stamp = time.strftime('%Y%m%d-%H%M%S')
-    out = Path(args.out) if args.out else Path('runs') / f'{Path(args.config).stem}-{stamp}'
+    out = _run_dir(args)
     bag = None if args.no_bag else (Path(args.bag) if args.bag else out / 'bag')
     rep = run(cfg, out=out, mode=args.mode, duration=args.duration, composed=args.composed,
               domain=args.domain, discovery=args.discovery, record=not args.no_bag, bag=bag,
@@ -258,6 +256,7 @@ def cmd_view(args: argparse.Namespace) -> int:
     from uaman_config.processes import die_with_parent
     from uaman_tools.domains import node_env
     from uaman_tools.external import check_name
+    from uaman_tools.processes import stop_process, term_as_interrupt
     from uaman_tools.runner import check_view_port, view_parameters
     parent = os.getpid()
     cfg = load_config(source)
@@ -278,19 +277,11 @@ def cmd_view(args: argparse.Namespace) -> int:
         proc = subprocess.Popen([sys.executable, '-m', 'uaman_ros.view_node', '--ros-args', '-r',
                                  f'__node:={name}', '--params-file', str(params)], env=env,
                                 preexec_fn=lambda: die_with_parent(parent, signal.SIGINT))
-
-        def stop(signum, frame):
-            raise KeyboardInterrupt
-        signal.signal(signal.SIGTERM, stop)
+        term_as_interrupt()
         try:
             return proc.wait()
         except KeyboardInterrupt:  # Ctrl-C or SIGTERM: the node stops cleanly on SIGINT
-            proc.send_signal(signal.SIGINT)
-            try:
-                return 0 if proc.wait(10) in (0, -signal.SIGINT) else 1
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                return 1
+            return 0 if stop_process(proc) in (0, -signal.SIGINT) else 1
 
 
 def cmd_analyze(args: argparse.Namespace) -> int:
@@ -353,7 +344,7 @@ def cmd_conform(args: argparse.Namespace) -> int:
         raise ValueError('give the controller\'s command after --, e.g. uaman conform CONFIG -- '
                          'python3 my_controller.py')
     cfg = load_config(args.config, args.set)
-    out = Path(args.out) if args.out else Path('runs') / f'conform-{Path(args.config).stem}-{_stamp()}'
+    out = _run_dir(args, 'conform-')
     modes = ('lockstep', 'realtime') if args.mode == 'both' else (args.mode,)
     results = conform(cfg, args.argv, out=out, modes=modes, duration=args.duration,
                       controller=args.controller, domain=args.domain, log=lambda *a: None)
@@ -366,7 +357,7 @@ def cmd_score(args: argparse.Namespace) -> int:
     from uaman_tools.score import LAWS, score, table
 
     laws = [x for x in args.laws.split(',') if x] if args.laws is not None else list(LAWS)
-    out = Path(args.out) if args.out else Path('runs') / f'score-{Path(args.config).stem}-{_stamp()}'
+    out = _run_dir(args, 'score-')
     cases = [c.strip() for c in args.cases.split(',')] if args.cases else None
     doc = score(args.config, out=out, laws=laws, controller_cmd=args.controller_cmd,
                 controller=args.controller, duration=args.duration, cases=cases,
@@ -376,9 +367,11 @@ def cmd_score(args: argparse.Namespace) -> int:
     return 0
 
 
-def _stamp() -> str:
+def _run_dir(args: argparse.Namespace, kind: str = '') -> Path:
+    """--out, else runs/<kind><config>-<time>."""
     import time
-    return time.strftime('%Y%m%d-%H%M%S')
+    stamp = time.strftime('%Y%m%d-%H%M%S')
+    return Path(args.out) if args.out else Path('runs') / f'{kind}{Path(args.config).stem}-{stamp}'
 
 
 def _add_controller(p: argparse.ArgumentParser) -> None:
@@ -523,7 +516,6 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser('study', help='offline robustness study of laws x scenarios (a study YAML)')
     p.add_argument('config', help='study YAML, e.g. config/study_acrobot.yaml')
     p.add_argument('--out', required=True, help='directory for study.md, study.json, study.png')
-    p.add_argument('--workers', type=int, default=None, help='worker processes; default: all cores')
     _add_scheduler(p)
     p.set_defaults(func=cmd_study)
 
@@ -539,7 +531,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--laws', help='comma-separated laws of the study (default all)')
     p.add_argument('--duration', type=_duration, help="s per run (default the study's basin duration)")
     p.add_argument('--chunk', type=int, default=256, help='runs per chunk (default 256)')
-    p.add_argument('--workers', type=int, default=None, help='worker processes; default: all cores')
     _add_scheduler(p)
     p.set_defaults(func=cmd_basin)
     return ap
