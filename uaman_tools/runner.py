@@ -47,7 +47,7 @@ from uaman_tools.verdict import (RunReport, check_control, check_recording, chec
 from uaman_tools.external import check_name, find_controller, split_command, start_command, stop_group
 
 __all__ = ['NODES', 'NODE_MODULES', 'RunPlan', 'START_ORDER', 'STOP_ORDER', 'check_view_port', 'prepare',
-           'recorded_run', 'run', 'start_view', 'view_parameters', 'write_params']
+           'recorded_run', 'run', 'view_parameters', 'write_params']
 
 NODE_MODULES = {
     'recorder': 'uaman_ros.recorder_node',
@@ -237,7 +237,7 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
     run here (log ``out/external_controller.log``) and stopped with the run
     (without ``controller`` its node is found in the graph: uaman_tools.external).
     ``view``: also serve the run on a Foxglove WebSocket server on this port (the view
-    node; see ``start_view``). ``domain`` (None: a free one in 1..100) is this run's on this host
+    node on ``view_parameters``). ``domain`` (None: a free one in 1..100) is this run's on this host
     for its whole length (``take_domain``): a second run on it here is refused at once.
     """
     if domain is not None and not 0 <= domain <= 232:
@@ -245,13 +245,139 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
                          f'got {domain}')
     if view is not None:  # --view: refused before anything starts when the port is taken
         check_view_port(view)
+    external = controller is not None or controller_cmd is not None
+    command = split_command(controller_cmd) if controller_cmd is not None else []
+    started = _started(only, external)
     given = domain is not None
-    domain, locks = take_domain(domain, _started(only, controller is not None or controller_cmd is not None))
+    domain, locks = take_domain(domain, started)
     try:
-        return _run(cfg, out=out, mode=mode, duration=duration, composed=composed, domain=domain,
-                    given=given, discovery=discovery, startup_timeout=startup_timeout, record=record,
-                    bag=bag, storage=storage, only=only, priority=priority, controller=controller,
-                    controller_cmd=controller_cmd, view=view, log=log)
+        # another run's nodes there: refused; nodes of other names (observers): said
+        others = check_domain(domain, started, discovery=discovery) if given else []
+        kw: dict[str, Any] = dict(out=out, mode=mode, duration=duration, composed=composed, record=record,
+                                  bag=bag, storage=storage, only=only, startup_timeout=startup_timeout,
+                                  priority=priority, external=external, controller_cmd=command)
+        plan = prepare(cfg, controller=controller, **kw)
+        reserve_run_json(out / 'run.json')  # so that the run's verdict fits on a disk the run fills
+        env = node_env(domain, discovery)
+        procs: dict[str, subprocess.Popen] = {}
+        logs = {}
+        if command:  # the user's process first: its node is the one the others wait for
+            ext_log = out / 'external_controller.log'
+            fifo = 0 if mode == 'lockstep' else int(cfg.plant['priority'] if priority is None else priority)
+            procs['controller'] = start_command(command, env=env, log=ext_log, priority=fifo)
+            log(f'uaman run: started the controller command {shlex.join(command)} '
+                f'(pid {procs["controller"].pid}, log {ext_log}'
+                + (f', SCHED_FIFO priority {fifo} as the nodes' if fifo else '') + ')')
+            try:
+                if controller is None:
+                    controller = find_controller(domain, discovery=discovery, proc=procs['controller'],
+                                                 log=ext_log)
+                    log(f'uaman run: the controller command\'s node is {controller!r}')
+                    plan = prepare(cfg, controller=controller, again=True, **kw)
+            except (RuntimeError, ValueError) as exc:
+                code = stop_group(procs['controller'])
+                report = RunReport(ok=False, out=out, mode=mode, failed=['controller'], messages=[str(exc)],
+                                   exit_codes={'controller': code})
+                write_report(report, domain=domain, duration=plan.duration, only=only, command=command)
+                return report
+        names, params, duration, bag = plan.names, plan.params, plan.duration, plan.bag
+        stats_file, recorder_file = plan.stats_file, plan.recorder_file
+        report = RunReport(ok=False, out=out, mode=mode, bag=bag, controller=controller if external else None)
+        here = ', '.join(n for n in names if n != 'recorder')
+        layout = 'one process' if composed else (f'{here} here' if only or external else 'three processes')
+        ext = (f', controller: external {controller or "(to be found)"}' if external else '')
+        log(f'uaman run: {cfg.source}, {mode}, {duration} s, ROS_DOMAIN_ID={domain}, '
+            f'discovery {discovery}, {layout}{ext}'
+            f'{f", recorded to {bag} ({storage})" if bag else ""}; logs in {out}')
+        if others:
+            log(f'other nodes on ROS_DOMAIN_ID={domain}: {", ".join(others)}')
+        if view is not None:  # --view: one more process, started first (subscribed before the plant
+            # starts), stopped after the others
+            path = view_parameters(cfg, out / 'view.yaml', port=view, controller=controller or 'controller')
+            procs['view'], logs['view'] = _start_node('uaman_ros.view_node', path, out / 'view.log', env)
+            log(f'view: ws://127.0.0.1:{view} (Foxglove WebSocket; log {out / "view.log"})')
+        for name in names:
+            module = 'uaman_tools.composed' if name == 'composed' else NODE_MODULES[name]
+            procs[name], logs[name] = _start_node(module, params, out / f'{name}.log', env)
+        main = 'composed' if composed else ('plant' if 'plant' in procs else None)
+        # (the plant gives up itself after its own startup_timeout, naming who is missing)
+        limit = (max(startup_timeout, cfg.plant['startup_timeout'])
+                 + duration * (30.0 if mode == 'lockstep' else 3.0))
+        if main is None:
+            limit = math.inf  # the plant runs elsewhere: until interrupted
+            log('no plant here: running until Ctrl-C or SIGTERM')
+        t0 = time.monotonic()
+        cpu0 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
+        # (monotonic s, CPU s per node) every 50 ms: all of the first CPU_HEAD (the loop starts in
+        # there) and the last CPU_TAIL (it ends in there), so that a run of hours keeps a bounded list
+        cpu_head: list[tuple[float, dict[str, float | None]]] = []
+        cpu_tail: deque[tuple[float, dict[str, float | None]]] = deque(maxlen=CPU_TAIL)
+        old_term = term_as_interrupt()
+        try:
+            while True:
+                time.sleep(0.05)
+                sample = (time.monotonic(), {n: cpu_seconds(p.pid) for n, p in procs.items()})
+                (cpu_head if len(cpu_head) < CPU_HEAD else cpu_tail).append(sample)
+                if 'view' in procs and procs['view'].poll() is not None:  # the run goes on without it
+                    _view_ended(procs, logs, report, out, log)
+                dead = [n for n, p in procs.items() if p.poll() is not None]
+                if main in dead:
+                    if procs[main].returncode != 0:
+                        why = last_reason(out / f'{main}.log')  # such as a controller that never came
+                        report.fail(main, f'{main} exited with code {procs[main].returncode}'
+                                    + (f': {why}' if why else ''))
+                    break
+                if dead:
+                    for n in dead:
+                        if n == 'controller' and command:
+                            why = last_reason(out / 'external_controller.log', errors=False)
+                            who = f'the external controller {controller!r} (its command)'
+                        else:
+                            why, who = last_reason(out / f'{n}.log'), n
+                        report.fail(n, f'{who} died during the run (exit code {procs[n].returncode})'
+                                    + (f': {why}' if why else ''))
+                    break
+                if time.monotonic() - t0 > limit:
+                    assert main is not None  # without a plant here the limit is infinite
+                    report.fail(main, f'the run did not finish within {limit:.0f} s')
+                    break
+        except KeyboardInterrupt:
+            if main is not None:
+                report.messages.append('interrupted')
+        finally:
+            # from here a signal (a second Ctrl-C, SIGTERM) hurries the ordered stop, never skips it
+            hurry = threading.Event()
+            old = signals_hurry(hurry, log)
+            wall = time.monotonic() - t0
+        try:
+            cpu1 = _stop_all(procs, logs, report, composed=composed, hurry=hurry,
+                             group={'controller'} if command else set())
+        finally:
+            if old is not None:
+                signal.signal(signal.SIGINT, old[signal.SIGINT])
+                signal.signal(signal.SIGTERM, old_term if old_term is not None else old[signal.SIGTERM])
+        for n, c1 in cpu1.items():
+            c0 = cpu0.get(n)
+            if c1 is not None and c0 is not None and wall > 0:
+                report.cpu_percent[n] = 100.0 * (c1 - c0) / wall
+        for n, code in report.exit_codes.items():
+            if n == 'controller' and command:  # the user's process: how it ends on SIGINT is its own
+                if code not in (0, None, -signal.SIGINT) and n not in report.failed:
+                    report.messages.append(f'the controller command exited with code {code} when stopped')
+            elif code not in (0, None, -signal.SIGINT) and n not in report.failed:
+                report.fail(n, f'{n} exited with code {code} when stopped')
+        if stats_file.exists() and (stats := read_stats(stats_file, 'plant', report, out)) is not None:
+            report.stats = stats
+            report.cpu_loop_percent = cpu_over(cpu_head + list(cpu_tail), stats.get('loop_monotonic_s'))
+            check_steps(report, expected=int(round(duration / cfg.plant['dt'])))
+            check_control(report, cfg.plant['dt'])
+        elif main is not None and 'plant' not in report.failed and main not in report.failed:
+            report.fail(main, 'the plant wrote no statistics' + disk_full(out))
+        if bag is not None:
+            check_recording(report, recorder_file, lockstep=mode == 'lockstep', out=out)
+        report.ok = not report.failed
+        write_report(report, domain=domain, duration=duration, only=only, command=command)
+        return report
     finally:
         for fd in locks:
             os.close(fd)
@@ -267,149 +393,6 @@ def recorded_run(cfg: Config, out: Path, *, domain: int | None = None, log=print
         raise RuntimeError(f'{cfg.source or "the run"} through the nodes failed: {"; ".join(rep.messages)} '
                            f'(logs in {out})')
     return rep.bag
-
-
-def _run(cfg: Config, *, given: bool, out: Path, mode: str = 'lockstep', duration: float | None = None,
-         composed: bool = False, domain: int | None = None, discovery: str = 'LOCALHOST',
-         startup_timeout: float = 60.0, record: bool = True, bag: Path | None = None,
-         storage: str = 'mcap', only: list[str] | None = None, priority: int | None = None,
-         controller: str | None = None, controller_cmd: str | Sequence[str] | None = None,
-         view: int | None = None, log=print) -> RunReport:
-    """Run on ``domain``, taken by ``run`` (``given``: named by the user, so checked for other runs)."""
-    external = controller is not None or controller_cmd is not None
-    command = split_command(controller_cmd) if controller_cmd is not None else []
-    started = _started(only, external)
-    assert domain is not None  # (taken by run)
-    # another run's nodes there: refused; nodes of other names (observers): said
-    others = check_domain(domain, started, discovery=discovery) if given else []
-    kw: dict[str, Any] = dict(out=out, mode=mode, duration=duration, composed=composed, record=record,
-                              bag=bag, storage=storage, only=only, startup_timeout=startup_timeout,
-                              priority=priority, external=external, controller_cmd=command)
-    plan = prepare(cfg, controller=controller, **kw)
-    reserve_run_json(out / 'run.json')  # so that the run's verdict fits on a disk the run fills
-    env = node_env(domain, discovery)
-    procs: dict[str, subprocess.Popen] = {}
-    logs = {}
-    if command:  # the user's process first: its node is the one the others wait for
-        ext_log = out / 'external_controller.log'
-        fifo = 0 if mode == 'lockstep' else int(cfg.plant['priority'] if priority is None else priority)
-        procs['controller'] = start_command(command, env=env, log=ext_log, priority=fifo)
-        log(f'uaman run: started the controller command {shlex.join(command)} '
-            f'(pid {procs["controller"].pid}, log {ext_log}'
-            + (f', SCHED_FIFO priority {fifo} as the nodes' if fifo else '') + ')')
-        try:
-            if controller is None:
-                controller = find_controller(domain, discovery=discovery, proc=procs['controller'],
-                                             log=ext_log)
-                log(f'uaman run: the controller command\'s node is {controller!r}')
-                plan = prepare(cfg, controller=controller, again=True, **kw)
-        except (RuntimeError, ValueError) as exc:
-            code = stop_group(procs['controller'])
-            report = RunReport(ok=False, out=out, mode=mode, failed=['controller'], messages=[str(exc)],
-                               exit_codes={'controller': code})
-            write_report(report, domain=domain, duration=plan.duration, only=only, command=command)
-            return report
-    names, params, duration, bag = plan.names, plan.params, plan.duration, plan.bag
-    stats_file, recorder_file = plan.stats_file, plan.recorder_file
-    report = RunReport(ok=False, out=out, mode=mode, bag=bag, controller=controller if external else None)
-    here = ', '.join(n for n in names if n != 'recorder')
-    layout = 'one process' if composed else (f'{here} here' if only or external else 'three processes')
-    ext = (f', controller: external {controller or "(to be found)"}' if external else '')
-    log(f'uaman run: {cfg.source}, {mode}, {duration} s, ROS_DOMAIN_ID={domain}, '
-        f'discovery {discovery}, {layout}{ext}'
-        f'{f", recorded to {bag} ({storage})" if bag else ""}; logs in {out}')
-    if others:
-        log(f'other nodes on ROS_DOMAIN_ID={domain}: {", ".join(others)}')
-    if view is not None:  # --view: one more process, started first (subscribed before the plant
-        # starts), stopped after the others
-        procs['view'], logs['view'] = start_view(cfg, out=out, port=view, env=env,
-                                                 controller=controller or 'controller')
-        log(f'view: ws://127.0.0.1:{view} (Foxglove WebSocket; log {out / "view.log"})')
-    for name in names:
-        module = 'uaman_tools.composed' if name == 'composed' else NODE_MODULES[name]
-        logs[name] = open(out / f'{name}.log', 'w')
-        procs[name] = subprocess.Popen(
-            [sys.executable, '-m', module, '--ros-args', '--params-file', str(params)],
-            env=env, stdout=logs[name], stderr=subprocess.STDOUT, preexec_fn=die_with(os.getpid()))
-    main = 'composed' if composed else ('plant' if 'plant' in procs else None)
-    # (the plant gives up itself after its own startup_timeout, naming who is missing)
-    limit = (max(startup_timeout, cfg.plant['startup_timeout'])
-             + duration * (30.0 if mode == 'lockstep' else 3.0))
-    if main is None:
-        limit = math.inf  # the plant runs elsewhere: until interrupted
-        log('no plant here: running until Ctrl-C or SIGTERM')
-    t0 = time.monotonic()
-    cpu0 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
-    # (monotonic s, CPU s per node) every 50 ms: all of the first CPU_HEAD (the loop starts in
-    # there) and the last CPU_TAIL (it ends in there), so that a run of hours keeps a bounded list
-    cpu_head: list[tuple[float, dict[str, float | None]]] = []
-    cpu_tail: deque[tuple[float, dict[str, float | None]]] = deque(maxlen=CPU_TAIL)
-    old_term = term_as_interrupt()
-    try:
-        while True:
-            time.sleep(0.05)
-            sample = (time.monotonic(), {n: cpu_seconds(p.pid) for n, p in procs.items()})
-            (cpu_head if len(cpu_head) < CPU_HEAD else cpu_tail).append(sample)
-            if 'view' in procs and procs['view'].poll() is not None:  # the run goes on without it
-                _view_ended(procs, logs, report, out, log)
-            dead = [n for n, p in procs.items() if p.poll() is not None]
-            if main in dead:
-                if procs[main].returncode != 0:
-                    why = last_reason(out / f'{main}.log')  # such as a controller that never came
-                    report.fail(main, f'{main} exited with code {procs[main].returncode}'
-                                + (f': {why}' if why else ''))
-                break
-            if dead:
-                for n in dead:
-                    if n == 'controller' and command:
-                        why = last_reason(out / 'external_controller.log', errors=False)
-                        who = f'the external controller {controller!r} (its command)'
-                    else:
-                        why, who = last_reason(out / f'{n}.log'), n
-                    report.fail(n, f'{who} died during the run (exit code {procs[n].returncode})'
-                                + (f': {why}' if why else ''))
-                break
-            if time.monotonic() - t0 > limit:
-                assert main is not None  # without a plant here the limit is infinite
-                report.fail(main, f'the run did not finish within {limit:.0f} s')
-                break
-    except KeyboardInterrupt:
-        if main is not None:
-            report.messages.append('interrupted')
-    finally:
-        # from here a signal (a second Ctrl-C, SIGTERM) hurries the ordered stop, never skips it
-        hurry = threading.Event()
-        old = signals_hurry(hurry, log)
-        wall = time.monotonic() - t0
-    try:
-        cpu1 = _stop_all(procs, logs, report, composed=composed, hurry=hurry, group={'controller'} if command
-                         else set())
-    finally:
-        if old is not None:
-            signal.signal(signal.SIGINT, old[signal.SIGINT])
-            signal.signal(signal.SIGTERM, old_term if old_term is not None else old[signal.SIGTERM])
-    for n, c1 in cpu1.items():
-        c0 = cpu0.get(n)
-        if c1 is not None and c0 is not None and wall > 0:
-            report.cpu_percent[n] = 100.0 * (c1 - c0) / wall
-    for n, code in report.exit_codes.items():
-        if n == 'controller' and command:  # the user's process: how it ends on SIGINT is its own
-            if code not in (0, None, -signal.SIGINT) and n not in report.failed:
-                report.messages.append(f'the controller command exited with code {code} when stopped')
-        elif code not in (0, None, -signal.SIGINT) and n not in report.failed:
-            report.fail(n, f'{n} exited with code {code} when stopped')
-    if stats_file.exists() and (stats := read_stats(stats_file, 'plant', report, out)) is not None:
-        report.stats = stats
-        report.cpu_loop_percent = cpu_over(cpu_head + list(cpu_tail), report.stats.get('loop_monotonic_s'))
-        check_steps(report, expected=int(round(duration / cfg.plant['dt'])))
-        check_control(report, cfg.plant['dt'])
-    elif main is not None and 'plant' not in report.failed and main not in report.failed:
-        report.fail(main, 'the plant wrote no statistics' + disk_full(out))
-    if bag is not None:
-        check_recording(report, recorder_file, lockstep=mode == 'lockstep', out=out)
-    report.ok = not report.failed
-    write_report(report, domain=domain, duration=duration, only=only, command=command)
-    return report
 
 
 # -- the view (uaman run --view) ----------------------------------------------------
@@ -447,18 +430,12 @@ def view_parameters(cfg: Config, path: Path, *, port: int, host: str = '127.0.0.
     return path
 
 
-def start_view(cfg: Config, *, out: Path, port: int, env: dict[str, str], controller: str = 'controller'):
-    """Start the view node on the run's config and domain; (process, its log file).
-
-    Its parameters (out/view.yaml, view_parameters): the config's shared keys (model, dt, ...),
-    the port and the controller's node name; the others keep their defaults.
-    """
-    path = view_parameters(cfg, out / 'view.yaml', port=port, controller=controller)
-    log = open(out / 'view.log', 'w')
-    proc = subprocess.Popen([sys.executable, '-m', 'uaman_ros.view_node', '--ros-args', '--params-file',
-                             str(path)], env=env, stdout=log, stderr=subprocess.STDOUT,
-                            preexec_fn=die_with(os.getpid()))
-    return proc, log
+def _start_node(module: str, params: Path, log: Path, env: dict[str, str]):
+    """Start a node (``python -m module``) on a parameter file, its output to ``log``; (process, open log)."""
+    out = open(log, 'w')
+    proc = subprocess.Popen([sys.executable, '-m', module, '--ros-args', '--params-file', str(params)],
+                            env=env, stdout=out, stderr=subprocess.STDOUT, preexec_fn=die_with(os.getpid()))
+    return proc, out
 
 
 def _view_ended(procs: dict, logs: dict, report: RunReport, out: Path, log) -> None:
