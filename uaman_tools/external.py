@@ -14,17 +14,15 @@ from __future__ import annotations
 import os
 import re
 import shlex
-import signal
 import subprocess
-import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from uaman_tools.processes import die_with, last_reason, wait_for_exit
+from uaman_tools.processes import die_with, last_reason
 
 __all__ = ['FIND_TIMEOUT', 'UAMAN_NODES', 'check_name', 'find_controller', 'split_command',
-           'start_command', 'stop_group']
+           'start_command']
 
 UAMAN_NODES = ('plant', 'trajectory', 'recorder', 'markers', 'view')
 """Names an external controller may not take: uaman's own nodes of a run (``controller`` is free:
@@ -106,30 +104,3 @@ def find_controller(domain: int, *, discovery: str, proc: subprocess.Popen, log:
                                    f'{timeout:.0f} s (docs/contract.md: create the torque publisher at '
                                    f'start); its log: {log}')
             time.sleep(0.05)
-
-
-def _signal_group(proc: subprocess.Popen, signum: int) -> None:
-    try:
-        os.killpg(proc.pid, signum)
-    except (ProcessLookupError, PermissionError):
-        pass
-
-
-def stop_group(proc: subprocess.Popen, *, timeout: float = 10.0,
-               hurry: threading.Event | None = None) -> int | None:
-    """Stop the user's process group: SIGINT, then SIGTERM after ``timeout`` s, then SIGKILL.
-
-    The group, not only the process: a command such as ``ros2 run`` or a shell script passes
-    a signal to its node only through the group. Returns the process's exit code.
-    """
-    for signum, limit in ((signal.SIGINT, timeout), (signal.SIGTERM, 3.0)):
-        if proc.poll() is not None:
-            break
-        _signal_group(proc, signum)
-        if wait_for_exit(proc, limit, hurry):
-            break
-    else:
-        _signal_group(proc, signal.SIGKILL)
-        proc.wait()
-    _signal_group(proc, signal.SIGKILL)  # whatever of the group outlived its leader
-    return proc.returncode

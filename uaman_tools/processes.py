@@ -81,19 +81,33 @@ def wait_for_exit(proc: subprocess.Popen, timeout: float, hurry: threading.Event
 
 
 def stop_process(proc: subprocess.Popen, timeout: float = 10.0, *,
-                 hurry: threading.Event | None = None) -> int | None:
-    """Stop proc: SIGINT, then SIGTERM after ``timeout`` s, then SIGKILL.
+                 hurry: threading.Event | None = None, group: bool = False) -> int | None:
+    """Stop proc: SIGINT, then SIGTERM after ``timeout`` s, then SIGKILL; return its exit code.
 
     ``hurry`` set (a second Ctrl-C) cuts each wait to HURRIED_WAIT (None for the recorder: it
-    always gets its time to close).
+    always gets its time to close). ``group``: signal its whole process group (the user's
+    controller command: a command such as ``ros2 run`` or a shell script passes a signal to its
+    node only through the group), and kill whatever of the group outlived its leader.
     """
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        if not wait_for_exit(proc, timeout, hurry):
-            proc.terminate()
-            if not wait_for_exit(proc, 3.0, hurry):
-                proc.kill()
-                proc.wait()
+    def send(signum: int) -> None:
+        if not group:
+            proc.send_signal(signum)
+            return
+        try:
+            os.killpg(proc.pid, signum)
+        except (ProcessLookupError, PermissionError):
+            pass
+    for signum, limit in ((signal.SIGINT, timeout), (signal.SIGTERM, 3.0)):
+        if proc.poll() is not None:
+            break
+        send(signum)
+        if wait_for_exit(proc, limit, hurry):
+            break
+    else:
+        send(signal.SIGKILL)
+        proc.wait()
+    if group:
+        send(signal.SIGKILL)
     return proc.returncode
 
 

@@ -44,7 +44,7 @@ from uaman_tools.processes import (CPU_HEAD, CPU_TAIL, cpu_over, cpu_seconds, di
                                    signals_hurry, stop_process, term_as_interrupt)
 from uaman_tools.verdict import (RunReport, check_control, check_recording, check_steps, disk_full,
                                  read_stats, reserve_run_json, write_report)
-from uaman_tools.external import check_name, find_controller, split_command, start_command, stop_group
+from uaman_tools.external import check_name, find_controller, split_command, start_command
 
 __all__ = ['NODES', 'NODE_MODULES', 'RunPlan', 'START_ORDER', 'STOP_ORDER', 'check_view_port', 'prepare',
            'recorded_run', 'run', 'view_parameters', 'write_params']
@@ -275,7 +275,7 @@ def run(cfg: Config, *, out: Path, mode: str = 'lockstep', duration: float | Non
                     log(f'uaman run: the controller command\'s node is {controller!r}')
                     plan = prepare(cfg, controller=controller, again=True, **kw)
             except (RuntimeError, ValueError) as exc:
-                code = stop_group(procs['controller'])
+                code = stop_process(procs['controller'], group=True)
                 report = RunReport(ok=False, out=out, mode=mode, failed=['controller'], messages=[str(exc)],
                                    exit_codes={'controller': code})
                 write_report(report, domain=domain, duration=plan.duration, only=only, command=command)
@@ -459,13 +459,12 @@ def _stop_all(procs: dict[str, subprocess.Popen], logs: dict, report: RunReport,
     """
     cpu = {n: cpu_seconds(p.pid) for n, p in procs.items()}
     for n in (STOP_ORDER if not composed else ('composed',)) + ('recorder',):
-        if n in group:
-            report.exit_codes[n] = stop_group(procs[n], timeout=10.0, hurry=hurry)
-        elif n in procs:
+        if n in procs:
             recorder = n == 'recorder'
             report.exit_codes[n] = stop_process(procs[n], timeout=30.0 if recorder else 10.0,
-                                                hurry=None if recorder else hurry)
-            logs[n].close()
+                                                hurry=None if recorder else hurry, group=n in group)
+            if n in logs:  # (the user's command writes its own)
+                logs[n].close()
     for n in procs:  # (a subset of STOP_ORDER was not started)
         if procs[n].poll() is None:
             report.exit_codes[n] = stop_process(procs[n], hurry=hurry)
