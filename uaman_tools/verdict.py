@@ -12,7 +12,7 @@ from pathlib import Path
 from uaman_config.files import os_cause
 
 __all__ = ['PACE_LATE', 'RUN_JSON_RESERVE', 'RunReport', 'check_control', 'check_recording', 'check_steps',
-           'disk_full', 'read_stats', 'reserve_run_json', 'write_report', 'write_run_json']
+           'disk_full', 'read_stats', 'reserve_run_json', 'write_report']
 
 
 @dataclass
@@ -171,20 +171,6 @@ def check_control(report: RunReport, dt: float) -> None:
                 'meanwhile' + (f" ({'; '.join(why)})" if why else ''))
 
 
-def write_report(report: RunReport, *, domain: int, duration: float, only: list[str] | None,
-                 command: Sequence[str]) -> None:
-    """Write the run directory's run.json: what ``report`` holds, and the run's options."""
-    write_run_json(report.out / 'run.json', report, {
-        'ok': report.ok, 'mode': report.mode, 'duration': duration, 'domain': domain,
-        'failed': report.failed, 'messages': report.messages, 'exit_codes': report.exit_codes,
-        'cpu_percent': report.cpu_percent, 'cpu_loop_percent': report.cpu_loop_percent,
-        'plant': report.stats, 'diverged': report.diverged,
-        'only': list(only) if only is not None else None,
-        'controller': f'external {report.controller}' if report.controller else 'uaman',
-        'controller_command': shlex.join(command) if command else None,
-        'bag': str(report.bag) if report.bag else None, 'recorder': report.recorder})
-
-
 RUN_JSON_RESERVE = 64 * 1024
 """Bytes of run.json written (a placeholder) before the nodes start: the run's own run.json then
 overwrites them in place, which needs no free space (a run.json holds a few kB)."""
@@ -200,9 +186,22 @@ def reserve_run_json(path: Path) -> None:
         path.unlink(missing_ok=True)  # too little room even for it: the end says why
 
 
-def write_run_json(path: Path, report: RunReport, doc: dict) -> None:
-    """Write run.json over its placeholder; RuntimeError (the verdict, the messages) when it cannot be."""
-    text = json.dumps(doc, indent=2)
+def write_report(report: RunReport, *, domain: int, duration: float, only: list[str] | None,
+                 command: Sequence[str]) -> None:
+    """Write the run directory's run.json (what ``report`` holds, the run's options) over its placeholder.
+
+    RuntimeError (the verdict, the messages) when it cannot be written.
+    """
+    path = report.out / 'run.json'
+    text = json.dumps({
+        'ok': report.ok, 'mode': report.mode, 'duration': duration, 'domain': domain,
+        'failed': report.failed, 'messages': report.messages, 'exit_codes': report.exit_codes,
+        'cpu_percent': report.cpu_percent, 'cpu_loop_percent': report.cpu_loop_percent,
+        'plant': report.stats, 'diverged': report.diverged,
+        'only': list(only) if only is not None else None,
+        'controller': f'external {report.controller}' if report.controller else 'uaman',
+        'controller_command': shlex.join(command) if command else None,
+        'bag': str(report.bag) if report.bag else None, 'recorder': report.recorder}, indent=2)
     try:
         with open(path, 'r+' if path.is_file() else 'w') as f:
             f.write(text)
