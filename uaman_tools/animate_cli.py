@@ -84,9 +84,7 @@ def animate_simulation(args: argparse.Namespace, trace: Trace, *, model: str, ou
     That is ``out``/animation.gif for a bare ``--animate``, or nothing without the option.
     """
     target = animation_target(args, out=out)
-    if target is None:
-        return None
-    return _write(trace, model, target, args)
+    return None if target is None else _write(trace, model, target, args)
 
 
 def animation_target(args: argparse.Namespace, *, out: str | Path) -> Path | None:

@@ -217,27 +217,6 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 # -- uaman view -------------------------------------------------------------------
 
-def add_view_arguments(sub) -> None:
-    """Add the ``uaman view`` subcommand: a running domain (CONFIG --domain N) or a bag (BAG)."""
-    p = sub.add_parser('view', help='serve a running run (CONFIG --domain N) or a recorded one (BAG) on a '
-                       'Foxglove WebSocket server (docs/seeing.md)')
-    p.add_argument('source', metavar='CONFIG|BAG', help="a config file (the running run's: model, dt) "
-                   'with --domain, or a bag directory (or .mcap / .db3 file) to play')
-    p.add_argument('--domain', type=int, help="the running run's ROS_DOMAIN_ID (with a CONFIG)")
-    p.add_argument('--discovery', default='LOCALHOST', choices=('LOCALHOST', 'SUBNET', 'OFF'),
-                   help='ROS_AUTOMATIC_DISCOVERY_RANGE (with --domain; default LOCALHOST)')
-    p.add_argument('--port', type=int, default=8765, help='TCP port of the server (default 8765)')
-    p.add_argument('--host', default='127.0.0.1', help='address to listen on (default 127.0.0.1)')
-    p.add_argument('--controller', default='controller', help='with --domain: the node whose run-time '
-                   'parameters are served (an external controller\'s name; default controller)')
-    p.add_argument('--speed', type=float, default=1.0, help='BAG: playback speed, 1 real time (default 1)')
-    p.add_argument('--loop', action='store_true', help='BAG: start again at the end (until Ctrl-C)')
-    p.add_argument('--once', action='store_true', help='BAG: end once played to the end (default: serve '
-                   'until Ctrl-C, so that the timeline can go back)')
-    p.add_argument('--config', dest='bag_config', help='BAG: config for a bag that holds none')
-    p.set_defaults(func=cmd_view)
-
-
 def cmd_view(args: argparse.Namespace) -> int:
     """``uaman view``: the view node on a domain, or a bag played to the same channels."""
     source = Path(args.source)
@@ -442,7 +421,23 @@ def build_parser() -> argparse.ArgumentParser:
     _add_set(p)
     p.set_defaults(func=cmd_run)
 
-    add_view_arguments(sub)
+    p = sub.add_parser('view', help='serve a running run (CONFIG --domain N) or a recorded one (BAG) on a '
+                       'Foxglove WebSocket server (docs/seeing.md)')
+    p.add_argument('source', metavar='CONFIG|BAG', help="a config file (the running run's: model, dt) "
+                   'with --domain, or a bag directory (or .mcap / .db3 file) to play')
+    p.add_argument('--domain', type=int, help="the running run's ROS_DOMAIN_ID (with a CONFIG)")
+    p.add_argument('--discovery', default='LOCALHOST', choices=('LOCALHOST', 'SUBNET', 'OFF'),
+                   help='ROS_AUTOMATIC_DISCOVERY_RANGE (with --domain; default LOCALHOST)')
+    p.add_argument('--port', type=int, default=8765, help='TCP port of the server (default 8765)')
+    p.add_argument('--host', default='127.0.0.1', help='address to listen on (default 127.0.0.1)')
+    p.add_argument('--controller', default='controller', help='with --domain: the node whose run-time '
+                   'parameters are served (an external controller\'s name; default controller)')
+    p.add_argument('--speed', type=float, default=1.0, help='BAG: playback speed, 1 real time (default 1)')
+    p.add_argument('--loop', action='store_true', help='BAG: start again at the end (until Ctrl-C)')
+    p.add_argument('--once', action='store_true', help='BAG: end once played to the end (default: serve '
+                   'until Ctrl-C, so that the timeline can go back)')
+    p.add_argument('--config', dest='bag_config', help='BAG: config for a bag that holds none')
+    p.set_defaults(func=cmd_view)
 
     p = sub.add_parser('conform', help='run your controller (the command after --) through the nodes and '
                        'report every breach of docs/contract.md with its count and first step')
