@@ -181,12 +181,11 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     cfg = load_config(args.config, args.set)
     out = _run_dir(args)
-    bag = None if args.no_bag else (Path(args.bag) if args.bag else out / 'bag')
     rep = run(cfg, out=out, mode=args.mode, duration=args.duration, composed=args.composed,
-              domain=args.domain, discovery=args.discovery, record=not args.no_bag, bag=bag,
-              storage=args.storage, only=args.only.split(',') if args.only else None,
-              priority=args.priority, controller=args.controller, controller_cmd=args.controller_cmd,
-              view=args.view)
+              domain=args.domain, discovery=args.discovery, record=not args.no_bag,
+              bag=Path(args.bag) if args.bag else None, storage=args.storage,
+              only=args.only.split(',') if args.only else None, priority=args.priority,
+              controller=args.controller, controller_cmd=args.controller_cmd, view=args.view)
     s = rep.stats
     if s:
         print(f"plant: {s['steps']} steps, {s['sim_time_s']:.3f} s simulated in {s['wall_time_s']:.3f} s "
