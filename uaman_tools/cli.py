@@ -9,7 +9,7 @@ from functools import partial
 from pathlib import Path
 
 from uaman_config.params import BAG_STORAGES, MODES
-from uaman_tools.options import finite
+from uaman_tools.options import columns, finite
 
 __all__ = ['main']
 
@@ -54,12 +54,7 @@ def _print_table(rows: list[dict]) -> None:
         if key == 'diverged' and v:
             return f"yes, t = {r['divergence_time']:.3f} s"
         return fmt.format(v)
-    table = [[c[1] for c in cols]] + [[cell(r, c[0], c[2]) for c in cols] for r in rows]
-    widths = [max(len(row[i]) for row in table) for i in range(len(cols))]
-    for n, row in enumerate(table):
-        print('  '.join(v.ljust(w) for v, w in zip(row, widths)))
-        if n == 0:
-            print('  '.join('-' * w for w in widths))
+    print('\n'.join(columns([[c[1] for c in cols]] + [[cell(r, c[0], c[2]) for c in cols] for r in rows])))
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -173,6 +168,7 @@ def cmd_basin(args: argparse.Namespace) -> int:
 
 
 def _add_scheduler(p: argparse.ArgumentParser) -> None:
+    p.add_argument('--workers', type=int, default=None, help='worker processes; default: all cores')
     p.add_argument('--scheduler', default='auto', metavar='auto|processes|local|ADDRESS',
                    help='where the chunks run: auto (a Dask LocalCluster for 16 chunks or more, else '
                    'a process pool here), processes, local (a Dask LocalCluster), or the address of a '
@@ -180,20 +176,16 @@ def _add_scheduler(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    import time
-
     from uaman_config.config import load_config
     from uaman_tools.runner import run
 
     cfg = load_config(args.config, args.set)
-    stamp = time.strftime('%Y%m%d-%H%M%S')
-    out = Path(args.out) if args.out else Path('runs') / f'{Path(args.config).stem}-{stamp}'
-    bag = None if args.no_bag else (Path(args.bag) if args.bag else out / 'bag')
+    out = _run_dir(args)
     rep = run(cfg, out=out, mode=args.mode, duration=args.duration, composed=args.composed,
-              domain=args.domain, discovery=args.discovery, record=not args.no_bag, bag=bag,
-              storage=args.storage, only=args.only.split(',') if args.only else None,
-              priority=args.priority, controller=args.controller, controller_cmd=args.controller_cmd,
-              view=args.view)
+              domain=args.domain, discovery=args.discovery, record=not args.no_bag,
+              bag=Path(args.bag) if args.bag else None, storage=args.storage,
+              only=args.only.split(',') if args.only else None, priority=args.priority,
+              controller=args.controller, controller_cmd=args.controller_cmd, view=args.view)
     s = rep.stats
     if s:
         print(f"plant: {s['steps']} steps, {s['sim_time_s']:.3f} s simulated in {s['wall_time_s']:.3f} s "
@@ -224,27 +216,6 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 # -- uaman view -------------------------------------------------------------------
 
-def add_view_arguments(sub) -> None:
-    """Add the ``uaman view`` subcommand: a running domain (CONFIG --domain N) or a bag (BAG)."""
-    p = sub.add_parser('view', help='serve a running run (CONFIG --domain N) or a recorded one (BAG) on a '
-                       'Foxglove WebSocket server (docs/seeing.md)')
-    p.add_argument('source', metavar='CONFIG|BAG', help="a config file (the running run's: model, dt) "
-                   'with --domain, or a bag directory (or .mcap / .db3 file) to play')
-    p.add_argument('--domain', type=int, help="the running run's ROS_DOMAIN_ID (with a CONFIG)")
-    p.add_argument('--discovery', default='LOCALHOST', choices=('LOCALHOST', 'SUBNET', 'OFF'),
-                   help='ROS_AUTOMATIC_DISCOVERY_RANGE (with --domain; default LOCALHOST)')
-    p.add_argument('--port', type=int, default=8765, help='TCP port of the server (default 8765)')
-    p.add_argument('--host', default='127.0.0.1', help='address to listen on (default 127.0.0.1)')
-    p.add_argument('--controller', default='controller', help='with --domain: the node whose run-time '
-                   'parameters are served (an external controller\'s name; default controller)')
-    p.add_argument('--speed', type=float, default=1.0, help='BAG: playback speed, 1 real time (default 1)')
-    p.add_argument('--loop', action='store_true', help='BAG: start again at the end (until Ctrl-C)')
-    p.add_argument('--once', action='store_true', help='BAG: end once played to the end (default: serve '
-                   'until Ctrl-C, so that the timeline can go back)')
-    p.add_argument('--config', dest='bag_config', help='BAG: config for a bag that holds none')
-    p.set_defaults(func=cmd_view)
-
-
 def cmd_view(args: argparse.Namespace) -> int:
     """``uaman view``: the view node on a domain, or a bag played to the same channels."""
     source = Path(args.source)
@@ -263,6 +234,7 @@ def cmd_view(args: argparse.Namespace) -> int:
     from uaman_config.processes import die_with_parent
     from uaman_tools.domains import node_env
     from uaman_tools.external import check_name
+    from uaman_tools.processes import stop_process, term_as_interrupt
     from uaman_tools.runner import check_view_port, view_parameters
     parent = os.getpid()
     cfg = load_config(source)
@@ -283,19 +255,11 @@ def cmd_view(args: argparse.Namespace) -> int:
         proc = subprocess.Popen([sys.executable, '-m', 'uaman_ros.view_node', '--ros-args', '-r',
                                  f'__node:={name}', '--params-file', str(params)], env=env,
                                 preexec_fn=lambda: die_with_parent(parent, signal.SIGINT))
-
-        def stop(signum, frame):
-            raise KeyboardInterrupt
-        signal.signal(signal.SIGTERM, stop)
+        term_as_interrupt()
         try:
             return proc.wait()
         except KeyboardInterrupt:  # Ctrl-C or SIGTERM: the node stops cleanly on SIGINT
-            proc.send_signal(signal.SIGINT)
-            try:
-                return 0 if proc.wait(10) in (0, -signal.SIGINT) else 1
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                return 1
+            return 0 if stop_process(proc) in (0, -signal.SIGINT) else 1
 
 
 def cmd_analyze(args: argparse.Namespace) -> int:
@@ -358,7 +322,7 @@ def cmd_conform(args: argparse.Namespace) -> int:
         raise ValueError('give the controller\'s command after --, e.g. uaman conform CONFIG -- '
                          'python3 my_controller.py')
     cfg = load_config(args.config, args.set)
-    out = Path(args.out) if args.out else Path('runs') / f'conform-{Path(args.config).stem}-{_stamp()}'
+    out = _run_dir(args, 'conform-')
     modes = ('lockstep', 'realtime') if args.mode == 'both' else (args.mode,)
     results = conform(cfg, args.argv, out=out, modes=modes, duration=args.duration,
                       controller=args.controller, domain=args.domain, log=lambda *a: None)
@@ -371,7 +335,7 @@ def cmd_score(args: argparse.Namespace) -> int:
     from uaman_tools.score import LAWS, score, table
 
     laws = [x for x in args.laws.split(',') if x] if args.laws is not None else list(LAWS)
-    out = Path(args.out) if args.out else Path('runs') / f'score-{Path(args.config).stem}-{_stamp()}'
+    out = _run_dir(args, 'score-')
     cases = [c.strip() for c in args.cases.split(',')] if args.cases else None
     doc = score(args.config, out=out, laws=laws, controller_cmd=args.controller_cmd,
                 controller=args.controller, duration=args.duration, cases=cases,
@@ -381,9 +345,11 @@ def cmd_score(args: argparse.Namespace) -> int:
     return 0
 
 
-def _stamp() -> str:
+def _run_dir(args: argparse.Namespace, kind: str = '') -> Path:
+    """--out, else runs/<kind><config>-<time>."""
     import time
-    return time.strftime('%Y%m%d-%H%M%S')
+    stamp = time.strftime('%Y%m%d-%H%M%S')
+    return Path(args.out) if args.out else Path('runs') / f'{kind}{Path(args.config).stem}-{stamp}'
 
 
 def _add_controller(p: argparse.ArgumentParser) -> None:
@@ -454,7 +420,23 @@ def build_parser() -> argparse.ArgumentParser:
     _add_set(p)
     p.set_defaults(func=cmd_run)
 
-    add_view_arguments(sub)
+    p = sub.add_parser('view', help='serve a running run (CONFIG --domain N) or a recorded one (BAG) on a '
+                       'Foxglove WebSocket server (docs/seeing.md)')
+    p.add_argument('source', metavar='CONFIG|BAG', help="a config file (the running run's: model, dt) "
+                   'with --domain, or a bag directory (or .mcap / .db3 file) to play')
+    p.add_argument('--domain', type=int, help="the running run's ROS_DOMAIN_ID (with a CONFIG)")
+    p.add_argument('--discovery', default='LOCALHOST', choices=('LOCALHOST', 'SUBNET', 'OFF'),
+                   help='ROS_AUTOMATIC_DISCOVERY_RANGE (with --domain; default LOCALHOST)')
+    p.add_argument('--port', type=int, default=8765, help='TCP port of the server (default 8765)')
+    p.add_argument('--host', default='127.0.0.1', help='address to listen on (default 127.0.0.1)')
+    p.add_argument('--controller', default='controller', help='with --domain: the node whose run-time '
+                   'parameters are served (an external controller\'s name; default controller)')
+    p.add_argument('--speed', type=float, default=1.0, help='BAG: playback speed, 1 real time (default 1)')
+    p.add_argument('--loop', action='store_true', help='BAG: start again at the end (until Ctrl-C)')
+    p.add_argument('--once', action='store_true', help='BAG: end once played to the end (default: serve '
+                   'until Ctrl-C, so that the timeline can go back)')
+    p.add_argument('--config', dest='bag_config', help='BAG: config for a bag that holds none')
+    p.set_defaults(func=cmd_view)
 
     p = sub.add_parser('conform', help='run your controller (the command after --) through the nodes and '
                        'report every breach of docs/contract.md with its count and first step')
@@ -528,7 +510,6 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser('study', help='offline robustness study of laws x scenarios (a study YAML)')
     p.add_argument('config', help='study YAML, e.g. config/study_acrobot.yaml')
     p.add_argument('--out', required=True, help='directory for study.md, study.json, study.png')
-    p.add_argument('--workers', type=int, default=None, help='worker processes; default: all cores')
     _add_scheduler(p)
     p.set_defaults(func=cmd_study)
 
@@ -544,7 +525,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--laws', help='comma-separated laws of the study (default all)')
     p.add_argument('--duration', type=_duration, help="s per run (default the study's basin duration)")
     p.add_argument('--chunk', type=int, default=256, help='runs per chunk (default 256)')
-    p.add_argument('--workers', type=int, default=None, help='worker processes; default: all cores')
     _add_scheduler(p)
     p.set_defaults(func=cmd_basin)
     return ap
