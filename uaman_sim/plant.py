@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from uaman_sim.integrators import INTEGRATORS, State
-from uaman_sim.model import PLANAR, Model
+from uaman_sim.model import PLANAR, Model, terms_of, trig_of
 
 __all__ = ['Plant', 'derivative_at']
 
@@ -65,7 +65,7 @@ class Plant:
         self.integrator = integrator
         self.dt = float(dt)
         self.friction = (float(friction[0]), float(friction[1]))
-        self._kind, (self._f1, self._f2) = model.kind, self.friction
+        self._kind, self._params, (self._f1, self._f2) = model.kind, model.params, self.friction
         self._step = INTEGRATORS[integrator]
         self.state: State = tuple(float(v) for v in state)  # type: ignore[assignment]
         self.steps = 0
@@ -73,8 +73,10 @@ class Plant:
     def derivative(self, q1: float, q2: float, dq1: float, dq2: float,
                    u: float) -> State:
         """Return x' = (q', q'') for the torque u on the actuated joint (N m)."""
-        m11, m12, m22, h1, h2 = self.model.terms(q1, q2, dq1, dq2)
-        return derivative_at(self._kind, self._f1, self._f2, dq1, dq2, u, m11, m12, m22, h1, h2)
+        kind = self._kind  # (Model.terms' composition, one call less: 4 per RK4 step at 1 kHz)
+        s1, s2, s12, c2 = trig_of(kind, q1, q2)
+        m11, m12, m22, h1, h2 = terms_of(kind, self._params, s1, s2, s12, c2, dq1, dq2)
+        return derivative_at(kind, self._f1, self._f2, dq1, dq2, u, m11, m12, m22, h1, h2)
 
     def derivative_matrix(self, x: np.ndarray, u: float) -> np.ndarray:
         """Matrix form of ``derivative``, shape (4,)."""
