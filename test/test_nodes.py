@@ -1,6 +1,7 @@
 """The nodes: in-process message handling and parameters, and runs of the three processes."""
 
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -183,9 +184,11 @@ class Collector:
         self.states, self.torques = [], []
         self.torque_sub = self.node.create_subscription(
             Float64, 'torque', lambda m: self.torques.append(m.data), QOS_STREAM)
-        # subscribed to state (the plant waits for that: wait_for) only once the
-        # controller's torque has matched, so that no torque is missed either
+        # subscribed to state (the plant waits for that: wait_for) only 1 s after the
+        # controller's torque has matched this reader, so that no torque is missed either
+        # (the writer matches the reader on its own side later: a CI run missed 101 of 1500)
         self.state_sub = None
+        self._matched_at: float | None = None
         from rclpy.experimental import EventsExecutor
         self.ex = EventsExecutor(context=self.ctx)  # keeps up with a 4 kHz composed lockstep run
         self.ex.add_node(self.node)
@@ -198,7 +201,10 @@ class Collector:
         """Spin the probe's executor while ``thread`` runs, then 50 times more."""
         while thread.is_alive():
             if self.state_sub is None and self.torque_sub.get_publisher_count():
-                self.state_sub = self.node.create_subscription(JointState, 'state', self._state, QOS_STREAM)
+                self._matched_at = self._matched_at or time.monotonic()
+                if time.monotonic() - self._matched_at >= 1.0:
+                    self.state_sub = self.node.create_subscription(JointState, 'state', self._state,
+                                                                   QOS_STREAM)
             self.ex.spin_once(timeout_sec=0.01)
         for _ in range(50):
             self.ex.spin_once(timeout_sec=0.01)
